@@ -1,0 +1,1 @@
+"""Operator processes: each a short loop over its inputs (see DESIGN.md)."""

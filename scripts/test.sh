@@ -1,0 +1,7 @@
+#!/usr/bin/env bash
+# Run the linter and the whole test suite in .venv (made on first use).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+.venv/bin/ruff check .
+exec .venv/bin/python -m pytest -q "$@"

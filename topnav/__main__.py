@@ -1,0 +1,5 @@
+import sys
+
+from topnav.cli import main
+
+sys.exit(main())

@@ -1,0 +1,373 @@
+"""Zenoh transport: the one session factory, the key expressions, the one message codec.
+
+Every message is a msgpack map with at least ``kind``, ``v`` (schema version),
+``seq`` and ``stamp_ns``. Arrays travel as ``{"dtype", "shape", "data"}`` with
+raw little-endian bytes, so any msgpack client can decode them::
+
+    import msgpack, numpy as np
+    m = msgpack.unpackb(payload)
+    rgb = np.frombuffer(m["rgb"]["data"], m["rgb"]["dtype"]).reshape(m["rgb"]["shape"])
+
+Decoding validates type, shape and range against the schemas below and raises
+:class:`MessageError` naming the key and the problem; :class:`Inbox` turns that
+into a logged, counted drop so that a bad payload never kills an operator.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from topnav.params import ALL_ACTIONS
+
+log = logging.getLogger("topnav.bus")
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_ROBOT = "robot"
+SCHEMA_VERSION = 1
+# Largest payload a decoder accepts: a 1024x1024 RGB-D frame is ~7 MB.
+MAX_PAYLOAD_BYTES = 64 * 1024 * 1024
+
+
+# --------------------------------------------------------------------------- sessions
+
+
+def zenoh_config(
+    connect: Iterable[str] = (DEFAULT_ENDPOINT,),
+    listen: Iterable[str] = ("tcp/127.0.0.1:0",),
+    mode: str = "peer",
+) -> Any:
+    """A Zenoh config for topnav: peer mode, multicast scouting off, loopback by default.
+
+    Each session listens on its own port (port 0 picks a free one) and connects to
+    the dataflow's endpoint; gossip then links peers to each other directly, which
+    peer-to-peer routing needs. Remote machines are reached only through endpoints
+    named explicitly (the dataflow file's ``zenoh`` section).
+    """
+    import zenoh
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    # Multicast scouting would send to a LAN group: never on.
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    return conf
+
+
+def open_session(
+    connect: Iterable[str] = (DEFAULT_ENDPOINT,),
+    listen: Iterable[str] = ("tcp/127.0.0.1:0",),
+    mode: str = "peer",
+) -> Any:
+    """Open a Zenoh session with :func:`zenoh_config`."""
+    import zenoh
+
+    return zenoh.open(zenoh_config(connect=connect, listen=listen, mode=mode))
+
+
+def prefix_for(robot: str = DEFAULT_ROBOT) -> str:
+    """The key-expression prefix of one robot's traffic."""
+    if not robot or any(c in robot for c in "/*$?#"):
+        raise ValueError(f"robot name {robot!r}: expected a non-empty name without / * $ ? #")
+    return f"topnav/{robot}"
+
+
+# --------------------------------------------------------------------------- schemas
+
+
+@dataclass(frozen=True)
+class Array:
+    """An ndarray field: dtype and shape, ``None`` for any size on that axis."""
+
+    dtype: str
+    shape: tuple[int | None, ...]
+
+
+@dataclass(frozen=True)
+class Field:
+    type: Any  # int, float, str, bool, dict, list or Array
+    optional: bool = False
+    choices: tuple[str, ...] | None = None
+    low: float | None = None
+    high: float | None = None
+
+
+@dataclass(frozen=True)
+class Schema:
+    """One message type: its name (MCAP schema name), key under the prefix, fields."""
+
+    name: str
+    key: str
+    fields: dict[str, Field]
+
+
+_ACTION = Field(str, choices=ALL_ACTIONS)
+
+SCHEMAS: dict[str, Schema] = {
+    s.name: s
+    for s in (
+        Schema("topnav.RGBD", "camera/rgbd", {
+            "rgb": Field(Array("uint8", (None, None, 3))),
+            "depth": Field(Array("float32", (None, None))),
+            "K": Field(Array("float64", (3, 3))),
+            "pose_gt": Field(Array("float64", (3,)), optional=True),
+            "blocked": Field(bool),
+            "action": Field(str, optional=True, choices=(*ALL_ACTIONS, "reset")),
+        }),
+        Schema("topnav.Embedding", "perception/embedding", {
+            "vector": Field(Array("float32", (None,))),
+            "model": Field(str),
+        }),
+        Schema("topnav.Registration", "perception/registration", {
+            "keyframe": Field(int, low=0),
+            "t": Field(Array("float64", (3,))),
+            "q": Field(Array("float64", (4,))),
+            "rmse": Field(float, low=0.0),
+            "matches": Field(int, low=0),
+            "inliers": Field(int, low=0),
+            "ok": Field(bool),
+            "reason": Field(str),
+        }),
+        Schema("topnav.PolicyAction", "policy/action", {
+            "action": _ACTION,
+            "probs": Field(Array("float32", (None,))),
+            "classes": Field(list),
+        }),
+        Schema("topnav.Obstacle", "watchdog/obstacle", {
+            "blocked": Field(bool),
+            "nearest_m": Field(float, low=0.0),
+        }),
+        Schema("topnav.Keyframe", "planner/keyframe", {
+            "keyframe": Field(int, low=0),
+            "memory": Field(str),
+        }),
+        Schema("topnav.Event", "planner/event", {
+            "event": Field(str, choices=(
+                "started", "localized", "keyframe", "replanned", "edge_removed",
+                "recovery", "stopped", "finished",
+            )),
+            "detail": Field(dict),
+        }),
+        Schema("topnav.Command", "cmd/action", {
+            "action": Field(str, choices=(*ALL_ACTIONS, "reset")),
+            "pose": Field(Array("float64", (3,)), optional=True),
+            "source": Field(str),
+        }),
+        Schema("topnav.KeyframeData", "map/keyframe", {
+            "keyframe": Field(int, low=0),
+            "rgb": Field(Array("uint8", (None, None, 3))),
+            "depth": Field(Array("float32", (None, None))),
+            "K": Field(Array("float64", (3, 3))),
+        }),
+    )
+}
+SCHEMA_BY_KEY: dict[str, Schema] = {s.key: s for s in SCHEMAS.values()}
+
+
+class MessageError(ValueError):
+    """A payload that does not match its schema; the text names the key and the problem."""
+
+
+# --------------------------------------------------------------------------- codec
+
+
+def _pack_array(name: str, value: Any, spec: Array) -> dict[str, Any]:
+    arr = np.asarray(value)
+    if arr.dtype != np.dtype(spec.dtype):
+        arr = arr.astype(spec.dtype)
+    _check_shape(name, arr.shape, spec)
+    arr = np.ascontiguousarray(arr, dtype=np.dtype(spec.dtype).newbyteorder("<"))
+    return {"dtype": spec.dtype, "shape": list(arr.shape), "data": arr.tobytes()}
+
+
+def _check_shape(name: str, shape: tuple[int, ...], spec: Array) -> None:
+    if len(shape) != len(spec.shape) or any(
+        want is not None and want != got for want, got in zip(spec.shape, shape, strict=True)
+    ):
+        raise MessageError(f"field {name!r}: shape {tuple(shape)}, expected {spec.shape}")
+
+
+def _unpack_array(name: str, value: Any, spec: Array) -> np.ndarray:
+    if not isinstance(value, dict) or set(value) != {"dtype", "shape", "data"}:
+        raise MessageError(f"field {name!r}: expected an array map {{dtype, shape, data}}")
+    if value["dtype"] != spec.dtype:
+        raise MessageError(f"field {name!r}: dtype {value['dtype']!r}, expected {spec.dtype!r}")
+    shape = value["shape"]
+    if not isinstance(shape, list) or not all(isinstance(n, int) and n >= 0 for n in shape):
+        raise MessageError(f"field {name!r}: shape must be a list of non-negative ints")
+    _check_shape(name, tuple(shape), spec)
+    data = value["data"]
+    dtype = np.dtype(spec.dtype).newbyteorder("<")
+    if not isinstance(data, bytes) or len(data) != math.prod(shape) * dtype.itemsize:
+        raise MessageError(f"field {name!r}: data length does not match shape {shape}")
+    return np.frombuffer(data, dtype=dtype).reshape(shape).astype(spec.dtype, copy=False)
+
+
+def _check_scalar(name: str, value: Any, field: Field) -> Any:
+    kind = field.type
+    if kind is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    ok = isinstance(value, kind) and not (kind is int and isinstance(value, bool))
+    if not ok:
+        raise MessageError(f"field {name!r}: {type(value).__name__}, expected {kind.__name__}")
+    if kind is float and not math.isfinite(value):
+        raise MessageError(f"field {name!r}: {value} is not finite")
+    if field.choices is not None and value not in field.choices:
+        raise MessageError(f"field {name!r}: {value!r}, expected one of {field.choices}")
+    if field.low is not None and value < field.low:
+        raise MessageError(f"field {name!r}: {value} below {field.low}")
+    if field.high is not None and value > field.high:
+        raise MessageError(f"field {name!r}: {value} above {field.high}")
+    return value
+
+
+def encode(kind: str, seq: int, stamp_ns: int | None = None, **fields: Any) -> bytes:
+    """Encode one message of schema ``kind`` (e.g. ``"topnav.RGBD"``) to msgpack bytes."""
+    schema = SCHEMAS[kind]
+    msg: dict[str, Any] = {
+        "kind": kind,
+        "v": SCHEMA_VERSION,
+        "seq": int(seq),
+        "stamp_ns": int(time.time_ns() if stamp_ns is None else stamp_ns),
+    }
+    unknown = set(fields) - set(schema.fields)
+    if unknown:
+        raise MessageError(f"{kind}: unknown fields {sorted(unknown)}")
+    for name, field in schema.fields.items():
+        value = fields.get(name)
+        if value is None:
+            if not field.optional:
+                raise MessageError(f"{kind}: missing field {name!r}")
+            continue
+        if isinstance(field.type, Array):
+            msg[name] = _pack_array(name, value, field.type)
+        else:
+            if field.type is float:
+                value = float(value)
+            elif field.type is int:
+                value = int(value)
+            elif field.type is bool:
+                value = bool(value)
+            msg[name] = _check_scalar(name, value, field)
+    return msgpack.packb(msg, use_bin_type=True)
+
+
+def decode(payload: bytes, kind: str | None = None) -> dict[str, Any]:
+    """Decode and validate one message; arrays come back as numpy arrays.
+
+    ``kind`` is the schema the caller expects; ``None`` accepts any known schema.
+    Raises :class:`MessageError` on anything malformed.
+    """
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise MessageError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+    try:
+        msg = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types
+        raise MessageError(f"not msgpack: {exc}") from None
+    if not isinstance(msg, dict):
+        raise MessageError(f"expected a map, got {type(msg).__name__}")
+    got = msg.get("kind")
+    if got not in SCHEMAS or (kind is not None and got != kind):
+        raise MessageError(f"kind {got!r}, expected {kind or 'a known schema'!r}")
+    if msg.get("v") != SCHEMA_VERSION:
+        raise MessageError(f"{got}: schema version {msg.get('v')!r}, expected {SCHEMA_VERSION}")
+    for name in ("seq", "stamp_ns"):
+        _check_scalar(name, msg.get(name), Field(int, low=0))
+    schema = SCHEMAS[got]
+    out: dict[str, Any] = {"kind": got, "seq": msg["seq"], "stamp_ns": msg["stamp_ns"]}
+    for name, field in schema.fields.items():
+        if name not in msg or msg[name] is None:
+            if not field.optional:
+                raise MessageError(f"{got}: missing field {name!r}")
+            out[name] = None
+            continue
+        if isinstance(field.type, Array):
+            out[name] = _unpack_array(name, msg[name], field.type)
+        else:
+            out[name] = _check_scalar(name, msg[name], field)
+    return out
+
+
+# --------------------------------------------------------------------------- receiving
+
+
+class Inbox:
+    """Subscribe to one key, decode every sample, keep the newest good one per ``seq``.
+
+    Malformed payloads are logged with their key, counted in ``dropped`` and
+    dropped. ``on_message`` (optional) is called from Zenoh's thread with each
+    decoded message; otherwise use :meth:`wait_for`.
+    """
+
+    def __init__(
+        self,
+        session: Any,
+        key: str,
+        kind: str,
+        on_message: Callable[[dict[str, Any]], None] | None = None,
+        keep: int = 64,
+    ) -> None:
+        self.key, self.kind, self.dropped, self.received = key, kind, 0, 0
+        self._on_message, self._keep = on_message, keep
+        self._by_seq: dict[int, dict[str, Any]] = {}
+        self._latest: dict[str, Any] | None = None
+        self._cond = threading.Condition()
+        self._sub = session.declare_subscriber(key, self._handle)
+
+    def _handle(self, sample: Any) -> None:
+        try:
+            msg = decode(sample.payload.to_bytes(), self.kind)
+        except MessageError as exc:
+            with self._cond:
+                self.dropped += 1
+            log.warning("dropped message on %s: %s", sample.key_expr, exc)
+            return
+        with self._cond:
+            self.received += 1
+            self._latest = msg
+            self._by_seq[msg["seq"]] = msg
+            while len(self._by_seq) > self._keep:
+                del self._by_seq[min(self._by_seq)]
+            self._cond.notify_all()
+        if self._on_message is not None:
+            self._on_message(msg)
+
+    @property
+    def latest(self) -> dict[str, Any] | None:
+        with self._cond:
+            return self._latest
+
+    def wait_for(self, seq: int, timeout: float) -> dict[str, Any] | None:
+        """The message with this ``seq``, waiting up to ``timeout`` seconds; ``None`` if late."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while seq not in self._by_seq:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cond.wait(left)
+            return self._by_seq[seq]
+
+    def wait_next(self, after_seq: int, timeout: float) -> dict[str, Any] | None:
+        """The newest message with ``seq > after_seq``, waiting up to ``timeout`` seconds."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while self._latest is None or self._latest["seq"] <= after_seq:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cond.wait(left)
+            return self._latest
+
+    def close(self) -> None:
+        self._sub.undeclare()

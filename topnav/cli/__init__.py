@@ -1,0 +1,46 @@
+"""The `topnav` command.
+
+Each command lives in its own module of this package with a
+`main(argv: list[str]) -> int`; it is imported only when run, so that
+`topnav sim list` does not pay for importing torch.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+COMMANDS: dict[str, str] = {
+    "sim": "the pybullet world: list scenes, draw them",
+    "bench": "benchmarks that print JSON (sim, features, registration, embedding, loop)",
+    "run": "start the operators of a dataflow file",
+    "info": "summarise an MCAP recording",
+    "play": "republish an MCAP recording on Zenoh",
+    "teach": "drive a route through the dataflow and record it",
+    "memory": "build a visual memory from a recording",
+    "retrace": "label a retraced path for navigator training",
+    "train": "train and select the MLP navigator",
+    "repeat": "follow a visual memory autonomously",
+    "demo": "the end-to-end demo of the README",
+}
+
+
+def _usage() -> str:
+    width = max(map(len, COMMANDS))
+    lines = ["usage: topnav COMMAND [ARGS]", "", "commands:"]
+    lines += [f"  {name:<{width}}  {text}" for name, text in COMMANDS.items()]
+    lines += ["", "`topnav COMMAND --help` for a command's options."]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(_usage())
+        return 0
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        print(f"topnav: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(f"topnav.cli.{name}")
+    return int(module.main(rest) or 0)

@@ -1,0 +1,28 @@
+"""`topnav bench NAME`: benchmarks that print JSON. Each lives in topnav/bench/NAME.py."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+BENCHES: dict[str, str] = {
+    "sim": "render time and SIFT texture richness per scene",
+    "features": "the paper's Table 1 information-theoretic study",
+    "registration": "relative-pose accuracy and speed per backend and mode",
+    "embedding": "embedding speed and recall@1 per scene",
+    "loop": "per-stage latency of the operator graph during a repeat task",
+}
+
+
+def main(argv: list[str]) -> int:
+    if not argv or argv[0] in ("-h", "--help"):
+        print("usage: topnav bench NAME [--json] [OPTIONS]\n\nbenchmarks:")
+        for name, text in BENCHES.items():
+            print(f"  {name:<13} {text}")
+        return 0
+    name = argv[0]
+    if name not in BENCHES:
+        print(f"topnav bench: unknown benchmark {name!r}; one of {', '.join(BENCHES)}",
+              file=sys.stderr)
+        return 2
+    return int(importlib.import_module(f"topnav.bench.{name}").main(argv[1:]) or 0)

@@ -1,0 +1,40 @@
+"""The paper's parameters: the one place where each default lives.
+
+Values from Rodriguez-Martinez et al., Entropy 2025, 27(6), 641 (shared/paper.txt).
+Where the paper gives a range, the default is the value it used most and the
+range is noted.
+"""
+
+from __future__ import annotations
+
+import math
+
+# Agent motion (section 5.2): fixed for the whole experimentation.
+D_STEP_M = 0.25
+THETA_STEP_DEG = 10.0
+THETA_STEP_RAD = math.radians(THETA_STEP_DEG)
+
+# Camera (section 5.2, DESIGN.md conventions).
+IMAGE_SIZE = 256
+HFOV_DEG = 90.0
+
+# Similarity thresholds (Table 2).
+EPS_SELECT = 0.90  # visual memory keyframe selection, paper 0.90 - 0.95
+EPS_VISUAL = 0.94  # topological map edges, paper 0.88 - 0.95
+EPS_NAV = 0.84  # low-similarity recovery during navigation, paper 0.83 - 0.84
+
+# Geometric criteria (section 4.2.2) and obstacle distance (section 4.3.3).
+EPS_Z_M = 0.3
+EPS_LATERAL = 0.5
+EPS_DISTANCE_M = 0.1
+
+# Navigator MLP (section 5.2.1).
+MLP_HIDDEN = (100, 50)
+MLP_MAX_ITER = 1500
+MLP_ACTIVATIONS = ("tanh", "relu")
+MLP_SOLVERS = ("adam", "sgd")
+MLP_TEST_FRACTION = 0.2
+
+# Actions: the navigator's four classes and the terminal one.
+ACTIONS = ("forward", "left", "right", "update")
+ALL_ACTIONS = (*ACTIONS, "finish")
