@@ -1,0 +1,1 @@
+"""The pybullet world: scenes, unicycle RGB-D agent, scripted expert."""
