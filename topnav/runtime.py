@@ -1,0 +1,153 @@
+"""What every operator process shares: arguments, parameters, session, clean shutdown.
+
+An operator is started as ``python -m topnav.operators.NAME --endpoint E --prefix P
+--params JSON [--set key=value ...]`` (``topnav run`` does this from dataflow.yaml).
+Its module declares its parameters and their defaults, then loops::
+
+    PARAMS = {"eps_distance": EPS_DISTANCE_M, "backend": "sift"}
+
+    def main(argv=None):
+        with operator_context("watchdog", PARAMS, argv) as ctx:
+            frames = Inbox(ctx.session, ctx.key("camera/rgbd"), "topnav.RGBD")
+            ...
+            while not ctx.stop.is_set(): ...
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import threading
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any
+
+from topnav.bus import DEFAULT_ENDPOINT, encode, open_session, prefix_for
+
+log = logging.getLogger("topnav.runtime")
+
+
+class ParameterError(ValueError):
+    """An operator parameter that is unknown or of the wrong type."""
+
+
+def coerce_param(name: str, value: Any, default: Any) -> Any:
+    """``value`` converted to the type of ``default`` (strings from ``--set`` included)."""
+    if default is None or value is None:
+        return value
+    kind = type(default)
+    try:
+        if kind is bool:
+            if isinstance(value, str):
+                low = value.strip().lower()
+                if low not in ("true", "false", "1", "0", "yes", "no"):
+                    raise ValueError(value)
+                return low in ("true", "1", "yes")
+            return bool(value)
+        if kind in (list, tuple, dict) and isinstance(value, str):
+            value = json.loads(value)
+        if kind in (int, float) and isinstance(value, bool):
+            raise ValueError(value)
+        return kind(value)
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(
+            f"parameter {name!r}: {value!r} is not a valid {kind.__name__}"
+        ) from exc
+
+
+def resolve_params(
+    operator: str, defaults: Mapping[str, Any], given: Mapping[str, Any]
+) -> dict[str, Any]:
+    """Defaults overridden by ``given``; unknown names are an error that lists the known ones."""
+    unknown = sorted(set(given) - set(defaults))
+    if unknown:
+        raise ParameterError(
+            f"operator {operator!r}: unknown parameter(s) {unknown}; known: {sorted(defaults)}"
+        )
+    out = dict(defaults)
+    for name, value in given.items():
+        out[name] = coerce_param(name, value, defaults[name])
+    return out
+
+
+def parse_set(items: list[str]) -> dict[str, str]:
+    """``["a=1", "b=x"]`` -> ``{"a": "1", "b": "x"}``."""
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            raise ParameterError(f"--set {item!r}: expected key=value")
+        out[name.strip()] = value
+    return out
+
+
+@dataclass
+class OperatorContext:
+    """One running operator: its Zenoh session, key prefix, parameters and stop flag."""
+
+    name: str
+    session: Any
+    prefix: str
+    params: dict[str, Any]
+    stop: threading.Event = field(default_factory=threading.Event)
+    _publishers: dict[str, Any] = field(default_factory=dict)
+
+    def key(self, name: str) -> str:
+        return f"{self.prefix}/{name}"
+
+    def publish(self, name: str, kind: str, seq: int, **fields: Any) -> bytes:
+        """Encode and publish one message on ``prefix/name``; returns the payload."""
+        pub = self._publishers.get(name)
+        if pub is None:
+            pub = self._publishers[name] = self.session.declare_publisher(self.key(name))
+        payload = encode(kind, seq=seq, **fields)
+        pub.put(payload)
+        return payload
+
+
+def operator_parser(name: str) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=f"topnav.operators.{name}")
+    parser.add_argument("--endpoint", action="append", default=None,
+                        help=f"Zenoh endpoint to connect to (repeatable; default {DEFAULT_ENDPOINT})")
+    parser.add_argument("--listen", action="append", default=None,
+                        help="endpoint this operator listens on (default tcp/127.0.0.1:0)")
+    parser.add_argument("--prefix", default=prefix_for(), help="key-expression prefix")
+    parser.add_argument("--params", default="{}", help="parameters as a JSON object")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override one parameter (repeatable)")
+    parser.add_argument("--log-level", default="INFO")
+    return parser
+
+
+@contextmanager
+def operator_context(
+    name: str, defaults: Mapping[str, Any], argv: list[str] | None = None
+) -> Iterator[OperatorContext]:
+    """Parse an operator's command line, open its session, stop cleanly on SIGINT/SIGTERM."""
+    args = operator_parser(name).parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(),
+                        format=f"%(asctime)s {name} %(levelname)s %(message)s")
+    try:
+        given = json.loads(args.params)
+    except json.JSONDecodeError as exc:
+        raise ParameterError(f"operator {name!r}: --params is not JSON: {exc}") from exc
+    if not isinstance(given, dict):
+        raise ParameterError(f"operator {name!r}: --params must be a JSON object")
+    given.update(parse_set(args.set))
+    params = resolve_params(name, defaults, given)
+    session = open_session(
+        connect=args.endpoint or [DEFAULT_ENDPOINT],
+        listen=args.listen or ["tcp/127.0.0.1:0"],
+    )
+    ctx = OperatorContext(name=name, session=session, prefix=args.prefix, params=params)
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: ctx.stop.set())
+    log.info("operator %s on %s, params %s", name, args.prefix, params)
+    try:
+        yield ctx
+    finally:
+        session.close()
