@@ -148,8 +148,18 @@ SCHEMAS: dict[str, Schema] = {
             "nearest_m": Field(float, low=0.0),
         }),
         Schema("topnav.Keyframe", "planner/keyframe", {
+            # The keyframe to register frame ``seq`` against; ``candidates`` (optional)
+            # asks for a localization over those keyframes instead (Algorithm A4).
             "keyframe": Field(int, low=0),
             "memory": Field(str),
+            "candidates": Field(list, optional=True),
+        }),
+        Schema("topnav.Localization", "perception/localization", {
+            "keyframes": Field(Array("int64", (None,))),
+            "t": Field(Array("float64", (None, 3))),
+            "q": Field(Array("float64", (None, 4))),
+            "rmse": Field(Array("float64", (None,))),
+            "ok": Field(Array("bool", (None,))),
         }),
         Schema("topnav.Event", "planner/event", {
             "event": Field(str, choices=(
@@ -277,7 +287,8 @@ def decode(payload: bytes, kind: str | None = None) -> dict[str, Any]:
     if not isinstance(msg, dict):
         raise MessageError(f"expected a map, got {type(msg).__name__}")
     got = msg.get("kind")
-    if got not in SCHEMAS or (kind is not None and got != kind):
+    # isinstance first: an unhashable kind (a list, a map) must not escape as TypeError.
+    if not isinstance(got, str) or got not in SCHEMAS or (kind is not None and got != kind):
         raise MessageError(f"kind {got!r}, expected {kind or 'a known schema'!r}")
     if msg.get("v") != SCHEMA_VERSION:
         raise MessageError(f"{got}: schema version {msg.get('v')!r}, expected {SCHEMA_VERSION}")
@@ -371,3 +382,18 @@ class Inbox:
 
     def close(self) -> None:
         self._sub.undeclare()
+
+
+def fetch(session: Any, key: str, kind: str, timeout: float = 5.0) -> dict[str, Any]:
+    """Query ``key`` and decode the first good reply; :class:`MessageError` if none came."""
+    problems = []
+    for reply in session.get(key, timeout=timeout):
+        sample = reply.ok
+        if sample is None:
+            problems.append(f"error reply: {reply.err.payload.to_bytes()[:200]!r}")
+            continue
+        try:
+            return decode(sample.payload.to_bytes(), kind)
+        except MessageError as exc:
+            problems.append(str(exc))
+    raise MessageError(f"query {key!r}: no valid {kind} reply within {timeout} s {problems}")

@@ -20,6 +20,7 @@ import json
 import logging
 import signal
 import threading
+import time
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -98,6 +99,11 @@ class OperatorContext:
     def key(self, name: str) -> str:
         return f"{self.prefix}/{name}"
 
+    def ready(self) -> None:
+        """Announce that this operator's subscriptions are declared (a liveliness token)."""
+        self._publishers["@alive"] = self.session.liveliness().declare_token(
+            alive_key(self.prefix, self.name))
+
     def publish(self, name: str, kind: str, seq: int, **fields: Any) -> bytes:
         """Encode and publish one message on ``prefix/name``; returns the payload."""
         pub = self._publishers.get(name)
@@ -106,6 +112,25 @@ class OperatorContext:
         payload = encode(kind, seq=seq, **fields)
         pub.put(payload)
         return payload
+
+
+def alive_key(prefix: str, name: str) -> str:
+    return f"{prefix}/alive/{name}"
+
+
+def wait_alive(session: Any, prefix: str, names: list[str], timeout: float) -> list[str]:
+    """Wait until operators ``names`` announced :meth:`OperatorContext.ready`; the missing ones."""
+    deadline = time.monotonic() + timeout
+    missing = list(names)
+    while missing:
+        alive = {str(reply.ok.key_expr).rsplit("/", 1)[-1]
+                 for reply in session.liveliness().get(alive_key(prefix, "*"), timeout=1.0)
+                 if reply.ok is not None}
+        missing = [n for n in names if n not in alive]
+        if not missing or time.monotonic() > deadline:
+            break
+        time.sleep(0.1)
+    return missing
 
 
 def operator_parser(name: str) -> argparse.ArgumentParser:
@@ -150,4 +175,6 @@ def operator_context(
     try:
         yield ctx
     finally:
+        # Let samples still queued leave before the links close.
+        time.sleep(0.2)
         session.close()

@@ -1,0 +1,63 @@
+# The default topnav dataflow: every operator on this machine, over Zenoh on loopback.
+#
+#   topnav run dataflow.yaml                       # start it (Ctrl-C stops everything)
+#   topnav run dataflow.yaml --check               # validate, print who runs where
+#   topnav run dataflow.yaml --set camera.scene=castle --only camera,teleop,recorder
+#
+# Format and rules: topnav/dataflow.py (module docstring). Parameters not set here keep the
+# operator's defaults (its PARAMS; the paper's values come from topnav/params.py).
+version: 1
+robot: robot                        # key prefix topnav/robot
+
+zenoh:
+  endpoint: tcp/127.0.0.1:7447      # the hub: `topnav run` on machine `hub` listens here
+  hub: local
+  listen:
+    local: [tcp/127.0.0.1:0]        # each operator listens on a free loopback port
+
+machines:
+  local: {host: 127.0.0.1}
+  # A second machine (its own `topnav run dataflow.yaml --machine jetson`) would be
+  #   jetson: {host: 192.168.1.20, remote: true}
+  # with zenoh.endpoint on a tls/ address of the hub and zenoh.listen.jetson: [tls/192.168.1.20:0].
+
+supervisor:
+  backoff_initial_s: 0.5            # a crashed operator restarts after 0.5, 1, 2, ... s
+  backoff_max_s: 10.0
+  max_restarts: 5                   # ... and is given up on after 5 restarts in 60 s
+  restart_window_s: 60.0
+  stop_timeout_s: 5.0               # on Ctrl-C: SIGINT, 5 s, SIGTERM, 3 s, SIGKILL
+  term_timeout_s: 3.0
+
+operators:
+  camera:
+    machine: local
+    params:
+      scene: apartment
+      seed: 0
+      # The first frame waits until these are up (their liveliness tokens), at most
+      # wait_timeout_s; a run with fewer operators (--only) sets its own list.
+      wait_for: [embedding, registration, policy, watchdog, planner]
+  embedding:
+    machine: local
+    params: {model: efficientnet-lite0}
+  registration:
+    machine: local
+    params: {backend: disk+lightglue, mode: robust}   # or backend: sift
+  policy:
+    machine: local
+    params: {model: models/navigator.npz}
+  watchdog:
+    machine: local                  # eps_distance defaults to topnav.params.EPS_DISTANCE_M
+  planner:
+    machine: local
+    params: {memory: memories/apartment}   # `topnav repeat --memory` sets it per run
+  recorder:
+    machine: local
+    params: {out: recordings/run.mcap}
+  expert:                           # scripted driver for `topnav teach` (instead of teleop)
+    machine: local
+    autostart: false
+  teleop:
+    machine: local
+    autostart: false                # started only by name: --only camera,teleop,recorder

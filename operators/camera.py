@@ -1,0 +1,82 @@
+"""camera: owns the pybullet scene and the agent.
+
+Publishes ``camera/rgbd`` (one frame per executed command, lock-step by ``seq``)
+and executes ``cmd/action``. A command answers the frame whose ``seq`` it carries;
+any other command is stale and ignored. Until the first command arrives, the
+current frame is re-sent every ``heartbeat_s`` so late subscribers get it.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import sys
+
+from topnav.bus import Inbox
+from topnav.runtime import operator_context, wait_alive
+
+log = logging.getLogger("topnav.camera")
+
+PARAMS = {
+    "scene": "apartment",
+    "seed": 0,
+    "renderer": "tiny",
+    "start": [],  # [x, y, yaw]; empty: the first route's start
+    "route": "",  # start at this route's start pose instead
+    "heartbeat_s": 0.5,
+    "wait_for": [],  # operators that must be up (ready) before the first frame
+    "wait_timeout_s": 120.0,
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    from topnav.sim import make_env
+
+    with operator_context("camera", PARAMS, argv) as ctx:
+        p = ctx.params
+        env = make_env(p["scene"], seed=p["seed"], renderer=p["renderer"])
+        if p["start"]:
+            start = tuple(p["start"])
+        elif p["route"]:
+            start = env.routes[p["route"]].start
+        else:
+            start = next(iter(env.routes.values())).start
+        commands: queue.Queue = queue.Queue()
+        inbox = Inbox(ctx.session, ctx.key("cmd/action"), "topnav.Command", on_message=commands.put)
+
+        def publish(seq: int, obs, action: str) -> None:
+            ctx.publish("camera/rgbd", "topnav.RGBD", seq=seq, rgb=obs.rgb, depth=obs.depth,
+                        K=env.intrinsics, pose_gt=obs.pose, blocked=obs.blocked, action=action)
+
+        ctx.ready()
+        missing = wait_alive(ctx.session, ctx.prefix, list(p["wait_for"]), p["wait_timeout_s"])
+        if missing:
+            log.warning("starting without %s (not up within %.0f s)", missing, p["wait_timeout_s"])
+        seq, obs, last = 0, env.reset(start), "reset"
+        publish(seq, obs, last)
+        log.info("scene %s seed %d, start %s", p["scene"], p["seed"], start)
+        try:
+            while not ctx.stop.is_set():
+                try:
+                    cmd = commands.get(timeout=p["heartbeat_s"])
+                except queue.Empty:
+                    publish(seq, obs, last)
+                    continue
+                if cmd["seq"] != seq:
+                    continue
+                if cmd["action"] == "reset":
+                    obs = env.reset(tuple(cmd["pose"]) if cmd["pose"] is not None else start)
+                else:
+                    obs = env.step(cmd["action"])
+                seq, last = seq + 1, cmd["action"]
+                publish(seq, obs, last)
+                if obs.blocked:
+                    log.warning("frame %d: %s blocked at %s", seq, last, obs.pose.round(3).tolist())
+        finally:
+            inbox.close()
+            env.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

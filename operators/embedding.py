@@ -1,0 +1,38 @@
+"""embedding: one global embedding per camera frame, on ``perception/embedding``."""
+
+from __future__ import annotations
+
+import sys
+
+from topnav.bus import Inbox
+from topnav.runtime import operator_context
+
+PARAMS = {"model": "efficientnet-lite0", "device": "cpu", "threads": 0}
+
+
+def main(argv: list[str] | None = None) -> int:
+    import torch
+
+    from topnav.embedding import make_embedder
+
+    with operator_context("embedding", PARAMS, argv) as ctx:
+        if ctx.params["threads"]:
+            torch.set_num_threads(ctx.params["threads"])
+        embedder = make_embedder(ctx.params["model"], device=ctx.params["device"])
+        frames = Inbox(ctx.session, ctx.key("camera/rgbd"), "topnav.RGBD", keep=2)
+        ctx.ready()
+        done = -1
+        while not ctx.stop.is_set():
+            frame = frames.wait_next(done, timeout=0.2)
+            if frame is None:
+                continue
+            done = frame["seq"]
+            vector = embedder.embed(frame["rgb"])[0]
+            ctx.publish("perception/embedding", "topnav.Embedding", seq=done,
+                        vector=vector, model=embedder.name)
+        frames.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,198 @@
+"""planner: the control loop's decision point, lock-step by frame ``seq``.
+
+Per frame it waits (up to ``deadline_s``) for the frame's embedding, registration,
+policy proposal and obstacle report, asks the navigator state machine
+(topnav.navigator) what to do, and publishes ``planner/keyframe`` for the next
+frame, then ``cmd/action`` and ``planner/event``. An input that misses its
+deadline stops the robot (no motion) with the reason in a ``stopped`` event.
+
+It also serves the visual memory's keyframes on ``map/<memory>/keyframe/<id>``.
+
+With ``driver: expert`` it is the paper's manual path retracing (4.1.3) done by a
+ground-truth expert: the expert's label is executed and each step's
+registration + label is written to ``dataset`` as a navigator training row.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from topnav.bus import Inbox, encode
+from topnav.params import EPS_NAV
+from topnav.runtime import OperatorContext, operator_context
+
+log = logging.getLogger("topnav.planner")
+
+PARAMS = {
+    "memory": "",
+    "driver": "navigator",  # or "expert": ground-truth path retracing, writes `dataset`
+    "dataset": "",
+    "eps_nav": EPS_NAV,
+    "deadline_s": 10.0,
+    "startup_timeout_s": 120.0,
+    "max_steps": 3000,
+    "localize": True,  # False: start at keyframe 0
+}
+
+
+def memory_name(path: str) -> str:
+    """A key-expression-safe name for a memory directory."""
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", Path(path).resolve().name) or "memory"
+
+
+def serve_keyframes(ctx: OperatorContext, memory: Any, name: str) -> Any:
+    """Declare the ``map/<name>/keyframe/*`` queryable."""
+
+    def on_query(query: Any) -> None:
+        kid_text = str(query.key_expr).rsplit("/", 1)[-1]
+        if not kid_text.isdigit() or int(kid_text) >= len(memory):
+            query.reply_err(f"no keyframe {kid_text!r} in memory {name!r} "
+                            f"(0..{len(memory) - 1})".encode())
+            return
+        kid = int(kid_text)
+        query.reply(query.key_expr, encode(
+            "topnav.KeyframeData", seq=kid, keyframe=kid, rgb=memory.rgb[kid],
+            depth=memory.depth[kid], K=memory.K_cam))
+
+    return ctx.session.declare_queryable(ctx.key(f"map/{name}/keyframe/*"), on_query)
+
+
+def relative_pose_from(msg: dict[str, Any]) -> Any:
+    from topnav.geometry import matrix_from_quat
+    from topnav.registration import RelativePose
+
+    return RelativePose(R=matrix_from_quat(msg["q"]), t=msg["t"], q=msg["q"], rmse=msg["rmse"],
+                        matches=msg["matches"], inliers=msg["inliers"], ok=msg["ok"],
+                        reason=msg["reason"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    from topnav.embedding import cosine_similarity
+    from topnav.localize import localize
+    from topnav.memory import VisualMemory
+    from topnav.navigator import FrameInputs, Navigator
+    from topnav.policy import write_dataset
+    from topnav.sim import retrace_action
+
+    with operator_context("planner", PARAMS, argv) as ctx:
+        p = ctx.params
+        if not p["memory"]:
+            raise SystemExit("planner: parameter 'memory' (a memory directory) is required")
+        if p["driver"] not in ("navigator", "expert"):
+            raise SystemExit(f"planner: driver {p['driver']!r}, expected navigator or expert")
+        expert = p["driver"] == "expert"
+        memory = VisualMemory.load(p["memory"])
+        name = memory_name(p["memory"])
+        queryable = serve_keyframes(ctx, memory, name)
+        box = {k: Inbox(ctx.session, ctx.key(key), kind) for k, key, kind in (
+            ("frame", "camera/rgbd", "topnav.RGBD"),
+            ("embedding", "perception/embedding", "topnav.Embedding"),
+            ("registration", "perception/registration", "topnav.Registration"),
+            ("policy", "policy/action", "topnav.PolicyAction"),
+            ("obstacle", "watchdog/obstacle", "topnav.Obstacle"),
+            ("localization", "perception/localization", "topnav.Localization"),
+        )}
+        ctx.ready()
+        needed = ["registration", "frame"] if expert else [
+            "registration", "embedding", "policy", "obstacle"]
+
+        def event(seq: int, what: str, **detail: Any) -> None:
+            log.info("frame %d: %s %s", seq, what, detail)
+            ctx.publish("planner/event", "topnav.Event", seq=seq, event=what, detail=detail)
+
+        def ask(seq: int, keyframe: int, candidates: list[int] | None = None) -> None:
+            ctx.publish("planner/keyframe", "topnav.Keyframe", seq=seq, keyframe=keyframe,
+                        memory=name, candidates=candidates)
+
+        rows: list[dict[str, Any]] = []
+        frame = box["frame"].wait_next(-1, timeout=p["startup_timeout_s"])
+        try:
+            if frame is None:
+                event(0, "stopped", reason="no camera frame within startup_timeout_s")
+                return 0
+            seq = frame["seq"]
+            event(seq, "started", memory=name, keyframes=len(memory), driver=p["driver"])
+            start = 0
+            if p["localize"] and not expert:
+                ask(seq, 0, candidates=list(range(len(memory))))
+                loc = box["localization"].wait_for(seq, timeout=p["startup_timeout_s"])
+                if loc is None:
+                    event(seq, "stopped", reason="no localization within startup_timeout_s")
+                    return 0
+                poses = {int(k): relative_pose_from({
+                    "t": t, "q": q, "rmse": float(e), "ok": bool(ok), "matches": 0,
+                    "inliers": 0, "reason": ""}) for k, t, q, e, ok in zip(
+                        loc["keyframes"], loc["t"], loc["q"], loc["rmse"], loc["ok"],
+                        strict=True)}
+                found = localize(poses)
+                if found is None:
+                    event(seq, "stopped", reason="no frontal keyframe: cannot localize")
+                    return 0
+                start = found
+            event(seq, "localized", keyframe=start)
+            navigator = Navigator(list(range(start, len(memory))), eps_nav=p["eps_nav"])
+            active = start
+            for _ in range(p["max_steps"]):
+                ask(seq, active)
+                got = {k: box[k].wait_for(seq, timeout=p["deadline_s"]) for k in needed}
+                late = [k for k, v in got.items() if v is None]
+                if late:
+                    event(seq, "stopped", reason=f"{', '.join(late)} of frame {seq} missed "
+                                                 f"the {p['deadline_s']} s deadline")
+                    return 0
+                if expert:
+                    reg = got["registration"]
+                    action = retrace_action(got["frame"]["pose_gt"], memory.poses_gt[active])
+                    if action == "update" and active == len(memory) - 1:
+                        action = "finish"
+                    else:
+                        rows.append({"x": reg["t"][0], "y": reg["t"][1], "z": reg["t"][2],
+                                     "q0": reg["q"][0], "q1": reg["q"][1], "q2": reg["q"][2],
+                                     "q3": reg["q"][3], "rmse": reg["rmse"], "action": action,
+                                     "memory_index": active})
+                    done = action == "finish"
+                    if action == "update":
+                        active += 1
+                        event(seq, "keyframe", keyframe=active)
+                else:
+                    sim = float(cosine_similarity(got["embedding"]["vector"],
+                                                  memory.embeddings[active]))
+                    decision = navigator.step(FrameInputs(
+                        seq=seq, registration=relative_pose_from(got["registration"]),
+                        action=got["policy"]["action"], probs=got["policy"]["probs"],
+                        similarity=sim, obstacle=got["obstacle"]["blocked"]))
+                    for what, detail in decision.events:
+                        event(seq, what, **detail)
+                    action, done, active = decision.command, decision.done, decision.keyframe
+                    if action is None:
+                        event(seq, "stopped", reason=decision.reason)
+                        return 0
+                if done:
+                    event(seq, "finished", keyframe=active, steps=seq)
+                    return 0
+                ctx.publish("cmd/action", "topnav.Command", seq=seq, action=action,
+                            source=p["driver"])
+                nxt = box["frame"].wait_for(seq + 1, timeout=p["deadline_s"])
+                if nxt is None:
+                    event(seq, "stopped", reason=f"frame {seq + 1} missed the deadline")
+                    return 0
+                seq += 1
+            event(seq, "stopped", reason=f"max_steps {p['max_steps']} reached")
+            return 0
+        finally:
+            if expert and p["dataset"]:
+                write_dataset(p["dataset"], rows)
+                log.info("wrote %d rows to %s", len(rows), p["dataset"])
+            queryable.undeclare()
+            for inbox in box.values():
+                inbox.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

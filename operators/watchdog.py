@@ -1,0 +1,35 @@
+"""watchdog: frontal obstacle test on each depth frame, on ``watchdog/obstacle``."""
+
+from __future__ import annotations
+
+import sys
+
+from topnav.bus import Inbox
+from topnav.params import EPS_DISTANCE_M
+from topnav.runtime import operator_context
+
+PARAMS = {"eps_distance": EPS_DISTANCE_M}
+
+
+def main(argv: list[str] | None = None) -> int:
+    from topnav.obstacle import frontal_obstacle
+
+    with operator_context("watchdog", PARAMS, argv) as ctx:
+        frames = Inbox(ctx.session, ctx.key("camera/rgbd"), "topnav.RGBD", keep=2)
+        ctx.ready()
+        done = -1
+        while not ctx.stop.is_set():
+            frame = frames.wait_next(done, timeout=0.2)
+            if frame is None:
+                continue
+            done = frame["seq"]
+            blocked, nearest = frontal_obstacle(
+                frame["depth"], frame["K"], eps_distance=ctx.params["eps_distance"])
+            ctx.publish("watchdog/obstacle", "topnav.Obstacle", seq=done,
+                        blocked=blocked, nearest_m=nearest)
+        frames.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

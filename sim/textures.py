@@ -1,0 +1,388 @@
+"""Procedural, seeded textures for the scenes, cached as PNG files.
+
+The camera sees surfaces from about 0.3 m to 10 m, at 128 px per metre at 1 m.
+TinyRenderer samples textures nearest-neighbour without mipmaps, so detail far
+finer than the camera resolves only aliases: textures are drawn at about
+DENSITY texels per metre, and every element is at least a few centimetres
+wide. Content is multi-scale (patterns of 10 - 40 cm, shapes from 3 cm to
+half a metre, paintings and posters of up to a metre) so that a view holds
+local features at any distance.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+import zlib
+from collections.abc import Callable
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+DENSITY = 100.0  # texels per metre
+MAX_TEXELS = 2048  # longest side of a texture
+# Bump when a generator changes, so that cached PNGs of an older version are not reused.
+TEXTURE_VERSION = 3
+
+Image = np.ndarray
+
+
+def rng_for(*keys: object) -> np.random.Generator:
+    """A generator seeded from stable hashes of ``keys`` (ints as they are, the rest via crc32)."""
+    words = [k if isinstance(k, int) else zlib.crc32(str(k).encode()) for k in keys]
+    return np.random.default_rng(words)
+
+
+def _color(rng: np.random.Generator, lo: int = 20, hi: int = 235) -> tuple[int, int, int]:
+    return tuple(int(c) for c in rng.integers(lo, hi, 3))
+
+
+def _noise(rng: np.random.Generator, h: int, w: int, cells: int) -> np.ndarray:
+    """Smooth noise in [-1, 1] with about ``cells`` blobs along the longer side."""
+    gh = max(2, round(cells * h / max(h, w)) + 1)
+    gw = max(2, round(cells * w / max(h, w)) + 1)
+    small = rng.uniform(-1.0, 1.0, (gh, gw)).astype(np.float32)
+    return cv2.resize(small, (w, h), interpolation=cv2.INTER_CUBIC)
+
+
+def _shade(img: Image, rng: np.random.Generator, amount: float) -> Image:
+    """Large-scale brightness variation (stains, uneven paint)."""
+    h, w = img.shape[:2]
+    field = 1.0 + amount * _noise(rng, h, w, max(2, max(h, w) // 60))
+    return np.clip(img.astype(np.float32) * field[..., None], 0, 255).astype(np.uint8)
+
+
+def _shapes(img: Image, rng: np.random.Generator, count: int, size_px: tuple[float, float],
+            palette: list[tuple[int, int, int]] | None = None) -> None:
+    """Scatter filled and outlined shapes of log-uniform size (in place)."""
+    h, w = img.shape[:2]
+    lo, hi = np.log(size_px[0]), np.log(size_px[1])
+    for _ in range(count):
+        s = float(np.exp(rng.uniform(lo, hi)))
+        cx, cy = int(rng.integers(0, w)), int(rng.integers(0, h))
+        col = palette[int(rng.integers(len(palette)))] if palette else _color(rng)
+        thick = -1 if rng.random() < 0.6 else max(2, int(s / 6))
+        kind = int(rng.integers(6))
+        r = max(2, int(s / 2))
+        if kind == 0:
+            cv2.circle(img, (cx, cy), r, col, thick, cv2.LINE_8)
+        elif kind == 1:
+            cv2.rectangle(img, (cx - r, cy - r // 2), (cx + r, cy + r // 2), col, thick)
+        elif kind == 2:
+            pts = rng.integers(-r, r + 1, (3, 2)) + [cx, cy]
+            cv2.fillPoly(img, [pts.astype(np.int32)], col)
+        elif kind == 3:
+            ang = float(rng.uniform(0, 180))
+            cv2.ellipse(img, (cx, cy), (r, max(2, r // 3)), ang, 0, 360, col, thick)
+        elif kind == 4:
+            k = int(rng.integers(5, 8))
+            a = np.linspace(0, 2 * np.pi, 2 * k, endpoint=False) + rng.uniform(0, np.pi)
+            rad = np.where(np.arange(2 * k) % 2 == 0, r, r * 0.45)
+            pts = np.stack([cx + rad * np.cos(a), cy + rad * np.sin(a)], 1)
+            cv2.fillPoly(img, [pts.astype(np.int32)], col)
+        else:
+            text = "".join(chr(int(c)) for c in rng.integers(65, 91, int(rng.integers(1, 4))))
+            scale = max(0.4, s / 30.0)
+            cv2.putText(img, text, (cx, cy), cv2.FONT_HERSHEY_SIMPLEX, scale, col,
+                        max(2, int(scale * 2.5)), cv2.LINE_8)
+
+
+def _painting(rng: np.random.Generator, h: int, w: int) -> Image:
+    """A framed painting or poster: colour fields, shapes, sometimes text."""
+    img = np.empty((h, w, 3), np.uint8)
+    base = np.array(_color(rng, 30, 220), np.float32)
+    other = np.array(_color(rng, 30, 220), np.float32)
+    t = 0.5 + 0.5 * _noise(rng, h, w, 4)
+    img[:] = np.clip(base * t[..., None] + other * (1 - t[..., None]), 0, 255).astype(np.uint8)
+    _shapes(img, rng, max(6, h * w // 180), (3, max(6, min(h, w) / 2.5)))
+    if rng.random() < 0.5:
+        # Horizon / landscape bands give long straight edges and corners.
+        for _ in range(int(rng.integers(2, 5))):
+            y = int(rng.integers(0, h))
+            cv2.line(img, (0, y), (w, y + int(rng.integers(-h // 4, h // 4 + 1))),
+                     _color(rng), int(rng.integers(2, 6)))
+    frame = max(3, min(h, w) // 14)
+    cv2.rectangle(img, (0, 0), (w - 1, h - 1), _color(rng, 10, 120), frame)
+    return img
+
+
+def _paste(dst: Image, src: Image, x: int, y: int) -> None:
+    h, w = src.shape[:2]
+    H, W = dst.shape[:2]
+    x0, y0, x1, y1 = max(0, x), max(0, y), min(W, x + w), min(H, y + h)
+    if x1 > x0 and y1 > y0:
+        dst[y0:y1, x0:x1] = src[y0 - y:y1 - y, x0 - x:x1 - x]
+
+
+def _motif_tile(rng: np.random.Generator, size: int) -> Image:
+    """One tile of a wallpaper pattern."""
+    tile = np.empty((size, size, 3), np.uint8)
+    tile[:] = _color(rng, 80, 230)
+    fg = _color(rng, 20, 200)
+    style = int(rng.integers(4))
+    c = size // 2
+    if style == 0:  # diamonds
+        pts = np.array([[c, 2], [size - 3, c], [c, size - 3], [2, c]], np.int32)
+        cv2.polylines(tile, [pts], True, fg, max(2, size // 12))
+        cv2.circle(tile, (c, c), max(2, size // 7), _color(rng), -1)
+    elif style == 1:  # stripes with dots
+        cv2.rectangle(tile, (0, 0), (size // 4, size), fg, -1)
+        cv2.circle(tile, (3 * size // 5, c), max(2, size // 6), _color(rng), -1)
+    elif style == 2:  # flowers
+        for k in range(5):
+            a = 2 * np.pi * k / 5
+            p = (int(c + size * 0.25 * np.cos(a)), int(c + size * 0.25 * np.sin(a)))
+            cv2.circle(tile, p, max(2, size // 9), fg, -1)
+        cv2.circle(tile, (c, c), max(2, size // 10), _color(rng), -1)
+    else:  # checks with crosses
+        cv2.rectangle(tile, (0, 0), (c, c), fg, -1)
+        cv2.line(tile, (c, c), (size - 3, size - 3), _color(rng), max(2, size // 12))
+        cv2.line(tile, (size - 3, c), (c, size - 3), _color(rng), max(2, size // 12))
+    return tile
+
+
+def _tiled(tile: Image, h: int, w: int) -> Image:
+    th, tw = tile.shape[:2]
+    reps = (h // th + 1, w // tw + 1, 1)
+    return np.tile(tile, reps)[:h, :w].copy()
+
+
+def wallpaper(rng: np.random.Generator, h: int, w: int, d: float,
+              theme: np.random.Generator | None = None) -> Image:
+    """Patterned wallpaper, skirting board, paintings and posters, small decorations.
+
+    ``theme`` (when given) draws the pattern, so that walls sharing a theme look alike
+    while their paintings differ.
+    """
+    pattern_rng = theme if theme is not None else rng
+    tile = _motif_tile(pattern_rng, max(8, int(pattern_rng.uniform(0.12, 0.3) * d)))
+    img = _tiled(tile, h, w)
+    img = _shade(img, rng, 0.15)
+    # Sparse decorations over the pattern break its repetition at small scale.
+    _shapes(img, rng, int(w * h / (d * d) * 6), (0.03 * d, 0.2 * d))
+    # The texture's rows run top (v = 0) to bottom; a wall face spans its full height.
+    x = int(rng.uniform(0.1, 0.6) * d)
+    while x < w - 0.3 * d:
+        pw = int(rng.uniform(0.35, 1.2) * d)
+        ph = int(rng.uniform(0.3, 1.0) * d)
+        y = int(h - rng.uniform(1.1, 2.1) * d - ph / 2)  # centre 1.1 - 2.1 m above the floor
+        _paste(img, _painting(rng, ph, pw), x, y)
+        x += pw + int(rng.uniform(0.2, 1.0) * d)
+    sk = max(3, int(0.1 * d))
+    img[h - sk:] = _color(rng, 20, 140)
+    _shapes(img[h - sk:], rng, max(1, w // 30), (3, sk))
+    return img
+
+
+def wood(rng: np.random.Generator, h: int, w: int, d: float) -> Image:
+    """Planks of varying tone with grain, seams and knots."""
+    img = np.empty((h, w, 3), np.uint8)
+    base = np.array(_color(rng, 90, 200), np.float32)
+    plank = max(4, int(rng.uniform(0.12, 0.25) * d))
+    grain = _noise(rng, h, w, max(4, w // 12))
+    for y0 in range(0, h, plank):
+        tone = rng.uniform(0.6, 1.25)
+        band = slice(y0, min(h, y0 + plank))
+        g = grain[band] * 0.25 + 0.05 * np.sin(np.arange(w) / (0.05 * d) + rng.uniform(0, 6))
+        img[band] = np.clip(base * tone * (1 + g[..., None]), 0, 255).astype(np.uint8)
+        cv2.line(img, (0, y0), (w, y0), (30, 25, 20), 2)
+        x = int(rng.uniform(0, 1.5) * d)
+        while x < w:  # plank ends
+            cv2.line(img, (x, y0), (x, min(h, y0 + plank)), (40, 30, 25), 2)
+            x += int(rng.uniform(0.6, 1.6) * d)
+    for _ in range(int(w * h / (d * d) * 8)):
+        cx, cy = int(rng.integers(0, w)), int(rng.integers(0, h))
+        r = int(rng.uniform(0.015, 0.04) * d) + 2
+        cv2.ellipse(img, (cx, cy), (r, max(2, r // 2)), 0, 0, 360, (50, 35, 25), -1)
+    _shapes(img, rng, int(w * h / (d * d) * 2), (0.03 * d, 0.1 * d))
+    return img
+
+
+def tiles(rng: np.random.Generator, h: int, w: int, d: float) -> Image:
+    """Ceramic tiles with grout, tone variation and patterned inserts."""
+    size = max(6, int(rng.uniform(0.15, 0.35) * d))
+    base = np.array(_color(rng, 100, 230), np.float32)
+    img = np.empty((h, w, 3), np.uint8)
+    for y0 in range(0, h, size):
+        for x0 in range(0, w, size):
+            c = np.clip(base * rng.uniform(0.75, 1.2, 3), 0, 255)
+            img[y0:y0 + size, x0:x0 + size] = c.astype(np.uint8)
+            if rng.random() < 0.3:
+                sub = img[y0:y0 + size, x0:x0 + size]
+                _shapes(sub, rng, 2, (size / 4, size / 1.5))
+    img[::size] = 60
+    img[:, ::size] = 60
+    img[1::size] = 60
+    img[:, 1::size] = 60
+    return _shade(img, rng, 0.1)
+
+
+def rug(rng: np.random.Generator, h: int, w: int, d: float) -> Image:
+    """A rug or carpet: border bands, medallions and scattered motifs."""
+    img = np.empty((h, w, 3), np.uint8)
+    img[:] = _color(rng, 40, 200)
+    t = _noise(rng, h, w, 6)
+    img = np.clip(img.astype(np.float32) * (1 + 0.2 * t[..., None]), 0, 255).astype(np.uint8)
+    for k in range(3):
+        m = int((0.05 + 0.08 * k) * d)
+        cv2.rectangle(img, (m, m), (w - 1 - m, h - 1 - m), _color(rng), max(2, int(0.03 * d)))
+    _shapes(img, rng, int(w * h / (d * d) * 40), (0.03 * d, 0.25 * d))
+    return img
+
+
+def fabric(rng: np.random.Generator, h: int, w: int, d: float) -> Image:
+    """Upholstery: plaid bands and printed motifs."""
+    img = np.empty((h, w, 3), np.uint8)
+    img[:] = _color(rng, 60, 220)
+    period = max(6, int(rng.uniform(0.1, 0.3) * d))
+    col_a, col_b = _color(rng), _color(rng)
+    band = max(2, period // 4)
+    for x in range(0, w, period):
+        img[:, x:x + band] = col_a
+    for y in range(period // 2, h, period):
+        img[y:y + band] = col_b
+    _shapes(img, rng, int(w * h / (d * d) * 30), (0.03 * d, 0.15 * d))
+    return _shade(img, rng, 0.15)
+
+
+def foliage(rng: np.random.Generator, h: int, w: int, d: float) -> Image:
+    """Leaves of a plant: many green ellipses over a dark base."""
+    img = np.empty((h, w, 3), np.uint8)
+    img[:] = (20, 60, 25)
+    for _ in range(int(w * h / (d * d) * 200) + 20):
+        cx, cy = int(rng.integers(0, w)), int(rng.integers(0, h))
+        r = int(rng.uniform(0.02, 0.07) * d) + 2
+        g = (int(rng.integers(20, 90)), int(rng.integers(90, 230)), int(rng.integers(20, 110)))
+        cv2.ellipse(img, (cx, cy), (r, max(2, r // 3)), float(rng.uniform(0, 180)), 0, 360, g, -1)
+    return img
+
+
+def ceiling(rng: np.random.Generator, h: int, w: int, d: float) -> Image:
+    """Ceiling panels with lamps, vents and beams."""
+    img = np.empty((h, w, 3), np.uint8)
+    img[:] = _color(rng, 170, 240)
+    panel = max(8, int(rng.uniform(0.4, 0.8) * d))
+    line = _color(rng, 60, 160)
+    for x in range(0, w, panel):
+        img[:, x:x + 3] = line
+    for y in range(0, h, panel):
+        img[y:y + 3] = line
+    _shapes(img, rng, int(w * h / (d * d) * 5), (0.05 * d, 0.4 * d))
+    return _shade(img, rng, 0.1)
+
+
+def stone(rng: np.random.Generator, h: int, w: int, d: float,
+          theme: np.random.Generator | None = None) -> Image:
+    """Castle wall: ashlar blocks below a painted frieze, tapestries and portraits."""
+    pattern_rng = theme if theme is not None else rng
+    bh = max(6, int(pattern_rng.uniform(0.25, 0.4) * d))
+    bw = int(bh * pattern_rng.uniform(1.6, 2.4))
+    base = np.array(_color(pattern_rng, 110, 200), np.float32)
+    img = np.empty((h, w, 3), np.uint8)
+    for row, y0 in enumerate(range(0, h, bh)):
+        off = (bw // 2) * (row % 2)
+        for x0 in range(-off, w, bw):
+            c = np.clip(base * rng.uniform(0.7, 1.2), 0, 255).astype(np.uint8)
+            img[y0:y0 + bh, max(0, x0):x0 + bw] = c
+            cv2.rectangle(img, (x0, y0), (x0 + bw, y0 + bh), (70, 65, 60), 2)
+    img = _shade(img, rng, 0.15)
+    _shapes(img, rng, int(w * h / (d * d) * 3), (0.03 * d, 0.12 * d))
+    # Frieze band of the theme's motif and, under it, portraits spaced along the wall.
+    fh = max(6, int(0.4 * d))
+    tile = _motif_tile(pattern_rng, fh)
+    img[:fh] = _tiled(tile, fh, w)
+    x = int(rng.uniform(0.3, 1.0) * d)
+    while x < w - 0.8 * d:
+        pw = int(rng.uniform(0.7, 1.8) * d)
+        ph = int(rng.uniform(0.8, 1.6) * d)
+        y = int(h - rng.uniform(1.6, 2.4) * d - ph / 2)
+        _paste(img, _painting(rng, ph, pw), x, y)
+        x += pw + int(rng.uniform(0.4, 1.5) * d)
+    return img
+
+
+def castle_floor(rng: np.random.Generator, h: int, w: int, d: float) -> Image:
+    """The castle's deliberately repetitive floor: one marble inlay tile, repeated exactly."""
+    size = max(8, int(0.8 * d))
+    tile = np.empty((size, size, 3), np.uint8)
+    a, b = _color(rng, 140, 230), _color(rng, 40, 120)
+    half = size // 2
+    tile[:] = a
+    tile[:half, :half] = b
+    tile[half:, half:] = b
+    c = size // 2
+    pts = np.array([[c, size // 6], [size - size // 6, c], [c, size - size // 6], [size // 6, c]])
+    cv2.polylines(tile, [pts.astype(np.int32)], True, _color(rng), max(2, size // 20))
+    cv2.circle(tile, (c, c), max(3, size // 8), _color(rng), -1)
+    return _tiled(tile, h, w)
+
+
+def obstacle(rng: np.random.Generator, h: int, w: int, d: float) -> Image:
+    """A box that should stand out: bold stripes and big glyphs."""
+    img = np.empty((h, w, 3), np.uint8)
+    img[:] = _color(rng, 150, 255)
+    band = max(4, int(0.08 * d))
+    col = _color(rng, 0, 100)
+    for x in range(-h, w, 2 * band):
+        cv2.line(img, (x, h), (x + h, 0), col, band)
+    _shapes(img, rng, int(w * h / (d * d) * 20) + 4, (0.04 * d, 0.25 * d))
+    return img
+
+
+GENERATORS: dict[str, Callable[..., Image]] = {
+    "wallpaper": wallpaper,
+    "wood": wood,
+    "tiles": tiles,
+    "rug": rug,
+    "fabric": fabric,
+    "foliage": foliage,
+    "ceiling": ceiling,
+    "stone": stone,
+    "castle_floor": castle_floor,
+    "obstacle": obstacle,
+}
+THEMED = ("wallpaper", "stone")
+
+
+def texture_shape(width_m: float, height_m: float) -> tuple[int, int, float]:
+    """(rows, cols, texels per metre) of a texture covering width_m x height_m."""
+    d = min(DENSITY, MAX_TEXELS / max(width_m, height_m))
+    return max(8, round(height_m * d)), max(8, round(width_m * d)), d
+
+
+def make_texture(kind: str, width_m: float, height_m: float, rng: np.random.Generator,
+                 theme: np.random.Generator | None = None) -> Image:
+    """An RGB uint8 texture of ``kind`` covering width_m x height_m (rows = height)."""
+    if kind not in GENERATORS:
+        raise ValueError(f"texture kind {kind!r}: expected one of {sorted(GENERATORS)}")
+    h, w, d = texture_shape(width_m, height_m)
+    gen = GENERATORS[kind]
+    img = gen(rng, h, w, d, theme=theme) if kind in THEMED else gen(rng, h, w, d)
+    return np.ascontiguousarray(img[:h, :w], dtype=np.uint8)
+
+
+def cache_dir() -> Path:
+    """Where generated texture PNGs live ($TOPNAV_CACHE/textures, else the temp dir)."""
+    root = os.environ.get("TOPNAV_CACHE") or os.path.join(tempfile.gettempdir(), "topnav-cache")
+    path = Path(root) / "textures"
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def texture_file(scene: str, seed: int, surface: str, kind: str, width_m: float,
+                 height_m: float, theme: str | None = None) -> Path:
+    """Path of the PNG for one surface, generating it on first use (atomic write)."""
+    key = f"{TEXTURE_VERSION}|{scene}|{seed}|{surface}|{kind}|{width_m:.4f}|{height_m:.4f}|{theme}"
+    digest = hashlib.sha1(key.encode()).hexdigest()[:16]
+    path = cache_dir() / f"{scene}-{seed}-{surface}-{digest}.png"
+    if path.exists():
+        return path
+    theme_rng = rng_for(seed, scene, "theme", theme) if theme else None
+    img = make_texture(kind, width_m, height_m, rng_for(seed, scene, surface), theme_rng)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
+    if not cv2.imwrite(str(tmp), img[..., ::-1]):
+        raise OSError(f"could not write texture {tmp}")
+    os.replace(tmp, path)
+    return path

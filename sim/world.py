@@ -1,0 +1,487 @@
+"""The pybullet world: a unicycle agent with an RGB-D camera in one of the scenes.
+
+Motion is kinematic and exact (``forward`` = D_STEP_M along the heading, turns =
+THETA_STEP_DEG); collisions are checked in 2D, analytically, between the agent
+disc and the footprints of walls, furniture and obstacles. pybullet only renders:
+one DIRECT client per Env, TinyRenderer unless EGL is asked for.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.util
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+
+from topnav.params import ALL_ACTIONS, D_STEP_M, HFOV_DEG, IMAGE_SIZE, THETA_STEP_RAD
+from topnav.sim.scenes import SCENES, Part, Route, SceneSpec, build_scene
+from topnav.sim.textures import texture_file
+
+CAMERA_HEIGHT_M = 1.0
+AGENT_RADIUS_M = 0.2
+NEAR_M = 0.05
+FAR_M = 40.0  # beyond the longest view across the castle
+SWEEP_POINTS = 5  # collision checks along one forward step (every 5 cm)
+PANEL_M = 1.5  # largest side of one rendered quad
+CUT_SHIFT_M = 0.0123
+# Occlusion culling: rays over the horizontal field of view (plus a margin) find the parts
+# that full-height walls do not hide; the others are parked far below the floor.
+CULL_RAYS = 513
+CULL_HALF_FOV = math.radians(HFOV_DEG / 2 + 2.0)
+PARK_Z = -1000.0
+DEFAULT_LIGHT = {"direction": (0.4, -0.3, 1.0), "ambient": 0.6, "diffuse": 0.35,
+                 "specular": 0.05}
+
+
+def wrap_angle(a: float) -> float:
+    """``a`` wrapped to (-pi, pi]."""
+    w = math.remainder(a, 2 * math.pi)
+    return math.pi if w == -math.pi else w
+
+
+def intrinsics(size: int = IMAGE_SIZE, hfov_deg: float = HFOV_DEG) -> np.ndarray:
+    """Pinhole K of a square image; pixel centres at integer coordinates (cx = (size-1)/2)."""
+    f = (size / 2) / math.tan(math.radians(hfov_deg) / 2)
+    c = (size - 1) / 2
+    return np.array([[f, 0.0, c], [0.0, f, c], [0.0, 0.0, 1.0]])
+
+
+def camera_pose_world(pose: tuple[float, float, float] | np.ndarray) -> np.ndarray:
+    """T_world_cam (4x4) for the robot pose (x, y, yaw): OpenCV axes (x right, y down,
+    z forward), camera at (x, y, CAMERA_HEIGHT_M) looking along yaw."""
+    x, y, yaw = (float(v) for v in np.asarray(pose, float).reshape(3))
+    c, s = math.cos(yaw), math.sin(yaw)
+    T = np.eye(4)
+    T[:3, 0] = (s, -c, 0.0)  # right
+    T[:3, 1] = (0.0, 0.0, -1.0)  # down
+    T[:3, 2] = (c, s, 0.0)  # forward
+    T[:3, 3] = (x, y, CAMERA_HEIGHT_M)
+    return T
+
+
+def move(pose: tuple[float, float, float] | np.ndarray, action: str) -> np.ndarray:
+    """The pose after ``action`` if nothing is in the way (the unicycle's exact kinematics)."""
+    if action not in ALL_ACTIONS:
+        raise ValueError(f"action {action!r}: expected one of {', '.join(ALL_ACTIONS)}")
+    x, y, yaw = (float(v) for v in np.asarray(pose, float).reshape(3))
+    if action == "forward":
+        return np.array([x + D_STEP_M * math.cos(yaw), y + D_STEP_M * math.sin(yaw), yaw])
+    if action == "left":
+        return np.array([x, y, wrap_angle(yaw + THETA_STEP_RAD)])
+    if action == "right":
+        return np.array([x, y, wrap_angle(yaw - THETA_STEP_RAD)])
+    return np.array([x, y, yaw])
+
+
+@dataclass
+class Observation:
+    """One RGB-D frame with the ground-truth pose it was taken at."""
+
+    rgb: np.ndarray  # uint8 (H, W, 3)
+    depth: np.ndarray  # float32 (H, W) metres, 0 = no surface
+    pose: np.ndarray  # float64 (3,) x, y, yaw
+    blocked: bool = False
+
+
+# ---------------------------------------------------------------- meshes
+
+
+def _cuts(length: float) -> list[float]:
+    """Fractions 0 .. 1 cutting ``length`` into panels of at most PANEL_M.
+
+    Inner cuts are shifted off round coordinates: a vertex exactly under the camera
+    (x_cam = z_cam = 0) makes TinyRenderer drop its triangles, and the agent often stands
+    at round coordinates.
+    """
+    n = max(1, math.ceil(length / PANEL_M - 1e-9))
+    shift = CUT_SHIFT_M / length
+    return [0.0, *(i / n + shift for i in range(1, n)), 1.0]
+
+
+class _Mesh:
+    """Triangles of one body, in world coordinates, with UVs (u = column, v = row, top = 0)."""
+
+    def __init__(self) -> None:
+        self.vertices: list[list[float]] = []
+        self.uvs: list[list[float]] = []
+        self.normals: list[list[float]] = []
+        self.indices: list[int] = []
+
+    def face(self, bl: np.ndarray, right: np.ndarray, up: np.ndarray,
+             uv: tuple[float, float, float, float]) -> None:
+        """Quad with bottom-left corner ``bl`` spanning ``right`` x ``up``, visible from the side
+        of right x up (TinyRenderer culls back faces). uv = (u_left, v_top, u_right, v_bottom).
+
+        Large quads are split into panels of at most PANEL_M: TinyRenderer scans the screen
+        bounding box of every triangle, so long thin triangles in perspective cost far more
+        than the pixels they cover.
+        """
+        n = np.cross(right, up)
+        n = [float(c) for c in n / np.linalg.norm(n)]
+        u0, v0, u1, v1 = uv
+        ra, rb = _cuts(float(np.linalg.norm(right))), _cuts(float(np.linalg.norm(up)))
+        nr, nu = len(ra) - 1, len(rb) - 1
+        base = len(self.vertices)
+        for b in rb:
+            for a in ra:
+                self.vertices.append([float(c) for c in bl + right * a + up * b])
+                self.uvs.append([u0 + (u1 - u0) * a, v1 + (v0 - v1) * b])
+                self.normals.append(n)
+        for j in range(nu):
+            for i in range(nr):
+                k = base + j * (nr + 1) + i
+                self.indices += [k, k + 1, k + nr + 2, k, k + nr + 2, k + nr + 1]
+
+
+_Z = np.array([0.0, 0.0, 1.0])
+
+
+def _side(mesh: _Mesh, bottom_centre: np.ndarray, normal: np.ndarray, width: float,
+          height: float, uv: tuple[float, float, float, float]) -> None:
+    """A vertical face of ``width`` x ``height`` facing ``normal``."""
+    right = np.cross(-normal, _Z)
+    mesh.face(bottom_centre - right * width / 2, right * width, _Z * height, uv)
+
+
+def _wall_meshes(part: Part) -> list[tuple[_Mesh, float, float]]:
+    """Both sides of a wall, each its own texture; the end caps (door jambs) go with side A."""
+    cx, cy = part.center
+    length, thick, h = part.size
+    u = np.array([math.cos(part.yaw), math.sin(part.yaw), 0.0])
+    n = np.array([-u[1], u[0], 0.0])
+    c = np.array([cx, cy, 0.0])
+    a, b = c - u * length / 2, c + u * length / 2
+    t = thick / 2
+    side_a, side_b = _Mesh(), _Mesh()
+    _side(side_a, c + n * t, n, length, h, (0.0, 0.0, 1.0, 1.0))
+    _side(side_b, c - n * t, -n, length, h, (0.0, 0.0, 1.0, 1.0))
+    cap = (0.0, 0.0, thick / length, 1.0)
+    _side(side_a, a, -u, thick, h, cap)
+    _side(side_a, b, u, thick, h, cap)
+    return [(side_a, length, h), (side_b, length, h)]
+
+
+def _box_mesh(part: Part) -> tuple[_Mesh, float, float]:
+    """A box with its faces unwrapped side by side on one texture (each face unique)."""
+    cx, cy = part.center
+    sx, sy, sz = part.size
+    ex = np.array([math.cos(part.yaw), math.sin(part.yaw), 0.0])
+    ey = np.array([-ex[1], ex[0], 0.0])
+    c = np.array([cx, cy, part.z0])
+    perim = 2 * (sx + sy)
+    tw, th = perim + sx, max(sz, sy)
+    mesh = _Mesh()
+    s = 0.0
+    for normal, width, depth in ((-ey, sx, sy), (ex, sy, sx), (ey, sx, sy), (-ex, sy, sx)):
+        _side(mesh, c + normal * depth / 2, normal, width, sz,
+              (s / tw, 0.0, (s + width) / tw, sz / th))
+        s += width
+    top = (perim / tw, 0.0, (perim + sx) / tw, sy / th)
+    corner = c - ex * sx / 2 - ey * sy / 2
+    mesh.face(corner + _Z * sz, ex * sx, ey * sy, top)
+    if part.z0 > 0.0:  # raised parts (shelves, lamps) show their underside
+        mesh.face(corner + ey * sy, ex * sx, -ey * sy, top)
+    return mesh, tw, th
+
+
+def _flat_mesh(part: Part) -> tuple[_Mesh, float, float]:
+    """A floor (facing up) or ceiling (facing down) rectangle."""
+    cx, cy = part.center
+    sx, sy, _ = part.size
+    tw, th = (part.tile_m, part.tile_m) if part.tile_m else (sx, sy)
+    uv = (0.0, 0.0, sx / tw, sy / th)
+    mesh = _Mesh()
+    if part.role == "floor":
+        mesh.face(np.array([cx - sx / 2, cy - sy / 2, part.z0]), np.array([sx, 0, 0.0]),
+                  np.array([0, sy, 0.0]), uv)
+    else:
+        mesh.face(np.array([cx - sx / 2, cy + sy / 2, part.z0]), np.array([sx, 0, 0.0]),
+                  np.array([0, -sy, 0.0]), uv)
+    return mesh, tw, th
+
+
+def part_meshes(part: Part) -> list[tuple[_Mesh, float, float]]:
+    """The meshes of a part with the physical size (width, height, metres) of each texture."""
+    if part.role == "wall":
+        return _wall_meshes(part)
+    if part.role == "box":
+        return [_box_mesh(part)]
+    if part.role in ("floor", "ceiling"):
+        return [_flat_mesh(part)]
+    raise ValueError(f"part {part.name!r}: unknown role {part.role!r}")
+
+
+# ---------------------------------------------------------------- collisions
+
+
+def _footprint_array(parts: list[Part]) -> np.ndarray:
+    """(N, 5) rows of cx, cy, half_x, half_y, yaw."""
+    rows = [part.footprint() for part in parts]
+    return np.asarray(rows, float).reshape(-1, 5)
+
+
+def disc_clearance(x: float | np.ndarray, y: float | np.ndarray,
+                   footprints: np.ndarray) -> np.ndarray:
+    """Distance from each point to the nearest footprint (0 inside one); shape of x."""
+    px = np.atleast_1d(np.asarray(x, float))[:, None]
+    py = np.atleast_1d(np.asarray(y, float))[:, None]
+    if len(footprints) == 0:
+        return np.full(px.shape[0], np.inf)
+    cx, cy, hx, hy, yaw = footprints.T
+    c, s = np.cos(yaw), np.sin(yaw)
+    dx, dy = px - cx, py - cy
+    lx, ly = c * dx + s * dy, -s * dx + c * dy
+    ex = np.maximum(np.abs(lx) - hx, 0.0)
+    ey = np.maximum(np.abs(ly) - hy, 0.0)
+    return np.hypot(ex, ey).min(axis=1)
+
+
+def visible_mask(x: float, y: float, yaw: float, rects: np.ndarray,
+                 occluder: np.ndarray) -> np.ndarray:
+    """Which footprints a camera at (x, y) looking along yaw may see, in 2D.
+
+    Walls reach from floor to ceiling, so in plan they hide whatever lies behind them
+    exactly. Rays fan over the horizontal field of view; a part is visible when some ray
+    enters its footprint no farther than that ray's nearest occluder (the occluder depth
+    dilated over neighbouring rays, so that slivers between two rays are kept). Conservative:
+    it may keep a hidden part, it never drops a visible one wider than a ray gap.
+    """
+    ang = yaw + np.linspace(-CULL_HALF_FOV, CULL_HALF_FOV, CULL_RAYS)
+    cx, cy, hx, hy, pyaw = rects.T
+    c, s = np.cos(pyaw), np.sin(pyaw)
+    ox, oy = c * (x - cx) + s * (y - cy), -s * (x - cx) + c * (y - cy)
+    ca, sa = np.cos(ang)[:, None], np.sin(ang)[:, None]
+    dx, dy = ca * c + sa * s, -ca * s + sa * c  # ray directions in each part's frame
+    dx = np.where(np.abs(dx) < 1e-12, 1e-12, dx)
+    dy = np.where(np.abs(dy) < 1e-12, 1e-12, dy)
+    tx1, tx2 = (-hx - ox) / dx, (hx - ox) / dx
+    ty1, ty2 = (-hy - oy) / dy, (hy - oy) / dy
+    t_in = np.maximum(np.minimum(tx1, tx2), np.minimum(ty1, ty2))
+    t_out = np.minimum(np.maximum(tx1, tx2), np.maximum(ty1, ty2))
+    entry = np.maximum(t_in, 0.0)
+    hit = t_out >= entry
+    depth = np.where(hit & occluder, entry, np.inf).min(axis=1)
+    depth = np.maximum(depth, np.maximum(np.roll(depth, 1), np.roll(depth, -1)))
+    return np.any(hit & (entry <= depth[:, None] + 0.05), axis=0)
+
+
+# ---------------------------------------------------------------- the environment
+
+
+class Env:
+    """One scene in its own pybullet client. Use :func:`make_env`."""
+
+    def __init__(self, spec: SceneSpec, renderer: str = "tiny") -> None:
+        if renderer not in ("tiny", "egl"):
+            raise ValueError(f"renderer {renderer!r}: expected 'tiny' or 'egl'")
+        self.spec = spec
+        self.name, self.seed = spec.name, spec.seed
+        self.routes: dict[str, Route] = dict(spec.routes)
+        self.intrinsics = intrinsics()
+        self._client = p.connect(p.DIRECT)
+        self._renderer = p.ER_TINY_RENDERER
+        if renderer == "egl":
+            self._load_egl()
+        self._textures: dict[str, int] = {}
+        # Every rendered part with its bodies; culling parks the bodies of hidden parts.
+        self.culling = True
+        self._entries: list[tuple[Part, list[int]]] = [(q, self._add_body(q)) for q in spec.parts]
+        self._shown = np.ones(len(self._entries), bool)
+        self._refresh_cull()
+        self._static = _footprint_array([q for q in spec.parts if q.solid])
+        self._obstacles: dict[int, tuple[Part, list[int]]] = {}
+        self._obstacle_count = 0
+        self._footprints = self._static
+        self._light = dict(DEFAULT_LIGHT)
+        self._proj = p.computeProjectionMatrixFOV(HFOV_DEG, 1.0, NEAR_M, FAR_M,
+                                                  physicsClientId=self._client)
+        first = next(iter(self.routes.values()))
+        self._pose = np.array(first.start, float)
+
+    def _load_egl(self) -> None:
+        spec = importlib.util.find_spec("eglRenderer")
+        if spec is None or spec.origin is None:
+            self.close()
+            raise RuntimeError("renderer 'egl': pybullet's eglRenderer plugin is not installed")
+        if p.loadPlugin(spec.origin, "_eglRendererPlugin", physicsClientId=self._client) < 0:
+            self.close()
+            raise RuntimeError("renderer 'egl': the eglRenderer plugin failed to load (no EGL?)")
+        self._renderer = p.ER_BULLET_HARDWARE_OPENGL
+
+    def _texture(self, surface: str, kind: str, w: float, h: float, theme: str | None) -> int:
+        path = str(texture_file(self.name, self.seed, surface, kind, w, h, theme))
+        if path not in self._textures:
+            self._textures[path] = p.loadTexture(path, physicsClientId=self._client)
+        return self._textures[path]
+
+    def _add_body(self, part: Part, surface: str | None = None) -> list[int]:
+        bodies = []
+        for k, (mesh, tw, th) in enumerate(part_meshes(part)):
+            shape = p.createVisualShape(
+                p.GEOM_MESH, vertices=mesh.vertices, indices=mesh.indices, uvs=mesh.uvs,
+                normals=mesh.normals, physicsClientId=self._client)
+            body = p.createMultiBody(0, -1, shape, physicsClientId=self._client)
+            tex = self._texture(f"{surface or part.name}-{k}", part.kind, tw, th, part.theme)
+            p.changeVisualShape(body, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1],
+                                physicsClientId=self._client)
+            bodies.append(body)
+        return bodies
+
+    # -- state
+
+    @property
+    def pose(self) -> np.ndarray:
+        """Ground-truth (x, y, yaw), yaw wrapped to (-pi, pi]; for scoring and plots only."""
+        return self._pose.copy()
+
+    def collides(self, x: float, y: float) -> bool:
+        """Would the agent disc centred at (x, y) touch a wall, furniture or an obstacle?"""
+        return bool(disc_clearance(x, y, self._footprints)[0] < AGENT_RADIUS_M)
+
+    def clearance(self, x: float, y: float) -> float:
+        """Distance from (x, y) to the nearest solid footprint (metres, 0 inside one)."""
+        return float(disc_clearance(x, y, self._footprints)[0])
+
+    def reset(self, pose: tuple[float, float, float] | np.ndarray | None = None) -> Observation:
+        """Place the agent at ``pose`` (default: the first route's start) and observe."""
+        if pose is None:
+            pose = next(iter(self.routes.values())).start
+        arr = np.asarray(pose, float).reshape(-1)
+        if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+            raise ValueError(f"reset pose {pose!r}: expected finite (x, y, yaw)")
+        self._pose = np.array([arr[0], arr[1], wrap_angle(arr[2])])
+        return self.observe()
+
+    def forward_blocked(self, pose: tuple[float, float, float] | np.ndarray | None = None) -> bool:
+        """Would a forward step from ``pose`` (default: the current one) collide on its way?"""
+        x, y, yaw = (float(v) for v in np.asarray(self._pose if pose is None else pose, float))
+        d = np.linspace(D_STEP_M / SWEEP_POINTS, D_STEP_M, SWEEP_POINTS)
+        clear = disc_clearance(x + math.cos(yaw) * d, y + math.sin(yaw) * d, self._footprints)
+        return bool(np.any(clear < AGENT_RADIUS_M))
+
+    def step(self, action: str) -> Observation:
+        """Execute one action and observe; a colliding ``forward`` leaves the pose unchanged."""
+        new = move(self._pose, action)
+        blocked = action == "forward" and self.forward_blocked()
+        if not blocked:
+            self._pose = new
+        obs = self.observe()
+        obs.blocked = blocked
+        return obs
+
+    def _refresh_cull(self) -> None:
+        self._cull_rects = _footprint_array([q for q, _ in self._entries])
+        self._cull_walls = np.array([q.role == "wall" for q, _ in self._entries])
+
+    def _cull(self) -> None:
+        """Park the bodies of parts hidden behind walls, bring back the visible ones."""
+        x, y, yaw = self._pose
+        show = (visible_mask(x, y, yaw, self._cull_rects, self._cull_walls) if self.culling
+                else np.ones(len(self._entries), bool))
+        for k in np.flatnonzero(show != self._shown):
+            z = 0.0 if show[k] else PARK_Z
+            for body in self._entries[k][1]:
+                p.resetBasePositionAndOrientation(body, [0, 0, z], [0, 0, 0, 1],
+                                                  physicsClientId=self._client)
+        self._shown = show
+
+    def observe(self) -> Observation:
+        """Render RGB and metric depth at the current pose, without moving."""
+        self._cull()
+        T = camera_pose_world(self._pose)
+        eye = T[:3, 3]
+        view = p.computeViewMatrix(eye.tolist(), (eye + T[:3, 2]).tolist(), [0, 0, 1],
+                                   physicsClientId=self._client)
+        light = self._light
+        _, _, rgba, buf, _ = p.getCameraImage(
+            IMAGE_SIZE, IMAGE_SIZE, view, self._proj, lightDirection=list(light["direction"]),
+            lightColor=[1, 1, 1], shadow=0, lightAmbientCoeff=light["ambient"],
+            lightDiffuseCoeff=light["diffuse"], lightSpecularCoeff=light["specular"],
+            renderer=self._renderer, flags=p.ER_NO_SEGMENTATION_MASK,
+            physicsClientId=self._client)
+        rgb = np.asarray(rgba, np.uint8).reshape(IMAGE_SIZE, IMAGE_SIZE, 4)[..., :3].copy()
+        buf = np.asarray(buf, np.float32).reshape(IMAGE_SIZE, IMAGE_SIZE)
+        depth = (FAR_M * NEAR_M / (FAR_M - (FAR_M - NEAR_M) * buf.astype(np.float64)))
+        depth[buf >= 1.0 - 1e-6] = 0.0  # no surface hit
+        return Observation(rgb, depth.astype(np.float32), self.pose, False)
+
+    # -- scene edits
+
+    def add_obstacle(self, size: tuple[float, float, float] = (0.4, 0.4, 0.8),
+                     pose: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> int:
+        """Add a box obstacle (sx, sy, sz metres) standing at (x, y, yaw); returns its id."""
+        sx, sy, sz = (float(v) for v in size)
+        x, y, yaw = (float(v) for v in pose)
+        if min(sx, sy, sz) <= 0:
+            raise ValueError(f"obstacle size {size!r}: expected three positive lengths")
+        self._obstacle_count += 1
+        oid = self._obstacle_count
+        part = Part(f"obstacle{oid}", "box", "obstacle", (x, y), (sx, sy, sz), yaw)
+        entry = (part, self._add_body(part, surface=f"obstacle{oid}"))
+        self._obstacles[oid] = entry
+        self._entries.append(entry)
+        self._shown = np.append(self._shown, True)
+        self._refresh_cull()
+        self._refresh_footprints()
+        return oid
+
+    def remove_obstacle(self, obstacle_id: int) -> None:
+        """Remove an obstacle added by :meth:`add_obstacle`."""
+        if obstacle_id not in self._obstacles:
+            raise KeyError(f"obstacle {obstacle_id!r}: no such obstacle "
+                           f"(present: {sorted(self._obstacles)})")
+        entry = self._obstacles.pop(obstacle_id)
+        k = next(i for i, e in enumerate(self._entries) if e is entry)
+        del self._entries[k]
+        self._shown = np.delete(self._shown, k)
+        for body in entry[1]:
+            p.removeBody(body, physicsClientId=self._client)
+        self._refresh_cull()
+        self._refresh_footprints()
+
+    def _refresh_footprints(self) -> None:
+        extra = _footprint_array([part for part, _ in self._obstacles.values()])
+        self._footprints = np.concatenate([self._static, extra]) if len(extra) else self._static
+
+    def set_light(self, direction: tuple[float, float, float] = DEFAULT_LIGHT["direction"],
+                  ambient: float = 0.6, diffuse: float = 0.35, specular: float = 0.05) -> None:
+        """Light direction (world frame, towards the light) and shading coefficients."""
+        d = np.asarray(direction, float).reshape(-1)
+        if d.shape != (3,) or not np.all(np.isfinite(d)) or np.linalg.norm(d) == 0:
+            raise ValueError(f"light direction {direction!r}: expected a non-zero 3-vector")
+        for label, v in (("ambient", ambient), ("diffuse", diffuse), ("specular", specular)):
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"light {label} {v!r}: expected a finite value >= 0")
+        self._light = {"direction": tuple(d.tolist()), "ambient": float(ambient),
+                       "diffuse": float(diffuse), "specular": float(specular)}
+
+    def obstacle_footprints(self) -> list[Part]:
+        """The obstacles present now, as parts (for plots)."""
+        return [part for part, _ in self._obstacles.values()]
+
+    def close(self) -> None:
+        """Disconnect the pybullet client (idempotent)."""
+        if self._client is not None and self._client >= 0:
+            p.disconnect(physicsClientId=self._client)
+        self._client = None
+
+    def __enter__(self) -> Env:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        # At interpreter shutdown pybullet may already be gone.
+        with contextlib.suppress(Exception):
+            self.close()
+
+
+def make_env(name: str, seed: int = 0, renderer: str = "tiny") -> Env:
+    """The scene ``name`` (one of SCENES) built from ``seed``; unknown name -> ValueError."""
+    if name not in SCENES:
+        raise ValueError(f"unknown scene {name!r}: expected one of {', '.join(SCENES)}")
+    return Env(build_scene(name, seed), renderer)

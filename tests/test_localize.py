@@ -1,0 +1,82 @@
+"""Localization and initial positioning, Algorithm A4 (paper 4.3.1)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from topnav import geometry
+from topnav.localize import localization_costs, localize
+from topnav.params import D_STEP_M, THETA_STEP_DEG
+from topnav.registration import RelativePose
+
+
+def cam_world(x: float, y: float, yaw: float) -> np.ndarray:
+    """T_world_cam with OpenCV axes (x right, y down, z forward), z up in the world."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    T = np.eye(4)
+    T[:3, 0] = (s, -c, 0.0)
+    T[:3, 1] = (0.0, 0.0, -1.0)
+    T[:3, 2] = (c, s, 0.0)
+    T[:3, 3] = (x, y, 1.0)
+    return T
+
+
+def seen(key: tuple, obs: tuple = (0.0, 0.0, 0.0), ok: bool = True) -> RelativePose:
+    """T_key_obs of the keyframe at world pose ``key`` seen from the robot at ``obs``."""
+    T = np.linalg.inv(cam_world(*key)) @ cam_world(*obs)
+    R, t = T[:3, :3], T[:3, 3]
+    if not ok:
+        return RelativePose.failed(3, 0, "too few matches")
+    return RelativePose(R, t, geometry.quat_from_matrix(R), 0.01, 100, 80, True, "")
+
+
+def test_cost_is_steps_of_translation_plus_rotation() -> None:
+    pose = seen((1.0, 0.0, math.radians(20.0)))
+    costs = localization_costs([pose])
+    assert costs[0] == pytest.approx(1.0 / D_STEP_M + 20.0 / THETA_STEP_DEG)
+    assert localization_costs([pose], d_step_m=0.5, theta_step_deg=5.0)[0] == pytest.approx(
+        1.0 / 0.5 + 20.0 / 5.0)
+
+
+def test_closest_frontal_keyframe_wins() -> None:
+    poses = [seen((2.0, 0.0, 0.0)), seen((0.5, 0.1, 0.0)), seen((0.6, 0.0, 0.0)),
+             seen((-0.3, 0.0, 0.0))]  # the last one is behind: nearest but not frontal
+    assert localize(poses) == 1
+    assert 3 not in localization_costs(poses)
+
+
+def test_rotation_counts() -> None:
+    # keyframe 0 is nearer but turned 90 deg: 0.5/0.25 + 9 = 11 > 1.0/0.25 = 4
+    poses = [seen((0.5, 0.0, math.radians(90.0))), seen((1.0, 0.0, 0.0))]
+    assert localize(poses) == 1
+
+
+def test_failed_registrations_do_not_count() -> None:
+    poses = {4: seen((0.3, 0.0, 0.0), ok=False), 7: seen((1.5, 0.0, 0.0)), 9: None}
+    assert localize(poses) == 7
+    assert localize({4: seen((0.3, 0.0, 0.0), ok=False)}) is None
+
+
+def test_tie_goes_to_the_lowest_index() -> None:
+    a, b = seen((1.0, 0.2, 0.0)), seen((1.0, -0.2, 0.0))  # mirror images: equal cost
+    assert localize({8: a, 3: b, 5: a}) == 3
+    assert localize([a, b]) == 0
+
+
+def test_no_frontal_keyframe() -> None:
+    assert localize([seen((-1.0, 0.0, 0.0)), seen((0.0, -1.0, math.pi / 2))]) is None
+    assert localize([]) is None
+
+
+def test_min_ahead() -> None:
+    poses = [seen((0.2, 0.0, 0.0)), seen((1.0, 0.0, 0.0))]
+    assert localize(poses) == 0
+    assert localize(poses, min_ahead_m=0.3) == 1  # the text's t_z > eps_z variant
+
+
+def test_bad_steps() -> None:
+    with pytest.raises(ValueError, match="positive"):
+        localize([seen((1.0, 0.0, 0.0))], d_step_m=0.0)

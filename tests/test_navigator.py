@@ -1,0 +1,293 @@
+"""The navigation state machine (A5, paper 4.3.3-4.3.4): every rule on crafted inputs."""
+
+from __future__ import annotations
+
+import math
+
+import networkx as nx
+import numpy as np
+import pytest
+
+from topnav import geometry
+from topnav.navigator import NO_MOTION, Decision, FrameInputs, Navigator
+from topnav.planner import shortest_path
+from topnav.registration import RelativePose
+
+
+def cam_world(x: float, y: float, yaw: float) -> np.ndarray:
+    """T_world_cam with OpenCV axes (x right, y down, z forward), z up in the world."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    T = np.eye(4)
+    T[:3, 0] = (s, -c, 0.0)
+    T[:3, 1] = (0.0, 0.0, -1.0)
+    T[:3, 2] = (c, s, 0.0)
+    T[:3, 3] = (x, y, 1.0)
+    return T
+
+
+def seen(key: tuple, obs: tuple = (0.0, 0.0, 0.0)) -> RelativePose:
+    T = np.linalg.inv(cam_world(*key)) @ cam_world(*obs)
+    R, t = T[:3, :3], T[:3, 3]
+    return RelativePose(R, t, geometry.quat_from_matrix(R), 0.02, 100, 80, True, "")
+
+
+AHEAD = seen((1.0, 0.0, 0.0))
+TO_RIGHT = seen((0.5, -0.5, -math.pi / 2))  # right-front of the robot, looking further right
+TO_LEFT = seen((0.5, 0.5, math.pi / 2))
+FAILED = RelativePose.failed(4, 0, "too few matches")
+
+
+class Run:
+    """Feeds frames with increasing seq to a Navigator."""
+
+    def __init__(self, nav: Navigator) -> None:
+        self.nav, self.seq = nav, 0
+
+    def __call__(self, action: str | None = "forward", registration=AHEAD,
+                 similarity: float | None = 0.95, obstacle: bool = False,
+                 bumped: bool = False) -> Decision:
+        self.seq += 1
+        return self.nav.step(FrameInputs(seq=self.seq, registration=registration, action=action,
+                                         probs=None, similarity=similarity, obstacle=obstacle,
+                                         bumped=bumped))
+
+
+def names(d: Decision) -> list[str]:
+    return [name for name, _ in d.events]
+
+
+@pytest.fixture()
+def graph() -> nx.DiGraph:
+    G = nx.DiGraph()
+    G.add_edges_from([(0, 1), (1, 2), (2, 3), (1, 4), (4, 5), (5, 3)])
+    return G
+
+
+def test_follows_proposals_and_finishes() -> None:
+    run = Run(Navigator([7, 8, 9]))
+    assert run.nav.active_keyframe == 7 and run.nav.previous_keyframe is None
+    for action in ("forward", "left", "right"):
+        d = run(action)
+        assert (d.command, d.done, d.keyframe, d.events) == (action, False, 7, [])
+    d = run("update")
+    assert d.command == "update" and d.keyframe == 8 and not d.done
+    assert d.events == [("keyframe", {"keyframe": 8, "index": 1})]
+    assert run.nav.previous_keyframe == 7
+    run("update")
+    d = run("update")  # on the last keyframe: finish
+    assert d.command == "finish" and d.done and d.keyframe == 9 and "last keyframe" in d.reason
+    assert d.events == []
+    again = run("forward")
+    assert again.command is None and again.done  # done stays done, no motion
+
+
+def test_finish_proposal_before_the_end_only_advances() -> None:
+    run = Run(Navigator([0, 1]))
+    d = run("finish")
+    assert d.command == "update" and d.keyframe == 1 and not d.done
+    assert run("finish").command == "finish"
+
+
+# --------------------------------------------------------------------------- obstacles
+
+
+def test_obstacle_without_map_holds_then_stops() -> None:
+    run = Run(Navigator([0, 1], max_blocked=3))
+    for count in (1, 2, 3):
+        d = run("forward", obstacle=True)
+        assert d.command == NO_MOTION and not d.done and d.command != "forward"
+        assert d.events == [("recovery", {"cause": "obstacle", "action": "hold",
+                                          "keyframe": 0, "count": count})]
+    d = run("forward", obstacle=True)
+    assert d.command is None and d.done and "obstacle" in d.reason
+
+
+def test_obstacle_only_vetoes_forward_and_clears() -> None:
+    run = Run(Navigator([0, 1], max_blocked=2))
+    assert run("left", obstacle=True).command == "left"
+    assert run("update", obstacle=True).command == "update"
+    run("forward", obstacle=True)
+    run("forward", obstacle=True)
+    assert run("forward").command == "forward"  # the obstacle cleared: the count restarts
+    assert run("forward", obstacle=True).command == NO_MOTION
+
+
+def test_bump_counts_as_an_obstacle() -> None:
+    run = Run(Navigator([0, 1]))
+    d = run("forward", bumped=True)
+    assert d.command == NO_MOTION and d.events[0][1]["cause"] == "bumped"
+    assert run("right", bumped=True).command == "right"
+
+
+def test_obstacle_with_map_removes_edge_and_replans(graph: nx.DiGraph) -> None:
+    path = shortest_path(graph, 0, 3)
+    assert path == [0, 1, 2, 3]
+    run = Run(Navigator(path, graph=graph))
+    run("update")  # reached 0, heading to 1
+    run("update")  # reached 1, heading to 2
+    assert run.nav.active_keyframe == 2
+    d = run("forward", obstacle=True)
+    assert d.command == NO_MOTION and not d.done
+    assert names(d) == ["recovery", "edge_removed", "replanned"]
+    assert d.events[1][1] == {"from": 1, "to": 2, "cause": "obstacle", "existed": True}
+    assert d.events[2][1]["path"] == [1, 4, 5, 3]
+    assert d.keyframe == 4 and run.nav.path == [1, 4, 5, 3] and run.nav.previous_keyframe == 1
+    assert not run.nav.graph.has_edge(1, 2)
+    assert graph.has_edge(1, 2)  # the caller's map is untouched
+    # the next frame is registered against keyframe 4 and followed to the goal
+    assert run("forward").keyframe == 4
+    run("update")
+    run("update")
+    assert run("update").command == "finish"
+
+
+def test_obstacle_with_map_and_no_alternative_stops(graph: nx.DiGraph) -> None:
+    run = Run(Navigator([0, 1, 2, 3], graph=graph))
+    run("update")
+    run("update")
+    run("forward", obstacle=True)  # 1 -> 2 removed, now heading to 4
+    d = run("forward", obstacle=True)  # 1 -> 4 removed: 1 has no way to 3
+    assert d.done and d.command is None and "no path" in d.reason
+    assert names(d) == ["recovery", "edge_removed"]
+
+
+def test_recovery_before_the_first_keyframe_asks_to_localize(graph: nx.DiGraph) -> None:
+    run = Run(Navigator([0, 1, 2, 3], graph=graph))
+    d = run("forward", obstacle=True)
+    assert d.done and d.command is None and "localize again" in d.reason
+    assert names(d) == ["recovery"]
+
+
+def test_max_recoveries(graph: nx.DiGraph) -> None:
+    run = Run(Navigator([0, 1, 2, 3], graph=graph, max_recoveries=1))
+    run("update")
+    run("update")
+    assert run("forward", obstacle=True).command == NO_MOTION
+    d = run("forward", obstacle=True)
+    assert d.done and "more than 1 recoveries" in d.reason
+
+
+# --------------------------------------------------------------------------- similarity
+
+
+def test_low_similarity_with_map_recovers(graph: nx.DiGraph) -> None:
+    run = Run(Navigator([0, 1, 2, 3], graph=graph, eps_nav=0.84))
+    run("update")
+    run("update")
+    assert run("forward", similarity=0.841).command == "forward"
+    d = run("left", similarity=0.83)
+    assert d.command == NO_MOTION and d.keyframe == 4
+    assert d.events[0] == ("recovery", {"cause": "low_similarity", "action": "replan",
+                                        "keyframe": 2, "count": 1, "similarity": 0.83})
+    assert d.events[1][1]["cause"] == "low_similarity"
+
+
+def test_obstacle_is_checked_before_similarity(graph: nx.DiGraph) -> None:
+    run = Run(Navigator([0, 1, 2, 3], graph=graph))
+    run("update")
+    run("update")
+    d = run("forward", similarity=0.1, obstacle=True)
+    assert d.events[0][1]["cause"] == "obstacle"
+
+
+def test_low_similarity_without_map_continues_then_stops() -> None:
+    run = Run(Navigator([0, 1], eps_nav=0.84, max_lost=3))
+    d = run("right", similarity=0.5)
+    assert d.command == "right"
+    assert d.events == [("recovery", {"cause": "low_similarity", "action": "continue",
+                                      "keyframe": 0, "similarity": 0.5, "count": 1})]
+    run("forward", similarity=0.5)
+    assert run("forward", similarity=0.9).events == []  # streak broken
+    run("forward", similarity=0.5)
+    run("forward", similarity=0.5)
+    d = run("forward", similarity=0.5)
+    assert d.done and d.command is None and "similarity" in d.reason
+    assert Run(Navigator([0, 1]))("forward", similarity=None).command == "forward"
+
+
+# --------------------------------------------------------------------------- registration
+
+
+def test_failed_registration_turns_towards_the_keyframe() -> None:
+    run = Run(Navigator([0, 1, 2], max_registration_failures=5))
+    run("right", registration=TO_RIGHT)
+    for count in (1, 2, 3):
+        d = run("forward", registration=FAILED)  # the proposal of a failed pose is not used
+        assert d.command == "right" and not d.done
+        assert d.events == [("recovery", {"cause": "registration_failed", "action": "right",
+                                          "keyframe": 0, "count": count,
+                                          "reason": "too few matches"})]
+    run("left", registration=TO_LEFT)
+    assert run(None, registration=None).command == "left"
+    run("update", registration=TO_LEFT)  # new keyframe: its direction is unknown -> left
+    assert run("forward", registration=FAILED).command == "left"
+
+
+def test_search_keeps_its_direction_for_the_streak() -> None:
+    run = Run(Navigator([0, 1]))
+    run("left", registration=TO_RIGHT)
+    assert [run("forward", registration=FAILED).command for _ in range(4)] == ["right"] * 4
+
+
+def test_failed_registrations_stop_without_map() -> None:
+    run = Run(Navigator([0, 1], max_registration_failures=3))
+    run(registration=FAILED)
+    run(registration=FAILED)
+    d = run(registration=FAILED)
+    assert d.done and d.command is None
+    assert "failed 3 times" in d.reason and "too few matches" in d.reason
+
+
+def test_failed_registrations_recover_with_map(graph: nx.DiGraph) -> None:
+    run = Run(Navigator([0, 1, 2, 3], graph=graph, max_registration_failures=2))
+    run("update")
+    run("update")
+    run(registration=FAILED)
+    d = run(registration=FAILED)
+    assert d.command == NO_MOTION and d.keyframe == 4
+    assert names(d) == ["recovery", "edge_removed", "replanned"]
+    assert d.events[0][1]["cause"] == "registration_failed"
+
+
+def test_ok_registration_without_proposal_stops() -> None:
+    d = Run(Navigator([0, 1]))(None)
+    assert d.done and d.command is None and "no policy proposal" in d.reason
+
+
+# --------------------------------------------------------------------------- the machine itself
+
+
+def test_stop_and_step_limit() -> None:
+    run = Run(Navigator([0, 1], max_steps=2))
+    run()
+    run()
+    d = run()
+    assert d.done and d.command is None and "step limit" in d.reason
+    nav = Navigator([0, 1])
+    Run(nav)()
+    d = nav.stop("registration of frame 2 missed the deadline")
+    assert (d.command, d.done, d.seq, d.keyframe) == (None, True, 1, 0)
+    assert nav.done and "deadline" in nav.reason
+
+
+def test_inputs_are_checked() -> None:
+    run = Run(Navigator([0, 1]))
+    run()
+    with pytest.raises(ValueError, match="seq 1"):
+        run.nav.step(FrameInputs(seq=1, registration=AHEAD, action="forward"))
+    with pytest.raises(ValueError, match="policy action"):
+        run("jump")
+
+
+def test_constructor_checks(graph: nx.DiGraph) -> None:
+    with pytest.raises(ValueError, match="at least one"):
+        Navigator([])
+    with pytest.raises(ValueError, match="goal"):
+        Navigator([0, 1], goal=5)
+    with pytest.raises(ValueError, match="not in the map"):
+        Navigator([0, 9], graph=graph)
+    with pytest.raises(ValueError, match="edges missing"):
+        Navigator([0, 2, 3], graph=graph)
+    with pytest.raises(ValueError, match="max_blocked"):
+        Navigator([0], max_blocked=0)
+    assert Navigator([0, 1, 2, 3], graph=graph, goal=3).goal == 3

@@ -1,0 +1,191 @@
+"""`topnav bench embedding`: embedding speed, place recall and keyframe density per scene.
+
+For each scene, every teach route is driven by the expert (the teach pass); a
+second pass renders each teach pose again with a seeded offset (uniform within
+``+-offset_m`` in x and y and ``+-offset_deg`` in yaw). Per second-pass frame,
+the most similar teach frame (cosine of embeddings) is compared with the nearest
+teach frame by ground truth, cost ``|dxy| / d_step + |dyaw| / theta_step`` (the
+paper's localisation cost):
+
+- ``recall_at_1``: the most similar frame *is* the nearest one;
+- ``recall_at_1_within_step``: its cost is at most one step (1.0) above the nearest's.
+
+Also reported per scene: ``adjacent_beats_other_scene``, the share of teach frames
+whose embedding is closer to the next frame of the route than to a random frame
+of another scene, and per route the number of keyframes Algorithm A2 keeps at
+eps_select 0.90, 0.92 and 0.95 (``frames_per_keyframe``: paper's order 1-13).
+Timing: median ms per image at batch 1 and at ``--batch``, on rendered frames.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+from topnav.params import D_STEP_M, THETA_STEP_RAD
+
+EPS_SELECT_GRID = (0.90, 0.92, 0.95)
+
+
+def log(msg: str) -> None:
+    print(f"[bench embedding] {msg}", file=sys.stderr, flush=True)
+
+
+def pose_cost(pose: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    """Localisation cost |dxy| / d_step + |dyaw| / theta_step of ``pose`` to each of ``poses``."""
+    dxy = np.linalg.norm(poses[:, :2] - pose[:2], axis=1)
+    dyaw = np.abs((poses[:, 2] - pose[2] + math.pi) % (2.0 * math.pi) - math.pi)
+    return dxy / D_STEP_M + dyaw / THETA_STEP_RAD
+
+
+def time_embedder(embedder: Any, frames: np.ndarray, batch: int, reps: int = 20) -> dict[str, Any]:
+    """Median ms per image at batch 1 and at ``batch`` (after a warm-up)."""
+    embedder.embed(frames[:batch])
+    singles = []
+    for i in range(reps):
+        t0 = time.perf_counter()
+        embedder.embed(frames[i % len(frames)])
+        singles.append(time.perf_counter() - t0)
+    batched = []
+    chunk = np.resize(frames, (batch, *frames.shape[1:])) if len(frames) < batch else frames[:batch]
+    for _ in range(max(3, reps // 4)):
+        t0 = time.perf_counter()
+        embedder.embed(chunk)
+        batched.append((time.perf_counter() - t0) / batch)
+    return {"ms_per_image_batch1": 1e3 * float(np.median(singles)),
+            "ms_per_image_batched": 1e3 * float(np.median(batched)), "batch": batch}
+
+
+def teach_pass(env: Any, route: Any) -> tuple[np.ndarray, np.ndarray]:
+    """RGB frames (N, H, W, 3) and ground-truth poses (N, 3) of the expert driving ``route``."""
+    from topnav.sim import drive_route
+
+    steps = drive_route(env, route)
+    rgb = np.stack([np.asarray(s.obs.rgb) for s in steps])
+    poses = np.array([np.asarray(s.obs.pose, dtype=np.float64) for s in steps])
+    return rgb, poses
+
+
+def second_pass(env: Any, poses: np.ndarray, rng: np.random.Generator, offset_m: float,
+                offset_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """Re-render each pose with a random offset; returns (rgb, perturbed poses)."""
+    noise = np.column_stack([
+        rng.uniform(-offset_m, offset_m, (len(poses), 2)),
+        np.radians(rng.uniform(-offset_deg, offset_deg, len(poses))),
+    ])
+    shifted = poses + noise
+    frames = []
+    for pose in shifted:
+        env.reset(tuple(float(x) for x in pose))
+        frames.append(np.asarray(env.observe().rgb))
+    return np.stack(frames), shifted
+
+
+def main(argv: list[str]) -> int:
+    from topnav.embedding import EMBEDDERS
+
+    parser = argparse.ArgumentParser(prog="topnav bench embedding", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--json", action="store_true", help="print one JSON object to stdout")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--model", default="efficientnet-lite0", choices=EMBEDDERS)
+    parser.add_argument("--weights", default=None, help="explicit weights file for --model")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--threads", type=int, default=2, help="torch threads")
+    parser.add_argument("--batch", type=int, default=16, help="batch size of the batched timing")
+    parser.add_argument("--scenes", nargs="+", default=None, help="default: all four")
+    parser.add_argument("--offset-m", type=float, default=0.1, help="second-pass offset, metres")
+    parser.add_argument("--offset-deg", type=float, default=5.0, help="second-pass offset, deg")
+    args = parser.parse_args(argv)
+
+    import torch
+
+    from topnav.embedding import cosine_similarity, make_embedder
+    from topnav.memory import select_keyframes
+    from topnav.sim import SCENES, make_env
+
+    torch.set_num_threads(args.threads)
+    scenes = list(args.scenes or SCENES)
+    unknown = set(scenes) - set(SCENES)
+    if unknown:
+        parser.error(f"unknown scenes {sorted(unknown)}; one of {', '.join(SCENES)}")
+    rng = np.random.default_rng(args.seed)
+    start = time.perf_counter()
+    embedder = make_embedder(args.model, device=args.device, weights=args.weights,
+                             batch_size=args.batch)
+
+    teach: dict[str, dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
+    per_scene: dict[str, dict[str, Any]] = {}
+    timing: dict[str, Any] | None = None
+    for scene in scenes:
+        env = make_env(scene)
+        try:
+            teach[scene] = {}
+            hits = near = total = 0
+            for name, route in env.routes.items():
+                rgb, poses = teach_pass(env, route)
+                emb = embedder.embed(rgb)
+                teach[scene][name] = (rgb, poses, emb)
+                if timing is None:
+                    timing = time_embedder(embedder, rgb, args.batch)
+                    log(f"timing {timing}")
+                q_rgb, q_poses = second_pass(env, poses, rng, args.offset_m, args.offset_deg)
+                sims = cosine_similarity(embedder.embed(q_rgb), emb)
+                for q_pose, row in zip(q_poses, sims, strict=True):
+                    cost = pose_cost(q_pose, poses)
+                    best = int(np.argmax(row))
+                    hits += int(best == int(np.argmin(cost)))
+                    near += int(cost[best] <= cost.min() + 1.0)
+                total += len(q_poses)
+                log(f"{scene}/{name}: {len(rgb)} frames")
+        finally:
+            env.close()
+        per_scene[scene] = {"recall_at_1": hits / total, "recall_at_1_within_step": near / total,
+                            "queries": total}
+
+    # Adjacent frame versus a frame of another scene (needs at least two scenes).
+    for scene in scenes:
+        others = [emb for s in scenes if s != scene for (_, _, emb) in teach[s].values()]
+        wins = count = 0
+        if others:
+            pool = np.concatenate(others)
+            for _, _, emb in teach[scene].values():
+                if len(emb) < 2:
+                    continue
+                adjacent = np.sum(emb[:-1] * emb[1:], axis=1)
+                other = np.sum(emb[:-1] * pool[rng.integers(0, len(pool), len(emb) - 1)], axis=1)
+                wins += int(np.count_nonzero(adjacent > other))
+                count += len(emb) - 1
+        per_scene[scene]["adjacent_beats_other_scene"] = wins / count if count else None
+        routes = {}
+        for name, (_, _, emb) in teach[scene].items():
+            counts = {f"{eps:.2f}": len(select_keyframes(emb, eps)) for eps in EPS_SELECT_GRID}
+            routes[name] = {
+                "frames": len(emb),
+                "keyframes": counts,
+                "frames_per_keyframe": {k: len(emb) / v for k, v in counts.items()},
+            }
+        per_scene[scene]["routes"] = routes
+
+    report = {
+        "model": embedder.name,
+        "dim": embedder.dim,
+        "threads": args.threads,
+        "seed": args.seed,
+        "offset_m": args.offset_m,
+        "offset_deg": args.offset_deg,
+        **(timing or {}),
+        "scenes": per_scene,
+        "wall_s": time.perf_counter() - start,
+    }
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(json.dumps(report, indent=2))
+    return 0

@@ -1,0 +1,90 @@
+"""`topnav bench sim`: render time and SIFT texture richness per scene.
+
+Drives every route of each scene with the expert and, for every frame, times the
+step (kinematics + collision check + RGB-D render, the render being nearly all
+of it) and counts SIFT keypoints (OpenCV defaults, 256x256 grayscale).
+
+    topnav bench sim --json [--env NAME] [--seed S] [--renderer tiny|egl]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+
+
+def bench_scene(name: str, seed: int, renderer: str = "tiny") -> dict:
+    """Per-scene figures: frames, render ms (median, p90), SIFT keypoints (median, p10, min,
+    fraction >= 120), per route frames and length."""
+    import cv2
+
+    from topnav.sim import expert_action, make_env
+
+    sift = cv2.SIFT_create()
+    times, counts, routes = [], [], {}
+    with make_env(name, seed, renderer) as env:
+        for route in env.routes.values():
+            print(f"bench sim: {name}/{route.name}", file=sys.stderr)
+            t0 = time.perf_counter()
+            obs = env.reset(route.start)
+            times.append(time.perf_counter() - t0)
+            frames, index = [obs], 0
+            while True:
+                action, index = expert_action(env.pose, route.waypoints, index)
+                t0 = time.perf_counter()
+                obs = env.step(action)
+                times.append(time.perf_counter() - t0)
+                frames.append(obs)
+                if obs.blocked:
+                    raise RuntimeError(f"{name}/{route.name}: expert blocked at {obs.pose}")
+                if action == "finish" or len(frames) > 5000:
+                    break
+            for f in frames:
+                gray = cv2.cvtColor(f.rgb, cv2.COLOR_RGB2GRAY)
+                counts.append(len(sift.detect(gray, None)))
+            routes[route.name] = {"frames": len(frames), "length_m": route.length_m}
+    ms = np.asarray(times) * 1000.0
+    c = np.asarray(counts)
+    return {
+        "frames": int(len(c)),
+        "render_ms_median": round(float(np.median(ms)), 2),
+        "render_ms_p90": round(float(np.percentile(ms, 90)), 2),
+        "sift_median": float(np.median(c)),
+        "sift_p10": float(np.percentile(c, 10)),
+        "sift_min": int(c.min()),
+        "sift_frac_ge_120": round(float(np.mean(c >= 120)), 4),
+        "routes": routes,
+        "_counts": c,
+    }
+
+
+def main(argv: list[str]) -> int:
+    from topnav.sim import SCENES
+
+    parser = argparse.ArgumentParser(prog="topnav bench sim", description=__doc__.splitlines()[0])
+    parser.add_argument("--json", action="store_true", help="print one JSON object to stdout")
+    parser.add_argument("--env", choices=SCENES, help="only this scene (default: all)")
+    parser.add_argument("--seed", type=int, default=0, help="scene seed (default 0)")
+    parser.add_argument("--renderer", choices=("tiny", "egl"), default="tiny")
+    args = parser.parse_args(argv)
+    scenes, all_counts = {}, []
+    for name in [args.env] if args.env else SCENES:
+        result = bench_scene(name, args.seed, args.renderer)
+        all_counts.append(result.pop("_counts"))
+        scenes[name] = result
+    c = np.concatenate(all_counts)
+    out = {"seed": args.seed, "renderer": args.renderer, "scenes": scenes,
+           "all": {"frames": int(len(c)), "sift_median": float(np.median(c)),
+                   "sift_frac_ge_120": round(float(np.mean(c >= 120)), 4)}}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for name, r in scenes.items():
+            print(f"{name:<10} {r['frames']:5d} frames  render {r['render_ms_median']:6.2f} ms "
+                  f"(p90 {r['render_ms_p90']:.2f})  SIFT median {r['sift_median']:.0f}  "
+                  f">=120: {100 * r['sift_frac_ge_120']:.1f}%")
+    return 0

@@ -1,0 +1,66 @@
+"""`topnav info FILE.mcap [--json]`: what a recording holds."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from typing import Any
+
+from topnav.recording import RecordingError, summarize
+
+
+def _utc(ns: int | None) -> str:
+    if ns is None:
+        return "-"
+    return time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(ns / 1e9)) + f".{ns % 10**9:09d}"[:4]
+
+
+def _size(n: int) -> str:
+    for unit in ("B", "kB", "MB", "GB"):
+        if n < 1000 or unit == "GB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1000
+    return f"{n} B"
+
+
+def format_table(info: dict[str, Any]) -> str:
+    """The human-readable summary of :func:`topnav.recording.summarize`'s result."""
+    if info["finalized"]:
+        status = "finalized"
+    else:
+        status = "NOT finalized (recorder stopped early): read up to its last complete chunk"
+    lines = [
+        f"file      {info['path']}",
+        f"status    {status}",
+        *([f"tail      {info['error']}"] if info["truncated"] else []),
+        f"messages  {info['message_count']} on {info['channel_count']} channels",
+        f"duration  {info['duration_s']:.3f} s",
+        f"first     {_utc(info['first_stamp_ns'])} UTC ({info['first_stamp_ns']} ns)",
+        f"last      {_utc(info['last_stamp_ns'])} UTC ({info['last_stamp_ns']} ns)",
+        "",
+    ]
+    rows = [("topic", "schema", "messages", "rate_hz", "size")]
+    rows += [(c["topic"], c["schema"] or "-", str(c["message_count"]), f"{c['rate_hz']:.2f}",
+              _size(c["bytes"])) for c in info["channels"]]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    for row in rows:
+        left = [f"{row[i]:<{widths[i]}}" for i in (0, 1)]
+        right = [f"{row[i]:>{widths[i]}}" for i in (2, 3, 4)]
+        lines.append("  ".join(left + right).rstrip())
+    return "\n".join(lines)
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="topnav info", description=__doc__)
+    parser.add_argument("file", help="an MCAP recording")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    args = parser.parse_args(argv)
+    try:
+        info = summarize(args.file)
+    except RecordingError as exc:
+        print(f"topnav info: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(info, indent=2) if args.json else format_table(info))
+    return 0

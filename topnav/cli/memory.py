@@ -1,0 +1,35 @@
+"""`topnav memory build`: a visual memory (Algorithm A2) from a recorded traversal."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from topnav.cli.common import say
+from topnav.params import EPS_SELECT
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="topnav memory", description=__doc__)
+    sub = parser.add_subparsers(dest="action", required=True)
+    build = sub.add_parser("build", help="build a memory from an MCAP recording")
+    build.add_argument("recording", type=Path)
+    build.add_argument("--eps-select", type=float, default=EPS_SELECT)
+    build.add_argument("--embedder", default="efficientnet-lite0")
+    build.add_argument("--backends", default="disk+lightglue,sift",
+                       help="local-feature backends whose keyframe features are cached")
+    build.add_argument("--out", type=Path, required=True, help="memory directory")
+    args = parser.parse_args(argv)
+    from topnav.tasks import build_memory
+
+    result = build_memory(args.recording, args.out, eps_select=args.eps_select,
+                          embedder=args.embedder, backends=tuple(args.backends.split(",")),
+                          progress=say)
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

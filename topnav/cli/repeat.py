@@ -1,0 +1,44 @@
+"""`topnav repeat`: follow a visual memory autonomously and score the run."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from topnav.cli.common import add_dataflow_args, add_scene_args, load_flow, parse_pose, say
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="topnav repeat", description=__doc__)
+    add_scene_args(parser)
+    parser.add_argument("--memory", type=Path, required=True)
+    parser.add_argument("--start", type=parse_pose, default=None,
+                        help="x,y,yaw (default: the first keyframe's pose)")
+    parser.add_argument("--model", default=None, help="navigator model (default: dataflow's)")
+    parser.add_argument("--recording", type=Path, default=None,
+                        help="MCAP file (default recordings/repeat-ENV-TIME.mcap)")
+    parser.add_argument("--png", type=Path, default=None,
+                        help="top-down trajectory plot (default: beside the recording)")
+    parser.add_argument("--json", action="store_true", help="print the result as JSON")
+    add_dataflow_args(parser)
+    args = parser.parse_args(argv)
+    from topnav.plots import plot_run
+    from topnav.tasks import repeat
+
+    recording = args.recording or Path(
+        f"recordings/repeat-{args.env}-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
+    result = repeat(load_flow(args), args.env, args.memory, seed=args.seed, start=args.start,
+                    recording=recording, model=args.model, progress=say)
+    png = args.png or recording.with_suffix(".png")
+    plot_run(args.env, args.seed, args.memory, result["trajectory"], png)
+    result["png"] = str(png)
+    del result["trajectory"]
+    print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
+    return 0 if result["finished"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

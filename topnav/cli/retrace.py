@@ -1,0 +1,37 @@
+"""`topnav retrace`: label a retraced path for navigator training (paper 4.1.3).
+
+The registration operator computes each step's inputs against the active
+keyframe; a ground-truth expert (or a human with --teleop, not yet) labels the
+step. Writes CSV columns x, y, z, q0, q1, q2, q3, rmse, action, memory_index.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from topnav.cli.common import add_dataflow_args, add_scene_args, load_flow, parse_pose, say
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="topnav retrace", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_scene_args(parser)
+    parser.add_argument("--memory", type=Path, required=True)
+    parser.add_argument("--start", type=parse_pose, default=None,
+                        help="x,y,yaw (default: the first keyframe's pose)")
+    parser.add_argument("--out", type=Path, required=True, help="CSV to write")
+    add_dataflow_args(parser)
+    args = parser.parse_args(argv)
+    from topnav.tasks import retrace
+
+    result = retrace(load_flow(args), args.env, args.memory, args.out, seed=args.seed,
+                     start=args.start, progress=say)
+    print(json.dumps(result))
+    return 0 if result["finished"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,157 @@
+"""`topnav sim`: list the scenes and their routes, draw a scene.
+
+    topnav sim list [--json] [--env NAME] [--seed S]
+    topnav sim show --env NAME [--seed S] --out DIR [--per-route N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def _list(args: argparse.Namespace) -> int:
+    from topnav.sim import SCENES, build_scene
+
+    scenes = {}
+    for name in [args.env] if args.env else SCENES:
+        spec = build_scene(name, args.seed)
+        scenes[name] = {"routes": {r.name: r.to_json() for r in spec.routes.values()}}
+    if args.json:
+        print(json.dumps({"scenes": scenes}))
+        return 0
+    for name, scene in scenes.items():
+        print(name)
+        for route, r in scene["routes"].items():
+            x, y, yaw = r["start"]
+            print(f"  {route:<16} {r['length_m']:6.2f} m  {len(r['waypoints']):3d} waypoints  "
+                  f"start ({x:.2f}, {y:.2f}, {math.degrees(yaw):.0f} deg)")
+    return 0
+
+
+def _save(fig, path: Path) -> None:
+    """Atomic savefig: a temp file in the same folder, then os.replace."""
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
+    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    os.replace(tmp, path)
+
+
+def _rect(ax, part, **style) -> None:
+    from matplotlib.patches import Polygon
+
+    cx, cy, hx, hy, yaw = part.footprint()
+    c, s = math.cos(yaw), math.sin(yaw)
+    corners = [(cx + c * dx - s * dy, cy + s * dx + c * dy)
+               for dx, dy in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))]
+    ax.add_patch(Polygon(corners, closed=True, **style))
+
+
+def draw_topdown(spec, path: Path) -> None:
+    """Floor plan: walls, furniture, routes with their start poses as arrows."""
+    import matplotlib.pyplot as plt
+
+    x0, y0, x1, y1 = spec.bounds
+    width = 10.0
+    fig, ax = plt.subplots(figsize=(width, max(3.0, width * (y1 - y0) / (x1 - x0))))
+    for part in spec.parts:
+        if part.role == "floor":
+            _rect(ax, part, facecolor="0.96", edgecolor="0.85", lw=0.5)
+    for part in spec.parts:
+        if part.role == "wall":
+            _rect(ax, part, facecolor="0.15", edgecolor="0.15")
+        elif part.role == "box":
+            style = ({"facecolor": "tan", "edgecolor": "saddlebrown"} if part.solid
+                     else {"facecolor": "none", "edgecolor": "0.6", "ls": "--"})
+            _rect(ax, part, lw=0.8, **style)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for k, route in enumerate(spec.routes.values()):
+        col = colours[k % len(colours)]
+        pts = np.array([route.start[:2], *route.waypoints])
+        ax.plot(pts[:, 0], pts[:, 1], "-o", color=col, ms=2.5, lw=1.5,
+                label=f"{route.name} ({route.length_m:.1f} m)")
+        x, y, yaw = route.start
+        ax.annotate("", xy=(x + 0.6 * math.cos(yaw), y + 0.6 * math.sin(yaw)), xytext=(x, y),
+                    arrowprops={"arrowstyle": "-|>", "color": col, "lw": 2})
+        ax.plot(*pts[-1], "x", color=col, ms=9, mew=2)
+    ax.set_xlim(x0 - 0.5, x1 + 0.5)
+    ax.set_ylim(y0 - 0.5, y1 + 0.5)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"{spec.name} (seed {spec.seed}): arrows = start poses, x = goals")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    _save(fig, path)
+    plt.close(fig)
+
+
+def draw_views(env, path: Path, per_route: int) -> None:
+    """Mosaic: one row per route, ``per_route`` colour views each followed by its depth."""
+    import matplotlib.pyplot as plt
+
+    from topnav.sim import drive_route
+
+    routes = list(env.routes.values())
+    fig, axes = plt.subplots(len(routes), 2 * per_route,
+                             figsize=(2 * per_route * 1.3, len(routes) * 1.45), squeeze=False)
+    far = max(env.spec.bounds[2] - env.spec.bounds[0], env.spec.bounds[3] - env.spec.bounds[1])
+    for row, route in zip(axes, routes, strict=True):
+        print(f"driving {env.name}/{route.name}", file=sys.stderr)
+        steps = drive_route(env, route)
+        picks = np.linspace(0, len(steps) - 1, per_route).round().astype(int)
+        for k, i in enumerate(picks):
+            obs = steps[i].obs
+            row[2 * k].imshow(obs.rgb)
+            row[2 * k + 1].imshow(np.where(obs.depth > 0, obs.depth, np.nan), cmap="turbo",
+                                  vmin=0, vmax=min(far, 12.0))
+            row[2 * k].set_title(f"{route.name} #{i}" if k == 0 else f"#{i}", fontsize=6)
+        for ax in row:
+            ax.set_xticks([])
+            ax.set_yticks([])
+    fig.suptitle(f"{env.name} (seed {env.seed}): colour and depth (0-12 m) along each route",
+                 fontsize=8)
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+
+
+def _show(args: argparse.Namespace) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from topnav.sim import make_env
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with make_env(args.env, args.seed) as env:
+        draw_topdown(env.spec, out / "topdown.png")
+        draw_views(env, out / "views.png", args.per_route)
+    print(json.dumps({"topdown": str(out / "topdown.png"), "views": str(out / "views.png")}))
+    return 0
+
+
+def main(argv: list[str]) -> int:
+    from topnav.sim import SCENES
+
+    parser = argparse.ArgumentParser(prog="topnav sim", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="cmd", required=True)
+    ls = sub.add_parser("list", help="the scenes with their routes")
+    ls.add_argument("--json", action="store_true", help="print one JSON object")
+    ls.add_argument("--env", choices=SCENES, help="only this scene (default: all)")
+    ls.add_argument("--seed", type=int, default=0, help="scene seed (routes do not depend on it)")
+    show = sub.add_parser("show", help="draw a scene: DIR/topdown.png and DIR/views.png")
+    show.add_argument("--env", required=True, choices=SCENES, help="scene name")
+    show.add_argument("--seed", type=int, default=0, help="scene seed (default 0)")
+    show.add_argument("--out", required=True, help="output folder")
+    show.add_argument("--per-route", type=int, default=6, help="views per route (default 6)")
+    args = parser.parse_args(argv)
+    if args.cmd == "list":
+        return _list(args)
+    if args.per_route < 1:
+        parser.error("--per-route must be >= 1")
+    return _show(args)

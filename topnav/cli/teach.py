@@ -1,0 +1,30 @@
+"""`topnav teach`: drive a route through the dataflow and record it to MCAP."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from topnav.cli.common import add_dataflow_args, add_scene_args, load_flow, say
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="topnav teach", description=__doc__)
+    add_scene_args(parser)
+    parser.add_argument("--route", required=True, help="route name (see `topnav sim list`)")
+    parser.add_argument("--teleop", action="store_true", help="a human drives (keyboard)")
+    parser.add_argument("--out", type=Path, required=True, help="MCAP file to write")
+    add_dataflow_args(parser)
+    args = parser.parse_args(argv)
+    from topnav.tasks import teach
+
+    result = teach(load_flow(args), args.env, args.route, args.out, seed=args.seed,
+                   teleop=args.teleop, progress=say)
+    print(json.dumps(result))
+    return 0 if result["blocked"] == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,74 @@
+"""Localization and initial positioning (paper section 4.3.1, Algorithm A4).
+
+Given the relative pose of the current observation to each keyframe (``T_key_obs``, see
+topnav.geometry), the robot is placed at the closest *frontal* keyframe:
+
+- only registrations with ``ok`` count (a failed one carries no pose);
+- frontal: the keyframe lies in front of the robot, ``ahead > min_ahead_m``. Algorithm A4 tests
+  ``t_z > 0`` (the text of 4.3.1 says ``t_z > eps_z``); our ``ahead`` is the z of the
+  keyframe's offset seen from the robot (``-R.T @ t``), which is what "in front of the agent"
+  means for ``T_key_obs``. The default ``min_ahead_m = 0`` follows A4;
+- cost ``C = |t| / d_step + |yaw| / theta_step`` with ``|t|`` the translation's norm (the same
+  for ``t`` and ``-R.T @ t``) and yaw and theta_step both in degrees;
+- minimal cost wins; ties (within 1e-9) go to the lowest keyframe index.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from topnav.params import D_STEP_M, THETA_STEP_DEG
+
+_TIE = 1e-9
+
+
+def _items(poses: Mapping[int, Any] | Sequence[Any]) -> list[tuple[int, Any]]:
+    if isinstance(poses, Mapping):
+        return sorted((int(k), v) for k, v in poses.items())
+    return list(enumerate(poses))
+
+
+def localization_costs(
+    poses: Mapping[int, Any] | Sequence[Any],
+    d_step_m: float = D_STEP_M,
+    theta_step_deg: float = THETA_STEP_DEG,
+    min_ahead_m: float = 0.0,
+) -> dict[int, float]:
+    """Cost C per frontal keyframe with an ok registration, keyed by keyframe index.
+
+    ``poses`` maps keyframe index -> RelativePose (``ok``, ``t``, ``ahead``, ``yaw``), or is a
+    sequence indexed by keyframe; ``None`` entries (not registered) are skipped.
+    """
+    if d_step_m <= 0 or theta_step_deg <= 0:
+        raise ValueError(f"d_step_m and theta_step_deg must be positive, got {d_step_m}, "
+                         f"{theta_step_deg}")
+    costs: dict[int, float] = {}
+    for index, pose in _items(poses):
+        if pose is None or not pose.ok:
+            continue
+        if not pose.ahead > min_ahead_m:
+            continue
+        norm = float(np.linalg.norm(np.asarray(pose.t, dtype=np.float64)))
+        yaw_deg = abs(math.degrees(pose.yaw))
+        cost = norm / d_step_m + yaw_deg / theta_step_deg
+        if math.isfinite(cost):
+            costs[index] = cost
+    return costs
+
+
+def localize(
+    poses: Mapping[int, Any] | Sequence[Any],
+    d_step_m: float = D_STEP_M,
+    theta_step_deg: float = THETA_STEP_DEG,
+    min_ahead_m: float = 0.0,
+) -> int | None:
+    """Index of the keyframe with minimal cost (ties: lowest index); None if none is frontal."""
+    costs = localization_costs(poses, d_step_m, theta_step_deg, min_ahead_m)
+    if not costs:
+        return None
+    best = min(costs.values())
+    return min(k for k, c in costs.items() if c <= best + _TIE)

@@ -1,0 +1,318 @@
+"""The autonomous navigation loop (paper 4.3.3, 4.3.4, Algorithm A5) as a pure state machine.
+
+One frame's inputs go in (:class:`FrameInputs`), one :class:`Decision` comes out; there is no
+I/O and no clock (deadlines are the caller's: it calls :meth:`Navigator.stop`). The robot
+follows ``path``, a list of keyframe ids; the *active* keyframe is the one it registers
+against and drives to.
+
+Rules, in the order they are applied to a frame:
+
+1. **Obstacle** (A5 line 9): the watchdog reports blocked (or the robot refused the previous
+   move: ``bumped``, a collision the depth test could not see) while the policy proposes
+   ``forward`` -> never forward. With a map: recovery. Without: hold still (a no-motion step)
+   for up to ``max_blocked`` consecutive frames, then stop: a memory path has no alternative
+   route, and the paper assumes static obstacles, but a passing one may clear.
+2. **Low similarity** (A5 line 16): embedding similarity to the active keyframe below
+   ``eps_nav``. With a map: recovery. Without a map there is nothing to replan; an ``recovery``
+   event (``action: "continue"``) is reported and the frame goes on to the rules below: the
+   registration is local geometric evidence, stronger than a global embedding, so an ok
+   registration is still followed; a ``low_similarity`` streak of ``max_lost`` frames stops.
+3. **Registration failed** (``ok`` False, or none): the proposal is not used. The robot turns
+   in place (safe for a disc robot) towards where the active keyframe looked, judged from the
+   last ok registration against it (the point ``search_depth_m`` in front of the keyframe;
+   ``left`` when unknown), keeping the same direction for the whole streak so that a streak of
+   36 turns covers a full circle. After ``max_registration_failures`` in a row: recovery with a
+   map, stop without.
+4. **Proposal**: ``forward``/``left``/``right`` are executed. ``update`` (or ``finish``) moves
+   to the next keyframe of the path (command ``update``); on the last keyframe it is
+   ``finish`` and the navigation is done. A missing proposal with an ok registration stops.
+
+**Recovery** (4.3.3, with a map): the edge ``previous -> active`` (the last keyframe reached ->
+the one being approached) is disconnected, the path is replanned from ``previous`` to the goal
+by Dijkstra and the robot heads to the new path's second node; events ``recovery``,
+``edge_removed``, ``replanned``. The command is a no-motion step (:data:`NO_MOTION`), so the
+next frame is registered against the new active keyframe from the same place. With no previous
+node (still heading to the first keyframe after localization), no path left, or more than
+``max_recoveries``, it stops (the caller may localize again, Algorithm A4, and start a new
+Navigator on the edited ``graph``).
+
+A :class:`Decision` with ``command None`` is a stop (``done`` True, ``reason`` says why); one
+with ``command "finish"`` and ``done`` True is success. Those two outcomes are not repeated in
+``events`` (the caller reports them as ``stopped`` / ``finished``); ``events`` holds the
+intermediate ones: ``keyframe``, ``recovery``, ``edge_removed``, ``replanned``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import networkx as nx
+import numpy as np
+
+from topnav import geometry
+from topnav.params import ALL_ACTIONS, EPS_NAV, THETA_STEP_DEG
+from topnav.planner import remove_edge, replan
+
+# The camera executes update/finish without moving and returns a fresh frame: the one
+# no-motion step of the command set.
+NO_MOTION = "update"
+FULL_TURN = round(360.0 / THETA_STEP_DEG)
+
+Event = tuple[str, dict[str, Any]]
+
+
+@dataclass(frozen=True)
+class FrameInputs:
+    """Everything the navigator uses from one frame ``seq``."""
+
+    seq: int
+    registration: Any | None  # RelativePose-like: ok, R, t (None: not registered)
+    action: str | None  # the policy's proposal
+    probs: Sequence[float] | None = None
+    similarity: float | None = None  # cosine similarity to the active keyframe
+    obstacle: bool = False  # the watchdog's frontal test
+    bumped: bool = False  # the robot refused the previous move (a collision, the sim's blocked)
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What to do after frame ``seq``: ``command`` for the camera (None: stop)."""
+
+    seq: int
+    command: str | None
+    keyframe: int  # the active keyframe for the next frame
+    done: bool
+    reason: str = ""
+    events: list[Event] = field(default_factory=list)
+
+
+class Navigator:
+    """Follow ``path`` (keyframe ids) to its last node; with ``graph``, recover by replanning."""
+
+    def __init__(
+        self,
+        path: Sequence[int],
+        eps_nav: float = EPS_NAV,
+        graph: nx.DiGraph | None = None,
+        goal: int | None = None,
+        max_recoveries: int = 20,
+        max_registration_failures: int = FULL_TURN,
+        max_blocked: int = 10,
+        max_lost: int = FULL_TURN,
+        max_steps: int | None = None,
+        search_depth_m: float = 2.0,
+    ) -> None:
+        path = [int(n) for n in path]
+        if not path:
+            raise ValueError("path must hold at least one keyframe")
+        if goal is not None and int(goal) != path[-1]:
+            raise ValueError(f"goal {goal} is not the last node of the path {path}")
+        if graph is not None:
+            missing = [n for n in path if n not in graph]
+            if missing:
+                raise ValueError(f"path nodes {missing} are not in the map")
+            gaps = [(u, v) for u, v in zip(path[:-1], path[1:], strict=True)
+                    if not graph.has_edge(u, v)]
+            if gaps:
+                raise ValueError(f"path {path} uses edges missing from the map: {gaps}")
+            graph = graph.copy()  # recovery edits our copy, never the caller's map
+        for name, value in (("max_recoveries", max_recoveries),
+                            ("max_registration_failures", max_registration_failures),
+                            ("max_blocked", max_blocked), ("max_lost", max_lost)):
+            if value < 1:
+                raise ValueError(f"{name} must be >= 1, got {value}")
+        self.eps_nav = float(eps_nav)
+        self.graph = graph
+        self.goal = path[-1]
+        self.max_recoveries = max_recoveries
+        self.max_registration_failures = max_registration_failures
+        self.max_blocked = max_blocked
+        self.max_lost = max_lost
+        self.max_steps = max_steps
+        self.search_depth_m = search_depth_m
+        self._path = path
+        self._index = 0
+        self._done = False
+        self._reason = ""
+        self._last_seq: int | None = None
+        self.steps = 0
+        self.recoveries = 0
+        self._failures = 0
+        self._blocked = 0
+        self._lost = 0
+        self._search: str | None = None  # turn of the current registration-failure streak
+        self._hint: str | None = None  # search turn from the last ok registration
+
+    # ------------------------------------------------------------------ state
+
+    @property
+    def path(self) -> list[int]:
+        return list(self._path)
+
+    @property
+    def index(self) -> int:
+        """Position of the active keyframe in :attr:`path`."""
+        return self._index
+
+    @property
+    def active_keyframe(self) -> int:
+        return self._path[self._index]
+
+    @property
+    def previous_keyframe(self) -> int | None:
+        """The last keyframe reached (None before the first one)."""
+        return self._path[self._index - 1] if self._index > 0 else None
+
+    @property
+    def done(self) -> bool:
+        return self._done
+
+    @property
+    def reason(self) -> str:
+        return self._reason
+
+    # ------------------------------------------------------------------ decisions
+
+    def stop(self, reason: str, seq: int | None = None, events: list[Event] | None = None
+             ) -> Decision:
+        """End the navigation without motion (deadline missed, operator stopped, ...)."""
+        self._done, self._reason = True, reason
+        last = self._last_seq if self._last_seq is not None else -1
+        return Decision(last if seq is None else seq, None, self.active_keyframe, True, reason,
+                        list(events or []))
+
+    def step(self, inp: FrameInputs) -> Decision:
+        """Decide on one frame (see the module text for the rules)."""
+        if self._done:
+            return Decision(inp.seq, None, self.active_keyframe, True, self._reason, [])
+        if self._last_seq is not None and inp.seq <= self._last_seq:
+            raise ValueError(f"frame seq {inp.seq} is not after the last decided frame "
+                             f"{self._last_seq}")
+        if inp.action is not None and inp.action not in ALL_ACTIONS:
+            raise ValueError(f"policy action {inp.action!r}, expected one of {ALL_ACTIONS}")
+        self._last_seq = inp.seq
+        self.steps += 1
+        if self.max_steps is not None and self.steps > self.max_steps:
+            return self.stop(f"step limit {self.max_steps} reached", inp.seq)
+        reg = inp.registration
+        reg_ok = reg is not None and bool(reg.ok)
+        proposal = inp.action if reg_ok else None
+        events: list[Event] = []
+
+        # 1. obstacle while the proposal is forward: never forward.
+        if (inp.obstacle or inp.bumped) and proposal == "forward":
+            self._blocked += 1
+            if self.graph is not None:
+                return self._recover("obstacle" if inp.obstacle else "bumped", inp.seq)
+            if self._blocked > self.max_blocked:
+                return self.stop(f"obstacle ahead for {self._blocked} frames and no map to "
+                                 "replan around it", inp.seq)
+            return self._decide(inp.seq, NO_MOTION, [("recovery", {
+                "cause": "obstacle" if inp.obstacle else "bumped", "action": "hold",
+                "keyframe": self.active_keyframe, "count": self._blocked})])
+        self._blocked = 0
+
+        # 2. low similarity to the active keyframe.
+        if inp.similarity is not None and inp.similarity < self.eps_nav:
+            self._lost += 1
+            if self.graph is not None:
+                return self._recover("low_similarity", inp.seq, similarity=inp.similarity)
+            if self._lost >= self.max_lost:
+                return self.stop(f"similarity below eps_nav {self.eps_nav} for {self._lost} "
+                                 "frames and no map to replan", inp.seq)
+            events.append(("recovery", {
+                "cause": "low_similarity", "action": "continue", "keyframe": self.active_keyframe,
+                "similarity": float(inp.similarity), "count": self._lost}))
+        else:
+            self._lost = 0
+
+        # 3. failed registration: turn in place towards where the keyframe looked.
+        if not reg_ok:
+            self._failures += 1
+            reason = "" if reg is None else str(getattr(reg, "reason", ""))
+            if self._failures >= self.max_registration_failures:
+                if self.graph is not None:
+                    return self._recover("registration_failed", inp.seq, events=events)
+                return self.stop(f"registration against keyframe {self.active_keyframe} failed "
+                                 f"{self._failures} times in a row ({reason or 'no pose'})",
+                                 inp.seq, events)
+            if self._search is None:
+                self._search = self._hint or "left"
+            events.append(("recovery", {
+                "cause": "registration_failed", "action": self._search,
+                "keyframe": self.active_keyframe, "count": self._failures, "reason": reason}))
+            return self._decide(inp.seq, self._search, events)
+        self._failures = 0
+        self._search = None
+        self._hint = self._search_turn(reg)
+
+        # 4. the policy's proposal.
+        if proposal is None:
+            return self.stop("registration ok but no policy proposal", inp.seq, events)
+        if proposal in ("update", "finish"):
+            if self._index == len(self._path) - 1:
+                self._done, self._reason = True, f"reached the last keyframe {self.goal}"
+                return Decision(inp.seq, "finish", self.active_keyframe, True, self._reason,
+                                events)
+            self._advance()
+            events.append(("keyframe", {"keyframe": self.active_keyframe,
+                                        "index": self._index}))
+            return self._decide(inp.seq, "update", events)
+        return self._decide(inp.seq, proposal, events)
+
+    # ------------------------------------------------------------------ helpers
+
+    def _decide(self, seq: int, command: str, events: list[Event]) -> Decision:
+        return Decision(seq, command, self.active_keyframe, False, "", events)
+
+    def _advance(self) -> None:
+        self._index += 1
+        self._hint = None  # the last registration was against the previous keyframe
+        self._lost = 0
+
+    def _search_turn(self, reg: Any) -> str | None:
+        """Turn towards the point the keyframe's camera looked at (``search_depth_m`` ahead)."""
+        try:
+            R = np.asarray(reg.R, dtype=np.float64)
+            offset = geometry.keyframe_offset(R, reg.t)
+        except (AttributeError, ValueError):
+            return None
+        target = offset + self.search_depth_m * R.T @ np.array([0.0, 0.0, 1.0])
+        bearing = math.atan2(target[0], target[2])  # x right, z forward: > 0 is to the right
+        if not math.isfinite(bearing) or bearing == 0.0:
+            return None
+        return "right" if bearing > 0 else "left"
+
+    def _recover(self, cause: str, seq: int, similarity: float | None = None,
+                 events: list[Event] | None = None) -> Decision:
+        """4.3.3: disconnect previous -> active, replan from previous to the goal."""
+        assert self.graph is not None
+        events = list(events or [])
+        self.recoveries += 1
+        detail: dict[str, Any] = {"cause": cause, "action": "replan",
+                                  "keyframe": self.active_keyframe, "count": self.recoveries}
+        if similarity is not None:
+            detail["similarity"] = float(similarity)
+        events.append(("recovery", detail))
+        if self.recoveries > self.max_recoveries:
+            return self.stop(f"{cause}: more than {self.max_recoveries} recoveries", seq, events)
+        u, v = self.previous_keyframe, self.active_keyframe
+        if u is None:
+            return self.stop(f"{cause} before reaching the first keyframe {v} of the path: no "
+                             "edge to remove; localize again", seq, events)
+        removed = remove_edge(self.graph, u, v)
+        events.append(("edge_removed", {"from": u, "to": v, "cause": cause,
+                                        "existed": removed}))
+        new = replan(self.graph, u, self.goal)
+        if new is None or len(new) < 2:
+            return self.stop(f"{cause}: no path from keyframe {u} to the goal {self.goal} once "
+                             f"edge {u} -> {v} is removed", seq, events)
+        self._path, self._index = new, 1
+        self._hint, self._search = None, None
+        self._failures = self._blocked = self._lost = 0
+        events.append(("replanned", {"from": u, "goal": self.goal, "path": list(new),
+                                     "cause": cause, "keyframe": self.active_keyframe}))
+        return self._decide(seq, NO_MOTION, events)

@@ -1,0 +1,105 @@
+"""Frontal obstacle test on the depth image (paper section 4.3.3, "Obstacle Detection").
+
+The paper flags an obstacle when "any point within a predefined threshold distance
+eps_distance is found directly ahead". Our agent is a disc of radius ``agent_radius_m`` with
+the camera at its centre and moves in steps of ``d_step`` (0.25 m), so the test answers the
+question the planner needs: *would the next forward step bring the robot's front within
+eps_distance of something?*
+
+- "Directly ahead" is the corridor the disc sweeps when it drives straight: camera-frame points
+  with ``|X| <= agent_radius_m + lateral_margin_m`` whose height above the floor
+  (``camera_height_m - Y``, OpenCV y points down) lies in ``[floor_margin_m, max_height_m]``
+  (the floor itself and anything the robot passes under do not block).
+- The robot's front is taken as flat at ``agent_radius_m`` ahead of the camera (conservative
+  for a disc). After a step of ``lookahead_m`` its clearance to a point at depth Z is
+  ``Z - agent_radius_m - lookahead_m``; the frame is blocked when at least ``min_points`` corridor
+  points have a clearance below ``eps_distance``, i.e. ``Z < agent_radius_m + lookahead_m +
+  eps_distance`` (0.55 m with the defaults). ``lookahead_m=0`` gives the paper's literal test
+  measured from the robot's front.
+- Invalid depth (0, negative, NaN) is ignored.
+
+Blind zone: with a 90 degree vertical field of view the camera sees a point of height ``h`` only
+from depth ``(camera_height_m - h) / 0.996`` on (``cy / fy``), so with the sim's camera at 1.0 m
+an obstacle lower than ~0.45 m is out of sight before it comes within the blocking depth, and
+nothing beside the disc's front edge is visible below ~0.25 m depth. Such obstacles are left to
+the robot's own refusal of a colliding move (the sim's ``blocked``, which the navigator treats
+as a bump).
+
+``agent_radius_m`` and ``camera_height_m`` default to the sim's agent (topnav.sim
+AGENT_RADIUS_M, CAMERA_HEIGHT_M); a different robot passes its own.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from topnav.params import D_STEP_M, EPS_DISTANCE_M
+
+AGENT_RADIUS_M = 0.2
+CAMERA_HEIGHT_M = 1.0
+LATERAL_MARGIN_M = 0.05
+FLOOR_MARGIN_M = 0.05
+MAX_HEIGHT_M = 2.0
+MIN_POINTS = 3
+# Reported as nearest_m when the corridor holds no valid point (messages need a finite value).
+MAX_RANGE_M = 50.0
+
+
+def blocking_depth(eps_distance: float = EPS_DISTANCE_M, agent_radius_m: float = AGENT_RADIUS_M,
+                   lookahead_m: float = D_STEP_M) -> float:
+    """Depth (m, camera frame) below which a corridor point blocks the next forward step."""
+    return agent_radius_m + lookahead_m + eps_distance
+
+
+def frontal_obstacle(
+    depth: np.ndarray,
+    K: np.ndarray,
+    eps_distance: float = EPS_DISTANCE_M,
+    *,
+    agent_radius_m: float = AGENT_RADIUS_M,
+    lateral_margin_m: float = LATERAL_MARGIN_M,
+    lookahead_m: float = D_STEP_M,
+    camera_height_m: float = CAMERA_HEIGHT_M,
+    floor_margin_m: float = FLOOR_MARGIN_M,
+    max_height_m: float = MAX_HEIGHT_M,
+    min_points: int = MIN_POINTS,
+) -> tuple[bool, float]:
+    """(blocked, nearest_m): is a forward step unsafe, and the nearest corridor depth in metres.
+
+    ``depth`` (H, W) metres, 0/NaN invalid; ``K`` (3, 3) intrinsics. ``nearest_m`` is the
+    smallest depth Z of a valid corridor point, or :data:`MAX_RANGE_M` when there is none.
+    """
+    depth = np.asarray(depth)
+    if depth.ndim != 2 or depth.size == 0 or depth.dtype.kind != "f":
+        raise ValueError(f"depth must be a non-empty (H, W) float map in metres, got "
+                         f"{depth.dtype} {depth.shape}")
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ValueError(f"K must be a finite (3, 3) intrinsics matrix with fx, fy > 0, got {K!r}")
+    for name, value in (("eps_distance", eps_distance), ("agent_radius_m", agent_radius_m),
+                        ("lateral_margin_m", lateral_margin_m), ("lookahead_m", lookahead_m)):
+        if not np.isfinite(value) or value < 0:
+            raise ValueError(f"{name} must be a finite distance >= 0, got {value}")
+    if not floor_margin_m < max_height_m:
+        raise ValueError(f"floor_margin_m ({floor_margin_m}) must be below max_height_m "
+                         f"({max_height_m})")
+    if min_points < 1:
+        raise ValueError(f"min_points must be >= 1, got {min_points}")
+
+    h, w = depth.shape
+    z = depth.astype(np.float64)
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(z) & (z > 0)
+    z = np.where(valid, z, 0.0)
+    x_ratio = (np.arange(w) - K[0, 2]) / K[0, 0]
+    y_ratio = (np.arange(h) - K[1, 2]) / K[1, 1]
+    lateral = np.abs(z * x_ratio[None, :])
+    height = camera_height_m - z * y_ratio[:, None]
+    corridor = (valid & (lateral <= agent_radius_m + lateral_margin_m)
+                & (height >= floor_margin_m) & (height <= max_height_m))
+    ahead = z[corridor]
+    if ahead.size == 0:
+        return False, MAX_RANGE_M
+    limit = blocking_depth(eps_distance, agent_radius_m, lookahead_m)
+    blocked = int(np.count_nonzero(ahead < limit)) >= min_points
+    return bool(blocked), float(min(ahead.min(), MAX_RANGE_M))

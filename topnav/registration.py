@@ -1,0 +1,245 @@
+"""Relative pose of an RGB-D observation to a keyframe (paper section 3.2, Algorithm A1).
+
+``relative_pose`` matches the observed frame's features (source) with the keyframe's (target),
+back-projects the matches with K and each frame's depth, and fits ``T_key_obs``
+(``p_key = R @ p_obs + t``, see :mod:`topnav.geometry` for the conventions):
+
+- ``mode="paper"``: Algorithm A1 exactly, one Kabsch/SVD fit on every match with valid depth in
+  both frames, RMSE over those matches.
+- ``mode="robust"`` (default): matches with invalid depth dropped; seeded RANSAC over 3-point
+  Kabsch fits, scored by MSAC (truncated squared residuals) with an inlier threshold in metres;
+  refit on the inliers (repeated while the inlier set changes); RMSE over the final inliers.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from topnav import geometry
+from topnav.features import FeatureBackend, Features, make_backend
+
+MODES: tuple[str, ...] = ("paper", "robust")
+
+DEFAULTS: dict[str, Any] = {
+    "min_matches": 8,  # matches with valid depth needed to try a fit (both modes)
+    "min_inliers": 8,  # robust mode: inliers needed for ok
+    "inlier_threshold_m": 0.05,  # robust mode: |R p_obs + t - p_key| below this is an inlier
+    "ransac_iterations": 1000,  # robust mode: most hypotheses drawn
+    "ransac_confidence": 0.999,  # robust mode: adaptive stop once this sure of an all-inlier sample
+    "refine_iterations": 5,  # robust mode: most refits on the inlier set
+    "min_sample_area_m2": 1e-4,  # robust mode: skip near-collinear 3-point samples
+}
+
+_BATCH = 128  # RANSAC hypotheses evaluated per vectorised batch
+
+
+@dataclass
+class RelativePose:
+    """T_key_obs with its registration error; R = I, t = 0 and rmse = inf when not ok."""
+
+    R: np.ndarray
+    t: np.ndarray
+    q: np.ndarray
+    rmse: float
+    matches: int
+    inliers: int
+    ok: bool
+    reason: str = ""
+
+    @property
+    def ahead(self) -> float:
+        """Forward distance (m) of the keyframe in front of the robot (offset z)."""
+        return geometry.ahead_and_lateral(self.R, self.t)[0]
+
+    @property
+    def lateral(self) -> float:
+        """Off-axis distance (m) of the keyframe from the robot: norm(offset x, offset y)."""
+        return geometry.ahead_and_lateral(self.R, self.t)[1]
+
+    @property
+    def yaw(self) -> float:
+        """Robot heading minus keyframe heading (rad), positive = robot looks further left."""
+        return geometry.yaw_from_matrix(self.R)
+
+    def as_vector(self) -> np.ndarray:
+        """The navigator's input [x, y, z, q0, q1, q2, q3, rmse] (paper section 5.2.1)."""
+        return np.array([*self.t, *self.q, self.rmse], dtype=np.float64)
+
+    @classmethod
+    def failed(cls, matches: int, inliers: int, reason: str) -> RelativePose:
+        return cls(np.eye(3), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), math.inf,
+                   matches, inliers, False, reason)
+
+    @classmethod
+    def from_fit(cls, R: np.ndarray, t: np.ndarray, err: float, matches: int,
+                 inliers: int) -> RelativePose:
+        return cls(R, t, geometry.quat_from_matrix(R), err, matches, inliers, True, "")
+
+
+def _check_depth(name: str, depth: np.ndarray, features: Features) -> np.ndarray:
+    depth = np.asarray(depth)
+    if depth.ndim != 2:
+        raise ValueError(f"{name} must be a 2-D (H, W) depth map in metres, got {depth.shape}")
+    w, h = features.image_size
+    if depth.shape != (h, w):
+        raise ValueError(
+            f"{name} has shape {depth.shape} but its features come from a {w}x{h} image"
+        )
+    return depth
+
+
+def _merge_config(config: dict[str, Any] | None) -> dict[str, Any]:
+    unknown = set(config or {}) - set(DEFAULTS)
+    if unknown:
+        raise ValueError(
+            f"unknown registration config keys {sorted(unknown)}; known {sorted(DEFAULTS)}"
+        )
+    return {**DEFAULTS, **(config or {})}
+
+
+def ransac_kabsch(
+    P_obs: np.ndarray, P_key: np.ndarray, seed: int = 0, config: dict[str, Any] | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Seeded RANSAC over 3-point Kabsch fits, then refits on the inliers.
+
+    Returns (R, t, inlier mask). The mask is empty (all False) when no sample was usable.
+    """
+    c = _merge_config(config)
+    n = len(P_obs)
+    thr2 = float(c["inlier_threshold_m"]) ** 2
+    rng = np.random.default_rng(seed)
+    best_cost, best = math.inf, None
+    needed, drawn = int(c["ransac_iterations"]), 0
+    log_fail = math.log(1.0 - float(c["ransac_confidence"]))
+    while drawn < needed:
+        idx = rng.integers(0, n, size=(_BATCH, 3))
+        drawn += _BATCH
+        distinct = (idx[:, 0] != idx[:, 1]) & (idx[:, 0] != idx[:, 2]) & (idx[:, 1] != idx[:, 2])
+        S_obs, S_key = P_obs[idx], P_key[idx]
+        area = 0.5 * np.linalg.norm(
+            np.cross(S_obs[:, 1] - S_obs[:, 0], S_obs[:, 2] - S_obs[:, 0]), axis=1
+        )
+        usable = distinct & (area > float(c["min_sample_area_m2"]))
+        if not usable.any():
+            continue
+        R, t = geometry.kabsch_batch(S_obs[usable], S_key[usable])
+        r2 = np.sum((np.einsum("bij,nj->bni", R, P_obs) + t[:, None] - P_key) ** 2, axis=2)
+        cost = np.minimum(r2, thr2).sum(axis=1)  # MSAC: inliers count by residual, outliers by thr
+        k = int(np.argmin(cost))
+        if cost[k] < best_cost:
+            best_cost, best = float(cost[k]), (R[k], t[k])
+            w = float(np.mean(r2[k] < thr2))
+            # Adaptive stop: enough draws to have hit an all-inlier sample with the confidence.
+            if w >= 1.0:
+                needed = min(needed, drawn)
+            elif w > 0.0:
+                needed = min(needed, int(math.ceil(log_fail / math.log(1.0 - w**3))))
+    if best is None:
+        return np.eye(3), np.zeros(3), np.zeros(n, dtype=bool)
+    R, t = best
+    inliers = geometry.residuals(R, t, P_obs, P_key) ** 2 < thr2
+    for _ in range(int(c["refine_iterations"])):
+        if inliers.sum() < 3:
+            break
+        R, t = geometry.kabsch(P_obs[inliers], P_key[inliers])
+        refit = geometry.residuals(R, t, P_obs, P_key) ** 2 < thr2
+        if np.array_equal(refit, inliers):
+            break
+        inliers = refit
+    return R, t, inliers
+
+
+def relative_pose(
+    obs: Features,
+    obs_depth: np.ndarray,
+    key: Features,
+    key_depth: np.ndarray,
+    K: np.ndarray,
+    backend: FeatureBackend,
+    mode: str = "robust",
+    seed: int = 0,
+    config: dict[str, Any] | None = None,
+) -> RelativePose:
+    """T_key_obs of the observed frame (source) relative to the keyframe (target)."""
+    if mode not in MODES:
+        raise ValueError(f"registration mode must be one of {MODES}, got {mode!r}")
+    c = _merge_config(config)
+    obs_depth = _check_depth("obs_depth", obs_depth, obs)
+    key_depth = _check_depth("key_depth", key_depth, key)
+
+    m = backend.match(obs, key)
+    uv_obs, uv_key = m.points(obs, key)
+    P_obs, valid_obs = geometry.backproject(uv_obs, obs_depth, K)
+    P_key, valid_key = geometry.backproject(uv_key, key_depth, K)
+    valid = valid_obs & valid_key
+    P_obs, P_key = P_obs[valid], P_key[valid]
+    n = len(P_obs)
+    need = max(3, int(c["min_matches"]))
+    if n < need:
+        return RelativePose.failed(
+            len(m), 0, f"too few matches: {n} with valid depth of {len(m)} matched, need {need}"
+        )
+    if mode == "paper":
+        R, t = geometry.kabsch(P_obs, P_key)
+        return RelativePose.from_fit(R, t, geometry.rmse(R, t, P_obs, P_key), len(m), n)
+
+    R, t, inliers = ransac_kabsch(P_obs, P_key, seed=seed, config=c)
+    count = int(inliers.sum())
+    need = max(3, int(c["min_inliers"]))
+    if count < need:
+        return RelativePose.failed(
+            len(m), count,
+            f"too few inliers: {count} of {n} matches within {c['inlier_threshold_m']} m, "
+            f"need {need}",
+        )
+    err = geometry.rmse(R, t, P_obs[inliers], P_key[inliers])
+    return RelativePose.from_fit(R, t, err, len(m), count)
+
+
+class Registrar:
+    """A feature backend, a mode and a config: registers observations against keyframes.
+
+    Keyframe features come from :meth:`features` once and are reused by the caller.
+    """
+
+    def __init__(
+        self,
+        backend: str | FeatureBackend = "disk+lightglue",
+        mode: str = "robust",
+        config: dict[str, Any] | None = None,
+        backend_config: dict[str, Any] | None = None,
+        seed: int = 0,
+    ) -> None:
+        if mode not in MODES:
+            raise ValueError(f"registration mode must be one of {MODES}, got {mode!r}")
+        self.config = _merge_config(config)
+        if isinstance(backend, str):
+            backend = make_backend(backend, backend_config)
+        self.backend = backend
+        self.mode = mode
+        self.seed = seed
+
+    def features(self, rgb: np.ndarray) -> Features:
+        """Features of one RGB image (uint8 H x W x 3)."""
+        return self.backend.extract(rgb)
+
+    def register_features(self, obs_features: Features, obs_depth: np.ndarray,
+                          key_features: Features, key_depth: np.ndarray,
+                          K: np.ndarray) -> RelativePose:
+        """T_key_obs from already extracted observation features."""
+        return relative_pose(obs_features, obs_depth, key_features, key_depth, K, self.backend,
+                             mode=self.mode, seed=self.seed, config=self.config)
+
+    def register(self, obs_rgb: np.ndarray | Features, obs_depth: np.ndarray,
+                 key_features: Features, key_depth: np.ndarray, K: np.ndarray) -> RelativePose:
+        """T_key_obs of an observed RGB-D frame relative to a keyframe's cached features.
+
+        obs_rgb is the observed image, or its features when they were already extracted (one
+        observation registered against several keyframes, as in localization).
+        """
+        obs = obs_rgb if isinstance(obs_rgb, Features) else self.features(obs_rgb)
+        return self.register_features(obs, obs_depth, key_features, key_depth, K)

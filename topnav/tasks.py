@@ -1,0 +1,249 @@
+"""The paper's phases as runs of the operator graph: teach, retrace, repeat.
+
+Each task starts the operators it needs from the dataflow file (as processes,
+through :class:`topnav.dataflow.Supervisor`), watches the bus from its own Zenoh
+session and returns a summary. There is no second control loop: the planner
+operator decides, the camera operator executes.
+
+Building a visual memory from a recording is offline work over MCAP
+(:func:`build_memory`).
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from topnav.bus import Inbox, decode, open_session
+from topnav.dataflow import Dataflow, Supervisor
+from topnav.params import EPS_SELECT
+
+log = logging.getLogger("topnav.tasks")
+
+Progress = Callable[[str], None]
+
+
+class TaskError(RuntimeError):
+    """A task that could not run to its end (an operator gave up, a time-out)."""
+
+
+@contextmanager
+def running(flow: Dataflow, operators: list[str], log_dir: Path) -> Iterator[tuple[Any, Any]]:
+    """Start ``operators`` of ``flow`` and open an observer session on its hub."""
+    with Supervisor(flow, only=operators, log_dir=log_dir) as sup:
+        session = open_session(connect=[flow.endpoint])
+        try:
+            yield sup, session
+        finally:
+            session.close()
+
+
+class Trajectory:
+    """Ground-truth poses of the camera frames, by ``seq`` (sim only, for scoring)."""
+
+    def __init__(self, session: Any, flow: Dataflow) -> None:
+        self.poses: dict[int, np.ndarray] = {}
+        self.actions: dict[int, str] = {}
+        self.blocked = 0
+        self._inbox = Inbox(session, flow.key("camera/rgbd"), "topnav.RGBD",
+                            on_message=self._add, keep=2)
+
+    def _add(self, msg: dict[str, Any]) -> None:
+        if msg["seq"] not in self.poses:
+            self.poses[msg["seq"]] = msg["pose_gt"]
+            self.actions[msg["seq"]] = msg["action"]
+            self.blocked += bool(msg["blocked"])
+
+    def ordered(self) -> np.ndarray:
+        return np.array([self.poses[k] for k in sorted(self.poses)]).reshape(-1, 3)
+
+    def length_m(self) -> float:
+        xy = self.ordered()[:, :2]
+        return float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()) if len(xy) > 1 else 0.0
+
+    def close(self) -> None:
+        self._inbox.close()
+
+
+def _wait(sup: Any, done: Callable[[], bool], timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not done():
+        sup.poll()
+        if sup.failed:
+            raise TaskError(f"{what}: operator(s) {sup.failed} crashed and were given up on "
+                            f"(logs in the task's log folder)")
+        if time.monotonic() > deadline:
+            raise TaskError(f"{what}: not done within {timeout_s:.0f} s")
+        time.sleep(0.05)
+
+
+def teach(flow: Dataflow, scene: str, route: str, out: Path, seed: int = 0,
+          teleop: bool = False, timeout_s: float = 1800.0,
+          progress: Progress = log.info) -> dict[str, Any]:
+    """Drive ``route`` (scripted expert, or a human with ``teleop``) and record it to ``out``."""
+    driver = "teleop" if teleop else "expert"
+    flow = flow.with_params(
+        camera={"scene": scene, "seed": seed, "route": route,
+                "wait_for": ["recorder", driver]},
+        recorder={"out": str(out)},
+        **({} if teleop else {"expert": {"scene": scene, "seed": seed, "route": route}}),
+    )
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with running(flow, ["recorder", driver, "camera"], out.parent / "logs") as (sup, session):
+        traj = Trajectory(session, flow)
+        last = [0]
+
+        def finished() -> bool:
+            if len(traj.poses) >= last[0] + 50:
+                last[0] = len(traj.poses)
+                progress(f"teach {scene}/{route}: {last[0]} frames")
+            return "finish" in traj.actions.values()
+
+        _wait(sup, finished, timeout_s, f"teach {scene}/{route}")
+        time.sleep(0.5)  # let the recorder write the last frame
+        traj.close()
+    return {"recording": str(out), "frames": len(traj.poses), "blocked": traj.blocked,
+            "trajectory_m": round(traj.length_m(), 3)}
+
+
+def recorded_frames(recording: Path) -> Iterator[dict[str, Any]]:
+    """The decoded ``camera/rgbd`` frames of a recording, each ``seq`` once, in order."""
+    from topnav.recording import iter_messages
+
+    seen: set[int] = set()
+    for _topic, payload, _t in iter_messages(str(recording), topics="*/camera/rgbd"):
+        msg = decode(payload, "topnav.RGBD")
+        if msg["seq"] not in seen:
+            seen.add(msg["seq"])
+            yield msg
+
+
+def build_memory(recording: Path, out: Path, eps_select: float = EPS_SELECT,
+                 embedder: str = "efficientnet-lite0",
+                 backends: tuple[str, ...] = ("disk+lightglue",),
+                 progress: Progress = log.info) -> dict[str, Any]:
+    """Visual memory (Algorithm A2) of a recorded traversal, with cached keyframe features."""
+    from topnav.embedding import make_embedder
+    from topnav.features import make_backend
+    from topnav.memory import VisualMemory, select_keyframes
+
+    frames = list(recorded_frames(recording))
+    if not frames:
+        raise TaskError(f"{recording}: no camera/rgbd frames in this recording")
+    model = make_embedder(embedder)
+    embeddings = np.concatenate([model.embed(np.stack([f["rgb"] for f in frames[i:i + 16]]))
+                                 for i in range(0, len(frames), 16)])
+    progress(f"memory: embedded {len(frames)} frames")
+    keep = select_keyframes(embeddings, eps_select)
+    features = {}
+    for name in backends:
+        backend = make_backend(name)
+        features[name] = [backend.extract(frames[i]["rgb"]) for i in keep]
+        progress(f"memory: {name} features of {len(keep)} keyframes")
+    memory = VisualMemory(
+        rgb=np.stack([frames[i]["rgb"] for i in keep]),
+        depth=np.stack([frames[i]["depth"] for i in keep]),
+        K_cam=frames[0]["K"],
+        embeddings=embeddings[keep],
+        frame_indices=np.array(keep),
+        poses_gt=np.stack([frames[i]["pose_gt"] for i in keep]),
+        meta={"embedder": model.name, "eps_select": eps_select, "source": str(recording),
+              "frames": len(frames)},
+    )
+    for name, feats in features.items():
+        memory.set_keyframe_features(name, feats)
+    memory.save(out)
+    return {"memory": str(out), "frames": len(frames), "keyframes": len(keep),
+            "frames_per_keyframe": round(len(frames) / len(keep), 2)}
+
+
+def _events(session: Any, flow: Dataflow) -> tuple[queue.Queue, Inbox]:
+    events: queue.Queue = queue.Queue()
+    return events, Inbox(session, flow.key("planner/event"), "topnav.Event", on_message=events.put)
+
+
+def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
+                 start: tuple[float, float, float], memory: Path, recording: Path | None,
+                 timeout_s: float, progress: Progress, planner: dict[str, Any],
+                 what: str) -> tuple[list[dict[str, Any]], Trajectory]:
+    camera = {"scene": scene, "seed": seed, "start": list(start), "wait_for": operators}
+    params = {"camera": camera, "planner": {"memory": str(memory), **planner}}
+    if recording is not None:
+        params["recorder"] = {"out": str(recording)}
+        operators = [*operators, "recorder"]
+        camera["wait_for"] = operators
+    flow = flow.with_params(**params)
+    log_dir = (recording.parent if recording is not None else Path("recordings")) / "logs"
+    with running(flow, [*operators, "camera"], log_dir) as (sup, session):
+        events, inbox = _events(session, flow)
+        traj = Trajectory(session, flow)
+        seen: list[dict[str, Any]] = []
+
+        def ended() -> bool:
+            while not events.empty():
+                ev = events.get()
+                seen.append(ev)
+                if ev["event"] not in ("keyframe",):
+                    progress(f"{what}: frame {ev['seq']} {ev['event']} {ev['detail']}")
+            return any(e["event"] in ("finished", "stopped") for e in seen)
+
+        _wait(sup, ended, timeout_s, what)
+        time.sleep(0.5)
+        inbox.close()
+        traj.close()
+    return seen, traj
+
+
+def retrace(flow: Dataflow, scene: str, memory: Path, out: Path, seed: int = 0,
+            start: tuple[float, float, float] | None = None, timeout_s: float = 3600.0,
+            progress: Progress = log.info) -> dict[str, Any]:
+    """Manual path retracing (paper 4.1.3) by the ground-truth expert: a training CSV."""
+    from topnav.memory import VisualMemory
+
+    mem = VisualMemory.load(memory)
+    start = tuple(mem.poses_gt[0]) if start is None else start
+    out.parent.mkdir(parents=True, exist_ok=True)
+    events, traj = _run_planner(
+        flow, ["registration", "planner"], scene, seed, start, memory, None, timeout_s,
+        progress, {"driver": "expert", "dataset": str(out), "localize": False},
+        f"retrace {scene}")
+    end = events[-1] if events else {"event": "none", "detail": {}}
+    return {"dataset": str(out), "finished": end["event"] == "finished",
+            "steps": len(traj.poses), "detail": end["detail"]}
+
+
+def repeat(flow: Dataflow, scene: str, memory: Path, seed: int = 0,
+           start: tuple[float, float, float] | None = None, recording: Path | None = None,
+           model: str | None = None, timeout_s: float = 3600.0,
+           progress: Progress = log.info) -> dict[str, Any]:
+    """Follow a visual memory autonomously (paper tasks 1 and 2) and score it."""
+    from topnav.memory import VisualMemory
+
+    mem = VisualMemory.load(memory)
+    start = tuple(mem.poses_gt[0]) if start is None else start
+    planner: dict[str, Any] = {"driver": "navigator"}
+    ops = ["embedding", "registration", "policy", "watchdog", "planner"]
+    if model is not None:
+        flow = flow.with_params(policy={"model": model})
+    events, traj = _run_planner(flow, ops, scene, seed, start, memory, recording, timeout_s,
+                                progress, planner, f"repeat {scene}")
+    end = events[-1] if events else {"event": "none", "detail": {}}
+    poses = traj.ordered()
+    goal = mem.poses_gt[-1]
+    return {
+        "finished": end["event"] == "finished",
+        "goal_distance_m": round(float(np.linalg.norm(poses[-1, :2] - goal[:2])), 4),
+        "steps": max(len(poses) - 1, 0),
+        "trajectory_m": round(traj.length_m(), 3),
+        "recoveries": sum(e["event"] == "recovery" for e in events),
+        "end": end["event"], "detail": end["detail"],
+        "recording": str(recording) if recording is not None else None,
+        "trajectory": poses.round(4).tolist(),
+    }
