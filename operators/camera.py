@@ -12,7 +12,6 @@ import logging
 import queue
 import sys
 
-from topnav.bus import Inbox
 from topnav.runtime import operator_context, wait_alive
 
 log = logging.getLogger("topnav.camera")
@@ -42,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             start = next(iter(env.routes.values())).start
         commands: queue.Queue = queue.Queue()
-        inbox = Inbox(ctx.session, ctx.key("cmd/action"), "topnav.Command", on_message=commands.put)
+        ctx.inbox("cmd/action", "topnav.Command", on_message=commands.put)
 
         def publish(seq: int, obs, action: str) -> None:
             ctx.publish("camera/rgbd", "topnav.RGBD", seq=seq, rgb=obs.rgb, depth=obs.depth,
@@ -73,7 +72,6 @@ def main(argv: list[str] | None = None) -> int:
                 if obs.blocked:
                     log.warning("frame %d: %s blocked at %s", seq, last, obs.pose.round(3).tolist())
         finally:
-            inbox.close()
             env.close()
     return 0
 

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import sys
 
-from topnav.bus import Inbox
 from topnav.runtime import operator_context
 
-PARAMS = {"model": "efficientnet-lite0", "device": "cpu", "threads": 0}
+# One torch thread: the registration operator shares the cores (2 here), and torch
+# threads spinning against each other stall both (measured: 10x slower).
+PARAMS = {"model": "efficientnet-lite0", "device": "cpu", "threads": 1}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -19,7 +20,7 @@ def main(argv: list[str] | None = None) -> int:
         if ctx.params["threads"]:
             torch.set_num_threads(ctx.params["threads"])
         embedder = make_embedder(ctx.params["model"], device=ctx.params["device"])
-        frames = Inbox(ctx.session, ctx.key("camera/rgbd"), "topnav.RGBD", keep=2)
+        frames = ctx.inbox("camera/rgbd", "topnav.RGBD", keep=2)
         ctx.ready()
         done = -1
         while not ctx.stop.is_set():
@@ -30,7 +31,6 @@ def main(argv: list[str] | None = None) -> int:
             vector = embedder.embed(frame["rgb"])[0]
             ctx.publish("perception/embedding", "topnav.Embedding", seq=done,
                         vector=vector, model=embedder.name)
-        frames.close()
     return 0
 
 

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import sys
 
-from topnav.bus import Inbox
 from topnav.runtime import operator_context
 
 PARAMS = {"scene": "apartment", "seed": 0, "route": "", "max_steps": 5000}
@@ -26,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
             raise SystemExit(f"expert: route {p['route']!r} not in scene {p['scene']!r}; "
                              f"one of {sorted(routes)}")
         waypoints = routes[p["route"]].waypoints
-        frames = Inbox(ctx.session, ctx.key("camera/rgbd"), "topnav.RGBD", keep=2)
+        frames = ctx.inbox("camera/rgbd", "topnav.RGBD", keep=2)
         ctx.ready()
         done, index = -1, 0
         while not ctx.stop.is_set():
@@ -41,7 +40,6 @@ def main(argv: list[str] | None = None) -> int:
             ctx.publish("cmd/action", "topnav.Command", seq=done, action=action, source="expert")
             if action == "finish":
                 break
-        frames.close()
     return 0
 
 

@@ -21,9 +21,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from topnav.bus import Inbox, encode
+from topnav.bus import encode
 from topnav.params import EPS_NAV
 from topnav.runtime import OperatorContext, operator_context
 
@@ -90,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         memory = VisualMemory.load(p["memory"])
         name = memory_name(p["memory"])
         queryable = serve_keyframes(ctx, memory, name)
-        box = {k: Inbox(ctx.session, ctx.key(key), kind) for k, key, kind in (
+        box = {k: ctx.inbox(key, kind) for k, key, kind in (
             ("frame", "camera/rgbd", "topnav.RGBD"),
             ("embedding", "perception/embedding", "topnav.Embedding"),
             ("registration", "perception/registration", "topnav.Registration"),
@@ -100,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
         )}
         ctx.ready()
         needed = ["registration", "frame"] if expert else [
-            "registration", "embedding", "policy", "obstacle"]
+            "registration", "embedding", "policy", "obstacle", "frame"]
 
         def event(seq: int, what: str, **detail: Any) -> None:
             log.info("frame %d: %s %s", seq, what, detail)
@@ -111,6 +109,7 @@ def main(argv: list[str] | None = None) -> int:
                         memory=name, candidates=candidates)
 
         rows: list[dict[str, Any]] = []
+        skipped = 0
         frame = box["frame"].wait_next(-1, timeout=p["startup_timeout_s"])
         try:
             if frame is None:
@@ -151,6 +150,8 @@ def main(argv: list[str] | None = None) -> int:
                     action = retrace_action(got["frame"]["pose_gt"], memory.poses_gt[active])
                     if action == "update" and active == len(memory) - 1:
                         action = "finish"
+                    elif not reg["ok"]:
+                        skipped += 1  # no training input from a failed registration
                     else:
                         rows.append({"x": reg["t"][0], "y": reg["t"][1], "z": reg["t"][2],
                                      "q0": reg["q"][0], "q1": reg["q"][1], "q2": reg["q"][2],
@@ -166,7 +167,8 @@ def main(argv: list[str] | None = None) -> int:
                     decision = navigator.step(FrameInputs(
                         seq=seq, registration=relative_pose_from(got["registration"]),
                         action=got["policy"]["action"], probs=got["policy"]["probs"],
-                        similarity=sim, obstacle=got["obstacle"]["blocked"]))
+                        similarity=sim, obstacle=got["obstacle"]["blocked"],
+                        bumped=got["frame"]["blocked"]))
                     for what, detail in decision.events:
                         event(seq, what, **detail)
                     action, done, active = decision.command, decision.done, decision.keyframe
@@ -174,6 +176,8 @@ def main(argv: list[str] | None = None) -> int:
                         event(seq, "stopped", reason=decision.reason)
                         return 0
                 if done:
+                    ctx.publish("cmd/action", "topnav.Command", seq=seq, action="finish",
+                                source=p["driver"])
                     event(seq, "finished", keyframe=active, steps=seq)
                     return 0
                 ctx.publish("cmd/action", "topnav.Command", seq=seq, action=action,
@@ -188,10 +192,9 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             if expert and p["dataset"]:
                 write_dataset(p["dataset"], rows)
-                log.info("wrote %d rows to %s", len(rows), p["dataset"])
+                log.info("wrote %d rows to %s (%d failed registrations skipped)",
+                         len(rows), p["dataset"], skipped)
             queryable.undeclare()
-            for inbox in box.values():
-                inbox.close()
 
 
 if __name__ == "__main__":

@@ -6,7 +6,6 @@ import sys
 
 import numpy as np
 
-from topnav.bus import Inbox
 from topnav.runtime import operator_context
 
 PARAMS = {"model": "models/navigator.npz"}
@@ -17,7 +16,7 @@ def main(argv: list[str] | None = None) -> int:
 
     with operator_context("policy", PARAMS, argv) as ctx:
         model = NavigatorModel.load(ctx.params["model"])
-        regs = Inbox(ctx.session, ctx.key("perception/registration"), "topnav.Registration", keep=2)
+        regs = ctx.inbox("perception/registration", "topnav.Registration", keep=2)
         ctx.ready()
         done = -1
         while not ctx.stop.is_set():
@@ -25,11 +24,12 @@ def main(argv: list[str] | None = None) -> int:
             if reg is None:
                 continue
             done = reg["seq"]
-            x = np.concatenate([reg["t"], reg["q"], [reg["rmse"]]])
-            action, probs = model.predict(x)
+            if reg["ok"]:
+                action, probs = model.predict(np.concatenate([reg["t"], reg["q"], [reg["rmse"]]]))
+            else:  # a failed registration's pose is no input for the MLP
+                action, probs = None, np.zeros(len(model.classes))
             ctx.publish("policy/action", "topnav.PolicyAction", seq=done, action=action,
                         probs=np.asarray(probs, np.float32), classes=list(model.classes))
-        regs.close()
     return 0
 
 

@@ -10,17 +10,23 @@ step costs one extraction and one match.
 from __future__ import annotations
 
 import logging
+import queue
 import sys
 
 import numpy as np
 
-from topnav.bus import Inbox, fetch
+from topnav.bus import fetch
 from topnav.runtime import operator_context
 
 log = logging.getLogger("topnav.registration")
 
 PARAMS = {"backend": "disk+lightglue", "mode": "robust", "seed": 0, "frame_timeout_s": 5.0,
-          "threads": 0}
+          "threads": 1}
+
+
+def finite_rmse(pose) -> float:
+    """The bus carries finite numbers only; a failed pose (``ok`` False) says 0."""
+    return float(pose.rmse) if pose.ok else 0.0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -42,15 +48,18 @@ def main(argv: list[str] | None = None) -> int:
                 keyframes[memory, kid] = (registrar.features(data["rgb"]), data["depth"])
             return keyframes[memory, kid]
 
-        requests = Inbox(ctx.session, ctx.key("planner/keyframe"), "topnav.Keyframe", keep=8)
-        frames = Inbox(ctx.session, ctx.key("camera/rgbd"), "topnav.RGBD", keep=8)
+        # Requests are served in arrival order, each once: a localization and the first
+        # registration both ask about the same frame.
+        requests: queue.Queue = queue.Queue()
+        ctx.inbox("planner/keyframe", "topnav.Keyframe", on_message=requests.put)
+        frames = ctx.inbox("camera/rgbd", "topnav.RGBD", keep=8)
         ctx.ready()
-        done = -1
         while not ctx.stop.is_set():
-            req = requests.wait_next(done, timeout=0.2)
-            if req is None:
+            try:
+                req = requests.get(timeout=0.2)
+            except queue.Empty:
                 continue
-            done = seq = req["seq"]
+            seq = req["seq"]
             frame = frames.wait_for(seq, timeout=p["frame_timeout_s"])
             if frame is None:
                 log.warning("frame %d did not arrive within %.1f s", seq, p["frame_timeout_s"])
@@ -66,16 +75,14 @@ def main(argv: list[str] | None = None) -> int:
                 ctx.publish("perception/localization", "topnav.Localization", seq=seq,
                             keyframes=np.array(ids, np.int64),
                             t=np.array([r.t for r in poses]), q=np.array([r.q for r in poses]),
-                            rmse=np.array([r.rmse for r in poses]),
+                            rmse=np.array([finite_rmse(r) for r in poses]),
                             ok=np.array([r.ok for r in poses]))
                 continue
             pose = poses[0]
             ctx.publish("perception/registration", "topnav.Registration", seq=seq,
-                        keyframe=ids[0], t=pose.t, q=pose.q, rmse=pose.rmse,
+                        keyframe=ids[0], t=pose.t, q=pose.q, rmse=finite_rmse(pose),
                         matches=pose.matches, inliers=pose.inliers, ok=pose.ok,
                         reason=pose.reason)
-        requests.close()
-        frames.close()
     return 0
 
 

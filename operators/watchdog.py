@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import sys
 
-from topnav.bus import Inbox
 from topnav.params import EPS_DISTANCE_M
 from topnav.runtime import operator_context
 
@@ -15,7 +14,7 @@ def main(argv: list[str] | None = None) -> int:
     from topnav.obstacle import frontal_obstacle
 
     with operator_context("watchdog", PARAMS, argv) as ctx:
-        frames = Inbox(ctx.session, ctx.key("camera/rgbd"), "topnav.RGBD", keep=2)
+        frames = ctx.inbox("camera/rgbd", "topnav.RGBD", keep=2)
         ctx.ready()
         done = -1
         while not ctx.stop.is_set():
@@ -27,7 +26,6 @@ def main(argv: list[str] | None = None) -> int:
                 frame["depth"], frame["K"], eps_distance=ctx.params["eps_distance"])
             ctx.publish("watchdog/obstacle", "topnav.Obstacle", seq=done,
                         blocked=blocked, nearest_m=nearest)
-        frames.close()
     return 0
 
 

@@ -2,7 +2,18 @@
 
     from topnav.sim import make_env, drive_route
     env = make_env("room", seed=0)
-    steps = drive_route(env, env.routes["left"])
+    steps = drive_route(env, env.routes["left"])   # Step("reset", obs) ... Step("finish", obs)
+
+Scenes (scenes.py) are plain data built from a seed: seed 0 is canonical, other seeds
+move furniture by a few centimetres and draw other textures; floor plans and routes
+never change. Motion is kinematic and exact; collisions are 2D (agent disc against
+footprints). Rendering (world.py) is pybullet DIRECT with TinyRenderer; EGL only with
+``renderer="egl"`` (meshes then go through OBJ files; its textures are filtered and its
+lighting differs, so EGL images are not byte-identical to TinyRenderer's).
+Textures (textures.py) are procedural and cached as PNG under $TOPNAV_CACHE (default
+the temp dir). Ground truth: T_key_obs = inv(camera_pose_world(key)) @
+camera_pose_world(obs). Rendered vertices sit 0.1 mm off their nominal place (see
+world._RENDER_SHIFT): far below a pixel, it keeps TinyRenderer from dropping triangles.
 """
 
 from topnav.sim.expert import REACH_M, Step, drive_route, expert_action, plan_route, retrace_action

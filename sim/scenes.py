@@ -154,16 +154,16 @@ def room(seed: int) -> SceneSpec:
     b.wall("west", (0, H), (0, 0))
     t = WALL_THICKNESS_M / 2
     b.box("bed", "fabric", 3.55, 1.9, W - t, H - t, 0.55)
-    b.box("headboard", "wood", 3.55, H - t - 0.08, W - t, H - t, 1.1)
-    b.box("table", "wood", t + 0.1, 2.95, 0.95, H - t - 0.15, 0.75)
-    b.box("chair-1", "wood", 1.2, 3.3, 1.65, H - t - 0.1, 0.9)
+    b.box("headboard", "cabinet", 3.55, H - t - 0.08, W - t, H - t, 1.1)
+    b.box("table", "cabinet", t + 0.1, 2.95, 0.95, H - t - 0.15, 0.75)
+    b.box("chair-1", "cabinet", 1.2, 3.3, 1.65, H - t - 0.1, 0.9)
     b.box("chair-2", "fabric", t + 0.05, 2.15, 0.55, 2.6, 0.9)
-    b.box("dresser", "wood", 1.7, t, 2.6, 0.5, 0.85)
-    b.box("washstand", "wood", W - t - 0.45, t, W - t, 0.45, 0.8)
+    b.box("dresser", "cabinet", 1.7, t, 2.6, 0.5, 0.85)
+    b.box("washstand", "cabinet", W - t - 0.45, t, W - t, 0.45, 0.8)
     b.box("rug", "rug", 1.3, 1.2, 3.3, 2.7, 0.01, solid=False)
     centre = (2.5, 2.0)
     routes = [
-        make_route("left", [(0.75, 0.8), (1.5, 1.3), centre]),
+        make_route("left", [(0.7, 1.0), (1.05, 1.8), (1.8, 2.5), centre]),
         make_route("right-south", [(4.35, 0.95), (3.4, 0.9), centre], yaw=math.pi),
         make_route("right-bed", [(4.45, 1.35), (3.3, 1.4), centre], yaw=math.pi),
         make_route("right-top", [(3.0, 3.3), (2.9, 2.6), centre], yaw=-math.pi / 2),
@@ -192,24 +192,24 @@ def apartment(seed: int) -> SceneSpec:
     b.wall("dining-north", (20, 7), (13, 7))
     # living room
     b.box("sofa", "fabric", 1.0, 5.9, 3.4, 7 - t, 0.8)
-    b.box("coffee-table", "wood", 1.6, 4.5, 2.9, 5.2, 0.45)
+    b.box("coffee-table", "cabinet", 1.6, 4.5, 2.9, 5.2, 0.45)
     b.box("armchair", "fabric", 4.2, 5.9, 5.0, 6.7, 0.85)
-    b.box("side-table", "wood", 5.3, 6.3, 5.8, 7 - t, 0.6)
-    b.box("tv-stand", "wood", t, 2.2, 0.5, 3.8, 0.55)
+    b.box("side-table", "cabinet", 5.3, 6.3, 5.8, 7 - t, 0.6)
+    b.box("tv-stand", "cabinet", t, 2.2, 0.5, 3.8, 0.55)
     b.box("tv", "obstacle", t + 0.03, 2.5, 0.2, 3.5, 0.7, z0=0.55)
-    b.box("bookshelf", "wood", 3.6, t, 5.6, 0.45, 2.0)
+    b.box("bookshelf", "cabinet", 3.6, t, 5.6, 0.45, 2.0)
     b.box("plant-1", "foliage", 7.2, 6.3, 8 - t, 7 - t, 1.5)
     b.box("plant-2", "foliage", t + 0.1, t + 0.1, 0.7, 0.7, 1.2)
     b.box("plant-3", "foliage", 7.3, 0.2, 8 - t, 0.75, 1.3)
     b.box("living-rug", "rug", 1.2, 3.9, 4.2, 5.6, 0.01, solid=False)
     # dining room
     b.box("dining-rug", "rug", 14.4, 2.0, 18.6, 5.0, 0.01, solid=False)
-    b.box("dining-table", "wood", 15.0, 2.8, 18.0, 4.2, 0.76)
+    b.box("dining-table", "cabinet", 15.0, 2.8, 18.0, 4.2, 0.76)
     for k, (x, y) in enumerate(((15.5, 2.4), (16.5, 2.4), (17.5, 2.4), (15.5, 4.6),
                                 (16.5, 4.6), (17.5, 4.6), (14.55, 3.5), (18.3, 3.5))):
         b.box(f"dining-chair-{k}", "fabric", x - 0.225, y - 0.225, x + 0.225, y + 0.225, 0.95)
-    b.box("sideboard", "wood", 14.0, 6.5, 16.0, 7 - t, 0.9)
-    b.box("cabinet", "wood", 19.55, 0.8, 20 - t, 2.6, 1.8)
+    b.box("sideboard", "cabinet", 14.0, 6.5, 16.0, 7 - t, 0.9)
+    b.box("cabinet", "cabinet", 19.55, 0.8, 20 - t, 2.6, 1.8)
     b.box("plant-4", "foliage", 19.3, 6.3, 20 - t, 7 - t, 1.4)
     routes = [
         make_route("right", [(6.8, 0.9), (6.9, 5.1), (4.5, 3.2), (1.2, 3.2), (1.2, 1.4),
@@ -234,8 +234,8 @@ def castle(seed: int) -> SceneSpec:
     a corridor along its north side and a gallery along its east side."""
     b = _Builder("castle", seed, 5.0)
     t = WALL_THICKNESS_M / 2
-    b.room("hall", 0, 0, 24, 16, "castle_floor", tile_m=1.6)
-    b.room("corridor", 0, 16, 24, 19.5, "castle_floor", tile_m=1.6)
+    b.room("hall", 0, 0, 24, 16, "castle_floor", tile_m=6.4)
+    b.room("corridor", 0, 16, 24, 19.5, "castle_floor", tile_m=6.4)
     b.room("gallery", 24, 0, 28, 19.5, "wood")
     # Opposing walls share a theme: the same stonework and frieze, different portraits.
     b.wall("hall-south", (0, 0), (24, 0), kind="stone", theme="hall-long")
@@ -248,20 +248,20 @@ def castle(seed: int) -> SceneSpec:
     b.wall("corridor-west", (0, 19.5), (0, 16), kind="stone", theme="corridor")
     b.wall("gallery-east", (28, 0), (28, 19.5), kind="stone", theme="corridor")
     b.wall("gallery-south", (24, 0), (28, 0), kind="stone", theme="corridor")
-    b.box("table", "wood", 8.5, 7.2, 15.5, 8.8, 0.8)
+    b.box("table", "cabinet", 8.5, 7.2, 15.5, 8.8, 0.8)
     for k, x in enumerate((9.5, 11.0, 12.5, 14.0)):
         b.box(f"chair-s{k}", "fabric", x - 0.25, 6.5, x + 0.25, 7.0, 1.1)
         b.box(f"chair-n{k}", "fabric", x - 0.25, 9.0, x + 0.25, 9.5, 1.1)
     for k, (x0, y0, x1, y1) in enumerate(((5, t, 7, 0.6), (17, t, 19, 0.6),
                                           (9, 15.4, 11, 16 - t), (13, 15.4, 15, 16 - t))):
-        b.box(f"cabinet-{k}", "wood", x0, y0, x1, y1, 2.2)
+        b.box(f"cabinet-{k}", "cabinet", x0, y0, x1, y1, 2.2)
     for k, (x, y) in enumerate(((1.0, 1.0), (23.0, 1.0), (1.0, 15.0), (23.0, 15.0))):
         b.box(f"armour-{k}", "obstacle", x - 0.3, y - 0.3, x + 0.3, y + 0.3, 2.0)
     b.box("fireplace", "stone", t, 6.5, 0.8, 9.5, 1.6)
     for k, (y0, y1) in enumerate(((2, 4), (8, 10), (14.5, 16.5))):
-        b.box(f"display-{k}", "wood", 27.3, y0, 28 - t, y1, 1.2)
-    b.box("bench-0", "wood", 6, 18.9, 9, 19.5 - t, 0.5)
-    b.box("bench-1", "wood", 15, 18.9, 18, 19.5 - t, 0.5)
+        b.box(f"display-{k}", "cabinet", 27.3, y0, 28 - t, y1, 1.2)
+    b.box("bench-0", "cabinet", 6, 18.9, 9, 19.5 - t, 0.5)
+    b.box("bench-1", "cabinet", 15, 18.9, 18, 19.5 - t, 0.5)
     b.box("hall-rug", "rug", 7.5, 6.0, 16.5, 10.0, 0.01, solid=False)
     loop = _ellipse(12.0, 8.0, 10.0, 5.8, -90.0, -15.0, 24)
     routes = [
@@ -306,33 +306,33 @@ def house(seed: int) -> SceneSpec:
     boxes = [
         ("family-sofa", "fabric", 0.5, t, 3.0, 1.0, 0.8),
         ("family-armchair", "fabric", 4.6, 0.4, 5.5, 1.3, 0.85),
-        ("family-table", "wood", 4.5, 3.4, 5.8, 4.6, 0.7),
-        ("family-shelf", "wood", t, 2.0, 0.5, 4.0, 1.8),
+        ("family-table", "cabinet", 4.5, 3.4, 5.8, 4.6, 0.7),
+        ("family-shelf", "cabinet", t, 2.0, 0.5, 4.0, 1.8),
         ("counter", "tiles", 6.1, t, 11 - t, 0.7, 0.9),
-        ("island", "wood", 7.5, 2.0, 9.5, 3.0, 0.9),
+        ("island", "cabinet", 7.5, 2.0, 9.5, 3.0, 0.9),
         ("fridge", "obstacle", 10.2, 3.8, 11 - t, 4.6, 1.9),
-        ("dining-table", "wood", 12.3, 1.6, 14.7, 2.8, 0.76),
-        ("sideboard", "wood", 15.4, 0.5, 16 - t, 2.5, 0.9),
-        ("shoe-cabinet", "wood", 16 + t, 0.5, 16.5, 2.0, 1.0),
-        ("entry-bench", "wood", 20.0, t, 22 - t, 0.5, 0.45),
+        ("dining-table", "cabinet", 12.3, 1.6, 14.7, 2.8, 0.76),
+        ("sideboard", "cabinet", 15.4, 0.5, 16 - t, 2.5, 0.9),
+        ("shoe-cabinet", "cabinet", 16 + t, 0.5, 16.5, 2.0, 1.0),
+        ("entry-bench", "cabinet", 20.0, t, 22 - t, 0.5, 0.45),
         ("entry-plant", "foliage", 21.3, 4.3, 22 - t, 5 - t, 1.3),
         ("bed", "fabric", t, 9.5, 2.0, 12 - t, 0.55),
-        ("nightstand", "wood", 2.1, 11.4, 2.6, 12 - t, 0.6),
-        ("wardrobe", "wood", 3.6, 11.3, 5 - t, 12 - t, 2.0),
-        ("desk", "wood", 4.3, 7.5, 5 - t, 9.0, 0.75),
+        ("nightstand", "cabinet", 2.1, 11.4, 2.6, 12 - t, 0.6),
+        ("wardrobe", "cabinet", 3.6, 11.3, 5 - t, 12 - t, 2.0),
+        ("desk", "cabinet", 4.3, 7.5, 5 - t, 9.0, 0.75),
         ("tub", "tiles", 5 + t, 11.2, 7.5 - t, 12 - t, 0.6),
         ("sink-1", "tiles", 6.8, 8.0, 7.5 - t, 8.8, 0.85),
         ("toilet-bowl", "tiles", 8.2, 11.3, 8.8, 12 - t, 0.45),
         ("shower", "tiles", 10.8, 10.8, 12 - t, 12 - t, 2.0),
         ("sink-2", "tiles", 9.5 + t, 9.0, 10.2, 9.8, 0.85),
-        ("tv-stand", "wood", 12 + t, 8.5, 12.5, 10.5, 0.5),
+        ("tv-stand", "cabinet", 12 + t, 8.5, 12.5, 10.5, 0.5),
         ("tv-sofa", "fabric", 15.3, 8.0, 16.5 - t, 10.5, 0.8),
-        ("tv-table", "wood", 13.6, 8.8, 14.6, 10.0, 0.45),
+        ("tv-table", "cabinet", 13.6, 8.8, 14.6, 10.0, 0.45),
         ("living-sofa", "fabric", 18.0, 11.1, 20.5, 12 - t, 0.8),
         ("living-armchair", "fabric", 21.0, 8.0, 22 - t, 9.0, 0.85),
-        ("living-table", "wood", 18.5, 9.5, 20.0, 10.3, 0.45),
+        ("living-table", "cabinet", 18.5, 9.5, 20.0, 10.3, 0.45),
         ("living-plant", "foliage", 16.5 + t, 11.4, 17.1, 12 - t, 1.4),
-        ("bookshelf", "wood", 21.5, 9.8, 22 - t, 11.0, 1.9),
+        ("bookshelf", "cabinet", 21.5, 9.8, 22 - t, 11.0, 1.9),
     ]
     for name, kind, x0, y0, x1, y1, h in boxes:
         b.box(name, kind, x0, y0, x1, y1, h)

@@ -23,8 +23,9 @@ import numpy as np
 
 DENSITY = 100.0  # texels per metre
 MAX_TEXELS = 2048  # longest side of a texture
-# Bump when a generator changes, so that cached PNGs of an older version are not reused.
-TEXTURE_VERSION = 3
+# Cached PNGs are keyed by this file's own source: a changed generator never reuses
+# an older texture.
+TEXTURE_VERSION = hashlib.sha1(Path(__file__).read_bytes()).hexdigest()[:12]
 
 Image = np.ndarray
 
@@ -177,26 +178,63 @@ def wallpaper(rng: np.random.Generator, h: int, w: int, d: float,
 
 
 def wood(rng: np.random.Generator, h: int, w: int, d: float) -> Image:
-    """Planks of varying tone with grain, seams and knots."""
+    """Planks of varying tone with dark grain lines, seams and knots."""
     img = np.empty((h, w, 3), np.uint8)
     base = np.array(_color(rng, 90, 200), np.float32)
-    plank = max(4, int(rng.uniform(0.12, 0.25) * d))
+    plank = max(4, int(rng.uniform(0.1, 0.2) * d))
     grain = _noise(rng, h, w, max(4, w // 12))
+    xs = np.arange(w)
     for y0 in range(0, h, plank):
-        tone = rng.uniform(0.6, 1.25)
+        tone = rng.uniform(0.55, 1.3)
         band = slice(y0, min(h, y0 + plank))
-        g = grain[band] * 0.25 + 0.05 * np.sin(np.arange(w) / (0.05 * d) + rng.uniform(0, 6))
+        g = grain[band] * 0.25
         img[band] = np.clip(base * tone * (1 + g[..., None]), 0, 255).astype(np.uint8)
+        # Wavy grain lines, two texels wide, along the plank.
+        for _ in range(int(rng.integers(1, 4))):
+            yy = y0 + rng.uniform(0.2, 0.8) * plank
+            amp, period = rng.uniform(0.5, 2.5), rng.uniform(0.3, 1.2) * d
+            ys = (yy + amp * np.sin(2 * np.pi * xs / period + rng.uniform(0, 6))).astype(int)
+            ok = (ys >= y0) & (ys + 1 < min(h, y0 + plank))
+            dark = (base * tone * 0.55).astype(np.uint8)
+            img[ys[ok], xs[ok]] = dark
+            img[ys[ok] + 1, xs[ok]] = dark
         cv2.line(img, (0, y0), (w, y0), (30, 25, 20), 2)
-        x = int(rng.uniform(0, 1.5) * d)
+        x = int(rng.uniform(0, 1.0) * d)
         while x < w:  # plank ends
             cv2.line(img, (x, y0), (x, min(h, y0 + plank)), (40, 30, 25), 2)
-            x += int(rng.uniform(0.6, 1.6) * d)
-    for _ in range(int(w * h / (d * d) * 8)):
+            x += int(rng.uniform(0.4, 1.2) * d)
+    for _ in range(int(w * h / (d * d) * 25)):
         cx, cy = int(rng.integers(0, w)), int(rng.integers(0, h))
-        r = int(rng.uniform(0.015, 0.04) * d) + 2
+        r = int(rng.uniform(0.015, 0.05) * d) + 2
         cv2.ellipse(img, (cx, cy), (r, max(2, r // 2)), 0, 0, 360, (50, 35, 25), -1)
-    _shapes(img, rng, int(w * h / (d * d) * 2), (0.03 * d, 0.1 * d))
+        cv2.ellipse(img, (cx, cy), (r + 2, max(3, r // 2 + 2)), 0, 0, 360, (95, 70, 50), 1)
+    _shapes(img, rng, int(w * h / (d * d) * 4), (0.03 * d, 0.1 * d))
+    return img
+
+
+def cabinet(rng: np.random.Generator, h: int, w: int, d: float) -> Image:
+    """Furniture wood: planks framed into doors and drawers with handles and fittings."""
+    img = wood(rng, h, w, d)
+    edge, light = _color(rng, 10, 70), _color(rng, 150, 240)
+    metal = _color(rng, 120, 255)
+    y = 0
+    while y < h:
+        ph = int(rng.uniform(0.15, 0.45) * d)
+        x = 0
+        while x < w:
+            pw = int(rng.uniform(0.2, 0.6) * d)
+            m = max(2, int(0.02 * d))
+            cv2.rectangle(img, (x + m, y + m), (x + pw - m, y + ph - m), edge, 2)
+            cv2.rectangle(img, (x + 2 * m, y + 2 * m), (x + pw - 2 * m, y + ph - 2 * m), light, 1)
+            hx, hy = x + pw // 2, y + ph // 2
+            if rng.random() < 0.5:
+                cv2.circle(img, (hx, hy), max(2, int(0.02 * d)), metal, -1)
+            else:
+                cv2.rectangle(img, (hx - int(0.05 * d), hy - 2), (hx + int(0.05 * d), hy + 2),
+                              metal, -1)
+            x += pw
+        y += ph
+    _shapes(img, rng, int(w * h / (d * d) * 6), (0.03 * d, 0.12 * d))
     return img
 
 
@@ -304,19 +342,41 @@ def stone(rng: np.random.Generator, h: int, w: int, d: float,
 
 
 def castle_floor(rng: np.random.Generator, h: int, w: int, d: float) -> Image:
-    """The castle's deliberately repetitive floor: one marble inlay tile, repeated exactly."""
+    """The castle's deliberately repetitive floor: a marble checkerboard with inlays.
+
+    Like a real marble floor it repeats in layout but not in detail: each 0.8 m tile
+    takes one of four inlay variants and carries its own veins and wear. An exact
+    repetition made RANSAC fit whole-tile shifts (0.8 m, 1.6 m) with many inliers.
+    """
     size = max(8, int(0.8 * d))
-    tile = np.empty((size, size, 3), np.uint8)
-    a, b = _color(rng, 140, 230), _color(rng, 40, 120)
-    half = size // 2
-    tile[:] = a
-    tile[:half, :half] = b
-    tile[half:, half:] = b
-    c = size // 2
-    pts = np.array([[c, size // 6], [size - size // 6, c], [c, size - size // 6], [size // 6, c]])
-    cv2.polylines(tile, [pts.astype(np.int32)], True, _color(rng), max(2, size // 20))
-    cv2.circle(tile, (c, c), max(3, size // 8), _color(rng), -1)
-    return _tiled(tile, h, w)
+    # Low-contrast checker, high-contrast veins: the checker's corners look alike
+    # everywhere (they would align any two views), so they must not dominate.
+    a = _color(rng, 150, 220)
+    b = tuple(int(v * 0.8) for v in a)
+    half, c = size // 2, size // 2
+    variants = []
+    for _ in range(4):
+        tile = np.empty((size, size, 3), np.uint8)
+        tile[:] = a
+        tile[:half, :half] = b
+        tile[half:, half:] = b
+        k = float(rng.uniform(0.12, 0.24))
+        pts = np.array([[c, size * k], [size * (1 - k), c], [c, size * (1 - k)], [size * k, c]])
+        cv2.polylines(tile, [pts.astype(np.int32)], True, _color(rng), max(2, size // 20))
+        cv2.circle(tile, (c, c), max(3, int(size * rng.uniform(0.06, 0.16))), _color(rng), -1)
+        variants.append(tile)
+    rows, cols = -(-h // size), -(-w // size)
+    pick = rng.integers(0, len(variants), (rows, cols))
+    img = np.concatenate([np.concatenate([variants[i] for i in row], axis=1) for row in pick],
+                         axis=0)[:h, :w].copy()
+    veins = [tuple(int(v) for v in np.clip(np.array(a) * f, 0, 255)) for f in (0.3, 0.5, 1.3)]
+    for _ in range(int(w * h / (d * d) * 14) + 4):
+        pts = np.cumsum(rng.normal(0.0, 0.06 * d, (int(rng.integers(4, 10)), 2)), axis=0)
+        pts += (rng.integers(0, w), rng.integers(0, h))
+        cv2.polylines(img, [pts.astype(np.int32)], False, veins[int(rng.integers(3))],
+                      max(1, int(d * 0.012)))
+    _shapes(img, rng, int(w * h / (d * d) * 8), (0.04 * d, 0.12 * d), palette=veins)
+    return _shade(img, rng, 0.2)
 
 
 def obstacle(rng: np.random.Generator, h: int, w: int, d: float) -> Image:
@@ -334,6 +394,7 @@ def obstacle(rng: np.random.Generator, h: int, w: int, d: float) -> Image:
 GENERATORS: dict[str, Callable[..., Image]] = {
     "wallpaper": wallpaper,
     "wood": wood,
+    "cabinet": cabinet,
     "tiles": tiles,
     "rug": rug,
     "fabric": fabric,

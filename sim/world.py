@@ -9,16 +9,19 @@ one DIRECT client per Env, TinyRenderer unless EGL is asked for.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import importlib.util
 import math
+import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pybullet as p
 
 from topnav.params import ALL_ACTIONS, D_STEP_M, HFOV_DEG, IMAGE_SIZE, THETA_STEP_RAD
 from topnav.sim.scenes import SCENES, Part, Route, SceneSpec, build_scene
-from topnav.sim.textures import texture_file
+from topnav.sim.textures import cache_dir, texture_file
 
 CAMERA_HEIGHT_M = 1.0
 AGENT_RADIUS_M = 0.2
@@ -26,12 +29,13 @@ NEAR_M = 0.05
 FAR_M = 40.0  # beyond the longest view across the castle
 SWEEP_POINTS = 5  # collision checks along one forward step (every 5 cm)
 PANEL_M = 1.5  # largest side of one rendered quad
+# TinyRenderer drops a triangle with a vertex exactly in the camera's image plane
+# (z_cam = 0), and the agent often stands at round coordinates in line with round
+# corners. Rendered vertices are therefore moved off round coordinates: panel cuts by
+# CUT_SHIFT_M, every vertex by _RENDER_SHIFT (a tenth of a millimetre, far below a pixel;
+# collision footprints are not moved).
 CUT_SHIFT_M = 0.0123
-# Occlusion culling: rays over the horizontal field of view (plus a margin) find the parts
-# that full-height walls do not hide; the others are parked far below the floor.
-CULL_RAYS = 513
-CULL_HALF_FOV = math.radians(HFOV_DEG / 2 + 2.0)
-PARK_Z = -1000.0
+_RENDER_SHIFT = np.array([1.234e-4, 0.789e-4, 0.0])
 DEFAULT_LIGHT = {"direction": (0.4, -0.3, 1.0), "ambient": 0.6, "diffuse": 0.35,
                  "specular": 0.05}
 
@@ -90,19 +94,20 @@ class Observation:
 
 
 def _cuts(length: float) -> list[float]:
-    """Fractions 0 .. 1 cutting ``length`` into panels of at most PANEL_M.
-
-    Inner cuts are shifted off round coordinates: a vertex exactly under the camera
-    (x_cam = z_cam = 0) makes TinyRenderer drop its triangles, and the agent often stands
-    at round coordinates.
-    """
+    """Fractions 0 .. 1 cutting ``length`` into panels of at most PANEL_M (inner cuts shifted
+    by CUT_SHIFT_M off round coordinates)."""
     n = max(1, math.ceil(length / PANEL_M - 1e-9))
     shift = CUT_SHIFT_M / length
     return [0.0, *(i / n + shift for i in range(1, n)), 1.0]
 
 
 class _Mesh:
-    """Triangles of one body, in world coordinates, with UVs (u = column, v = row, top = 0)."""
+    """Triangles of one body, in world coordinates, with texture coordinates.
+
+    Faces are given texture rectangles as fractions of the image (u = columns from the
+    left, v = rows from the top); pybullet's v counts from the bottom row, so it is
+    stored flipped (shifted by a whole number to stay positive where textures repeat).
+    """
 
     def __init__(self) -> None:
         self.vertices: list[list[float]] = []
@@ -122,13 +127,14 @@ class _Mesh:
         n = np.cross(right, up)
         n = [float(c) for c in n / np.linalg.norm(n)]
         u0, v0, u1, v1 = uv
+        flip = math.ceil(max(v0, v1) - 1e-9)
         ra, rb = _cuts(float(np.linalg.norm(right))), _cuts(float(np.linalg.norm(up)))
         nr, nu = len(ra) - 1, len(rb) - 1
         base = len(self.vertices)
         for b in rb:
             for a in ra:
-                self.vertices.append([float(c) for c in bl + right * a + up * b])
-                self.uvs.append([u0 + (u1 - u0) * a, v1 + (v0 - v1) * b])
+                self.vertices.append([float(c) for c in bl + right * a + up * b + _RENDER_SHIFT])
+                self.uvs.append([u0 + (u1 - u0) * a, flip - (v1 + (v0 - v1) * b)])
                 self.normals.append(n)
         for j in range(nu):
             for i in range(nr):
@@ -136,7 +142,33 @@ class _Mesh:
                 self.indices += [k, k + 1, k + nr + 2, k, k + nr + 2, k + nr + 1]
 
 
+    def to_obj(self) -> str:
+        """Wavefront OBJ text of the mesh (the EGL renderer loads meshes from files)."""
+        lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in self.vertices]
+        lines += [f"vt {u:.6f} {v:.6f}" for u, v in self.uvs]
+        lines += [f"vn {x:.6f} {y:.6f} {z:.6f}" for x, y, z in self.normals]
+        idx = self.indices
+        for i in range(0, len(idx), 3):
+            a, b, c = (k + 1 for k in idx[i:i + 3])
+            lines.append(f"f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}")
+        return "\n".join(lines) + "\n"
+
+
+def mesh_file(mesh: _Mesh) -> Path:
+    """The mesh as an OBJ file in the cache, named by its content (atomic write)."""
+    text = mesh.to_obj()
+    folder = cache_dir().parent / "meshes"
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{hashlib.sha1(text.encode()).hexdigest()[:20]}.obj"
+    if not path.exists():
+        tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp")
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    return path
+
+
 _Z = np.array([0.0, 0.0, 1.0])
+_DRAW_RANK = {"wall": 0, "box": 1, "floor": 2, "ceiling": 3}
 
 
 def _side(mesh: _Mesh, bottom_centre: np.ndarray, normal: np.ndarray, width: float,
@@ -239,35 +271,6 @@ def disc_clearance(x: float | np.ndarray, y: float | np.ndarray,
     return np.hypot(ex, ey).min(axis=1)
 
 
-def visible_mask(x: float, y: float, yaw: float, rects: np.ndarray,
-                 occluder: np.ndarray) -> np.ndarray:
-    """Which footprints a camera at (x, y) looking along yaw may see, in 2D.
-
-    Walls reach from floor to ceiling, so in plan they hide whatever lies behind them
-    exactly. Rays fan over the horizontal field of view; a part is visible when some ray
-    enters its footprint no farther than that ray's nearest occluder (the occluder depth
-    dilated over neighbouring rays, so that slivers between two rays are kept). Conservative:
-    it may keep a hidden part, it never drops a visible one wider than a ray gap.
-    """
-    ang = yaw + np.linspace(-CULL_HALF_FOV, CULL_HALF_FOV, CULL_RAYS)
-    cx, cy, hx, hy, pyaw = rects.T
-    c, s = np.cos(pyaw), np.sin(pyaw)
-    ox, oy = c * (x - cx) + s * (y - cy), -s * (x - cx) + c * (y - cy)
-    ca, sa = np.cos(ang)[:, None], np.sin(ang)[:, None]
-    dx, dy = ca * c + sa * s, -ca * s + sa * c  # ray directions in each part's frame
-    dx = np.where(np.abs(dx) < 1e-12, 1e-12, dx)
-    dy = np.where(np.abs(dy) < 1e-12, 1e-12, dy)
-    tx1, tx2 = (-hx - ox) / dx, (hx - ox) / dx
-    ty1, ty2 = (-hy - oy) / dy, (hy - oy) / dy
-    t_in = np.maximum(np.minimum(tx1, tx2), np.minimum(ty1, ty2))
-    t_out = np.minimum(np.maximum(tx1, tx2), np.maximum(ty1, ty2))
-    entry = np.maximum(t_in, 0.0)
-    hit = t_out >= entry
-    depth = np.where(hit & occluder, entry, np.inf).min(axis=1)
-    depth = np.maximum(depth, np.maximum(np.roll(depth, 1), np.roll(depth, -1)))
-    return np.any(hit & (entry <= depth[:, None] + 0.05), axis=0)
-
-
 # ---------------------------------------------------------------- the environment
 
 
@@ -286,11 +289,11 @@ class Env:
         if renderer == "egl":
             self._load_egl()
         self._textures: dict[str, int] = {}
-        # Every rendered part with its bodies; culling parks the bodies of hidden parts.
-        self.culling = True
-        self._entries: list[tuple[Part, list[int]]] = [(q, self._add_body(q)) for q in spec.parts]
-        self._shown = np.ones(len(self._entries), bool)
-        self._refresh_cull()
+        # Bodies are drawn in creation order and TinyRenderer shades every fragment that
+        # passes the depth test: occluders first (walls, then furniture) lets most hidden
+        # floor and ceiling fragments fail the test before shading (house: -20 % time).
+        for part in sorted(spec.parts, key=lambda q: _DRAW_RANK[q.role]):
+            self._add_body(part)
         self._static = _footprint_array([q for q in spec.parts if q.solid])
         self._obstacles: dict[int, tuple[Part, list[int]]] = {}
         self._obstacle_count = 0
@@ -320,9 +323,14 @@ class Env:
     def _add_body(self, part: Part, surface: str | None = None) -> list[int]:
         bodies = []
         for k, (mesh, tw, th) in enumerate(part_meshes(part)):
-            shape = p.createVisualShape(
-                p.GEOM_MESH, vertices=mesh.vertices, indices=mesh.indices, uvs=mesh.uvs,
-                normals=mesh.normals, physicsClientId=self._client)
+            if self._renderer == p.ER_BULLET_HARDWARE_OPENGL:
+                # The EGL plugin cannot take in-memory meshes (it crashes): give it OBJ files.
+                shape = p.createVisualShape(p.GEOM_MESH, fileName=str(mesh_file(mesh)),
+                                            physicsClientId=self._client)
+            else:
+                shape = p.createVisualShape(
+                    p.GEOM_MESH, vertices=mesh.vertices, indices=mesh.indices, uvs=mesh.uvs,
+                    normals=mesh.normals, physicsClientId=self._client)
             body = p.createMultiBody(0, -1, shape, physicsClientId=self._client)
             tex = self._texture(f"{surface or part.name}-{k}", part.kind, tw, th, part.theme)
             p.changeVisualShape(body, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1],
@@ -372,25 +380,8 @@ class Env:
         obs.blocked = blocked
         return obs
 
-    def _refresh_cull(self) -> None:
-        self._cull_rects = _footprint_array([q for q, _ in self._entries])
-        self._cull_walls = np.array([q.role == "wall" for q, _ in self._entries])
-
-    def _cull(self) -> None:
-        """Park the bodies of parts hidden behind walls, bring back the visible ones."""
-        x, y, yaw = self._pose
-        show = (visible_mask(x, y, yaw, self._cull_rects, self._cull_walls) if self.culling
-                else np.ones(len(self._entries), bool))
-        for k in np.flatnonzero(show != self._shown):
-            z = 0.0 if show[k] else PARK_Z
-            for body in self._entries[k][1]:
-                p.resetBasePositionAndOrientation(body, [0, 0, z], [0, 0, 0, 1],
-                                                  physicsClientId=self._client)
-        self._shown = show
-
     def observe(self) -> Observation:
         """Render RGB and metric depth at the current pose, without moving."""
-        self._cull()
         T = camera_pose_world(self._pose)
         eye = T[:3, 3]
         view = p.computeViewMatrix(eye.tolist(), (eye + T[:3, 2]).tolist(), [0, 0, 1],
@@ -420,11 +411,7 @@ class Env:
         self._obstacle_count += 1
         oid = self._obstacle_count
         part = Part(f"obstacle{oid}", "box", "obstacle", (x, y), (sx, sy, sz), yaw)
-        entry = (part, self._add_body(part, surface=f"obstacle{oid}"))
-        self._obstacles[oid] = entry
-        self._entries.append(entry)
-        self._shown = np.append(self._shown, True)
-        self._refresh_cull()
+        self._obstacles[oid] = (part, self._add_body(part, surface=f"obstacle{oid}"))
         self._refresh_footprints()
         return oid
 
@@ -433,13 +420,9 @@ class Env:
         if obstacle_id not in self._obstacles:
             raise KeyError(f"obstacle {obstacle_id!r}: no such obstacle "
                            f"(present: {sorted(self._obstacles)})")
-        entry = self._obstacles.pop(obstacle_id)
-        k = next(i for i, e in enumerate(self._entries) if e is entry)
-        del self._entries[k]
-        self._shown = np.delete(self._shown, k)
-        for body in entry[1]:
+        _, bodies = self._obstacles.pop(obstacle_id)
+        for body in bodies:
             p.removeBody(body, physicsClientId=self._client)
-        self._refresh_cull()
         self._refresh_footprints()
 
     def _refresh_footprints(self) -> None:

@@ -106,3 +106,27 @@ def test_cosine_similarity_shapes():
     assert cosine_similarity(np.zeros(3), a) == 0.0
     with pytest.raises(ValueError, match="dimensions differ"):
         cosine_similarity(a, np.ones(4))
+
+
+@pytest.mark.parametrize("scene", ["apartment", "house"])
+def test_adjacent_frame_beats_other_room_on_renders(embedder, scene):
+    from topnav.bench.embedding import room_of
+    from topnav.sim import make_env, plan_route
+
+    rng = np.random.default_rng(0)
+    with make_env(scene) as env:
+        routes = [[pose for _, pose in plan_route(env, r)] for r in env.routes.values()]
+        everywhere = [(p, room_of(env.spec, p[0], p[1])) for poses in routes for p in poses]
+        pairs = [(poses[i], poses[i + 1]) for poses in routes for i in range(len(poses) - 1)
+                 if room_of(env.spec, poses[i][0], poses[i][1]) is not None]
+        picked = [pairs[k] for k in rng.choice(len(pairs), size=30, replace=False)]
+        frames = []
+        for here, step in picked:
+            room = room_of(env.spec, here[0], here[1])
+            others = [p for p, r in everywhere if r is not None and r != room]
+            there = others[int(rng.integers(len(others)))]
+            frames += [env.reset(pose).rgb for pose in (here, step, there)]
+    emb = embedder.embed(frames).reshape(len(picked), 3, -1)
+    adjacent = np.sum(emb[:, 0] * emb[:, 1], axis=1)
+    other_room = np.sum(emb[:, 0] * emb[:, 2], axis=1)
+    assert np.mean(adjacent > other_room) >= 0.95

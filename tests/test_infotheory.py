@@ -87,3 +87,71 @@ def test_information_gain_rate_and_errors():
         confidence_entropy(-np.ones((2, 2)), np.zeros((2, 2)))
     with pytest.raises(ValueError, match="times_s"):
         table1_scores(TP, FP, [])
+
+
+# ---------------------------------------------------------------- the Table 1 bench
+
+
+def test_light_directions_cover_upper_hemisphere():
+    from topnav.bench.features import light_directions
+
+    d = light_directions(25)
+    assert d.shape == (25, 3)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0)
+    assert np.all(d[:, 2] > 0)
+    # Uniform on the hemisphere: the mean direction is (0, 0, 1/2) for a uniform density.
+    np.testing.assert_allclose(d.mean(axis=0), [0.0, 0.0, 0.5], atol=0.05)
+
+
+@pytest.fixture(scope="module")
+def lit_images():
+    from topnav.bench.features import light_directions, render_grid
+    from topnav.sim import make_env, plan_route
+
+    with make_env("room") as env:
+        pose = plan_route(env, env.routes["right-south"])[5][1]
+    return render_grid([("room", [float(x) for x in pose])], light_directions(3), 0.3, 0.7)[0]
+
+
+def test_count_pairs_on_renders(lit_images):
+    from topnav.bench.features import count_pairs
+    from topnav.features import make_backend
+
+    tp, fp, extract_s, match_s = count_pairs(make_backend("orb"), lit_images, 10.0)
+    assert tp.shape == fp.shape == match_s.shape == (3, 3) and extract_s.shape == (3,)
+    # The same image matched with itself: every match is at the same pixel.
+    assert np.all(np.diag(tp) > 50) and np.all(np.diag(fp) == 0)
+    assert np.all(match_s > 0)
+
+
+def test_lightglue_is_symmetric_so_the_bench_may_mirror_pairs(lit_images):
+    from topnav.bench.features import SYMMETRIC, count_pairs
+    from topnav.features import make_backend
+
+    backend = make_backend("disk+lightglue", {"max_keypoints": 256})
+    assert backend.name in SYMMETRIC
+    a, b = (backend.extract(img) for img in lit_images[:2])
+    ab, ba = backend.match(a, b), backend.match(b, a)
+    assert len(ab) > 20
+    assert set(zip(ab.idx_a.tolist(), ab.idx_b.tolist(), strict=True)) == set(
+        zip(ba.idx_b.tolist(), ba.idx_a.tolist(), strict=True)
+    )
+    tp, fp, _, _ = count_pairs(backend, lit_images[:2], 10.0, symmetric=True)
+    assert tp[0, 1] == tp[1, 0] and fp[0, 1] == fp[1, 0]
+
+
+def test_bench_features_json(tmp_path, capsys):
+    import json
+
+    from topnav.bench import features as bench
+
+    png = tmp_path / "t1.png"
+    assert bench.main(["--json", "--viewpoints", "1", "--lights", "3", "--scenes", "room",
+                       "--algorithms", "orb", "akaze", "--workers", "1",
+                       "--png", str(png)]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert set(report["algorithms"]) == {"orb", "akaze"}
+    for scores in report["algorithms"].values():
+        assert {"H_conf", "I_SZ", "IG_per_s", "mean_time_s", "tp", "fp"} <= set(scores)
+        assert 0.0 <= scores["H_conf"] <= 1.0 and 0.0 <= scores["I_SZ"] <= 1.0
+    assert png.stat().st_size > 1000

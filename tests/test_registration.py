@@ -218,3 +218,24 @@ def test_registrar_on_rendered_plane(name: str) -> None:
     np.testing.assert_allclose(reg.register(obs_features, d_obs, key_features, d_key, K).t, pose.t)
     paper = Registrar(reg.backend, mode="paper").register(obs, d_obs, key_features, d_key, K)
     assert paper.ok and paper.inliers >= pose.inliers
+
+
+def test_bench_draws_pairs_within_limits_and_reports_json() -> None:
+    from topnav.bench.registration import draw_pairs, run
+
+    rng = np.random.default_rng(0)
+    poses = [np.array([0.25 * i, 0.0, math.radians(10 * (i % 6))]) for i in range(30)]
+    for o, k in draw_pairs(poses, 40, rng):
+        assert o != k
+        assert math.hypot(*(poses[o][:2] - poses[k][:2])) <= 1.0
+        assert abs(math.remainder(poses[o][2] - poses[k][2], 2 * math.pi)) <= math.radians(40)
+    with pytest.raises(RuntimeError, match="could draw only"):
+        draw_pairs([np.zeros(3)], 1, rng)
+    out = run(6, 0, ["orb"], ["room"])
+    assert out["pairs"] == 6 and out["scenes"] == ["room"]
+    for mode in ("paper", "robust"):
+        s = out["backends"]["orb"][mode]
+        assert set(s) >= {"t_err_median_m", "t_err_p90_m", "r_err_median_deg", "ok_rate",
+                          "ms_per_pair_cached", "ms_per_pair"}
+        assert s["ms_per_pair"] >= s["ms_per_pair_cached"] > 0
+    assert out["backends"]["orb"]["robust"]["t_err_median_m"] < 0.05

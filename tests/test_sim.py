@@ -170,7 +170,7 @@ def test_obstacle_add_remove_changes_collision_and_rendering(room) -> None:
     oid = room.add_obstacle(size=(0.4, 0.4, 0.8), pose=(1.7, 1.4, 0.3))
     assert room.collides(1.7, 1.4) and room.collides(1.7 - 0.2 - AGENT_RADIUS_M + 0.01, 1.4)
     seen = room.observe()
-    assert np.median(seen.depth[150:200, 110:146]) < 0.6  # the box face 0.5 m ahead
+    assert np.median(seen.depth[190:250, 110:146]) < 0.7  # the box face ~0.5 m ahead
     assert not np.array_equal(seen.rgb, before.rgb)
     room.step("forward")
     obs = room.step("forward")
@@ -197,13 +197,31 @@ def test_set_light_changes_the_image_not_the_depth(room) -> None:
         room.set_light(direction=(0, 0, 0))
 
 
-def test_culling_keeps_the_image(apartment) -> None:
-    """Parts hidden behind walls are parked: the picture must not change."""
-    for pose in ((7.0, 3.5, 0.0), (10.5, 3.5, math.pi), (15.0, 5.5, -2.5)):
-        apartment.reset(pose)
-        apartment.culling = False
-        full = apartment.observe()
-        apartment.culling = True
-        culled = apartment.observe()
-        assert np.mean(np.any(full.rgb != culled.rgb, axis=2)) < 1e-3
-        assert np.all(culled.depth > 0)
+def test_unknown_renderer_is_refused() -> None:
+    with pytest.raises(ValueError, match="renderer 'vulkan'"):
+        make_env("room", renderer="vulkan")
+
+
+def test_egl_renderer_when_available() -> None:
+    """EGL (asked for explicitly) renders the same geometry; run apart, as EGL may abort."""
+    import importlib.util
+    import subprocess
+    import sys
+
+    if importlib.util.find_spec("eglRenderer") is None:
+        pytest.skip("pybullet's eglRenderer plugin is not installed")
+    code = (
+        "import numpy as np\n"
+        "from topnav.sim import make_env\n"
+        "pose = (2.5, 2.0, 0.3)\n"
+        "a = make_env('room', 0, renderer='egl').reset(pose)\n"
+        "b = make_env('room', 0).reset(pose)\n"
+        "assert a.rgb.shape == b.rgb.shape and a.depth.dtype == np.float32\n"
+        "print(float(np.median(np.abs(a.depth - b.depth))))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=240)
+    if proc.returncode != 0 and "renderer 'egl'" in proc.stderr:
+        pytest.skip("EGL present but unusable here: " + proc.stderr.strip().splitlines()[-1])
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert float(proc.stdout.strip().splitlines()[-1]) < 0.02

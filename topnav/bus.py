@@ -91,6 +91,7 @@ class Array:
 
     dtype: str
     shape: tuple[int | None, ...]
+    finite: bool = False  # reject NaN / inf (depth may carry NaN = invalid, poses may not)
 
 
 @dataclass(frozen=True)
@@ -119,19 +120,19 @@ SCHEMAS: dict[str, Schema] = {
         Schema("topnav.RGBD", "camera/rgbd", {
             "rgb": Field(Array("uint8", (None, None, 3))),
             "depth": Field(Array("float32", (None, None))),
-            "K": Field(Array("float64", (3, 3))),
-            "pose_gt": Field(Array("float64", (3,)), optional=True),
+            "K": Field(Array("float64", (3, 3), finite=True)),
+            "pose_gt": Field(Array("float64", (3,), finite=True), optional=True),
             "blocked": Field(bool),
             "action": Field(str, optional=True, choices=(*ALL_ACTIONS, "reset")),
         }),
         Schema("topnav.Embedding", "perception/embedding", {
-            "vector": Field(Array("float32", (None,))),
+            "vector": Field(Array("float32", (None,), finite=True)),
             "model": Field(str),
         }),
         Schema("topnav.Registration", "perception/registration", {
             "keyframe": Field(int, low=0),
-            "t": Field(Array("float64", (3,))),
-            "q": Field(Array("float64", (4,))),
+            "t": Field(Array("float64", (3,), finite=True)),
+            "q": Field(Array("float64", (4,), finite=True)),
             "rmse": Field(float, low=0.0),
             "matches": Field(int, low=0),
             "inliers": Field(int, low=0),
@@ -139,8 +140,9 @@ SCHEMAS: dict[str, Schema] = {
             "reason": Field(str),
         }),
         Schema("topnav.PolicyAction", "policy/action", {
-            "action": _ACTION,
-            "probs": Field(Array("float32", (None,))),
+            # No proposal (None) when the registration it answers failed.
+            "action": Field(str, optional=True, choices=ALL_ACTIONS),
+            "probs": Field(Array("float32", (None,), finite=True)),
             "classes": Field(list),
         }),
         Schema("topnav.Obstacle", "watchdog/obstacle", {
@@ -170,14 +172,14 @@ SCHEMAS: dict[str, Schema] = {
         }),
         Schema("topnav.Command", "cmd/action", {
             "action": Field(str, choices=(*ALL_ACTIONS, "reset")),
-            "pose": Field(Array("float64", (3,)), optional=True),
+            "pose": Field(Array("float64", (3,), finite=True), optional=True),
             "source": Field(str),
         }),
         Schema("topnav.KeyframeData", "map/keyframe", {
             "keyframe": Field(int, low=0),
             "rgb": Field(Array("uint8", (None, None, 3))),
             "depth": Field(Array("float32", (None, None))),
-            "K": Field(Array("float64", (3, 3))),
+            "K": Field(Array("float64", (3, 3), finite=True)),
         }),
     )
 }
@@ -220,7 +222,10 @@ def _unpack_array(name: str, value: Any, spec: Array) -> np.ndarray:
     dtype = np.dtype(spec.dtype).newbyteorder("<")
     if not isinstance(data, bytes) or len(data) != math.prod(shape) * dtype.itemsize:
         raise MessageError(f"field {name!r}: data length does not match shape {shape}")
-    return np.frombuffer(data, dtype=dtype).reshape(shape).astype(spec.dtype, copy=False)
+    arr = np.frombuffer(data, dtype=dtype).reshape(shape).astype(spec.dtype, copy=False)
+    if spec.finite and not np.isfinite(arr).all():
+        raise MessageError(f"field {name!r}: contains NaN or inf")
+    return arr
 
 
 def _check_scalar(name: str, value: Any, field: Field) -> Any:

@@ -35,10 +35,15 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "akaze": {"max_keypoints": 1000, "threshold": 0.0005, "ratio": 0.8, "mutual": True},
     "brisk": {"max_keypoints": 1000, "threshold": 20, "ratio": 0.8, "mutual": True},
     "disk+lightglue": {
-        "max_keypoints": 1024,
+        # 512: the same accuracy as 1024 on the registration bench, LightGlue twice as fast.
+        "max_keypoints": 512,
+        # "auto": bfloat16 where the CPU has native bf16 (AMX / AVX512-BF16), else float32.
+        "precision": "auto",
         "filter_threshold": 0.1,  # LightGlue's match-score threshold
         "depth_confidence": 0.95,  # LightGlue early stopping (-1 disables)
-        "width_confidence": 0.99,  # LightGlue point pruning (-1 disables)
+        # LightGlue point pruning off (-1): it changes tensor shapes every layer, which on CPU
+        # costs more (new oneDNN kernels) than the pruned points save.
+        "width_confidence": -1,
         "disk_weights": None,  # explicit path to disk-depth-save.pth
         "lightglue_weights": None,  # explicit path to disk_lightglue.pth
         "threads": None,  # torch.set_num_threads when set
@@ -319,6 +324,8 @@ class DiskLightGlueBackend:
         self.config = {**DEFAULTS[self.name], **(config or {})}
         if self.config["threads"]:
             torch.set_num_threads(int(self.config["threads"]))
+        self.precision = _resolve_precision(str(self.config["precision"]))
+        self._dtype = torch.bfloat16 if self.precision == "bfloat16" else torch.float32
         disk_path, lg_path = find_lightglue_weights(self.config)
         self.weights = (disk_path, lg_path)
         self._torch = torch
@@ -327,7 +334,7 @@ class DiskLightGlueBackend:
         state = torch.load(disk_path, map_location="cpu", weights_only=True)
         state = state.get("extractor", state)
         self._disk.load_state_dict(state, strict=True)
-        self._disk.eval()
+        self._disk.eval().to(self._dtype)
 
         self._lightglue = LightGlue(
             features=None,
@@ -353,20 +360,22 @@ class DiskLightGlueBackend:
                 f"{lg_path} does not fit kornia's LightGlue for DISK: missing {missing}, "
                 f"unexpected {result.unexpected_keys}"
             )
-        self._lightglue.eval()
+        self._lightglue.eval().to(self._dtype)
 
     def extract(self, rgb: np.ndarray) -> Features:
         torch = self._torch
         rgb = _check_rgb(rgb)
         image = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None].float() / 255.0
+        image = image.to(self._dtype)
         with torch.inference_mode():
             f = self._disk(
                 image, n=int(self.config["max_keypoints"]), pad_if_not_divisible=True
             )[0]
+        # Stored as float32 whatever the precision: bfloat16 -> float32 is exact.
         return Features(
-            f.keypoints.numpy().astype(np.float32),
-            f.descriptors.numpy().astype(np.float32),
-            f.detection_scores.numpy().astype(np.float32),
+            f.keypoints.float().numpy(),
+            f.descriptors.float().numpy(),
+            f.detection_scores.float().numpy(),
             self.name,
             (rgb.shape[1], rgb.shape[0]),
         )
@@ -380,7 +389,8 @@ class DiskLightGlueBackend:
         def side(f: Features) -> dict[str, Any]:
             return {
                 "keypoints": torch.from_numpy(f.keypoints)[None],
-                "descriptors": torch.from_numpy(f.descriptors.astype(np.float32))[None],
+                "descriptors": torch.from_numpy(
+                    f.descriptors.astype(np.float32, copy=False))[None].to(self._dtype),
                 "image_size": torch.tensor([f.image_size], dtype=torch.float32),
             }
 
@@ -388,6 +398,21 @@ class DiskLightGlueBackend:
             out = self._lightglue({"image0": side(a), "image1": side(b)})
         pairs = out["matches"][0].numpy()
         return Matches(pairs[:, 0], pairs[:, 1], out["scores"][0].float().numpy())
+
+
+def _resolve_precision(precision: str) -> str:
+    """"float32" or "bfloat16" for a precision setting ("auto" asks the CPU)."""
+    if precision in ("float32", "bfloat16"):
+        return precision
+    if precision != "auto":
+        raise ValueError(f"precision must be 'auto', 'float32' or 'bfloat16', got {precision!r}")
+    import torch
+
+    # Without native bf16 the CPU emulates it, slower than float32. The probes are private
+    # torch functions: missing ones mean float32.
+    probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
+    fast = any(getattr(torch.cpu, name, lambda: False)() for name in probes)
+    return "bfloat16" if fast else "float32"
 
 
 def make_backend(name: str, config: dict[str, Any] | None = None) -> FeatureBackend:

@@ -26,7 +26,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
-from topnav.bus import DEFAULT_ENDPOINT, encode, open_session, prefix_for
+from topnav.bus import DEFAULT_ENDPOINT, Inbox, encode, open_session, prefix_for
 
 log = logging.getLogger("topnav.runtime")
 
@@ -95,14 +95,32 @@ class OperatorContext:
     params: dict[str, Any]
     stop: threading.Event = field(default_factory=threading.Event)
     _publishers: dict[str, Any] = field(default_factory=dict)
+    _inboxes: list[Inbox] = field(default_factory=list)
 
     def key(self, name: str) -> str:
         return f"{self.prefix}/{name}"
 
+    def inbox(self, name: str, kind: str, **options: Any) -> Inbox:
+        """Subscribe to ``prefix/name`` (see :class:`topnav.bus.Inbox`); counted in stats."""
+        inbox = Inbox(self.session, self.key(name), kind, **options)
+        self._inboxes.append(inbox)
+        return inbox
+
+    def stats(self) -> dict[str, dict[str, int]]:
+        """Messages received and dropped (malformed) per subscribed key."""
+        return {i.key: {"received": i.received, "dropped": i.dropped} for i in self._inboxes}
+
     def ready(self) -> None:
-        """Announce that this operator's subscriptions are declared (a liveliness token)."""
+        """Announce that the subscriptions are declared (a liveliness token) and serve
+        ``prefix/stats/<name>``: the :meth:`stats` as JSON, for tools and tests."""
         self._publishers["@alive"] = self.session.liveliness().declare_token(
             alive_key(self.prefix, self.name))
+
+        def on_query(query: Any) -> None:
+            query.reply(query.key_expr, json.dumps(self.stats()).encode())
+
+        self._publishers["@stats"] = self.session.declare_queryable(
+            self.key(f"stats/{self.name}"), on_query)
 
     def publish(self, name: str, kind: str, seq: int, **fields: Any) -> bytes:
         """Encode and publish one message on ``prefix/name``; returns the payload."""
@@ -136,7 +154,7 @@ def wait_alive(session: Any, prefix: str, names: list[str], timeout: float) -> l
 def operator_parser(name: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=f"topnav.operators.{name}")
     parser.add_argument("--endpoint", action="append", default=None,
-                        help=f"Zenoh endpoint to connect to (repeatable; default {DEFAULT_ENDPOINT})")
+                        help=f"Zenoh endpoint to connect to (default {DEFAULT_ENDPOINT})")
     parser.add_argument("--listen", action="append", default=None,
                         help="endpoint this operator listens on (default tcp/127.0.0.1:0)")
     parser.add_argument("--prefix", default=prefix_for(), help="key-expression prefix")
@@ -177,4 +195,6 @@ def operator_context(
     finally:
         # Let samples still queued leave before the links close.
         time.sleep(0.2)
+        for inbox in ctx._inboxes:
+            inbox.close()
         session.close()

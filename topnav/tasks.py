@@ -171,8 +171,8 @@ def _events(session: Any, flow: Dataflow) -> tuple[queue.Queue, Inbox]:
 
 def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
                  start: tuple[float, float, float], memory: Path, recording: Path | None,
-                 timeout_s: float, progress: Progress, planner: dict[str, Any],
-                 what: str) -> tuple[list[dict[str, Any]], Trajectory]:
+                 log_dir: Path, timeout_s: float, progress: Progress,
+                 planner: dict[str, Any], what: str) -> tuple[list[dict[str, Any]], Trajectory]:
     camera = {"scene": scene, "seed": seed, "start": list(start), "wait_for": operators}
     params = {"camera": camera, "planner": {"memory": str(memory), **planner}}
     if recording is not None:
@@ -180,7 +180,6 @@ def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
         operators = [*operators, "recorder"]
         camera["wait_for"] = operators
     flow = flow.with_params(**params)
-    log_dir = (recording.parent if recording is not None else Path("recordings")) / "logs"
     with running(flow, [*operators, "camera"], log_dir) as (sup, session):
         events, inbox = _events(session, flow)
         traj = Trajectory(session, flow)
@@ -211,9 +210,9 @@ def retrace(flow: Dataflow, scene: str, memory: Path, out: Path, seed: int = 0,
     start = tuple(mem.poses_gt[0]) if start is None else start
     out.parent.mkdir(parents=True, exist_ok=True)
     events, traj = _run_planner(
-        flow, ["registration", "planner"], scene, seed, start, memory, None, timeout_s,
-        progress, {"driver": "expert", "dataset": str(out), "localize": False},
-        f"retrace {scene}")
+        flow, ["registration", "planner"], scene, seed, start, memory, None,
+        out.parent / "logs", timeout_s, progress,
+        {"driver": "expert", "dataset": str(out), "localize": False}, f"retrace {scene}")
     end = events[-1] if events else {"event": "none", "detail": {}}
     return {"dataset": str(out), "finished": end["event"] == "finished",
             "steps": len(traj.poses), "detail": end["detail"]}
@@ -232,8 +231,9 @@ def repeat(flow: Dataflow, scene: str, memory: Path, seed: int = 0,
     ops = ["embedding", "registration", "policy", "watchdog", "planner"]
     if model is not None:
         flow = flow.with_params(policy={"model": model})
-    events, traj = _run_planner(flow, ops, scene, seed, start, memory, recording, timeout_s,
-                                progress, planner, f"repeat {scene}")
+    log_dir = (recording.parent if recording is not None else Path(memory)) / "logs"
+    events, traj = _run_planner(flow, ops, scene, seed, start, memory, recording, log_dir,
+                                timeout_s, progress, planner, f"repeat {scene}")
     end = events[-1] if events else {"event": "none", "detail": {}}
     poses = traj.ordered()
     goal = mem.poses_gt[-1]

@@ -10,10 +10,13 @@ paper's localisation cost):
 - ``recall_at_1``: the most similar frame *is* the nearest one;
 - ``recall_at_1_within_step``: its cost is at most one step (1.0) above the nearest's.
 
-Also reported per scene: ``adjacent_beats_other_scene``, the share of teach frames
-whose embedding is closer to the next frame of the route than to a random frame
-of another scene, and per route the number of keyframes Algorithm A2 keeps at
-eps_select 0.90, 0.92 and 0.95 (``frames_per_keyframe``: paper's order 1-13).
+Also reported per scene: ``adjacent_beats_other_room``, the share of teach frames
+whose embedding is closer to the next frame of the route than to a random teach
+frame taken in another room (of any scene; rooms are the scenes' floor
+rectangles), ``adjacent_beats_other_room_same_scene`` (the other room in the same
+scene; None for one-room scenes), and per route the number of keyframes
+Algorithm A2 keeps at eps_select 0.90, 0.92 and 0.95 (``frames_per_keyframe``:
+the paper's order is one keyframe every 1-13 frames).
 Timing: median ms per image at batch 1 and at ``--batch``, on rendered frames.
 """
 
@@ -42,6 +45,36 @@ def pose_cost(pose: np.ndarray, poses: np.ndarray) -> np.ndarray:
     dxy = np.linalg.norm(poses[:, :2] - pose[:2], axis=1)
     dyaw = np.abs((poses[:, 2] - pose[2] + math.pi) % (2.0 * math.pi) - math.pi)
     return dxy / D_STEP_M + dyaw / THETA_STEP_RAD
+
+
+def room_of(spec: Any, x: float, y: float) -> str | None:
+    """The room whose floor rectangle holds (x, y), or None (in a wall or outside)."""
+    for part in spec.parts:
+        if part.role != "floor":
+            continue
+        (cx, cy, hx, hy, yaw) = part.footprint()
+        c, s = math.cos(yaw), math.sin(yaw)
+        dx, dy = x - cx, y - cy
+        if abs(c * dx + s * dy) <= hx and abs(-s * dx + c * dy) <= hy:
+            return part.name.removesuffix("-floor")
+    return None
+
+
+def adjacent_vs_other_room(emb: np.ndarray, rooms: list[Any], pool: np.ndarray,
+                           pool_rooms: list[Any], rng: np.random.Generator) -> tuple[int, int]:
+    """(wins, trials): cos(e_i, e_i+1) > cos(e_i, random pool frame of another room)."""
+    labels = np.array([str(r) for r in pool_rooms])
+    wins = trials = 0
+    for i in range(len(emb) - 1):
+        if rooms[i] is None:
+            continue
+        candidates = np.flatnonzero((labels != str(rooms[i])) & (labels != "None"))
+        if len(candidates) == 0:
+            continue
+        j = int(rng.choice(candidates))
+        wins += int(float(emb[i] @ emb[i + 1]) > float(emb[i] @ pool[j]))
+        trials += 1
+    return wins, trials
 
 
 def time_embedder(embedder: Any, frames: np.ndarray, batch: int, reps: int = 20) -> dict[str, Any]:
@@ -120,7 +153,7 @@ def main(argv: list[str]) -> int:
     embedder = make_embedder(args.model, device=args.device, weights=args.weights,
                              batch_size=args.batch)
 
-    teach: dict[str, dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
+    teach: dict[str, dict[str, tuple[np.ndarray, list[Any], np.ndarray]]] = {}
     per_scene: dict[str, dict[str, Any]] = {}
     timing: dict[str, Any] | None = None
     for scene in scenes:
@@ -131,7 +164,8 @@ def main(argv: list[str]) -> int:
             for name, route in env.routes.items():
                 rgb, poses = teach_pass(env, route)
                 emb = embedder.embed(rgb)
-                teach[scene][name] = (rgb, poses, emb)
+                rooms = [(scene, room_of(env.spec, p[0], p[1])) for p in poses]
+                teach[scene][name] = (poses, [r if r[1] else None for r in rooms], emb)
                 if timing is None:
                     timing = time_embedder(embedder, rgb, args.batch)
                     log(f"timing {timing}")
@@ -149,20 +183,24 @@ def main(argv: list[str]) -> int:
         per_scene[scene] = {"recall_at_1": hits / total, "recall_at_1_within_step": near / total,
                             "queries": total}
 
-    # Adjacent frame versus a frame of another scene (needs at least two scenes).
+    # Adjacent frame versus a frame of another room (any scene, then the same scene).
+    pool = np.concatenate([emb for s in scenes for (_, _, emb) in teach[s].values()])
+    pool_rooms = [r for s in scenes for (_, rooms, _) in teach[s].values() for r in rooms]
     for scene in scenes:
-        others = [emb for s in scenes if s != scene for (_, _, emb) in teach[s].values()]
-        wins = count = 0
-        if others:
-            pool = np.concatenate(others)
-            for _, _, emb in teach[scene].values():
-                if len(emb) < 2:
-                    continue
-                adjacent = np.sum(emb[:-1] * emb[1:], axis=1)
-                other = np.sum(emb[:-1] * pool[rng.integers(0, len(pool), len(emb) - 1)], axis=1)
-                wins += int(np.count_nonzero(adjacent > other))
-                count += len(emb) - 1
-        per_scene[scene]["adjacent_beats_other_scene"] = wins / count if count else None
+        same = [i for i, r in enumerate(pool_rooms) if r is not None and r[0] == scene]
+        several = len({pool_rooms[i] for i in same}) > 1
+        wins = trials = wins_same = trials_same = 0
+        for _, rooms, emb in teach[scene].values():
+            w, t = adjacent_vs_other_room(emb, rooms, pool, pool_rooms, rng)
+            wins, trials = wins + w, trials + t
+            if several:
+                w, t = adjacent_vs_other_room(emb, rooms, pool[same],
+                                              [pool_rooms[i] for i in same], rng)
+                wins_same, trials_same = wins_same + w, trials_same + t
+        per_scene[scene]["adjacent_beats_other_room"] = wins / trials if trials else None
+        per_scene[scene]["adjacent_beats_other_room_same_scene"] = (
+            wins_same / trials_same if trials_same else None)
+        per_scene[scene]["rooms_visited"] = sorted({pool_rooms[i][1] for i in same})
         routes = {}
         for name, (_, _, emb) in teach[scene].items():
             counts = {f"{eps:.2f}": len(select_keyframes(emb, eps)) for eps in EPS_SELECT_GRID}

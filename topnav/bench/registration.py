@@ -81,8 +81,9 @@ def _summary(t_err: list[float], r_err: list[float], ok: list[bool], cached_s: l
     }
 
 
-def run(pairs_n: int, seed: int, backends: list[str], scenes: list[str],
-        scene_seed: int = 0) -> dict[str, Any]:
+def run(pairs_n: int, seed: int, backends: list[str], scenes: list[str], scene_seed: int = 0,
+        backend_config: dict[str, dict[str, Any]] | None = None,
+        registration_config: dict[str, Any] | None = None) -> dict[str, Any]:
     """The benchmark as a JSON-ready dict."""
     from topnav import geometry
     from topnav.features import make_backend
@@ -131,7 +132,7 @@ def run(pairs_n: int, seed: int, backends: list[str], scenes: list[str],
 
     results: dict[str, Any] = {}
     for name in backends:
-        backend = make_backend(name)
+        backend = make_backend(name, (backend_config or {}).get(name))
         feats, extract_s = [], []
         for rgb, _ in images:
             t0 = time.perf_counter()
@@ -145,7 +146,8 @@ def run(pairs_n: int, seed: int, backends: list[str], scenes: list[str],
             for k, (obs_i, key_i) in enumerate(pairs):
                 t0 = time.perf_counter()
                 pose = relative_pose(feats[obs_i], images[obs_i][1], feats[key_i], images[key_i][1],
-                                     K, backend, mode=mode, seed=seed + k)
+                                     K, backend, mode=mode, seed=seed + k,
+                                     config=registration_config)
                 reg_s = time.perf_counter() - t0
                 R, t = truth[k]
                 t_err.append(float(np.linalg.norm(pose.t - t)))
@@ -156,6 +158,14 @@ def run(pairs_n: int, seed: int, backends: list[str], scenes: list[str],
                 full.append(extract_s[obs_i] + extract_s[key_i] + reg_s)
             per_mode[mode] = _summary(t_err, r_err, ok, cached, full)
             per_mode[mode]["inliers_median"] = float(np.median(inliers))
+            te = np.array(t_err)
+            per_mode[mode]["per_scene"] = {
+                scene: {"t_err_median_m": float(np.median(te[sel])),
+                        "t_err_p90_m": float(np.percentile(te[sel], 90)),
+                        "frac_t_err_gt_0.2m": float(np.mean(te[sel] > 0.2))}
+                for scene in scenes
+                if (sel := np.array([frames[o][0] == scene for o, _ in pairs])).any()
+            }
             s = per_mode[mode]
             _log(f"{name} {mode}: t {s['t_err_median_m']:.3f} m (p90 {s['t_err_p90_m']:.3f}), "
                  f"r {s['r_err_median_deg']:.2f} deg, ok {s['ok_rate']:.2f}, "
@@ -169,7 +179,8 @@ def run(pairs_n: int, seed: int, backends: list[str], scenes: list[str],
         "scene_seed": scene_seed,
         "scenes": scenes,
         "pair_distance_m_median": float(np.median(dist)),
-        "registration_config": DEFAULTS,
+        "registration_config": {**DEFAULTS, **(registration_config or {})},
+        "backend_config": backend_config or {},
         "torch_threads": _torch_threads(),
         "backends": results,
     }
@@ -189,6 +200,11 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--scenes", default=",".join(SCENES),
                         help=f"comma-separated, of {', '.join(SCENES)}")
     parser.add_argument("--env-seed", type=int, default=0, help="seed of the scenes")
+    parser.add_argument("--backend-config", type=json.loads, default={},
+                        help='JSON {backend: {key: value}}, e.g. {"sift": {"ratio": 0.7}}')
+    parser.add_argument("--registration-config", type=json.loads, default={},
+                        help='JSON {key: value} for topnav.registration, e.g. '
+                             '{"inlier_threshold_m": 0.03}')
     parser.add_argument("--threads", type=int, default=0,
                         help="torch intra-op threads (0: torch's default)")
     args = parser.parse_args(argv)
@@ -201,7 +217,8 @@ def main(argv: list[str]) -> int:
     bad = [b for b in backends if b not in BACKENDS] + [s for s in scenes if s not in SCENES]
     if bad or not backends or not scenes or args.pairs < 1:
         parser.error(f"need --pairs >= 1 and known backends/scenes; unknown: {bad}")
-    out = run(args.pairs, args.seed, backends, scenes, args.env_seed)
+    out = run(args.pairs, args.seed, backends, scenes, args.env_seed, args.backend_config,
+              args.registration_config)
     if args.json:
         print(json.dumps(out))
     else:

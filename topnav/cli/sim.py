@@ -9,11 +9,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 from pathlib import Path
 
 import numpy as np
+
+from topnav.plots import plot_floor_plan, save_figure
 
 
 def _list(args: argparse.Namespace) -> int:
@@ -33,61 +34,6 @@ def _list(args: argparse.Namespace) -> int:
             print(f"  {route:<16} {r['length_m']:6.2f} m  {len(r['waypoints']):3d} waypoints  "
                   f"start ({x:.2f}, {y:.2f}, {math.degrees(yaw):.0f} deg)")
     return 0
-
-
-def _save(fig, path: Path) -> None:
-    """Atomic savefig: a temp file in the same folder, then os.replace."""
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    os.replace(tmp, path)
-
-
-def _rect(ax, part, **style) -> None:
-    from matplotlib.patches import Polygon
-
-    cx, cy, hx, hy, yaw = part.footprint()
-    c, s = math.cos(yaw), math.sin(yaw)
-    corners = [(cx + c * dx - s * dy, cy + s * dx + c * dy)
-               for dx, dy in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))]
-    ax.add_patch(Polygon(corners, closed=True, **style))
-
-
-def draw_topdown(spec, path: Path) -> None:
-    """Floor plan: walls, furniture, routes with their start poses as arrows."""
-    import matplotlib.pyplot as plt
-
-    x0, y0, x1, y1 = spec.bounds
-    width = 10.0
-    fig, ax = plt.subplots(figsize=(width, max(3.0, width * (y1 - y0) / (x1 - x0))))
-    for part in spec.parts:
-        if part.role == "floor":
-            _rect(ax, part, facecolor="0.96", edgecolor="0.85", lw=0.5)
-    for part in spec.parts:
-        if part.role == "wall":
-            _rect(ax, part, facecolor="0.15", edgecolor="0.15")
-        elif part.role == "box":
-            style = ({"facecolor": "tan", "edgecolor": "saddlebrown"} if part.solid
-                     else {"facecolor": "none", "edgecolor": "0.6", "ls": "--"})
-            _rect(ax, part, lw=0.8, **style)
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for k, route in enumerate(spec.routes.values()):
-        col = colours[k % len(colours)]
-        pts = np.array([route.start[:2], *route.waypoints])
-        ax.plot(pts[:, 0], pts[:, 1], "-o", color=col, ms=2.5, lw=1.5,
-                label=f"{route.name} ({route.length_m:.1f} m)")
-        x, y, yaw = route.start
-        ax.annotate("", xy=(x + 0.6 * math.cos(yaw), y + 0.6 * math.sin(yaw)), xytext=(x, y),
-                    arrowprops={"arrowstyle": "-|>", "color": col, "lw": 2})
-        ax.plot(*pts[-1], "x", color=col, ms=9, mew=2)
-    ax.set_xlim(x0 - 0.5, x1 + 0.5)
-    ax.set_ylim(y0 - 0.5, y1 + 0.5)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_title(f"{spec.name} (seed {spec.seed}): arrows = start poses, x = goals")
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
-    _save(fig, path)
-    plt.close(fig)
 
 
 def draw_views(env, path: Path, per_route: int) -> None:
@@ -116,7 +62,7 @@ def draw_views(env, path: Path, per_route: int) -> None:
     fig.suptitle(f"{env.name} (seed {env.seed}): colour and depth (0-12 m) along each route",
                  fontsize=8)
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)
     plt.close(fig)
 
 
@@ -129,7 +75,7 @@ def _show(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with make_env(args.env, args.seed) as env:
-        draw_topdown(env.spec, out / "topdown.png")
+        plot_floor_plan(env.spec, out / "topdown.png")
         draw_views(env, out / "views.png", args.per_route)
     print(json.dumps({"topdown": str(out / "topdown.png"), "views": str(out / "views.png")}))
     return 0

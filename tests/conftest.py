@@ -1,0 +1,86 @@
+"""Shared test helpers: free loopback endpoints, a Zenoh hub, operator processes."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import pytest
+
+from topnav.bus import open_session
+from topnav.runtime import wait_alive
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def free_endpoint() -> str:
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+def wait_until(cond: Callable[[], Any], timeout: float = 10.0, interval: float = 0.01) -> bool:
+    deadline = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(interval)
+    return True
+
+
+class Hub:
+    """A Zenoh session listening on a free loopback endpoint, as `topnav run` hosts it."""
+
+    def __init__(self) -> None:
+        self.endpoint = free_endpoint()
+        self.session = open_session(connect=[], listen=[self.endpoint])
+
+    def start_operator(self, name: str, prefix: str, params: dict[str, Any],
+                       wait: float = 60.0) -> subprocess.Popen:
+        """``python -m topnav.operators.NAME`` on this hub, returned once it is ready."""
+        proc = subprocess.Popen(
+            [sys.executable, "-m", f"topnav.operators.{name}", "--endpoint", self.endpoint,
+             "--prefix", prefix, "--params", json.dumps(params), "--log-level", "WARNING"],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        missing = wait_alive(self.session, prefix, [name], wait)
+        if missing:
+            proc.kill()
+            raise AssertionError(f"operator {name} not ready: {proc.communicate()[0][-3000:]}")
+        return proc
+
+    def stats(self, prefix: str, name: str) -> dict[str, dict[str, int]]:
+        for reply in self.session.get(f"{prefix}/stats/{name}", timeout=5.0):
+            if reply.ok is not None:
+                return json.loads(reply.ok.payload.to_bytes())
+        raise AssertionError(f"no stats from {name}")
+
+    def close(self) -> None:
+        self.session.close()
+
+
+@pytest.fixture()
+def hub() -> Iterator[Hub]:
+    h = Hub()
+    yield h
+    h.close()
+
+
+def stop(proc: subprocess.Popen, timeout: float = 10.0) -> str:
+    """SIGINT an operator, wait for it, return its output."""
+    import signal
+
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+    return out

@@ -1,0 +1,75 @@
+"""The scripted expert: pure decisions, every route of every scene driven collision-free."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from topnav.sim import (
+    AGENT_RADIUS_M,
+    REACH_M,
+    SCENES,
+    drive_route,
+    expert_action,
+    make_env,
+    plan_route,
+    retrace_action,
+)
+from topnav.sim.world import disc_clearance
+
+
+def test_expert_action_turns_then_drives() -> None:
+    wps = [(1.0, 0.0), (1.0, 1.0)]
+    assert expert_action((0.0, 0.0, 0.0), wps, 0) == ("forward", 0)
+    assert expert_action((0.0, 0.0, math.radians(30)), wps, 0) == ("right", 0)
+    assert expert_action((0.0, 0.0, math.radians(-30)), wps, 0) == ("left", 0)
+    assert expert_action((0.0, 0.0, math.radians(4.9)), wps, 0) == ("forward", 0)
+    # reached within 0.125 m: aim at the next waypoint
+    assert expert_action((0.9, 0.0, 0.0), wps, 0) == ("left", 1)
+    # passed sideways, less than a step away and behind: counts as reached
+    assert expert_action((1.14, 0.05, 0.0), wps, 0)[1] == 1
+    assert expert_action((1.0, 1.0, 0.0), wps, 1) == ("finish", 2)
+
+
+def test_retrace_action_labels() -> None:
+    key = (2.0, 0.0, 0.0)
+    assert retrace_action((0.0, 0.0, 0.0), key) == "forward"
+    assert retrace_action((0.0, 0.0, math.radians(20)), key) == "right"
+    assert retrace_action((0.0, 0.0, math.radians(-20)), key) == "left"
+    assert retrace_action((2.0 - REACH_M + 0.01, 0.0, 2.0), key) == "update"
+    assert retrace_action((0.0, 2.0, 0.0), (0.0, 0.0, 0.0)) == "right"
+
+
+@pytest.mark.parametrize("name", SCENES)
+@pytest.mark.parametrize("seed", [0, 1])
+def test_expert_drives_every_route_without_collision(name: str, seed: int) -> None:
+    with make_env(name, seed) as env:
+        for route in env.routes.values():
+            plan = plan_route(env, route)  # raises on a blocked step
+            actions = [a for a, _ in plan]
+            poses = np.array([q for _, q in plan])
+            assert actions[0] == "reset" and actions[-1] == "finish"
+            assert "update" not in actions
+            assert np.hypot(*(poses[-1, :2] - route.waypoints[-1])) <= 0.125 + 1e-9
+            # a margin beyond the disc, so that small seed jitter never blocks
+            clear = disc_clearance(poses[:, 0], poses[:, 1], env._footprints)
+            assert clear.min() > AGENT_RADIUS_M + 0.15, (route.name, clear.min())
+            walked = actions.count("forward") * 0.25
+            assert walked == pytest.approx(route.length_m, rel=0.15)
+
+
+def test_rendered_drive_matches_the_plan() -> None:
+    with make_env("room", 0) as env:
+        route = env.routes["right-bed"]
+        steps = drive_route(env, route)
+        plan = plan_route(env, route)
+    assert [s.action for s in steps] == [a for a, _ in plan]
+    assert steps[0].action == "reset" and steps[-1].action == "finish"
+    assert not any(s.obs.blocked for s in steps)
+    for s, (_, pose) in zip(steps, plan, strict=True):
+        np.testing.assert_allclose(s.obs.pose, pose, atol=1e-12)
+    for a, b in zip(steps[:-1], steps[1:], strict=True):
+        if b.action == "forward":
+            assert np.hypot(*(b.obs.pose[:2] - a.obs.pose[:2])) == pytest.approx(0.25, abs=1e-9)

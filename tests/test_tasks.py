@@ -1,0 +1,78 @@
+"""Teach -> memory -> retrace -> repeat through the real operator graph (processes, Zenoh,
+MCAP), on the short `room` routes with SIFT so that it stays quick."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+from conftest import free_endpoint
+
+from topnav.dataflow import load_dataflow
+from topnav.memory import VisualMemory
+from topnav.recording import summarize
+from topnav.tasks import build_memory, repeat, retrace, teach
+
+ROOT = Path(__file__).resolve().parents[1]
+MODEL = ROOT / "models" / "navigator.npz"
+
+
+@pytest.fixture(scope="module")
+def flow():
+    # A free hub port per run, SIFT registration (fast), the shipped navigator.
+    return load_dataflow(ROOT / "dataflow.yaml").with_overrides({
+        "zenoh.endpoint": free_endpoint(), "registration.backend": "sift",
+        "policy.model": str(MODEL),
+    })
+
+
+@pytest.fixture(scope="module")
+def taught(flow, tmp_path_factory) -> dict:
+    out = tmp_path_factory.mktemp("teach")
+    result = teach(flow, "room", "left", out / "room-left.mcap")
+    memory = build_memory(Path(result["recording"]), out / "memory", eps_select=0.94,
+                          backends=("sift",))
+    return {"dir": out, "teach": result, "memory": memory}
+
+
+def test_teach_records_every_frame_to_a_finalized_mcap(taught):
+    result = taught["teach"]
+    assert result["blocked"] == 0 and result["frames"] > 10
+    info = summarize(result["recording"])
+    assert info["finalized"]
+    counts = {c["topic"].rsplit("/", 2)[-2] + "/" + c["topic"].rsplit("/", 1)[-1]:
+              c["message_count"] for c in info["channels"]}
+    # One frame per executed command, plus the start frame (heartbeats may repeat it).
+    assert counts["camera/rgbd"] >= result["frames"]
+    assert counts["cmd/action"] == result["frames"] - 1
+
+
+def test_memory_follows_a2_and_caches_features(taught):
+    mem = VisualMemory.load(taught["memory"]["memory"])
+    frames = taught["memory"]["frames"]
+    assert mem.frame_indices[0] == 0 and mem.frame_indices[-1] == frames - 1
+    feats = mem.keyframe_features("sift")
+    assert feats is not None and len(feats) == len(mem)
+
+
+def test_retrace_writes_a_training_csv(flow, taught):
+    out = taught["dir"] / "room-left.csv"
+    result = retrace(flow, "room", Path(taught["memory"]["memory"]), out)
+    assert result["finished"], result
+    rows = list(csv.DictReader(out.open()))
+    assert rows and set(rows[0]) == {"x", "y", "z", "q0", "q1", "q2", "q3", "rmse", "action",
+                                     "memory_index"}
+    assert {r["action"] for r in rows} <= {"forward", "left", "right", "update"}
+    assert any(r["action"] == "update" for r in rows)
+
+
+@pytest.mark.skipif(not MODEL.exists(), reason="models/navigator.npz is not trained yet")
+def test_repeat_reaches_the_goal_with_the_shipped_navigator(flow, taught):
+    recording = taught["dir"] / "repeat.mcap"
+    result = repeat(flow, "room", Path(taught["memory"]["memory"]), recording=recording)
+    assert result["finished"], json.dumps({k: v for k, v in result.items()
+                                           if k != "trajectory"})
+    assert result["goal_distance_m"] <= 0.15
+    assert summarize(recording)["finalized"]
