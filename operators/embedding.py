@@ -22,14 +22,10 @@ def main(argv: list[str] | None = None) -> int:
         embedder = make_embedder(ctx.params["model"], device=ctx.params["device"])
         frames = ctx.inbox("camera/rgbd", "topnav.RGBD", keep=2)
         ctx.ready()
-        done = -1
-        while not ctx.stop.is_set():
-            frame = frames.wait_next(done, timeout=0.2)
-            if frame is None:
-                continue
-            done = frame["seq"]
+        for frame in ctx.each(frames):
+            seq = frame["seq"]
             vector = embedder.embed(frame["rgb"])[0]
-            ctx.publish("perception/embedding", "topnav.Embedding", seq=done,
+            ctx.publish("perception/embedding", "topnav.Embedding", seq=seq,
                         vector=vector, model=embedder.name)
     return 0
 

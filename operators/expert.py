@@ -27,17 +27,14 @@ def main(argv: list[str] | None = None) -> int:
         waypoints = routes[p["route"]].waypoints
         frames = ctx.inbox("camera/rgbd", "topnav.RGBD", keep=2)
         ctx.ready()
-        done, index = -1, 0
-        while not ctx.stop.is_set():
-            frame = frames.wait_next(done, timeout=0.2)
-            if frame is None:
-                continue
-            done = frame["seq"]
-            if index >= len(waypoints) or done >= p["max_steps"]:
+        index = 0
+        for frame in ctx.each(frames):
+            seq = frame["seq"]
+            if index >= len(waypoints) or seq >= p["max_steps"]:
                 action = "finish"
             else:
                 action, index = expert_action(frame["pose_gt"], waypoints, index)
-            ctx.publish("cmd/action", "topnav.Command", seq=done, action=action, source="expert")
+            ctx.publish("cmd/action", "topnav.Command", seq=seq, action=action, source="expert")
             if action == "finish":
                 break
     return 0

@@ -21,6 +21,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from topnav.bus import encode
 from topnav.params import EPS_NAV
 from topnav.runtime import OperatorContext, operator_context
@@ -36,6 +38,12 @@ PARAMS = {
     "startup_timeout_s": 120.0,
     "max_steps": 3000,
     "localize": True,  # False: start at keyframe 0
+    "run": "",  # copied into every event, so a task knows its own run's events
+    # Expert driver only: the chance that a turn is executed instead of the expert's
+    # label (which is still what the row records), so that the training data also
+    # holds the states a navigator reaches when it errs and must correct.
+    "explore": 0.0,
+    "seed": 0,
 }
 
 
@@ -101,6 +109,9 @@ def main(argv: list[str] | None = None) -> int:
             "registration", "embedding", "policy", "obstacle", "frame"]
 
         def event(seq: int, what: str, **detail: Any) -> None:
+            if what == "stopped" and ctx.stop.is_set():
+                detail = {"reason": "the planner was shut down"}
+            detail["run"] = p["run"]
             log.info("frame %d: %s %s", seq, what, detail)
             ctx.publish("planner/event", "topnav.Event", seq=seq, event=what, detail=detail)
 
@@ -108,9 +119,10 @@ def main(argv: list[str] | None = None) -> int:
             ctx.publish("planner/keyframe", "topnav.Keyframe", seq=seq, keyframe=keyframe,
                         memory=name, candidates=candidates)
 
+        rng = np.random.default_rng(p["seed"])
         rows: list[dict[str, Any]] = []
         skipped = 0
-        frame = box["frame"].wait_next(-1, timeout=p["startup_timeout_s"])
+        frame = box["frame"].wait_next(-1, timeout=p["startup_timeout_s"], stop=ctx.stop)
         try:
             if frame is None:
                 event(0, "stopped", reason="no camera frame within startup_timeout_s")
@@ -120,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
             start = 0
             if p["localize"] and not expert:
                 ask(seq, 0, candidates=list(range(len(memory))))
-                loc = box["localization"].wait_for(seq, timeout=p["startup_timeout_s"])
+                loc = box["localization"].wait_for(seq, p["startup_timeout_s"], ctx.stop)
                 if loc is None:
                     event(seq, "stopped", reason="no localization within startup_timeout_s")
                     return 0
@@ -139,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
             active = start
             for _ in range(p["max_steps"]):
                 ask(seq, active)
-                got = {k: box[k].wait_for(seq, timeout=p["deadline_s"]) for k in needed}
+                got = {k: box[k].wait_for(seq, p["deadline_s"], ctx.stop) for k in needed}
                 late = [k for k, v in got.items() if v is None]
                 if late:
                     event(seq, "stopped", reason=f"{', '.join(late)} of frame {seq} missed "
@@ -158,6 +170,8 @@ def main(argv: list[str] | None = None) -> int:
                                      "q3": reg["q"][3], "rmse": reg["rmse"], "action": action,
                                      "memory_index": active})
                     done = action == "finish"
+                    if action in ("forward", "left", "right") and rng.random() < p["explore"]:
+                        action = str(rng.choice(["left", "right"]))
                     if action == "update":
                         active += 1
                         event(seq, "keyframe", keyframe=active)
@@ -182,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
                     return 0
                 ctx.publish("cmd/action", "topnav.Command", seq=seq, action=action,
                             source=p["driver"])
-                nxt = box["frame"].wait_for(seq + 1, timeout=p["deadline_s"])
+                nxt = box["frame"].wait_for(seq + 1, timeout=p["deadline_s"], stop=ctx.stop)
                 if nxt is None:
                     event(seq, "stopped", reason=f"frame {seq + 1} missed the deadline")
                     return 0

@@ -18,17 +18,13 @@ def main(argv: list[str] | None = None) -> int:
         model = NavigatorModel.load(ctx.params["model"])
         regs = ctx.inbox("perception/registration", "topnav.Registration", keep=2)
         ctx.ready()
-        done = -1
-        while not ctx.stop.is_set():
-            reg = regs.wait_next(done, timeout=0.2)
-            if reg is None:
-                continue
-            done = reg["seq"]
+        for reg in ctx.each(regs):
+            seq = reg["seq"]
             if reg["ok"]:
                 action, probs = model.predict(np.concatenate([reg["t"], reg["q"], [reg["rmse"]]]))
             else:  # a failed registration's pose is no input for the MLP
                 action, probs = None, np.zeros(len(model.classes))
-            ctx.publish("policy/action", "topnav.PolicyAction", seq=done, action=action,
+            ctx.publish("policy/action", "topnav.PolicyAction", seq=seq, action=action,
                         probs=np.asarray(probs, np.float32), classes=list(model.classes))
     return 0
 

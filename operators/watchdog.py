@@ -16,15 +16,11 @@ def main(argv: list[str] | None = None) -> int:
     with operator_context("watchdog", PARAMS, argv) as ctx:
         frames = ctx.inbox("camera/rgbd", "topnav.RGBD", keep=2)
         ctx.ready()
-        done = -1
-        while not ctx.stop.is_set():
-            frame = frames.wait_next(done, timeout=0.2)
-            if frame is None:
-                continue
-            done = frame["seq"]
+        for frame in ctx.each(frames):
+            seq = frame["seq"]
             blocked, nearest = frontal_obstacle(
                 frame["depth"], frame["K"], eps_distance=ctx.params["eps_distance"])
-            ctx.publish("watchdog/obstacle", "topnav.Obstacle", seq=done,
+            ctx.publish("watchdog/obstacle", "topnav.Obstacle", seq=seq,
                         blocked=blocked, nearest_m=nearest)
     return 0
 

@@ -16,6 +16,13 @@ from topnav.bus import open_session
 from topnav.runtime import wait_alive
 
 
+def cam_world(x: float, y: float, yaw: float):
+    """T_world_cam of a robot pose: the sim's camera (OpenCV axes, z up in the world)."""
+    from topnav.sim import camera_pose_world
+
+    return camera_pose_world((x, y, yaw))
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -4,35 +4,18 @@ from __future__ import annotations
 
 import json
 import math
-import socket
 import textwrap
 import threading
-import time
 from typing import Any
 
 import msgpack
 import numpy as np
 import pytest
 import zenoh
+from conftest import free_endpoint, wait_until
 
 from topnav import bus
 from topnav.bus import SCHEMAS, Array, Inbox, MessageError, decode, encode, open_session
-
-
-def free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
-
-def wait_until(cond, timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while not cond():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
-
 
 # --------------------------------------------------------------------------- codec
 

@@ -6,7 +6,6 @@ import copy
 import importlib.util
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -15,6 +14,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from conftest import free_port
 
 from topnav.bus import SCHEMA_BY_KEY, decode, open_session
 from topnav.dataflow import (
@@ -31,10 +31,6 @@ ROOT = Path(__file__).resolve().parents[1]
 TICKER = Path(__file__).resolve().parent / "fake_operators" / "ticker.py"
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def ticker_flow(port: int, marker: Path, **ticker_params) -> dict:

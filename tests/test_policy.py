@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import cam_world
 from sklearn.neural_network import MLPClassifier
 from sklearn.preprocessing import StandardScaler
 
@@ -32,15 +33,6 @@ from topnav.registration import RelativePose
 SMALL = {"hidden": (16, 8), "max_iter": 300}
 
 
-def cam_world(x: float, y: float, yaw: float) -> np.ndarray:
-    """T_world_cam for a robot pose: OpenCV axes (x right, y down, z forward), z up in the world."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    T = np.eye(4)
-    T[:3, 0] = (s, -c, 0.0)
-    T[:3, 1] = (0.0, 0.0, -1.0)
-    T[:3, 2] = (c, s, 0.0)
-    T[:3, 3] = (x, y, 0.5)
-    return T
 
 
 def gt_pose(obs: tuple, key: tuple, rmse: float = 0.01) -> RelativePose:

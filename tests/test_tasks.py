@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 from conftest import free_endpoint
 
+from topnav.bench.loop import stage_latencies
 from topnav.dataflow import load_dataflow
 from topnav.memory import VisualMemory
 from topnav.recording import summarize
@@ -76,3 +77,8 @@ def test_repeat_reaches_the_goal_with_the_shipped_navigator(flow, taught):
                                            if k != "trajectory"})
     assert result["goal_distance_m"] <= 0.15
     assert summarize(recording)["finalized"]
+    # The loop bench reads per-stage latencies back from such a recording.
+    stages = stage_latencies(recording)
+    for stage in ("embedding", "registration", "policy", "watchdog", "planner", "transport",
+                  "step_period"):
+        assert stages[stage]["n"] >= 1 and stages[stage]["median_ms"] >= 0.0, stage

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import termios
@@ -12,15 +11,10 @@ import threading
 import time
 
 import pytest
+from conftest import free_port
 
 from topnav.bus import decode, open_session
 from topnav.operators.teleop import HELP, KeyDecoder, action_for_key
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_action_for_key():

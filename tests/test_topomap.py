@@ -9,6 +9,7 @@ from pathlib import Path
 import networkx as nx
 import numpy as np
 import pytest
+from conftest import cam_world
 
 from topnav import geometry
 from topnav.planner import NoPathError, remove_edge, replan, shortest_path
@@ -22,17 +23,6 @@ from topnav.topomap import (
     save_topological_map,
     similarity_matrix,
 )
-
-
-def cam_world(x: float, y: float, yaw: float) -> np.ndarray:
-    """T_world_cam with OpenCV axes (x right, y down, z forward), z up in the world."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    T = np.eye(4)
-    T[:3, 0] = (s, -c, 0.0)
-    T[:3, 1] = (0.0, 0.0, -1.0)
-    T[:3, 2] = (c, s, 0.0)
-    T[:3, 3] = (x, y, 1.0)
-    return T
 
 
 def seen(key: tuple, obs: tuple) -> RelativePose:

@@ -363,27 +363,30 @@ class Inbox:
         with self._cond:
             return self._latest
 
-    def wait_for(self, seq: int, timeout: float) -> dict[str, Any] | None:
-        """The message with this ``seq``, waiting up to ``timeout`` seconds; ``None`` if late."""
-        deadline = time.monotonic() + timeout
-        with self._cond:
-            while seq not in self._by_seq:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return None
-                self._cond.wait(left)
-            return self._by_seq[seq]
+    def wait_for(self, seq: int, timeout: float,
+                 stop: threading.Event | None = None) -> dict[str, Any] | None:
+        """The message with this ``seq``, waiting up to ``timeout`` seconds (or until
+        ``stop`` is set); ``None`` if it did not come."""
+        return self._wait(lambda: self._by_seq.get(seq), timeout, stop)
 
-    def wait_next(self, after_seq: int, timeout: float) -> dict[str, Any] | None:
-        """The newest message with ``seq > after_seq``, waiting up to ``timeout`` seconds."""
+    def wait_next(self, after_seq: int, timeout: float,
+                  stop: threading.Event | None = None) -> dict[str, Any] | None:
+        """The newest message with ``seq > after_seq``, waiting as :meth:`wait_for` does."""
+        return self._wait(
+            lambda: self._latest if self._latest is not None and self._latest["seq"] > after_seq
+            else None, timeout, stop)
+
+    def _wait(self, found: Callable[[], dict[str, Any] | None], timeout: float,
+              stop: threading.Event | None) -> dict[str, Any] | None:
         deadline = time.monotonic() + timeout
         with self._cond:
-            while self._latest is None or self._latest["seq"] <= after_seq:
+            while (msg := found()) is None:
                 left = deadline - time.monotonic()
-                if left <= 0:
+                if left <= 0 or (stop is not None and stop.is_set()):
                     return None
-                self._cond.wait(left)
-            return self._latest
+                # Short slices when a stop flag is given: it is set from a signal handler.
+                self._cond.wait(left if stop is None else min(left, 0.1))
+            return msg
 
     def close(self) -> None:
         self._sub.undeclare()

@@ -365,7 +365,8 @@ class DiskLightGlueBackend:
     def extract(self, rgb: np.ndarray) -> Features:
         torch = self._torch
         rgb = _check_rgb(rgb)
-        image = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None].float() / 255.0
+        # np.array copies: frames decoded from the bus are read-only buffers.
+        image = torch.from_numpy(np.array(rgb)).permute(2, 0, 1)[None].float() / 255.0
         image = image.to(self._dtype)
         with torch.inference_mode():
             f = self._disk(

@@ -106,6 +106,19 @@ class OperatorContext:
         self._inboxes.append(inbox)
         return inbox
 
+    def each(self, inbox: Inbox, poll_s: float = 0.2) -> Iterator[dict[str, Any]]:
+        """The newest message of ``inbox`` whenever a newer ``seq`` arrives, until stopped.
+
+        Skipping to the newest keeps a slow operator on the live frame instead of a queue
+        of stale ones; repeats of a ``seq`` (heartbeats) are not yielded again.
+        """
+        done = -1
+        while not self.stop.is_set():
+            msg = inbox.wait_next(done, timeout=poll_s, stop=self.stop)
+            if msg is not None:
+                done = msg["seq"]
+                yield msg
+
     def stats(self) -> dict[str, dict[str, int]]:
         """Messages received and dropped (malformed) per subscribed key."""
         return {i.key: {"received": i.received, "dropped": i.dropped} for i in self._inboxes}

@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import queue
 import time
+import uuid
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -173,8 +174,9 @@ def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
                  start: tuple[float, float, float], memory: Path, recording: Path | None,
                  log_dir: Path, timeout_s: float, progress: Progress,
                  planner: dict[str, Any], what: str) -> tuple[list[dict[str, Any]], Trajectory]:
+    run = uuid.uuid4().hex[:12]
     camera = {"scene": scene, "seed": seed, "start": list(start), "wait_for": operators}
-    params = {"camera": camera, "planner": {"memory": str(memory), **planner}}
+    params = {"camera": camera, "planner": {"memory": str(memory), "run": run, **planner}}
     if recording is not None:
         params["recorder"] = {"out": str(recording)}
         operators = [*operators, "recorder"]
@@ -188,6 +190,8 @@ def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
         def ended() -> bool:
             while not events.empty():
                 ev = events.get()
+                if ev["detail"].get("run") != run:
+                    continue  # another run's planner on the same hub
                 seen.append(ev)
                 if ev["event"] not in ("keyframe",):
                     progress(f"{what}: frame {ev['seq']} {ev['event']} {ev['detail']}")
@@ -201,8 +205,8 @@ def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
 
 
 def retrace(flow: Dataflow, scene: str, memory: Path, out: Path, seed: int = 0,
-            start: tuple[float, float, float] | None = None, timeout_s: float = 3600.0,
-            progress: Progress = log.info) -> dict[str, Any]:
+            start: tuple[float, float, float] | None = None, explore: float = 0.0,
+            timeout_s: float = 3600.0, progress: Progress = log.info) -> dict[str, Any]:
     """Manual path retracing (paper 4.1.3) by the ground-truth expert: a training CSV."""
     from topnav.memory import VisualMemory
 
@@ -212,7 +216,8 @@ def retrace(flow: Dataflow, scene: str, memory: Path, out: Path, seed: int = 0,
     events, traj = _run_planner(
         flow, ["registration", "planner"], scene, seed, start, memory, None,
         out.parent / "logs", timeout_s, progress,
-        {"driver": "expert", "dataset": str(out), "localize": False}, f"retrace {scene}")
+        {"driver": "expert", "dataset": str(out), "localize": False, "explore": explore,
+         "seed": seed}, f"retrace {scene}")
     end = events[-1] if events else {"event": "none", "detail": {}}
     return {"dataset": str(out), "finished": end["event"] == "finished",
             "steps": len(traj.poses), "detail": end["detail"]}

@@ -8,6 +8,7 @@ Each command lives in its own module of this package with a
 from __future__ import annotations
 
 import importlib
+import signal
 import sys
 
 COMMANDS: dict[str, str] = {
@@ -33,6 +34,10 @@ def _usage() -> str:
     return "\n".join(lines)
 
 
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
@@ -42,5 +47,12 @@ def main(argv: list[str] | None = None) -> int:
     if name not in COMMANDS:
         print(f"topnav: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
         return 2
+    # SIGTERM unwinds like Ctrl-C, so that every started operator is stopped and every
+    # recording finalised on the way out.
+    signal.signal(signal.SIGTERM, _interrupt)
     module = importlib.import_module(f"topnav.cli.{name}")
-    return int(module.main(rest) or 0)
+    try:
+        return int(module.main(rest) or 0)
+    except KeyboardInterrupt:
+        print(f"topnav {name}: interrupted", file=sys.stderr)
+        return 130

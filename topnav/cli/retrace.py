@@ -23,12 +23,15 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--start", type=parse_pose, default=None,
                         help="x,y,yaw (default: the first keyframe's pose)")
     parser.add_argument("--out", type=Path, required=True, help="CSV to write")
+    parser.add_argument("--explore", type=float, default=0.0,
+                        help="chance of executing a turn instead of the expert's label "
+                             "(the label is still recorded); seeded by --seed")
     add_dataflow_args(parser)
     args = parser.parse_args(argv)
     from topnav.tasks import retrace
 
     result = retrace(load_flow(args), args.env, args.memory, args.out, seed=args.seed,
-                     start=args.start, progress=say)
+                     start=args.start, explore=args.explore, progress=say)
     print(json.dumps(result))
     return 0 if result["finished"] else 1
 
