@@ -156,3 +156,19 @@ def test_disk_lightglue_loads_offline_without_torchvision() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.startswith("ok")
+
+
+def test_disk_precision_setting(backends, pair) -> None:
+    auto = backends["disk+lightglue"]
+    assert auto.precision in ("float32", "bfloat16")
+    fp32 = F.make_backend("disk+lightglue", {"precision": "float32"})
+    assert fp32.precision == "float32"
+    fa, fb = fp32.extract(pair[0]), fp32.extract(pair[1])
+    assert fa.descriptors.dtype == np.float32
+    m = fp32.match(fa, fb)
+    ua, ub = m.points(fa, fb)
+    assert np.mean(np.linalg.norm(ub - ua - np.array(SHIFT), axis=1) < 2.0) > 0.9
+    # Features of one precision match with the other's model: both store float32.
+    assert len(auto.match(fa, auto.extract(pair[1]))) >= 50
+    with pytest.raises(ValueError, match="precision"):
+        F.make_backend("disk+lightglue", {"precision": "fp8"})

@@ -56,7 +56,7 @@ def graph() -> nx.DiGraph:
 def test_follows_proposals_and_finishes() -> None:
     run = Run(Navigator([7, 8, 9]))
     assert run.nav.active_keyframe == 7 and run.nav.previous_keyframe is None
-    for action in ("forward", "left", "right"):
+    for action in ("left", "forward", "right"):
         d = run(action)
         assert (d.command, d.done, d.keyframe, d.events) == (action, False, 7, [])
     d = run("update")
@@ -69,6 +69,18 @@ def test_follows_proposals_and_finishes() -> None:
     assert d.events == []
     again = run("forward")
     assert again.command is None and again.done  # done stays done, no motion
+
+
+def test_a_turn_that_undoes_the_last_one_goes_forward() -> None:
+    run = Run(Navigator([0, 1]))
+    assert run("left").command == "left"
+    d = run("right")  # would swing back to the previous heading
+    assert d.command == "forward"
+    assert d.events == [("recovery", {"cause": "oscillation", "action": "forward",
+                                      "keyframe": 0})]
+    assert run("right").command == "right"  # after forward, a turn is followed again
+    assert run("right").command == "right"  # the same turn twice is no oscillation
+    assert run("left").command == "forward"
 
 
 def test_finish_proposal_before_the_end_only_advances() -> None:

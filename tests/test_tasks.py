@@ -69,7 +69,6 @@ def test_retrace_writes_a_training_csv(flow, taught):
     assert any(r["action"] == "update" for r in rows)
 
 
-@pytest.mark.skipif(not MODEL.exists(), reason="models/navigator.npz is not trained yet")
 def test_repeat_reaches_the_goal_with_the_shipped_navigator(flow, taught):
     recording = taught["dir"] / "repeat.mcap"
     result = repeat(flow, "room", Path(taught["memory"]["memory"]), recording=recording)

@@ -26,6 +26,9 @@ Rules, in the order they are applied to a frame:
 4. **Proposal**: ``forward``/``left``/``right`` are executed. ``update`` (or ``finish``) moves
    to the next keyframe of the path (command ``update``); on the last keyframe it is
    ``finish`` and the navigation is done. A missing proposal with an ok registration stops.
+   A turn proposed right after the opposite turn becomes ``forward`` (an ``oscillation``
+   recovery event): the keyframe's bearing lies between the two headings, within one turn
+   step, and an MLP boundary off by a few degrees would otherwise swing between them forever.
 
 **Recovery** (4.3.3, with a map): the edge ``previous -> active`` (the last keyframe reached ->
 the one being approached) is disconnected, the path is replanned from ``previous`` to the goal
@@ -60,6 +63,7 @@ from topnav.planner import remove_edge, replan
 # no-motion step of the command set.
 NO_MOTION = "update"
 FULL_TURN = round(360.0 / THETA_STEP_DEG)
+UNDO = {"left": "right", "right": "left"}
 
 Event = tuple[str, dict[str, Any]]
 
@@ -145,6 +149,7 @@ class Navigator:
         self._lost = 0
         self._search: str | None = None  # turn of the current registration-failure streak
         self._hint: str | None = None  # search turn from the last ok registration
+        self._last_command: str | None = None
 
     # ------------------------------------------------------------------ state
 
@@ -261,11 +266,18 @@ class Navigator:
             events.append(("keyframe", {"keyframe": self.active_keyframe,
                                         "index": self._index}))
             return self._decide(inp.seq, "update", events)
+        if proposal in UNDO and self._last_command == UNDO[proposal]:
+            # A turn that undoes the previous one: the keyframe lies between the two
+            # headings, within one turn step, so go forward instead of oscillating.
+            events.append(("recovery", {"cause": "oscillation", "action": "forward",
+                                        "keyframe": self.active_keyframe}))
+            proposal = "forward"
         return self._decide(inp.seq, proposal, events)
 
     # ------------------------------------------------------------------ helpers
 
     def _decide(self, seq: int, command: str, events: list[Event]) -> Decision:
+        self._last_command = command
         return Decision(seq, command, self.active_keyframe, False, "", events)
 
     def _advance(self) -> None:

@@ -232,7 +232,10 @@ def repeat(flow: Dataflow, scene: str, memory: Path, seed: int = 0,
 
     mem = VisualMemory.load(memory)
     start = tuple(mem.poses_gt[0]) if start is None else start
-    planner: dict[str, Any] = {"driver": "navigator"}
+    # A bounded run: three times the taught traversal's frames is far more than a
+    # successful repeat needs (the paper's took fewer steps than the teaching).
+    taught = int(mem.meta.get("frames", len(mem)))
+    planner: dict[str, Any] = {"driver": "navigator", "max_steps": max(200, 3 * taught)}
     ops = ["embedding", "registration", "policy", "watchdog", "planner"]
     if model is not None:
         flow = flow.with_params(policy={"model": model})
