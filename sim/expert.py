@@ -60,21 +60,11 @@ def expert_action(pose: Sequence[float] | np.ndarray,
 
 def retrace_action(pose: Sequence[float] | np.ndarray,
                    key_pose: Sequence[float] | np.ndarray) -> str:
-    """Ground-truth label for path retracing (paper 4.1.3).
-
-    Within REACH_M of the keyframe's (x, y): turn until the heading is within 5 deg of the
-    keyframe's, then "update" (the keyframe's view is reached, not only its place: keyframes
-    taken while turning in place share a position). Farther: turn towards the keyframe's
-    position until within 5 deg of it, else "forward".
-    """
+    """Ground-truth label for path retracing (paper 4.1.3): "update" within REACH_M of the
+    keyframe's (x, y), else turn towards it until within 5 deg, else "forward"."""
     x, y, yaw = (float(v) for v in np.asarray(pose, float).reshape(3))
-    kx, ky, kyaw = (float(v) for v in np.asarray(key_pose, float).reshape(3))
+    kx, ky = (float(v) for v in np.asarray(key_pose, float).reshape(-1)[:2])
     if math.hypot(kx - x, ky - y) <= REACH_M:
-        err = wrap_angle(kyaw - yaw)
-        if err > ALIGNED_RAD:
-            return "left"
-        if err < -ALIGNED_RAD:
-            return "right"
         return "update"
     return _turn_or_forward(x, y, yaw, kx, ky)
 
