@@ -133,36 +133,28 @@ def build_memory(recording: Path, out: Path, eps_select: float = EPS_SELECT,
     """Visual memory (Algorithm A2) of a recorded traversal, with cached keyframe features."""
     from topnav.embedding import make_embedder
     from topnav.features import make_backend
-    from topnav.memory import VisualMemory, select_keyframes
+    from topnav.memory import build_visual_memory
 
     frames = list(recorded_frames(recording))
     if not frames:
         raise TaskError(f"{recording}: no camera/rgbd frames in this recording")
     model = make_embedder(embedder)
-    embeddings = np.concatenate([model.embed(np.stack([f["rgb"] for f in frames[i:i + 16]]))
-                                 for i in range(0, len(frames), 16)])
+    rgb = np.stack([f["rgb"] for f in frames])
+    embeddings = model.embed(rgb)  # batched inside the embedder
     progress(f"memory: embedded {len(frames)} frames")
-    keep = select_keyframes(embeddings, eps_select)
-    features = {}
+    memory = build_visual_memory(
+        rgb=rgb,
+        depth=np.stack([f["depth"] for f in frames]),
+        K_cam=frames[0]["K"], embeddings=embeddings, eps_select=eps_select,
+        poses_gt=np.stack([f["pose_gt"] for f in frames]),
+        meta={"embedder": model.name, "source": str(recording)})
     for name in backends:
         backend = make_backend(name)
-        features[name] = [backend.extract(frames[i]["rgb"]) for i in keep]
-        progress(f"memory: {name} features of {len(keep)} keyframes")
-    memory = VisualMemory(
-        rgb=np.stack([frames[i]["rgb"] for i in keep]),
-        depth=np.stack([frames[i]["depth"] for i in keep]),
-        K_cam=frames[0]["K"],
-        embeddings=embeddings[keep],
-        frame_indices=np.array(keep),
-        poses_gt=np.stack([frames[i]["pose_gt"] for i in keep]),
-        meta={"embedder": model.name, "eps_select": eps_select, "source": str(recording),
-              "frames": len(frames)},
-    )
-    for name, feats in features.items():
-        memory.set_keyframe_features(name, feats)
+        memory.set_keyframe_features(name, [backend.extract(im) for im in memory.rgb])
+        progress(f"memory: {name} features of {len(memory)} keyframes")
     memory.save(out)
-    return {"memory": str(out), "frames": len(frames), "keyframes": len(keep),
-            "frames_per_keyframe": round(len(frames) / len(keep), 2)}
+    return {"memory": str(out), "frames": len(frames), "keyframes": len(memory),
+            "frames_per_keyframe": round(len(frames) / len(memory), 2)}
 
 
 def _events(session: Any, flow: Dataflow) -> tuple[queue.Queue, Inbox]:
@@ -234,7 +226,7 @@ def repeat(flow: Dataflow, scene: str, memory: Path, seed: int = 0,
     start = tuple(mem.poses_gt[0]) if start is None else start
     # A bounded run: three times the taught traversal's frames is far more than a
     # successful repeat needs (the paper's took fewer steps than the teaching).
-    taught = int(mem.meta.get("frames", len(mem)))
+    taught = int(mem.meta.get("source_frames", len(mem)))
     planner: dict[str, Any] = {"driver": "navigator", "max_steps": max(200, 3 * taught)}
     ops = ["embedding", "registration", "policy", "watchdog", "planner"]
     if model is not None:
