@@ -21,6 +21,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from topnav.files import atomic_write_bytes
+
 DENSITY = 100.0  # texels per metre
 MAX_TEXELS = 2048  # longest side of a texture
 # Cached PNGs are keyed by this file's own source: a changed generator never reuses
@@ -442,8 +444,8 @@ def texture_file(scene: str, seed: int, surface: str, kind: str, width_m: float,
         return path
     theme_rng = rng_for(seed, scene, "theme", theme) if theme else None
     img = make_texture(kind, width_m, height_m, rng_for(seed, scene, surface), theme_rng)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    if not cv2.imwrite(str(tmp), img[..., ::-1]):
-        raise OSError(f"could not write texture {tmp}")
-    os.replace(tmp, path)
+    ok, png = cv2.imencode(".png", img[..., ::-1])
+    if not ok:
+        raise OSError(f"could not encode texture {path.name}")
+    atomic_write_bytes(path, png.tobytes())
     return path

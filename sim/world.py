@@ -12,13 +12,13 @@ import contextlib
 import hashlib
 import importlib.util
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pybullet as p
 
+from topnav.files import atomic_write_bytes
 from topnav.params import ALL_ACTIONS, D_STEP_M, HFOV_DEG, IMAGE_SIZE, THETA_STEP_RAD
 from topnav.sim.scenes import SCENES, Part, Route, SceneSpec, build_scene
 from topnav.sim.textures import cache_dir, texture_file
@@ -161,9 +161,7 @@ def mesh_file(mesh: _Mesh) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{hashlib.sha1(text.encode()).hexdigest()[:20]}.obj"
     if not path.exists():
-        tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp")
-        tmp.write_text(text)
-        os.replace(tmp, path)
+        atomic_write_bytes(path, text.encode())
     return path
 
 

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+import io
 import math
-import os
 from pathlib import Path
 from typing import Any
 
@@ -13,14 +13,14 @@ matplotlib.use("Agg")
 
 import numpy as np  # noqa: E402
 
+from topnav.files import atomic_write_bytes  # noqa: E402
+
 
 def save_figure(fig: Any, path: str | Path, dpi: int = 110) -> None:
-    """Atomic savefig: a temp file in the same folder, then os.replace."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
-    fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
-    os.replace(tmp, path)
+    """Save ``fig`` as PNG without ever leaving a half-written file at ``path``."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def _rect(ax: Any, part: Any, **style: Any) -> None:

@@ -17,12 +17,10 @@
 from __future__ import annotations
 
 import csv
-import hashlib
 import io
 import json
 import math
 import os
-import tempfile
 import time
 import warnings
 import zipfile
@@ -33,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from topnav.files import PathLike, atomic_write_bytes, sha256_file
 from topnav.params import (
     ACTIONS,
     ALL_ACTIONS,
@@ -51,7 +50,6 @@ MODEL_FORMAT = "topnav.navigator.v1"
 # A quaternion column whose norm is this far from 1 means the columns are mixed up.
 _QUAT_NORM_TOL = 1e-3
 
-PathLike = str | os.PathLike
 
 
 class DatasetError(ValueError):
@@ -60,34 +58,6 @@ class DatasetError(ValueError):
 
 class ModelFileError(ValueError):
     """A navigator model file that is missing, malformed or inconsistent; the text names it."""
-
-
-# --------------------------------------------------------------------------- files
-
-
-def atomic_write_bytes(path: PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same folder and ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def sha256_file(path: PathLike) -> str:
-    """Hex SHA-256 of a file's bytes."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 # --------------------------------------------------------------------------- dataset

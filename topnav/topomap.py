@@ -34,8 +34,8 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
+from topnav.files import PathLike, atomic_write_bytes
 from topnav.params import EPS_LATERAL, EPS_VISUAL, EPS_Z_M
-from topnav.policy import PathLike, atomic_write_bytes
 
 MAP_FORMAT = "topnav.topomap.v1"
 GRAPH_FILE = "graph.json"

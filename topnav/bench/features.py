@@ -35,18 +35,16 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
-import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from topnav.infotheory import success_probability, table1_scores
+from topnav.plots import save_figure
 
 DEFAULT_PNG = "out/bench_features.png"
 # Matchers whose result for (b, a) is exactly that of (a, b) with the sides swapped.
@@ -198,17 +196,10 @@ def write_png(path: str, results: dict[str, dict[str, Any]], probs: dict[str, np
     axes[0][0].set_ylabel("light of image a")
     if image is not None:
         fig.colorbar(image, ax=axes[0].tolist(), label="p = TP / (TP + FP)", shrink=0.8)
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.stem}-", suffix=".png", dir=out.parent)
     try:
-        with os.fdopen(fd, "wb") as fh:
-            fig.savefig(fh, format="png", dpi=110, bbox_inches="tight")
-        os.replace(tmp, out)
+        save_figure(fig, path)
     finally:
         plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def main(argv: list[str]) -> int:

@@ -78,14 +78,8 @@ def reproduce_command(args: argparse.Namespace) -> str:
 
 def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
-    from topnav.policy import (
-        DatasetError,
-        atomic_write_bytes,
-        load_dataset,
-        plot_confusion,
-        sha256_file,
-        train_navigator,
-    )
+    from topnav.files import atomic_write_bytes, sha256_file
+    from topnav.policy import DatasetError, load_dataset, plot_confusion, train_navigator
 
     try:
         X, y = load_dataset(args.data)
