@@ -70,12 +70,11 @@ def serve_keyframes(ctx: OperatorContext, memory: Any, name: str) -> Any:
 
 
 def relative_pose_from(msg: dict[str, Any]) -> Any:
-    from topnav.geometry import matrix_from_quat
+    """The RelativePose a ``topnav.Registration`` message carries."""
     from topnav.registration import RelativePose
 
-    return RelativePose(R=matrix_from_quat(msg["q"]), t=msg["t"], q=msg["q"], rmse=msg["rmse"],
-                        matches=msg["matches"], inliers=msg["inliers"], ok=msg["ok"],
-                        reason=msg["reason"])
+    return RelativePose.from_tq(msg["t"], msg["q"], msg["rmse"], msg["matches"],
+                                msg["inliers"], msg["ok"], msg["reason"])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -83,7 +82,8 @@ def main(argv: list[str] | None = None) -> int:
     from topnav.localize import localize
     from topnav.memory import VisualMemory
     from topnav.navigator import FrameInputs, Navigator
-    from topnav.policy import write_dataset
+    from topnav.policy import dataset_row, write_dataset
+    from topnav.registration import RelativePose
     from topnav.sim import retrace_action
 
     with operator_context("planner", PARAMS, argv) as ctx:
@@ -136,11 +136,8 @@ def main(argv: list[str] | None = None) -> int:
                 if loc is None:
                     event(seq, "stopped", reason="no localization within startup_timeout_s")
                     return 0
-                poses = {int(k): relative_pose_from({
-                    "t": t, "q": q, "rmse": float(e), "ok": bool(ok), "matches": 0,
-                    "inliers": 0, "reason": ""}) for k, t, q, e, ok in zip(
-                        loc["keyframes"], loc["t"], loc["q"], loc["rmse"], loc["ok"],
-                        strict=True)}
+                poses = {int(k): RelativePose.from_tq(t, q, e, ok=ok) for k, t, q, e, ok in zip(
+                    loc["keyframes"], loc["t"], loc["q"], loc["rmse"], loc["ok"], strict=True)}
                 found = localize(poses)
                 if found is None:
                     event(seq, "stopped", reason="no frontal keyframe: cannot localize")
@@ -165,10 +162,7 @@ def main(argv: list[str] | None = None) -> int:
                     elif not reg["ok"]:
                         skipped += 1  # no training input from a failed registration
                     else:
-                        rows.append({"x": reg["t"][0], "y": reg["t"][1], "z": reg["t"][2],
-                                     "q0": reg["q"][0], "q1": reg["q"][1], "q2": reg["q"][2],
-                                     "q3": reg["q"][3], "rmse": reg["rmse"], "action": action,
-                                     "memory_index": active})
+                        rows.append(dataset_row(relative_pose_from(reg), action, active))
                     done = action == "finish"
                     if action in ("forward", "left", "right") and rng.random() < p["explore"]:
                         action = str(rng.choice(["left", "right"]))

@@ -13,6 +13,7 @@ PARAMS = {"model": "models/navigator.npz"}
 
 def main(argv: list[str] | None = None) -> int:
     from topnav.policy import NavigatorModel
+    from topnav.registration import RelativePose
 
     with operator_context("policy", PARAMS, argv) as ctx:
         model = NavigatorModel.load(ctx.params["model"])
@@ -21,7 +22,7 @@ def main(argv: list[str] | None = None) -> int:
         for reg in ctx.each(regs):
             seq = reg["seq"]
             if reg["ok"]:
-                action, probs = model.predict(np.concatenate([reg["t"], reg["q"], [reg["rmse"]]]))
+                action, probs = model.predict(RelativePose.from_tq(reg["t"], reg["q"], reg["rmse"]))
             else:  # a failed registration's pose is no input for the MLP
                 action, probs = None, np.zeros(len(model.classes))
             ctx.publish("policy/action", "topnav.PolicyAction", seq=seq, action=action,

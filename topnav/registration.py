@@ -75,6 +75,13 @@ class RelativePose:
                    matches, inliers, False, reason)
 
     @classmethod
+    def from_tq(cls, t: np.ndarray, q: np.ndarray, rmse: float, matches: int = 0,
+                inliers: int = 0, ok: bool = True, reason: str = "") -> RelativePose:
+        """Rebuild a pose from its translation and quaternion (e.g. a received message)."""
+        return cls(geometry.matrix_from_quat(q), np.asarray(t, float), np.asarray(q, float),
+                   float(rmse), int(matches), int(inliers), bool(ok), reason)
+
+    @classmethod
     def from_fit(cls, R: np.ndarray, t: np.ndarray, err: float, matches: int,
                  inliers: int) -> RelativePose:
         return cls(R, t, geometry.quat_from_matrix(R), err, matches, inliers, True, "")
