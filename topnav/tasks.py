@@ -25,6 +25,7 @@ import numpy as np
 from topnav.bus import Inbox, decode, open_session
 from topnav.dataflow import Dataflow, Supervisor
 from topnav.params import EPS_SELECT
+from topnav.runtime import alive_key
 
 log = logging.getLogger("topnav.tasks")
 
@@ -44,6 +45,16 @@ def running(flow: Dataflow, operators: list[str], log_dir: Path) -> Iterator[tup
             yield sup, session
         finally:
             session.close()
+
+
+# The task's own session counts as a participant: the camera's first frame waits for it,
+# so that the task sees (and scores) every frame.
+OBSERVER = "task"
+
+
+def observer_ready(session: Any, flow: Dataflow) -> Any:
+    """Announce that the task's subscriptions are declared; keep the token while running."""
+    return session.liveliness().declare_token(alive_key(flow.prefix, OBSERVER))
 
 
 class Trajectory:
@@ -92,13 +103,14 @@ def teach(flow: Dataflow, scene: str, route: str, out: Path, seed: int = 0,
     driver = "teleop" if teleop else "expert"
     flow = flow.with_params(
         camera={"scene": scene, "seed": seed, "route": route,
-                "wait_for": ["recorder", driver]},
+                "wait_for": ["recorder", driver, OBSERVER]},
         recorder={"out": str(out)},
         **({} if teleop else {"expert": {"scene": scene, "seed": seed, "route": route}}),
     )
     out.parent.mkdir(parents=True, exist_ok=True)
     with running(flow, ["recorder", driver, "camera"], out.parent / "logs") as (sup, session):
         traj = Trajectory(session, flow)
+        ready = observer_ready(session, flow)
         last = [0]
 
         def finished() -> bool:
@@ -108,6 +120,7 @@ def teach(flow: Dataflow, scene: str, route: str, out: Path, seed: int = 0,
             return "finish" in traj.actions.values()
 
         _wait(sup, finished, timeout_s, f"teach {scene}/{route}")
+        ready.undeclare()
         time.sleep(0.5)  # let the recorder write the last frame
         traj.close()
     return {"recording": str(out), "frames": len(traj.poses), "blocked": traj.blocked,
@@ -167,16 +180,18 @@ def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
                  log_dir: Path, timeout_s: float, progress: Progress,
                  planner: dict[str, Any], what: str) -> tuple[list[dict[str, Any]], Trajectory]:
     run = uuid.uuid4().hex[:12]
-    camera = {"scene": scene, "seed": seed, "start": list(start), "wait_for": operators}
+    camera = {"scene": scene, "seed": seed, "start": list(start),
+              "wait_for": [*operators, OBSERVER]}
     params = {"camera": camera, "planner": {"memory": str(memory), "run": run, **planner}}
     if recording is not None:
         params["recorder"] = {"out": str(recording)}
         operators = [*operators, "recorder"]
-        camera["wait_for"] = operators
+        camera["wait_for"] = [*operators, OBSERVER]
     flow = flow.with_params(**params)
     with running(flow, [*operators, "camera"], log_dir) as (sup, session):
         events, inbox = _events(session, flow)
         traj = Trajectory(session, flow)
+        ready = observer_ready(session, flow)
         seen: list[dict[str, Any]] = []
 
         def ended() -> bool:
@@ -190,6 +205,7 @@ def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
             return any(e["event"] in ("finished", "stopped") for e in seen)
 
         _wait(sup, ended, timeout_s, what)
+        ready.undeclare()
         time.sleep(0.5)
         inbox.close()
         traj.close()
