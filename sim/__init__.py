@@ -16,7 +16,14 @@ camera_pose_world(obs). Rendered vertices sit 0.1 mm off their nominal place (se
 world._RENDER_SHIFT): far below a pixel, it keeps TinyRenderer from dropping triangles.
 """
 
-from topnav.sim.expert import REACH_M, Step, drive_route, expert_action, plan_route, retrace_action
+from topnav.sim.expert import (
+    Step,
+    drive_route,
+    expert_action,
+    keyframe_reached,
+    plan_route,
+    retrace_action,
+)
 from topnav.sim.scenes import SCENES, Part, Route, SceneSpec, build_scene
 from topnav.sim.world import (
     AGENT_RADIUS_M,
@@ -33,7 +40,6 @@ from topnav.sim.world import (
 __all__ = [
     "AGENT_RADIUS_M",
     "CAMERA_HEIGHT_M",
-    "REACH_M",
     "SCENES",
     "Env",
     "Observation",
@@ -46,6 +52,7 @@ __all__ = [
     "drive_route",
     "expert_action",
     "intrinsics",
+    "keyframe_reached",
     "make_env",
     "move",
     "plan_route",

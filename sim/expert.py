@@ -17,7 +17,6 @@ from topnav.sim.scenes import Route
 from topnav.sim.world import Env, Observation, move, wrap_angle
 
 WAYPOINT_REACHED_M = D_STEP_M / 2  # 0.125 m: a waypoint counts as reached this close
-REACH_M = 0.15  # retrace_action: "update" this close to the keyframe's position
 ALIGNED_RAD = THETA_STEP_RAD / 2  # 5 deg: facing the target closely enough to go forward
 
 
@@ -58,13 +57,34 @@ def expert_action(pose: Sequence[float] | np.ndarray,
     return "finish", index
 
 
+def keyframe_reached(pose: Sequence[float] | np.ndarray,
+                     key_pose: Sequence[float] | np.ndarray) -> bool:
+    """The keyframe's place is reached: within WAYPOINT_REACHED_M of its (x, y), or less than a
+    step away and past it along the keyframe's own heading (a forward step went by it)."""
+    x, y, _ = (float(v) for v in np.asarray(pose, float).reshape(3))
+    kx, ky, kyaw = (float(v) for v in np.asarray(key_pose, float).reshape(3))
+    dist = math.hypot(kx - x, ky - y)
+    past = (x - kx) * math.cos(kyaw) + (y - ky) * math.sin(kyaw) >= 0.0
+    return dist <= WAYPOINT_REACHED_M or (dist < D_STEP_M and past)
+
+
 def retrace_action(pose: Sequence[float] | np.ndarray,
                    key_pose: Sequence[float] | np.ndarray) -> str:
-    """Ground-truth label for path retracing (paper 4.1.3): "update" within REACH_M of the
-    keyframe's (x, y), else turn towards it until within 5 deg, else "forward"."""
+    """Ground-truth label for path retracing (paper 4.1.3).
+
+    Once the keyframe's place is reached (:func:`keyframe_reached`): turn until the heading is
+    within 5 deg of the keyframe's, then "update" (its view is reached, not only its place:
+    keyframes taken while the teacher turned in place share one position). Before: turn
+    towards the keyframe's position until within 5 deg of it, else "forward".
+    """
     x, y, yaw = (float(v) for v in np.asarray(pose, float).reshape(3))
-    kx, ky = (float(v) for v in np.asarray(key_pose, float).reshape(-1)[:2])
-    if math.hypot(kx - x, ky - y) <= REACH_M:
+    kx, ky, kyaw = (float(v) for v in np.asarray(key_pose, float).reshape(3))
+    if keyframe_reached(pose, key_pose):
+        err = wrap_angle(kyaw - yaw)
+        if err > ALIGNED_RAD:
+            return "left"
+        if err < -ALIGNED_RAD:
+            return "right"
         return "update"
     return _turn_or_forward(x, y, yaw, kx, ky)
 

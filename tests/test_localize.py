@@ -61,6 +61,14 @@ def test_no_frontal_keyframe() -> None:
     assert localize([]) is None
 
 
+def test_a_keyframe_the_robot_stands_on_counts() -> None:
+    # Registration noise puts a keyframe at the robot's own pose a hair behind it.
+    here = seen((-1e-4, 0.0, 0.0))
+    assert here.ahead < 0
+    assert localize([seen((3.0, 0.0, 0.0)), here]) == 1
+    assert localize([seen((3.0, 0.0, 0.0)), here], on_keyframe_m=0.0) == 0  # A4's literal t_z > 0
+
+
 def test_min_ahead() -> None:
     poses = [seen((0.2, 0.0, 0.0)), seen((1.0, 0.0, 0.0))]
     assert localize(poses) == 0

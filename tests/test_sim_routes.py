@@ -9,10 +9,10 @@ import pytest
 
 from topnav.sim import (
     AGENT_RADIUS_M,
-    REACH_M,
     SCENES,
     drive_route,
     expert_action,
+    keyframe_reached,
     make_env,
     plan_route,
     retrace_action,
@@ -38,8 +38,25 @@ def test_retrace_action_labels() -> None:
     assert retrace_action((0.0, 0.0, 0.0), key) == "forward"
     assert retrace_action((0.0, 0.0, math.radians(20)), key) == "right"
     assert retrace_action((0.0, 0.0, math.radians(-20)), key) == "left"
-    assert retrace_action((2.0 - REACH_M + 0.01, 0.0, 2.0), key) == "update"
     assert retrace_action((0.0, 2.0, 0.0), (0.0, 0.0, 0.0)) == "right"
+    # reached: within half a step, facing the keyframe's heading
+    assert retrace_action((1.9, 0.05, math.radians(3)), key) == "update"
+    # reached but facing elsewhere: turn to the keyframe's heading first (in-place keyframes)
+    assert retrace_action((1.9, 0.0, math.radians(40)), key) == "right"
+    assert retrace_action((2.0, 0.0, math.radians(-40)), (2.0, 0.0, 0.0)) == "left"
+    # 0.15 m short of it: not reached, drive on
+    assert retrace_action((1.85, 0.0, 0.0), key) == "forward"
+
+
+def test_keyframe_reached_counts_a_step_that_went_past() -> None:
+    key = (2.0, 0.0, 0.0)
+    assert keyframe_reached((1.9, 0.05, 1.0), key)  # close, any heading
+    assert not keyframe_reached((1.8, 0.1, 0.0), key)  # 0.22 m short
+    assert keyframe_reached((2.1, 0.18, 0.0), key)  # 0.2 m away but past it
+    assert not keyframe_reached((2.3, 0.0, 0.0), key)  # past, but more than a step away
+    # "past" is along the keyframe's heading, not the robot's
+    assert keyframe_reached((2.15, 0.1, math.pi), key)
+    assert not keyframe_reached((1.85, 0.1, math.pi), key)
 
 
 @pytest.mark.parametrize("name", SCENES)

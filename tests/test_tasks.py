@@ -7,6 +7,7 @@ import csv
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import free_endpoint
 
@@ -14,10 +15,31 @@ from topnav.bench.loop import stage_latencies
 from topnav.dataflow import load_dataflow
 from topnav.memory import VisualMemory
 from topnav.recording import summarize
-from topnav.tasks import build_memory, repeat, retrace, teach
+from topnav.tasks import (
+    JITTER_ALONG_M,
+    JITTER_LATERAL_M,
+    JITTER_YAW_RAD,
+    build_memory,
+    jittered_start,
+    repeat,
+    retrace,
+    teach,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / "models" / "navigator.npz"
+
+
+def test_jittered_start_stays_within_its_bounds_in_the_pose_frame():
+    pose = (1.0, 2.0, np.pi / 2)  # facing +y: "along" is +y, "lateral" is -x
+    starts = [jittered_start(pose, np.random.default_rng(k)) for k in range(200)]
+    assert starts[0] == jittered_start(pose, np.random.default_rng(0))  # seeded
+    d = np.array(starts) - np.array(pose)
+    assert np.abs(d[:, 1]).max() <= JITTER_ALONG_M + 1e-12
+    assert np.abs(d[:, 0]).max() <= JITTER_LATERAL_M + 1e-12
+    assert np.abs(d[:, 2]).max() <= JITTER_YAW_RAD + 1e-12
+    assert np.abs(d[:, 1]).max() > JITTER_ALONG_M / 2  # it does move the start
+    assert len({s[:2] for s in starts}) == len(starts)
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,11 @@ topnav.geometry), the robot is placed at the closest *frontal* keyframe:
 - frontal: the keyframe lies in front of the robot, ``ahead > min_ahead_m``. Algorithm A4 tests
   ``t_z > 0`` (the text of 4.3.1 says ``t_z > eps_z``); our ``ahead`` is the z of the
   keyframe's offset seen from the robot (``-R.T @ t``), which is what "in front of the agent"
-  means for ``T_key_obs``. The default ``min_ahead_m = 0`` follows A4;
+  means for ``T_key_obs``. The default ``min_ahead_m = 0`` follows A4, with one
+  addition: a keyframe within ``on_keyframe_m`` (half a step) of the robot counts whatever
+  its ``ahead``, since a robot standing on a keyframe sees it at ``ahead`` ~ 0 with a sign left
+  to registration noise, and must still localize to it (a repeat starts on the first
+  keyframe); ``on_keyframe_m=0`` is A4's literal test;
 - cost ``C = |t| / d_step + |yaw| / theta_step`` with ``|t|`` the translation's norm (the same
   for ``t`` and ``-R.T @ t``) and yaw and theta_step both in degrees;
 - minimal cost wins; ties (within 1e-9) go to the lowest keyframe index.
@@ -24,6 +28,7 @@ import numpy as np
 from topnav.params import D_STEP_M, THETA_STEP_DEG
 
 _TIE = 1e-9
+ON_KEYFRAME_M = D_STEP_M / 2
 
 
 def _items(poses: Mapping[int, Any] | Sequence[Any]) -> list[tuple[int, Any]]:
@@ -37,6 +42,7 @@ def localization_costs(
     d_step_m: float = D_STEP_M,
     theta_step_deg: float = THETA_STEP_DEG,
     min_ahead_m: float = 0.0,
+    on_keyframe_m: float = ON_KEYFRAME_M,
 ) -> dict[int, float]:
     """Cost C per frontal keyframe with an ok registration, keyed by keyframe index.
 
@@ -50,9 +56,9 @@ def localization_costs(
     for index, pose in _items(poses):
         if pose is None or not pose.ok:
             continue
-        if not pose.ahead > min_ahead_m:
-            continue
         norm = float(np.linalg.norm(np.asarray(pose.t, dtype=np.float64)))
+        if not (pose.ahead > min_ahead_m or norm <= on_keyframe_m):
+            continue
         yaw_deg = abs(math.degrees(pose.yaw))
         cost = norm / d_step_m + yaw_deg / theta_step_deg
         if math.isfinite(cost):
@@ -65,9 +71,10 @@ def localize(
     d_step_m: float = D_STEP_M,
     theta_step_deg: float = THETA_STEP_DEG,
     min_ahead_m: float = 0.0,
+    on_keyframe_m: float = ON_KEYFRAME_M,
 ) -> int | None:
     """Index of the keyframe with minimal cost (ties: lowest index); None if none is frontal."""
-    costs = localization_costs(poses, d_step_m, theta_step_deg, min_ahead_m)
+    costs = localization_costs(poses, d_step_m, theta_step_deg, min_ahead_m, on_keyframe_m)
     if not costs:
         return None
     best = min(costs.values())

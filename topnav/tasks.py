@@ -24,7 +24,7 @@ import numpy as np
 
 from topnav.bus import Inbox, decode, open_session
 from topnav.dataflow import Dataflow, Supervisor
-from topnav.params import EPS_SELECT
+from topnav.params import D_STEP_M, EPS_SELECT, THETA_STEP_RAD
 from topnav.runtime import alive_key
 
 log = logging.getLogger("topnav.tasks")
@@ -212,23 +212,48 @@ def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
     return seen, traj
 
 
+# Start jitter for retraces (``jitter=True``): the repeat starts exactly where the teacher did,
+# so without it every retraced step lands on the teaching's 0.25 m / 10 deg lattice and the
+# navigator never sees the in-between offsets it meets once a turn comes a step early or late.
+JITTER_ALONG_M = D_STEP_M / 2
+JITTER_LATERAL_M = 0.08
+JITTER_YAW_RAD = THETA_STEP_RAD / 2
+
+
+def jittered_start(pose: Any, rng: np.random.Generator) -> tuple[float, float, float]:
+    """``pose`` (x, y, yaw) moved by a random offset along and across its heading and turned."""
+    x, y, yaw = (float(v) for v in pose)
+    along = rng.uniform(-JITTER_ALONG_M, JITTER_ALONG_M)
+    lateral = rng.uniform(-JITTER_LATERAL_M, JITTER_LATERAL_M)
+    c, s = np.cos(yaw), np.sin(yaw)
+    return (x + along * c - lateral * s, y + along * s + lateral * c,
+            yaw + rng.uniform(-JITTER_YAW_RAD, JITTER_YAW_RAD))
+
+
 def retrace(flow: Dataflow, scene: str, memory: Path, out: Path, seed: int = 0,
             start: tuple[float, float, float] | None = None, explore: float = 0.0,
-            timeout_s: float = 3600.0, progress: Progress = log.info) -> dict[str, Any]:
-    """Manual path retracing (paper 4.1.3) by the ground-truth expert: a training CSV."""
+            explore_seed: int = 0, jitter: bool = False, timeout_s: float = 3600.0,
+            progress: Progress = log.info) -> dict[str, Any]:
+    """Manual path retracing (paper 4.1.3) by the ground-truth expert: a training CSV.
+
+    ``explore`` and ``jitter`` are seeded by ``explore_seed`` (``seed`` is the scene's).
+    """
     from topnav.memory import VisualMemory
 
     mem = VisualMemory.load(memory)
     start = tuple(mem.poses_gt[0]) if start is None else start
+    if jitter:
+        start = jittered_start(start, np.random.default_rng([explore_seed, 1]))
     out.parent.mkdir(parents=True, exist_ok=True)
     events, traj = _run_planner(
         flow, ["registration", "planner"], scene, seed, start, memory, None,
         out.parent / "logs", timeout_s, progress,
         {"driver": "expert", "dataset": str(out), "localize": False, "explore": explore,
-         "seed": seed}, f"retrace {scene}")
+         "seed": explore_seed}, f"retrace {scene}")
     end = events[-1] if events else {"event": "none", "detail": {}}
     return {"dataset": str(out), "finished": end["event"] == "finished",
-            "steps": len(traj.poses), "detail": end["detail"]}
+            "steps": len(traj.poses), "start": [round(float(v), 4) for v in start],
+            "detail": end["detail"]}
 
 
 def repeat(flow: Dataflow, scene: str, memory: Path, seed: int = 0,

@@ -25,13 +25,20 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--out", type=Path, required=True, help="CSV to write")
     parser.add_argument("--explore", type=float, default=0.0,
                         help="chance of executing a turn instead of the expert's label "
-                             "(the label is still recorded); seeded by --seed")
+                             "(the label is still recorded); seeded by --explore-seed")
+    parser.add_argument("--jitter", action="store_true",
+                        help="start off the teaching's lattice: a random offset of up to "
+                             "half a step along, 8 cm across and 5 deg (seeded by "
+                             "--explore-seed)")
+    parser.add_argument("--explore-seed", type=int, default=0,
+                        help="seed of --explore and --jitter (--seed is the scene's)")
     add_dataflow_args(parser)
     args = parser.parse_args(argv)
     from topnav.tasks import retrace
 
     result = retrace(load_flow(args), args.env, args.memory, args.out, seed=args.seed,
-                     start=args.start, explore=args.explore, progress=say)
+                     start=args.start, explore=args.explore, explore_seed=args.explore_seed,
+                     jitter=args.jitter, progress=say)
     print(json.dumps(result))
     return 0 if result["finished"] else 1
 
