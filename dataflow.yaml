@@ -17,9 +17,11 @@ zenoh:
 
 machines:
   local: {host: 127.0.0.1}
-  # A second machine (its own `topnav run dataflow.yaml --machine jetson`) would be
-  #   jetson: {host: 192.168.1.20, remote: true}
-  # with zenoh.endpoint on a tls/ address of the hub and zenoh.listen.jetson: [tls/192.168.1.20:0].
+  # A second machine (its own `topnav run dataflow.yaml --machine gpu`) would be
+  #   gpu: {host: 192.168.1.20, remote: true, certificate: certs/gpu.pem, private_key: certs/gpu.key}
+  # with zenoh.endpoint on a tls/ address of the hub (whose machine gets its own certificate),
+  # zenoh.listen.gpu: [tls/192.168.1.20:0] and zenoh.tls: {root_ca: certs/ca.pem}.
+  # tests/test_remote.py runs exactly that, with a network namespace as the second machine.
 
 supervisor:
   backoff_initial_s: 0.5            # a crashed operator restarts after 0.5, 1, 2, ... s

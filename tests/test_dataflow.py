@@ -130,13 +130,25 @@ def _registration_without_planner(flow):
     }
 
 
+PEMS = ("ca.pem", "robot.pem", "robot.key", "hub.pem", "hub.key")
+
+
 def _remote(flow, proto="tls", listen=True):
+    # PEM paths are relative to the dataflow file; tests that load it write them (_pems).
     flow["machines"] = {"local": {"host": "127.0.0.1"},
-                        "robot": {"host": "192.168.7.2", "remote": True}}
+                        "robot": {"host": "192.168.7.2", "remote": True,
+                                  "certificate": "robot.pem", "private_key": "robot.key"}}
     flow["zenoh"] = {"endpoint": f"{proto}/192.168.7.1:7447", "hub": "hub",
+                     "tls": {"root_ca": "ca.pem"},
                      **({"listen": {"robot": ["tls/192.168.7.2:0"]}} if listen else {})}
-    flow["machines"]["hub"] = {"host": "192.168.7.1", "remote": True}
+    flow["machines"]["hub"] = {"host": "192.168.7.1", "remote": True,
+                               "certificate": "hub.pem", "private_key": "hub.key"}
     flow["operators"]["ticker"]["machine"] = "robot"
+
+
+def _pems(folder: Path) -> None:
+    for name in PEMS:
+        (folder / name).write_text("-----BEGIN CERTIFICATE-----\n")
 
 
 ERRORS = {
@@ -178,6 +190,16 @@ ERRORS = {
     "listen off loopback": (lambda f: f["zenoh"].update(listen={"local": ["tcp/0.0.0.0:0"]}),
                             "zenoh.listen.local: 'tcp/0.0.0.0:0' is not on loopback"),
     "remote plain tcp": (lambda f: _remote(f, proto="tcp"), "leaves the machine: use tls/"),
+    "tls without a ca": (lambda f: (_remote(f), f["zenoh"].pop("tls")),
+                         "zenoh.tls.root_ca: tls/ and quic/ endpoints need the CA"),
+    "tls listener without a certificate": (
+        lambda f: (_remote(f), [f["machines"]["robot"].pop(k) for k in ("certificate",
+                                                                        "private_key")]),
+        "machines.robot: listens on tls/ or quic/ endpoints; set its certificate"),
+    "half a key pair": (lambda f: (_remote(f), f["machines"]["hub"].pop("private_key")),
+                        "machines.hub: certificate and private_key go together"),
+    "missing pem file": (lambda f: (_remote(f), f["zenoh"]["tls"].update(root_ca="no.pem")),
+                         "zenoh.tls.root_ca: 'no.pem' ("),
     "remote without listen": (lambda f: _remote(f, listen=False),
                               "zenoh.listen.robot: machine 'robot' is remote"),
     "hub on loopback": (lambda f: f.update(machines={"local": {}, "robot": {}})
@@ -198,6 +220,7 @@ def test_errors_name_the_file_the_place_and_the_expectation(tmp_path, case):
     mutate, expected = ERRORS[case]
     flow = ticker_flow(7447, tmp_path / "m")
     mutate(flow)
+    _pems(tmp_path)
     path = write(tmp_path, flow)
     with pytest.raises(DataflowError) as info:
         load_dataflow(path)
@@ -246,10 +269,17 @@ def test_several_problems_are_reported_together(tmp_path):
 def test_remote_machine_with_tls_is_accepted(tmp_path):
     flow = ticker_flow(7447, tmp_path / "m")
     _remote(flow)
+    _pems(tmp_path)
     df = load_dataflow(write(tmp_path, flow))
     assert df.operators["ticker"].machine == "robot" and df.hub == "hub"
     cmd = df.command("ticker")
     assert cmd[cmd.index("--listen") + 1] == "tls/192.168.7.2:0"
+    # Certificates travel as session settings, resolved against the file's folder.
+    assert cmd[cmd.index("--tls-root-ca") + 1] == str(tmp_path / "ca.pem")
+    assert cmd[cmd.index("--tls-certificate") + 1] == str(tmp_path / "robot.pem")
+    assert cmd[cmd.index("--tls-private-key") + 1] == str(tmp_path / "robot.key")
+    assert "--tls-root-ca" not in load_dataflow(write(tmp_path, ticker_flow(
+        7447, tmp_path / "m"), "plain.yaml")).command("ticker")
     assert df.select("local") == []
     with pytest.raises(SupervisorError, match="runs on machine 'robot', not 'local'"):
         df.select("local", ["ticker"])

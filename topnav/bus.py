@@ -41,10 +41,24 @@ MAX_PAYLOAD_BYTES = 64 * 1024 * 1024
 # --------------------------------------------------------------------------- sessions
 
 
+@dataclass(frozen=True)
+class TlsFiles:
+    """PEM files of Zenoh's encrypted links (``tls/`` and ``quic/`` endpoints).
+
+    They go in the session's link settings, not in an endpoint's ``#...`` part, because
+    peers also connect to the addresses that gossip tells them about, and those carry none.
+    """
+
+    root_ca: str  # the CA that signed every machine's certificate
+    certificate: str | None = None  # this machine's, for the endpoints it listens on
+    private_key: str | None = None
+
+
 def zenoh_config(
     connect: Iterable[str] = (DEFAULT_ENDPOINT,),
     listen: Iterable[str] = ("tcp/127.0.0.1:0",),
     mode: str = "peer",
+    tls: TlsFiles | None = None,
 ) -> Any:
     """A Zenoh config for topnav: peer mode, multicast scouting off, loopback by default.
 
@@ -61,6 +75,11 @@ def zenoh_config(
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if tls is not None:
+        link = {"root_ca_certificate": tls.root_ca}
+        if tls.certificate is not None and tls.private_key is not None:
+            link |= {"listen_certificate": tls.certificate, "listen_private_key": tls.private_key}
+        conf.insert_json5("transport/link/tls", json.dumps(link))
     return conf
 
 
@@ -68,11 +87,12 @@ def open_session(
     connect: Iterable[str] = (DEFAULT_ENDPOINT,),
     listen: Iterable[str] = ("tcp/127.0.0.1:0",),
     mode: str = "peer",
+    tls: TlsFiles | None = None,
 ) -> Any:
     """Open a Zenoh session with :func:`zenoh_config`."""
     import zenoh
 
-    return zenoh.open(zenoh_config(connect=connect, listen=listen, mode=mode))
+    return zenoh.open(zenoh_config(connect=connect, listen=listen, mode=mode, tls=tls))
 
 
 def prefix_for(robot: str = DEFAULT_ROBOT) -> str:

@@ -13,7 +13,8 @@ Zenoh-Flow descriptors)::
         local: [tcp/127.0.0.1:0]
     machines:
       local: {host: 127.0.0.1}        # default: everything on this machine
-      # jetson: {host: 192.168.1.20, remote: true}
+      # gpu: {host: 192.168.1.20, remote: true, certificate: certs/gpu.pem,
+      #       private_key: certs/gpu.key}
     supervisor:                       # restart and shutdown policy (defaults shown)
       backoff_initial_s: 0.5          # first restart delay; doubles per recent restart
       backoff_max_s: 10.0             # ... up to this
@@ -43,10 +44,13 @@ libraries are imported inside ``main``). The operator gets only the values the
 file sets, as ``--params JSON``; it fills in its own defaults.
 
 Network: every endpoint is on loopback unless its machine says
-``remote: true``; links that leave a machine must be ``tls/`` or ``quic/``
-(Zenoh link settings such as certificates go in the endpoint's ``#...``
-part). Relative paths in parameters are relative to the launcher's working
-directory.
+``remote: true``; links that leave a machine must be ``tls/`` or ``quic/``.
+Those need ``zenoh.tls: {root_ca: PEM}`` (the CA that signed every machine's
+certificate) and, on each machine that listens on such an endpoint, its
+``certificate`` and ``private_key`` (PEM; paths relative to the dataflow
+file). They go into every session's link settings on that machine, since peers
+also connect to the addresses gossip tells them about. Relative paths in
+parameters are relative to the launcher's working directory.
 
 Supervision: an operator that exits 0 is finished and stays down; any other
 exit is a crash, restarted after ``min(backoff_initial_s * 2**k, backoff_max_s)``
@@ -82,7 +86,7 @@ from typing import Any
 
 import yaml
 
-from topnav.bus import DEFAULT_ROBOT, prefix_for
+from topnav.bus import DEFAULT_ROBOT, TlsFiles, prefix_for
 from topnav.runtime import ParameterError, coerce_param, parse_set
 
 log = logging.getLogger("topnav.dataflow")
@@ -144,8 +148,9 @@ OPERATORS: dict[str, OperatorSpec] = {
 _RESERVED_NAMES = {"robot", "zenoh", "supervisor", "version", "machines", "operators"}
 _NAME = re.compile(r"^[a-z][a-z0-9_]*$")
 _TOP_KEYS = ("version", "robot", "zenoh", "machines", "supervisor", "operators")
-_ZENOH_KEYS = ("endpoint", "hub", "listen")
-_MACHINE_KEYS = ("host", "remote")
+_ZENOH_KEYS = ("endpoint", "hub", "listen", "tls")
+_TLS_KEYS = ("root_ca",)
+_MACHINE_KEYS = ("host", "remote", "certificate", "private_key")
 _OPERATOR_KEYS = ("machine", "module", "params", "restart", "autostart",
                   "inputs", "outputs", "queries", "serves")
 _PROTOCOLS = ("tcp", "tls", "quic")
@@ -178,6 +183,8 @@ class Machine:
     name: str
     host: str = "127.0.0.1"
     remote: bool = False
+    certificate: str | None = None  # PEM, for its tls/ and quic/ listen endpoints
+    private_key: str | None = None
 
 
 @dataclass(frozen=True)
@@ -228,6 +235,7 @@ class Dataflow:
     listen: dict[str, tuple[str, ...]]
     machines: dict[str, Machine]
     operators: dict[str, OperatorConfig]
+    tls_root_ca: str | None = None  # CA certificate of tls/ and quic/ links (absolute path)
     supervisor: SupervisorPolicy = field(default_factory=SupervisorPolicy)
     check_modules: bool = True
     # The file as read, overrides applied, and which (operator, parameter) came from --set.
@@ -261,6 +269,13 @@ class Dataflow:
     def listen_for(self, machine: str) -> tuple[str, ...]:
         return self.listen.get(machine, DEFAULT_LISTEN)
 
+    def tls_for(self, machine: str) -> TlsFiles | None:
+        """The TLS files of sessions on ``machine`` (None: the file sets no ``zenoh.tls``)."""
+        if self.tls_root_ca is None:
+            return None
+        m = self.machines[machine]
+        return TlsFiles(self.tls_root_ca, m.certificate, m.private_key)
+
     def select(self, machine: str = DEFAULT_MACHINE,
                only: Iterable[str] | None = None) -> list[OperatorConfig]:
         """The operators to start on ``machine``: its autostart ones, or those in ``only``."""
@@ -292,6 +307,11 @@ class Dataflow:
                 "--params", json.dumps(op.params, sort_keys=True)]
         for endpoint in self.listen_for(op.machine):
             cmd += ["--listen", endpoint]
+        tls = self.tls_for(op.machine)
+        if tls is not None:
+            cmd += ["--tls-root-ca", tls.root_ca]
+            if tls.certificate is not None and tls.private_key is not None:
+                cmd += ["--tls-certificate", tls.certificate, "--tls-private-key", tls.private_key]
         return cmd
 
 
@@ -430,7 +450,7 @@ def _build(raw: dict[str, Any], path: Path, check_modules: bool,
     except ValueError as exc:
         problems.append(f"robot: {exc}")
 
-    machines = _parse_machines(raw.get("machines"), problems)
+    machines = _parse_machines(raw.get("machines"), path, problems)
     zenoh = raw.get("zenoh") or {}
     if not isinstance(zenoh, dict):
         problems.append("zenoh: expected a mapping")
@@ -446,6 +466,7 @@ def _build(raw: dict[str, Any], path: Path, check_modules: bool,
     if hub not in machines:
         problems.append(f"zenoh.hub: unknown machine {hub!r}; machines: {sorted(machines)}")
     listen = _parse_listen(zenoh.get("listen"), machines, problems)
+    tls_root_ca = _parse_tls(zenoh.get("tls"), path, problems)
     policy = _parse_policy(raw.get("supervisor"), problems)
 
     operators: dict[str, OperatorConfig] = {}
@@ -462,14 +483,41 @@ def _build(raw: dict[str, Any], path: Path, check_modules: bool,
         raise DataflowError(path, problems)
     dataflow = Dataflow(
         path=path, robot=robot, endpoint=endpoint, hub=hub, listen=listen,
-        machines=machines, operators=operators, supervisor=policy,
+        machines=machines, operators=operators, tls_root_ca=tls_root_ca, supervisor=policy,
         check_modules=check_modules, raw=raw, overridden=where,
     )
     validate(dataflow)
     return dataflow
 
 
-def _parse_machines(value: Any, problems: list[str]) -> dict[str, Machine]:
+def _pem_file(value: Any, path: Path, where: str, problems: list[str]) -> str | None:
+    """An existing PEM file named by ``value``, relative to the dataflow file's folder."""
+    if value is None:
+        return None
+    if not isinstance(value, str) or not value:
+        problems.append(f"{where}: expected the path of a PEM file")
+        return None
+    file = (path.parent / value).resolve()
+    if not file.is_file():
+        problems.append(f"{where}: {value!r} ({file}) is not a file")
+        return None
+    return str(file)
+
+
+def _parse_tls(value: Any, path: Path, problems: list[str]) -> str | None:
+    if value is None:
+        return None
+    if not isinstance(value, dict):
+        problems.append("zenoh.tls: expected a mapping {root_ca: PEM file}")
+        return None
+    problems += _unknown(value, _TLS_KEYS, "zenoh.tls")
+    if "root_ca" not in value:
+        problems.append("zenoh.tls.root_ca: required (the CA that signed the machines' "
+                        "certificates)")
+    return _pem_file(value.get("root_ca"), path, "zenoh.tls.root_ca", problems)
+
+
+def _parse_machines(value: Any, path: Path, problems: list[str]) -> dict[str, Machine]:
     if value is None:
         return {DEFAULT_MACHINE: Machine(DEFAULT_MACHINE)}
     if not isinstance(value, dict) or not value:
@@ -494,7 +542,11 @@ def _parse_machines(value: Any, problems: list[str]) -> dict[str, Machine]:
         if not remote and not _is_loopback(host):
             problems.append(f"{where}.host: {host!r} is not on loopback; a machine reached "
                             "over the network must say remote: true")
-        machines[name] = Machine(name, host, remote)
+        pems = {key: _pem_file(entry.get(key), path, f"{where}.{key}", problems)
+                for key in ("certificate", "private_key")}
+        if (entry.get("certificate") is None) != (entry.get("private_key") is None):
+            problems.append(f"{where}: certificate and private_key go together")
+        machines[name] = Machine(name, host, remote, **pems)
     return machines
 
 
@@ -814,6 +866,32 @@ def _check_endpoints(df: Dataflow) -> list[str]:
             if port != 0 and count > 1:
                 problems.append(f"{where}: {endpoint!r} has a fixed port but {count} operators "
                                 "listen there; use port 0")
+    return problems + _check_tls(df)
+
+
+def _secure(endpoint: str) -> bool:
+    try:
+        return parse_endpoint(endpoint)[0] in _SECURE
+    except ValueError:
+        return False  # reported by _check_endpoints
+
+
+def _check_tls(df: Dataflow) -> list[str]:
+    """Encrypted links need the CA; a machine that listens on one needs its certificate."""
+    listeners = {name for name, endpoints in df.listen.items()
+                 if any(_secure(e) for e in endpoints)}
+    if _secure(df.endpoint):
+        listeners.add(df.hub)
+    if not listeners:
+        return []
+    problems = []
+    if df.tls_root_ca is None:
+        problems.append("zenoh.tls.root_ca: tls/ and quic/ endpoints need the CA certificate "
+                        "that signed the machines' certificates")
+    for name in sorted(listeners):
+        if df.machines[name].certificate is None:
+            problems.append(f"machines.{name}: listens on tls/ or quic/ endpoints; set its "
+                            "certificate and private_key (PEM files)")
     return problems
 
 
@@ -961,7 +1039,8 @@ class Supervisor:
                 from topnav.bus import open_session
 
                 try:
-                    self._hub = open_session(connect=[], listen=[self.dataflow.endpoint])
+                    self._hub = open_session(connect=[], listen=[self.dataflow.endpoint],
+                                             tls=self.dataflow.tls_for(self.machine))
                 except Exception as exc:  # zenoh reports a busy port as its own error type
                     raise SupervisorError(
                         f"cannot listen on the hub endpoint {self.dataflow.endpoint}: {exc} "

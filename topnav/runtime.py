@@ -26,7 +26,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
-from topnav.bus import DEFAULT_ENDPOINT, Inbox, encode, open_session, prefix_for
+from topnav.bus import DEFAULT_ENDPOINT, Inbox, TlsFiles, encode, open_session, prefix_for
 
 log = logging.getLogger("topnav.runtime")
 
@@ -174,6 +174,11 @@ def operator_parser(name: str) -> argparse.ArgumentParser:
     parser.add_argument("--params", default="{}", help="parameters as a JSON object")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override one parameter (repeatable)")
+    parser.add_argument("--tls-root-ca", default=None,
+                        help="CA certificate (PEM) of tls/ and quic/ links")
+    parser.add_argument("--tls-certificate", default=None,
+                        help="this machine's certificate (PEM), for tls/ listen endpoints")
+    parser.add_argument("--tls-private-key", default=None, help="its private key (PEM)")
     parser.add_argument("--log-level", default="INFO")
     return parser
 
@@ -197,6 +202,8 @@ def operator_context(
     session = open_session(
         connect=args.endpoint or [DEFAULT_ENDPOINT],
         listen=args.listen or ["tcp/127.0.0.1:0"],
+        tls=None if args.tls_root_ca is None else TlsFiles(
+            args.tls_root_ca, args.tls_certificate, args.tls_private_key),
     )
     ctx = OperatorContext(name=name, session=session, prefix=args.prefix, params=params)
     if threading.current_thread() is threading.main_thread():

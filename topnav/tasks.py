@@ -40,7 +40,7 @@ class TaskError(RuntimeError):
 def running(flow: Dataflow, operators: list[str], log_dir: Path) -> Iterator[tuple[Any, Any]]:
     """Start ``operators`` of ``flow`` and open an observer session on its hub."""
     with Supervisor(flow, only=operators, log_dir=log_dir) as sup:
-        session = open_session(connect=[flow.endpoint])
+        session = open_session(connect=[flow.endpoint], tls=flow.tls_for(sup.machine))
         try:
             yield sup, session
         finally:
