@@ -6,8 +6,9 @@ import sys
 
 from topnav.runtime import operator_context
 
-# One torch thread: the registration operator shares the cores (2 here), and torch
-# threads spinning against each other stall both (measured: 10x slower).
+# One torch thread: the registration operator shares the cores (2 here) with two threads,
+# and more threads spinning against each other stall both (measured: 10x slower with two
+# threads in each).
 PARAMS = {"model": "efficientnet-lite0", "device": "cpu", "threads": 1}
 
 

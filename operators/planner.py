@@ -11,6 +11,10 @@ It also serves the visual memory's keyframes on ``map/<memory>/keyframe/<id>``.
 With ``driver: expert`` it is the paper's manual path retracing (4.1.3) done by a
 ground-truth expert: the expert's label is executed and each step's
 registration + label is written to ``dataset`` as a navigator training row.
+With ``driver: teleop`` a human labels instead: the teleop operator's command
+for frame ``seq`` is the label (the camera executes it), and a ``guide`` event
+per frame tells the human where the active keyframe is (``ahead_m``,
+``right_m``, and ``yaw_deg``: the robot's heading minus the keyframe's).
 """
 
 from __future__ import annotations
@@ -31,10 +35,11 @@ log = logging.getLogger("topnav.planner")
 
 PARAMS = {
     "memory": "",
-    "driver": "navigator",  # or "expert": ground-truth path retracing, writes `dataset`
+    "driver": "navigator",  # "expert" / "teleop": path retracing (ground truth / human)
     "dataset": "",
     "eps_nav": EPS_NAV,
     "deadline_s": 10.0,
+    "label_timeout_s": 600.0,  # teleop driver: the most a human may take over one label
     "startup_timeout_s": 120.0,
     "max_steps": 3000,
     "localize": True,  # False: start at keyframe 0
@@ -79,6 +84,7 @@ def relative_pose_from(msg: dict[str, Any]) -> Any:
 
 def main(argv: list[str] | None = None) -> int:
     from topnav.embedding import cosine_similarity
+    from topnav.geometry import keyframe_offset
     from topnav.localize import localize
     from topnav.memory import VisualMemory
     from topnav.navigator import FrameInputs, Navigator
@@ -90,9 +96,11 @@ def main(argv: list[str] | None = None) -> int:
         p = ctx.params
         if not p["memory"]:
             raise SystemExit("planner: parameter 'memory' (a memory directory) is required")
-        if p["driver"] not in ("navigator", "expert"):
-            raise SystemExit(f"planner: driver {p['driver']!r}, expected navigator or expert")
-        expert = p["driver"] == "expert"
+        if p["driver"] not in ("navigator", "expert", "teleop"):
+            raise SystemExit(f"planner: driver {p['driver']!r}, expected navigator, expert "
+                             "or teleop")
+        human = p["driver"] == "teleop"
+        retracing = human or p["driver"] == "expert"
         memory = VisualMemory.load(p["memory"])
         name = memory_name(p["memory"])
         queryable = serve_keyframes(ctx, memory, name)
@@ -104,8 +112,10 @@ def main(argv: list[str] | None = None) -> int:
             ("obstacle", "watchdog/obstacle", "topnav.Obstacle"),
             ("localization", "perception/localization", "topnav.Localization"),
         )}
+        if human:
+            box["label"] = ctx.inbox("cmd/action", "topnav.Command")
         ctx.ready()
-        needed = ["registration", "frame"] if expert else [
+        needed = ["registration", "frame"] if retracing else [
             "registration", "embedding", "policy", "obstacle", "frame"]
 
         def event(seq: int, what: str, **detail: Any) -> None:
@@ -130,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
             seq = frame["seq"]
             event(seq, "started", memory=name, keyframes=len(memory), driver=p["driver"])
             start = 0
-            if p["localize"] and not expert:
+            if p["localize"] and not retracing:
                 ask(seq, 0, candidates=list(range(len(memory))))
                 loc = box["localization"].wait_for(seq, p["startup_timeout_s"], ctx.stop)
                 if loc is None:
@@ -154,17 +164,33 @@ def main(argv: list[str] | None = None) -> int:
                     event(seq, "stopped", reason=f"{', '.join(late)} of frame {seq} missed "
                                                  f"the {p['deadline_s']} s deadline")
                     return 0
-                if expert:
+                if retracing:
                     reg = got["registration"]
-                    action = retrace_action(got["frame"]["pose_gt"], memory.poses_gt[active])
+                    pose = relative_pose_from(reg)
+                    if human:
+                        event(seq, "guide", keyframe=active, ok=reg["ok"],
+                              ahead_m=round(pose.ahead, 2),
+                              right_m=round(float(keyframe_offset(pose.R, pose.t)[0]), 2),
+                              yaw_deg=round(float(np.degrees(pose.yaw)), 1))
+                        label = box["label"].wait_for(seq, p["label_timeout_s"], ctx.stop)
+                        if label is None:
+                            event(seq, "stopped", reason=f"no label for frame {seq} within "
+                                                         f"{p['label_timeout_s']} s")
+                            return 0
+                        action = label["action"]
+                    else:
+                        action = retrace_action(got["frame"]["pose_gt"], memory.poses_gt[active])
                     if action == "update" and active == len(memory) - 1:
                         action = "finish"
+                    elif action == "finish":
+                        pass  # the human ended the retrace before the last keyframe
                     elif not reg["ok"]:
                         skipped += 1  # no training input from a failed registration
                     else:
-                        rows.append(dataset_row(relative_pose_from(reg), action, active))
+                        rows.append(dataset_row(pose, action, active))
                     done = action == "finish"
-                    if action in ("forward", "left", "right") and rng.random() < p["explore"]:
+                    if not human and action in ("forward", "left", "right") \
+                            and rng.random() < p["explore"]:
                         action = str(rng.choice(["left", "right"]))
                     if action == "update":
                         active += 1
@@ -184,12 +210,14 @@ def main(argv: list[str] | None = None) -> int:
                         event(seq, "stopped", reason=decision.reason)
                         return 0
                 if done:
-                    ctx.publish("cmd/action", "topnav.Command", seq=seq, action="finish",
-                                source=p["driver"])
+                    if not human:  # the human's own command already went to the camera
+                        ctx.publish("cmd/action", "topnav.Command", seq=seq, action="finish",
+                                    source=p["driver"])
                     event(seq, "finished", keyframe=active, steps=seq)
                     return 0
-                ctx.publish("cmd/action", "topnav.Command", seq=seq, action=action,
-                            source=p["driver"])
+                if not human:
+                    ctx.publish("cmd/action", "topnav.Command", seq=seq, action=action,
+                                source=p["driver"])
                 nxt = box["frame"].wait_for(seq + 1, timeout=p["deadline_s"], stop=ctx.stop)
                 if nxt is None:
                     event(seq, "stopped", reason=f"frame {seq + 1} missed the deadline")
@@ -198,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
             event(seq, "stopped", reason=f"max_steps {p['max_steps']} reached")
             return 0
         finally:
-            if expert and p["dataset"]:
+            if retracing and p["dataset"]:
                 write_dataset(p["dataset"], rows)
                 log.info("wrote %d rows to %s (%d failed registrations skipped)",
                          len(rows), p["dataset"], skipped)

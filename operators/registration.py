@@ -20,8 +20,11 @@ from topnav.runtime import operator_context
 
 log = logging.getLogger("topnav.registration")
 
+# Two torch threads: registration is the loop's longest stage, and the embedding operator
+# (one thread) is done long before it. Measured on 2 cores, `topnav bench loop --env room`:
+# DISK + LightGlue registration median 267 ms with one thread, 200 ms with two.
 PARAMS = {"backend": "disk+lightglue", "mode": "robust", "seed": 0, "frame_timeout_s": 5.0,
-          "threads": 1}
+          "threads": 2}
 
 
 def finite_rmse(pose) -> float:

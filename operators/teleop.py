@@ -108,6 +108,7 @@ def _drive(ctx: OperatorContext, fd: int) -> int:
         sys.stdout.flush()
 
     show(HELP)
+    ctx.ready()  # the camera's first frame may wait for the human's keyboard
     decoder, seq = KeyDecoder(), 0
     while not ctx.stop.is_set():
         ready, _, _ = select.select([fd], [], [], 0.1)

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from conftest import free_endpoint
 
 from topnav.bench.loop import stage_latencies
@@ -89,6 +90,29 @@ def test_retrace_writes_a_training_csv(flow, taught):
                                      "memory_index"}
     assert {r["action"] for r in rows} <= {"forward", "left", "right", "update"}
     assert any(r["action"] == "update" for r in rows)
+
+
+def test_retrace_by_a_human_at_the_teleop_keyboard(flow, taught, tmp_path):
+    # The teleop operator itself is tested on a pty (test_teleop.py); here a scripted human
+    # takes its place and its keys, so that retrace --teleop runs unattended.
+    memory = Path(taught["memory"]["memory"])
+    raw = json.loads(json.dumps(flow.raw))
+    raw["operators"]["teleop"] = {
+        "module": str(ROOT / "tests" / "fake_operators" / "scripted_human.py"),
+        "autostart": False, "inputs": ["camera/rgbd", "planner/keyframe"],
+        "outputs": ["cmd/action"], "params": {"memory": str(memory), "first": "left"}}
+    path = tmp_path / "human.yaml"
+    path.write_text(yaml.safe_dump(raw, sort_keys=False))
+    out = tmp_path / "human.csv"
+    result = retrace(load_dataflow(path), "room", memory, out, teleop=True)
+    assert result["finished"], result
+    rows = list(csv.DictReader(out.open()))
+    assert rows[0]["action"] == "left"  # the human's key, not what the expert would say
+    assert {r["action"] for r in rows} <= {"forward", "left", "right", "update"}
+    updates = [int(r["memory_index"]) for r in rows if r["action"] == "update"]
+    assert updates == sorted(updates) and len(updates) >= len(VisualMemory.load(memory)) - 2
+    with pytest.raises(ValueError, match="explore is the expert's"):
+        retrace(flow, "room", memory, out, teleop=True, explore=0.3)
 
 
 def test_repeat_reaches_the_goal_with_the_shipped_navigator(flow, taught):

@@ -186,8 +186,8 @@ SCHEMAS: dict[str, Schema] = {
         Schema("topnav.Event", "planner/event", {
             "event": Field(str, choices=(
                 "started", "localized", "keyframe", "replanned", "edge_removed",
-                "recovery", "stopped", "finished",
-            )),
+                "recovery", "guide", "stopped", "finished",
+            )),  # guide: where the active keyframe is, for a human labelling a retrace
             "detail": Field(dict),
         }),
         Schema("topnav.Command", "cmd/action", {

@@ -133,7 +133,8 @@ OPERATORS: dict[str, OperatorSpec] = {
         summary="frontal obstacle test on depth"),
     "planner": OperatorSpec(
         inputs=("camera/rgbd", "perception/embedding", "perception/registration",
-                "perception/localization", "policy/action", "watchdog/obstacle"),
+                "perception/localization", "policy/action", "watchdog/obstacle",
+                "cmd/action"),  # cmd/action: a human's labels (driver teleop)
         outputs=("cmd/action", "planner/event", "planner/keyframe"),
         serves=("map/**",),
         summary="navigation state machine; serves the memory's keyframes"),

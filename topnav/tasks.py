@@ -232,12 +232,16 @@ def jittered_start(pose: Any, rng: np.random.Generator) -> tuple[float, float, f
 
 def retrace(flow: Dataflow, scene: str, memory: Path, out: Path, seed: int = 0,
             start: tuple[float, float, float] | None = None, explore: float = 0.0,
-            explore_seed: int = 0, jitter: bool = False, timeout_s: float = 3600.0,
-            progress: Progress = log.info) -> dict[str, Any]:
-    """Manual path retracing (paper 4.1.3) by the ground-truth expert: a training CSV.
+            explore_seed: int = 0, jitter: bool = False, teleop: bool = False,
+            timeout_s: float = 3600.0, progress: Progress = log.info) -> dict[str, Any]:
+    """Manual path retracing (paper 4.1.3): a training CSV, labelled by the ground-truth
+    expert, or by a human at the keyboard with ``teleop``.
 
-    ``explore`` and ``jitter`` are seeded by ``explore_seed`` (``seed`` is the scene's).
+    ``explore`` (expert only) and ``jitter`` are seeded by ``explore_seed`` (``seed`` is the
+    scene's).
     """
+    if teleop and explore:
+        raise ValueError("explore is the expert's; a human retracing explores by hand")
     from topnav.memory import VisualMemory
 
     mem = VisualMemory.load(memory)
@@ -246,10 +250,10 @@ def retrace(flow: Dataflow, scene: str, memory: Path, out: Path, seed: int = 0,
         start = jittered_start(start, np.random.default_rng([explore_seed, 1]))
     out.parent.mkdir(parents=True, exist_ok=True)
     events, traj = _run_planner(
-        flow, ["registration", "planner"], scene, seed, start, memory, None,
-        out.parent / "logs", timeout_s, progress,
-        {"driver": "expert", "dataset": str(out), "localize": False, "explore": explore,
-         "seed": explore_seed}, f"retrace {scene}")
+        flow, ["registration", "planner", *(["teleop"] if teleop else [])], scene, seed,
+        start, memory, None, out.parent / "logs", timeout_s, progress,
+        {"driver": "teleop" if teleop else "expert", "dataset": str(out), "localize": False,
+         "explore": explore, "seed": explore_seed}, f"retrace {scene}")
     end = events[-1] if events else {"event": "none", "detail": {}}
     return {"dataset": str(out), "finished": end["event"] == "finished",
             "steps": len(traj.poses), "start": [round(float(v), 4) for v in start],

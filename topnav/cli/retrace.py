@@ -1,8 +1,10 @@
 """`topnav retrace`: label a retraced path for navigator training (paper 4.1.3).
 
 The registration operator computes each step's inputs against the active
-keyframe; a ground-truth expert (or a human with --teleop, not yet) labels the
-step. Writes CSV columns x, y, z, q0, q1, q2, q3, rmse, action, memory_index.
+keyframe; a ground-truth expert labels the step, or with --teleop a human at
+this terminal does (keys: w forward, a left, d right, u update = this keyframe
+is reached, f finish; each frame prints where the active keyframe is). Writes
+CSV columns x, y, z, q0, q1, q2, q3, rmse, action, memory_index.
 """
 
 from __future__ import annotations
@@ -32,13 +34,15 @@ def main(argv: list[str]) -> int:
                              "--explore-seed)")
     parser.add_argument("--explore-seed", type=int, default=0,
                         help="seed of --explore and --jitter (--seed is the scene's)")
+    parser.add_argument("--teleop", action="store_true",
+                        help="a human labels each step at the keyboard (teleop operator)")
     add_dataflow_args(parser)
     args = parser.parse_args(argv)
     from topnav.tasks import retrace
 
     result = retrace(load_flow(args), args.env, args.memory, args.out, seed=args.seed,
                      start=args.start, explore=args.explore, explore_seed=args.explore_seed,
-                     jitter=args.jitter, progress=say)
+                     jitter=args.jitter, teleop=args.teleop, progress=say)
     print(json.dumps(result))
     return 0 if result["finished"] else 1
 
