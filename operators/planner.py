@@ -25,8 +25,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from topnav.bus import encode
 from topnav.params import EPS_NAV
 from topnav.runtime import OperatorContext, operator_context
@@ -84,12 +82,12 @@ def relative_pose_from(msg: dict[str, Any]) -> Any:
 
 def main(argv: list[str] | None = None) -> int:
     from topnav.embedding import cosine_similarity
-    from topnav.geometry import keyframe_offset
     from topnav.localize import localize
     from topnav.memory import VisualMemory
     from topnav.navigator import FrameInputs, Navigator
-    from topnav.policy import dataset_row, write_dataset
+    from topnav.policy import write_dataset
     from topnav.registration import RelativePose
+    from topnav.retrace import PathRetrace, guide
     from topnav.sim import retrace_action
 
     with operator_context("planner", PARAMS, argv) as ctx:
@@ -129,9 +127,8 @@ def main(argv: list[str] | None = None) -> int:
             ctx.publish("planner/keyframe", "topnav.Keyframe", seq=seq, keyframe=keyframe,
                         memory=name, candidates=candidates)
 
-        rng = np.random.default_rng(p["seed"])
-        rows: list[dict[str, Any]] = []
-        skipped = 0
+        retrace = PathRetrace(len(memory), explore=0.0 if human else p["explore"],
+                              seed=p["seed"])
         frame = box["frame"].wait_next(-1, timeout=p["startup_timeout_s"], stop=ctx.stop)
         try:
             if frame is None:
@@ -165,35 +162,21 @@ def main(argv: list[str] | None = None) -> int:
                                                  f"the {p['deadline_s']} s deadline")
                     return 0
                 if retracing:
-                    reg = got["registration"]
-                    pose = relative_pose_from(reg)
+                    pose = relative_pose_from(got["registration"])
                     if human:
-                        event(seq, "guide", keyframe=active, ok=reg["ok"],
-                              ahead_m=round(pose.ahead, 2),
-                              right_m=round(float(keyframe_offset(pose.R, pose.t)[0]), 2),
-                              yaw_deg=round(float(np.degrees(pose.yaw)), 1))
+                        event(seq, "guide", keyframe=retrace.active, **guide(pose))
                         label = box["label"].wait_for(seq, p["label_timeout_s"], ctx.stop)
                         if label is None:
                             event(seq, "stopped", reason=f"no label for frame {seq} within "
                                                          f"{p['label_timeout_s']} s")
                             return 0
-                        action = label["action"]
+                        label = label["action"]
                     else:
-                        action = retrace_action(got["frame"]["pose_gt"], memory.poses_gt[active])
-                    if action == "update" and active == len(memory) - 1:
-                        action = "finish"
-                    elif action == "finish":
-                        pass  # the human ended the retrace before the last keyframe
-                    elif not reg["ok"]:
-                        skipped += 1  # no training input from a failed registration
-                    else:
-                        rows.append(dataset_row(pose, action, active))
-                    done = action == "finish"
-                    if not human and action in ("forward", "left", "right") \
-                            and rng.random() < p["explore"]:
-                        action = str(rng.choice(["left", "right"]))
-                    if action == "update":
-                        active += 1
+                        label = retrace_action(got["frame"]["pose_gt"],
+                                               memory.poses_gt[retrace.active])
+                    out = retrace.step(pose, label)
+                    action, done, active = out.command, out.done, out.keyframe
+                    if out.advanced:
                         event(seq, "keyframe", keyframe=active)
                 else:
                     sim = float(cosine_similarity(got["embedding"]["vector"],
@@ -227,9 +210,9 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         finally:
             if retracing and p["dataset"]:
-                write_dataset(p["dataset"], rows)
+                write_dataset(p["dataset"], retrace.rows)
                 log.info("wrote %d rows to %s (%d failed registrations skipped)",
-                         len(rows), p["dataset"], skipped)
+                         len(retrace.rows), p["dataset"], retrace.skipped)
             queryable.undeclare()
 
 
