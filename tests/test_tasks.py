@@ -127,3 +127,22 @@ def test_repeat_reaches_the_goal_with_the_shipped_navigator(flow, taught):
     for stage in ("embedding", "registration", "policy", "watchdog", "planner", "transport",
                   "step_period"):
         assert stages[stage]["n"] >= 1 and stages[stage]["median_ms"] >= 0.0, stage
+
+
+def test_bench_repeat_reports_and_plots_every_route(tmp_path, capsys):
+    from topnav.bench.repeat import main as bench_repeat
+
+    code = bench_repeat(["--routes", "room/right-top", "--out", str(tmp_path), "--json",
+                         "--dataflow", str(ROOT / "dataflow.yaml"),
+                         "--set", f"zenoh.endpoint={free_endpoint()}",
+                         "--set", "registration.backend=sift"])
+    assert code == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["count"] == 1 and report["target_m"] == 0.10
+    row = report["routes"][0]
+    assert (row["scene"], row["route"]) == ("room", "right-top")
+    assert row["finished"] and row["goal_distance_m"] <= 0.10, row
+    assert report["within_target"] == 1
+    for png in (row["png"], report["png"]):
+        assert Path(png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (tmp_path / "repeat-room-right-top.mcap").is_file()

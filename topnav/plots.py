@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -107,5 +108,31 @@ def plot_run(scene: str, seed: int, memory: str | Path, trajectory: Any, path: s
     ax.plot(keys[-1, 0], keys[-1, 1], "x", color="tab:red", ms=10, mew=2.5, label="goal keyframe")
     ax.set_title(title or f"{scene} (seed {seed}): repeat of {Path(memory).name}")
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    save_figure(fig, path)
+    plt.close(fig)
+
+
+def plot_goal_distances(rows: Sequence[dict[str, Any]], path: str | Path,
+                        target_m: float | None = None) -> None:
+    """One bar per repeat: its goal distance (hatched when the repeat did not finish)."""
+    import matplotlib.pyplot as plt
+
+    names = [f"{r['scene']}\n{r['route']}" for r in rows]
+    values = [r["goal_distance_m"] for r in rows]
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.2 * len(rows)), 3.6))
+    bars = ax.bar(names, values, color=["tab:blue" if r["finished"] else "tab:gray"
+                                        for r in rows])
+    for bar, r in zip(bars, rows, strict=True):
+        if not r["finished"]:
+            bar.set_hatch("//")
+        ax.annotate(f"{r['goal_distance_m']:.3f}", (bar.get_x() + bar.get_width() / 2,
+                                                    bar.get_height()),
+                    ha="center", va="bottom", fontsize=8)
+    if target_m is not None:
+        ax.axhline(target_m, color="tab:red", ls="--", lw=1, label=f"target {target_m} m")
+        ax.legend(fontsize=8)
+    ax.set_ylabel("goal distance (m)")
+    ax.set_title("teach and repeat: distance from the last keyframe (grey: not finished)")
+    ax.tick_params(axis="x", labelsize=8)
     save_figure(fig, path)
     plt.close(fig)

@@ -292,3 +292,31 @@ def repeat(flow: Dataflow, scene: str, memory: Path, seed: int = 0,
         "recording": str(recording) if recording is not None else None,
         "trajectory": poses.round(4).tolist(),
     }
+
+
+def teach_and_repeat(flow: Dataflow, scene: str, route: str, out: Path, seed: int = 0,
+                     eps_select: float = EPS_SELECT, plot: bool = True,
+                     progress: Progress = log.info) -> dict[str, Any]:
+    """The paper's tasks 1 and 2 end to end: teach ``route``, build its memory (A2) with the
+    flow's registration backend's features, repeat it from the route's start.
+
+    Writes ``out/teach-NAME.mcap``, ``out/memory-NAME``, ``out/repeat-NAME.mcap`` and, with
+    ``plot``, ``out/repeat-NAME.png`` (NAME = scene-route). Returns the three stages' results.
+    """
+    from topnav.plots import plot_run
+
+    backend = flow.operators["registration"].params.get("backend", "disk+lightglue")
+    name = f"{scene}-{route}"
+    progress(f"teach {name}: the scripted expert drives, the recorder records")
+    taught = teach(flow, scene, route, out / f"teach-{name}.mcap", seed=seed, progress=progress)
+    progress(f"visual memory of {name} (A2, eps_select {eps_select}, {backend} features)")
+    memory = build_memory(Path(taught["recording"]), out / f"memory-{name}",
+                          eps_select=eps_select, backends=(backend,), progress=progress)
+    progress(f"repeat {name}: localize, follow the memory with the MLP navigator until finish")
+    result = repeat(flow, scene, Path(memory["memory"]), seed=seed,
+                    recording=out / f"repeat-{name}.mcap", progress=progress)
+    trajectory = result.pop("trajectory")
+    if plot:
+        result["png"] = str(out / f"repeat-{name}.png")
+        plot_run(scene, seed, memory["memory"], trajectory, result["png"])
+    return {"teach": taught, "memory": memory, "repeat": result}

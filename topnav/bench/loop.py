@@ -92,21 +92,15 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--keep", type=Path, default=None, help="keep the runs in this folder")
     add_dataflow_args(parser)
     args = parser.parse_args(argv)
-    from topnav.tasks import build_memory, repeat, teach
+    from topnav.tasks import teach_and_repeat
 
     flow = load_flow(args).with_params(registration={"backend": args.backend})
     with tempfile.TemporaryDirectory(prefix="topnav-bench-loop-") as tmp:
         work = args.keep or Path(tmp)
-        say(f"bench loop: teach {args.env}/{args.route}")
-        taught = teach(flow, args.env, args.route, work / "teach.mcap", seed=args.seed,
-                       progress=say)
-        memory = build_memory(Path(taught["recording"]), work / "memory",
-                              eps_select=args.eps_select, backends=(args.backend,),
-                              progress=say)
-        say(f"bench loop: repeat with {args.backend}")
-        result = repeat(flow, args.env, Path(memory["memory"]), seed=args.seed,
-                        recording=work / "repeat.mcap", progress=say)
-        latencies = stage_latencies(work / "repeat.mcap")
+        result = teach_and_repeat(flow, args.env, args.route, work, seed=args.seed,
+                                  eps_select=args.eps_select, plot=False,
+                                  progress=say)["repeat"]
+        latencies = stage_latencies(result["recording"])
     report = {"scene": args.env, "route": args.route, "backend": args.backend,
               "finished": result["finished"], "steps": result["steps"],
               "goal_distance_m": result["goal_distance_m"], "stages": latencies}

@@ -11,6 +11,7 @@ BENCHES: dict[str, str] = {
     "registration": "relative-pose accuracy and speed per backend and mode",
     "embedding": "embedding speed and recall@1 per scene",
     "loop": "per-stage latency of the operator graph during a repeat task",
+    "repeat": "teach-and-repeat goal distance over routes of every scene",
 }
 
 
