@@ -5,25 +5,51 @@ from __future__ import annotations
 import hashlib
 import os
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
 
 PathLike = str | os.PathLike
 
+# The process's umask, read once (os.umask can only be read by setting it): temporary files
+# are made 0600, and a finished file should get the mode a plain open() would give it.
+_UMASK = os.umask(0)
+os.umask(_UMASK)
 
-def atomic_write_bytes(path: PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same folder and ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+
+def _write_temp(path: Path, data: bytes) -> str:
+    """A temporary file beside ``path`` holding ``data``, synced to disk."""
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        os.chmod(tmp, 0o666 & ~_UMASK)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    return tmp
+
+
+def atomic_write_files(files: Mapping[PathLike, bytes]) -> None:
+    """Write each file via a temporary file in its folder and ``os.replace``; no file is
+    replaced until every one of them has been written."""
+    temps: dict[Path, str] = {}
+    try:
+        for path, data in files.items():
+            path = Path(path)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            temps[path] = _write_temp(path, data)
+        for path, tmp in temps.items():
+            os.replace(tmp, path)
+    finally:
+        for tmp in temps.values():
+            Path(tmp).unlink(missing_ok=True)
+
+
+def atomic_write_bytes(path: PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` via a temporary file in the same folder and ``os.replace``."""
+    atomic_write_files({path: data})
 
 
 def sha256_file(path: PathLike) -> str:

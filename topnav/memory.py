@@ -8,9 +8,9 @@ them as ``memory.npz`` (plain arrays, no pickle) plus ``memory.json`` (metadata)
 
 from __future__ import annotations
 
+import io
 import json
 import os
-import tempfile
 import uuid
 import zipfile
 from dataclasses import dataclass, field
@@ -18,6 +18,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from topnav.files import atomic_write_files
 
 FORMAT = "topnav.memory"
 FORMAT_VERSION = 1
@@ -202,26 +204,11 @@ class VisualMemory:
             "meta": self.meta,
         }
         text = json.dumps(doc, indent=2, sort_keys=True)  # fails early on non-JSON meta
-        temps: list[str] = []
-        try:
-            fd, npz_tmp = tempfile.mkstemp(prefix=".memory-", suffix=".npz.tmp", dir=out)
-            temps.append(npz_tmp)
-            with os.fdopen(fd, "wb") as fh:
-                np.savez(fh, **arrays)
-                fh.flush()
-                os.fsync(fh.fileno())
-            fd, json_tmp = tempfile.mkstemp(prefix=".memory-", suffix=".json.tmp", dir=out)
-            temps.append(json_tmp)
-            with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                fh.write(text + "\n")
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(npz_tmp, out / NPZ_NAME)
-            os.replace(json_tmp, out / JSON_NAME)
-        finally:
-            for tmp in temps:
-                if os.path.exists(tmp):
-                    os.unlink(tmp)
+        npz = io.BytesIO()
+        np.savez(npz, **arrays)
+        # Both files, or neither: a half-written memory never replaces a good one.
+        atomic_write_files({out / NPZ_NAME: npz.getvalue(),
+                            out / JSON_NAME: (text + "\n").encode("utf-8")})
 
     @classmethod
     def load(cls, directory: str | os.PathLike[str]) -> VisualMemory:
