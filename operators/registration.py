@@ -16,6 +16,7 @@ import sys
 import numpy as np
 
 from topnav.bus import fetch
+from topnav.features import DEFAULT_BACKEND
 from topnav.runtime import operator_context
 
 log = logging.getLogger("topnav.registration")
@@ -23,7 +24,7 @@ log = logging.getLogger("topnav.registration")
 # Two torch threads: registration is the loop's longest stage, and the embedding operator
 # (one thread) is done long before it. Measured on 2 cores, `topnav bench loop --env room`:
 # DISK + LightGlue registration median 267 ms with one thread, 200 ms with two.
-PARAMS = {"backend": "disk+lightglue", "mode": "robust", "seed": 0, "frame_timeout_s": 5.0,
+PARAMS = {"backend": DEFAULT_BACKEND, "mode": "robust", "seed": 0, "frame_timeout_s": 5.0,
           "threads": 2}
 
 

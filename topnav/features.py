@@ -26,6 +26,8 @@ import numpy as np
 from topnav.params import IMAGE_SIZE
 
 BACKENDS: tuple[str, ...] = ("orb", "sift", "akaze", "brisk", "disk+lightglue")
+# The paper's matcher (LightGlue, section 5.1), on DISK keypoints: registration's default.
+DEFAULT_BACKEND = "disk+lightglue"
 
 # Default configuration of each backend; `make_backend(name, config)` overrides keys.
 DEFAULTS: dict[str, dict[str, Any]] = {

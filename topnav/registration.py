@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from topnav import geometry
-from topnav.features import FeatureBackend, Features, make_backend
+from topnav.features import DEFAULT_BACKEND, FeatureBackend, Features, make_backend
 
 MODES: tuple[str, ...] = ("paper", "robust")
 
@@ -215,7 +215,7 @@ class Registrar:
 
     def __init__(
         self,
-        backend: str | FeatureBackend = "disk+lightglue",
+        backend: str | FeatureBackend = DEFAULT_BACKEND,
         mode: str = "robust",
         config: dict[str, Any] | None = None,
         backend_config: dict[str, Any] | None = None,

@@ -24,6 +24,7 @@ import numpy as np
 
 from topnav.bus import Inbox, decode, open_session
 from topnav.dataflow import Dataflow, Supervisor
+from topnav.features import DEFAULT_BACKEND
 from topnav.params import D_STEP_M, EPS_SELECT, THETA_STEP_RAD
 from topnav.runtime import alive_key
 
@@ -141,7 +142,7 @@ def recorded_frames(recording: Path) -> Iterator[dict[str, Any]]:
 
 def build_memory(recording: Path, out: Path, eps_select: float = EPS_SELECT,
                  embedder: str = "efficientnet-lite0",
-                 backends: tuple[str, ...] = ("disk+lightglue",),
+                 backends: tuple[str, ...] = (DEFAULT_BACKEND,),
                  progress: Progress = log.info) -> dict[str, Any]:
     """Visual memory (Algorithm A2) of a recorded traversal, with cached keyframe features."""
     from topnav.embedding import make_embedder
@@ -305,7 +306,7 @@ def teach_and_repeat(flow: Dataflow, scene: str, route: str, out: Path, seed: in
     """
     from topnav.plots import plot_run
 
-    backend = flow.operators["registration"].params.get("backend", "disk+lightglue")
+    backend = flow.operators["registration"].params.get("backend", DEFAULT_BACKEND)
     name = f"{scene}-{route}"
     progress(f"teach {name}: the scripted expert drives, the recorder records")
     taught = teach(flow, scene, route, out / f"teach-{name}.mcap", seed=seed, progress=progress)

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from topnav.cli.common import add_dataflow_args, add_scene_args, load_flow, say
+from topnav.features import DEFAULT_BACKEND
 from topnav.params import EPS_SELECT
 
 STAGES = {
@@ -85,7 +86,7 @@ def main(argv: list[str]) -> int:
     add_scene_args(parser)
     parser.set_defaults(env="room")
     parser.add_argument("--route", default="left")
-    parser.add_argument("--backend", default="disk+lightglue",
+    parser.add_argument("--backend", default=DEFAULT_BACKEND,
                         help="registration backend (sift, orb, akaze, brisk, disk+lightglue)")
     parser.add_argument("--eps-select", type=float, default=EPS_SELECT)
     parser.add_argument("--json", action="store_true")
