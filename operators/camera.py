@@ -22,6 +22,8 @@ PARAMS = {
     "renderer": "tiny",
     "start": [],  # [x, y, yaw]; empty: the first route's start
     "route": "",  # start at this route's start pose instead
+    "obstacles": [],  # [[x, y] or [x, y, size], ...]: boxes on the path (navigation runs)
+    "changes": [],  # [[x, y] or [x, y, size], ...]: bold panels beside it that alter the view
     "heartbeat_s": 0.5,
     "wait_for": [],  # operators that must be up (ready) before the first frame
     "wait_timeout_s": 120.0,
@@ -29,11 +31,14 @@ PARAMS = {
 
 
 def main(argv: list[str] | None = None) -> int:
-    from topnav.sim import make_env
+    from topnav.sim import apply_scene_edits, make_env
 
     with operator_context("camera", PARAMS, argv) as ctx:
         p = ctx.params
         env = make_env(p["scene"], seed=p["seed"], renderer=p["renderer"])
+        apply_scene_edits(env, p["obstacles"], p["changes"])
+        if p["obstacles"] or p["changes"]:
+            log.info("placed obstacles %s, changes %s", p["obstacles"], p["changes"])
         if p["start"]:
             start = tuple(p["start"])
         elif p["route"]:

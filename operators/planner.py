@@ -1,12 +1,15 @@
 """planner: the control loop's decision point, lock-step by frame ``seq``.
 
-Per frame it waits (up to ``deadline_s``) for the frame's embedding, registration,
-policy proposal and obstacle report, asks the navigator state machine
-(topnav.navigator) what to do, and publishes ``planner/keyframe`` for the next
-frame, then ``cmd/action`` and ``planner/event``. An input that misses its
-deadline stops the robot (no motion) with the reason in a ``stopped`` event.
+Per frame it gathers (under one ``deadline_s`` for them all) the frame's embedding,
+registration, policy proposal and obstacle report, asks the mission state machine
+(topnav.mission: localization, Dijkstra, the A5 navigator, relocalization) what to do, and
+publishes ``planner/keyframe`` for the next frame, then ``cmd/action`` and ``planner/event``.
+An input that misses its deadline stops the robot (no motion) with the reason in a
+``stopped`` event.
 
-It also serves the visual memory's keyframes on ``map/<memory>/keyframe/<id>``.
+It navigates a topological map (``map``, to node ``goal``) or follows one visual memory
+(``memory``, to its last keyframe), and serves the keyframes on
+``map/<name>/keyframe/<id>``.
 
 With ``driver: expert`` it is the paper's manual path retracing (4.1.3) done by a
 ground-truth expert: the expert's label is executed and each step's
@@ -25,7 +28,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from topnav.bus import encode
+from topnav.bus import encode, gather
+from topnav.localize import LOCALIZE_TOP_K
 from topnav.params import EPS_NAV
 from topnav.runtime import OperatorContext, operator_context
 
@@ -33,6 +37,10 @@ log = logging.getLogger("topnav.planner")
 
 PARAMS = {
     "memory": "",
+    "map": "",  # a topological map folder: navigate to node `goal` (instead of `memory`)
+    "goal": -1,
+    "top_k": LOCALIZE_TOP_K,  # keyframes registered per localization; 0: all (paper A4)
+    "max_relocalizations": 5,
     "driver": "navigator",  # "expert" / "teleop": path retracing (ground truth / human)
     "dataset": "",
     "eps_nav": EPS_NAV,
@@ -80,28 +88,40 @@ def relative_pose_from(msg: dict[str, Any]) -> Any:
                                 msg["inliers"], msg["ok"], msg["reason"])
 
 
-def main(argv: list[str] | None = None) -> int:
-    from topnav.embedding import cosine_similarity
-    from topnav.localize import localize
-    from topnav.memory import VisualMemory
-    from topnav.navigator import FrameInputs, Navigator
-    from topnav.policy import write_dataset
+def poses_from(loc: dict[str, Any]) -> dict[int, Any]:
+    """keyframe id -> RelativePose of a ``topnav.Localization`` message."""
     from topnav.registration import RelativePose
-    from topnav.retrace import PathRetrace, guide
-    from topnav.sim import retrace_action
+
+    return {int(k): RelativePose.from_tq(t, q, e, ok=ok) for k, t, q, e, ok in zip(
+        loc["keyframes"], loc["t"], loc["q"], loc["rmse"], loc["ok"], strict=True)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    from topnav.memory import VisualMemory
+    from topnav.topomap import TopologicalMap
 
     with operator_context("planner", PARAMS, argv) as ctx:
         p = ctx.params
-        if not p["memory"]:
-            raise SystemExit("planner: parameter 'memory' (a memory directory) is required")
+        if bool(p["map"]) == bool(p["memory"]):
+            raise SystemExit("planner: give exactly one of the parameters 'map' (a map folder) "
+                             "and 'memory' (a memory folder)")
         if p["driver"] not in ("navigator", "expert", "teleop"):
             raise SystemExit(f"planner: driver {p['driver']!r}, expected navigator, expert "
                              "or teleop")
-        human = p["driver"] == "teleop"
-        retracing = human or p["driver"] == "expert"
-        memory = VisualMemory.load(p["memory"])
-        name = memory_name(p["memory"])
-        queryable = serve_keyframes(ctx, memory, name)
+        if p["map"] and p["driver"] != "navigator":
+            raise SystemExit("planner: path retracing (driver expert or teleop) follows a "
+                             "'memory', not a map")
+        graph = None
+        if p["map"]:
+            topo = TopologicalMap.load(p["map"])
+            keyframes, graph = topo.keyframes, topo.graph
+            if not 0 <= p["goal"] < len(keyframes):
+                raise SystemExit(f"planner: goal {p['goal']} is not a node of {p['map']} "
+                                 f"(0..{len(keyframes) - 1})")
+        else:
+            keyframes = VisualMemory.load(p["memory"])
+        name = memory_name(p["map"] or p["memory"])
+        queryable = serve_keyframes(ctx, keyframes, name)
         box = {k: ctx.inbox(key, kind) for k, key, kind in (
             ("frame", "camera/rgbd", "topnav.RGBD"),
             ("embedding", "perception/embedding", "topnav.Embedding"),
@@ -110,11 +130,9 @@ def main(argv: list[str] | None = None) -> int:
             ("obstacle", "watchdog/obstacle", "topnav.Obstacle"),
             ("localization", "perception/localization", "topnav.Localization"),
         )}
-        if human:
+        if p["driver"] == "teleop":
             box["label"] = ctx.inbox("cmd/action", "topnav.Command")
         ctx.ready()
-        needed = ["registration", "frame"] if retracing else [
-            "registration", "embedding", "policy", "obstacle", "frame"]
 
         def event(seq: int, what: str, **detail: Any) -> None:
             if what == "stopped" and ctx.stop.is_set():
@@ -127,93 +145,151 @@ def main(argv: list[str] | None = None) -> int:
             ctx.publish("planner/keyframe", "topnav.Keyframe", seq=seq, keyframe=keyframe,
                         memory=name, candidates=candidates)
 
-        retrace = PathRetrace(len(memory), explore=0.0 if human else p["explore"],
-                              seed=p["seed"])
         frame = box["frame"].wait_next(-1, timeout=p["startup_timeout_s"], stop=ctx.stop)
         try:
             if frame is None:
                 event(0, "stopped", reason="no camera frame within startup_timeout_s")
                 return 0
-            seq = frame["seq"]
-            event(seq, "started", memory=name, keyframes=len(memory), driver=p["driver"])
-            start = 0
-            if p["localize"] and not retracing:
-                ask(seq, 0, candidates=list(range(len(memory))))
-                loc = box["localization"].wait_for(seq, p["startup_timeout_s"], ctx.stop)
-                if loc is None:
-                    event(seq, "stopped", reason="no localization within startup_timeout_s")
-                    return 0
-                poses = {int(k): RelativePose.from_tq(t, q, e, ok=ok) for k, t, q, e, ok in zip(
-                    loc["keyframes"], loc["t"], loc["q"], loc["rmse"], loc["ok"], strict=True)}
-                found = localize(poses)
-                if found is None:
-                    event(seq, "stopped", reason="no frontal keyframe: cannot localize")
-                    return 0
-                start = found
-            event(seq, "localized", keyframe=start)
-            navigator = Navigator(list(range(start, len(memory))), eps_nav=p["eps_nav"])
-            active = start
-            for _ in range(p["max_steps"]):
-                ask(seq, active)
-                got = {k: box[k].wait_for(seq, p["deadline_s"], ctx.stop) for k in needed}
-                late = [k for k, v in got.items() if v is None]
-                if late:
-                    event(seq, "stopped", reason=f"{', '.join(late)} of frame {seq} missed "
-                                                 f"the {p['deadline_s']} s deadline")
-                    return 0
-                if retracing:
-                    pose = relative_pose_from(got["registration"])
-                    if human:
-                        event(seq, "guide", keyframe=retrace.active, **guide(pose))
-                        label = box["label"].wait_for(seq, p["label_timeout_s"], ctx.stop)
-                        if label is None:
-                            event(seq, "stopped", reason=f"no label for frame {seq} within "
-                                                         f"{p['label_timeout_s']} s")
-                            return 0
-                        label = label["action"]
-                    else:
-                        label = retrace_action(got["frame"]["pose_gt"],
-                                               memory.poses_gt[retrace.active])
-                    out = retrace.step(pose, label)
-                    action, done, active = out.command, out.done, out.keyframe
-                    if out.advanced:
-                        event(seq, "keyframe", keyframe=active)
-                else:
-                    sim = float(cosine_similarity(got["embedding"]["vector"],
-                                                  memory.embeddings[active]))
-                    decision = navigator.step(FrameInputs(
-                        seq=seq, registration=relative_pose_from(got["registration"]),
-                        action=got["policy"]["action"], probs=got["policy"]["probs"],
-                        similarity=sim, obstacle=got["obstacle"]["blocked"],
-                        bumped=got["frame"]["blocked"]))
-                    for what, detail in decision.events:
-                        event(seq, what, **detail)
-                    action, done, active = decision.command, decision.done, decision.keyframe
-                    if action is None:
-                        event(seq, "stopped", reason=decision.reason)
-                        return 0
-                if done:
-                    if not human:  # the human's own command already went to the camera
-                        ctx.publish("cmd/action", "topnav.Command", seq=seq, action="finish",
-                                    source=p["driver"])
-                    event(seq, "finished", keyframe=active, steps=seq)
-                    return 0
-                if not human:
-                    ctx.publish("cmd/action", "topnav.Command", seq=seq, action=action,
-                                source=p["driver"])
-                nxt = box["frame"].wait_for(seq + 1, timeout=p["deadline_s"], stop=ctx.stop)
-                if nxt is None:
-                    event(seq, "stopped", reason=f"frame {seq + 1} missed the deadline")
-                    return 0
-                seq += 1
-            event(seq, "stopped", reason=f"max_steps {p['max_steps']} reached")
+            event(frame["seq"], "started", memory=name, keyframes=len(keyframes),
+                  driver=p["driver"], **({"goal": p["goal"]} if graph is not None else {}))
+            if p["driver"] == "navigator":
+                navigate(ctx, box, keyframes, graph, frame["seq"], event, ask)
+            else:
+                retrace(ctx, box, keyframes, frame["seq"], event, ask)
             return 0
         finally:
-            if retracing and p["dataset"]:
-                write_dataset(p["dataset"], retrace.rows)
-                log.info("wrote %d rows to %s (%d failed registrations skipped)",
-                         len(retrace.rows), p["dataset"], retrace.skipped)
             queryable.undeclare()
+
+
+def command(ctx: OperatorContext, seq: int, action: str) -> None:
+    ctx.publish("cmd/action", "topnav.Command", seq=seq, action=action,
+                source=ctx.params["driver"])
+
+
+def next_frame(ctx: OperatorContext, box: dict[str, Any], seq: int, event: Any) -> bool:
+    """Wait for frame ``seq + 1`` (the answer to the command just sent)."""
+    if box["frame"].wait_for(seq + 1, timeout=ctx.params["deadline_s"], stop=ctx.stop) is None:
+        event(seq, "stopped", reason=f"frame {seq + 1} missed the deadline")
+        return False
+    return True
+
+
+def navigate(ctx: OperatorContext, box: dict[str, Any], keyframes: Any, graph: Any, seq: int,
+             event: Any, ask: Any) -> None:
+    """The autonomous loop (A4 + A5) until the mission finishes or stops."""
+    from topnav.embedding import cosine_similarity
+    from topnav.mission import Mission
+    from topnav.navigator import FrameInputs
+
+    p = ctx.params
+    goal = p["goal"] if graph is not None else len(keyframes) - 1
+    mission = Mission(keyframes.embeddings, goal, graph=graph,
+                      route=None if graph is not None else range(len(keyframes)),
+                      eps_nav=p["eps_nav"], top_k=p["top_k"],
+                      max_relocalizations=p["max_relocalizations"], localize=p["localize"])
+    inputs = {k: box[k] for k in ("registration", "embedding", "policy", "obstacle", "frame")}
+    for _ in range(p["max_steps"]):
+        if mission.localizing:
+            emb = box["embedding"].wait_for(seq, p["deadline_s"], ctx.stop)
+            if emb is None:
+                event(seq, "stopped", reason=f"the embedding of frame {seq} missed the "
+                                             f"{p['deadline_s']} s deadline")
+                return
+            candidates = mission.candidates(emb["vector"])
+            if not candidates:
+                event(seq, "stopped", reason="no keyframe left to localize against")
+                return
+            ask(seq, candidates[0], candidates=candidates)
+            loc = box["localization"].wait_for(seq, p["startup_timeout_s"], ctx.stop)
+            if loc is None:
+                event(seq, "stopped", reason=f"no localization of frame {seq} within "
+                                             "startup_timeout_s")
+                return
+            decision = mission.localized(seq, poses_from(loc))
+        else:
+            ask(seq, mission.active_keyframe)
+            got = gather(inputs, seq, p["deadline_s"], ctx.stop)
+            late = [k for k, v in got.items() if v is None]
+            if late:
+                event(seq, "stopped", reason=f"{', '.join(late)} of frame {seq} missed the "
+                                             f"{p['deadline_s']} s deadline")
+                return
+            active = mission.active_keyframe
+            decision = mission.step(FrameInputs(
+                seq=seq, registration=relative_pose_from(got["registration"]),
+                action=got["policy"]["action"], probs=got["policy"]["probs"],
+                similarity=float(cosine_similarity(got["embedding"]["vector"],
+                                                   keyframes.embeddings[active])),
+                obstacle=got["obstacle"]["blocked"], bumped=got["frame"]["blocked"]))
+        for what, detail in decision.events:
+            event(seq, what, **detail)
+        if decision.command is None:
+            event(seq, "stopped", reason=decision.reason)
+            return
+        if decision.done:
+            command(ctx, seq, "finish")
+            event(seq, "finished", keyframe=decision.keyframe, steps=seq,
+                  initial_node=mission.initial_node, path_initial=mission.path_initial,
+                  path_final=mission.path, removed_edges=mission.removed_edges)
+            return
+        command(ctx, seq, decision.command)
+        if not next_frame(ctx, box, seq, event):
+            return
+        seq += 1
+    event(seq, "stopped", reason=f"max_steps {p['max_steps']} reached")
+
+
+def retrace(ctx: OperatorContext, box: dict[str, Any], memory: Any, seq: int, event: Any,
+            ask: Any) -> None:
+    """Manual path retracing (4.1.3): labels from the expert or a human become training rows."""
+    from topnav.policy import write_dataset
+    from topnav.retrace import PathRetrace, guide
+    from topnav.sim import retrace_action
+
+    p = ctx.params
+    human = p["driver"] == "teleop"
+    retracer = PathRetrace(len(memory), explore=0.0 if human else p["explore"], seed=p["seed"])
+    event(seq, "localized", keyframe=0)
+    try:
+        for _ in range(p["max_steps"]):
+            ask(seq, retracer.active)
+            got = gather({k: box[k] for k in ("registration", "frame")}, seq, p["deadline_s"],
+                         ctx.stop)
+            late = [k for k, v in got.items() if v is None]
+            if late:
+                event(seq, "stopped", reason=f"{', '.join(late)} of frame {seq} missed the "
+                                             f"{p['deadline_s']} s deadline")
+                return
+            pose = relative_pose_from(got["registration"])
+            if human:
+                event(seq, "guide", keyframe=retracer.active, **guide(pose))
+                label = box["label"].wait_for(seq, p["label_timeout_s"], ctx.stop)
+                if label is None:
+                    event(seq, "stopped", reason=f"no label for frame {seq} within "
+                                                 f"{p['label_timeout_s']} s")
+                    return
+                label = label["action"]
+            else:
+                label = retrace_action(got["frame"]["pose_gt"], memory.poses_gt[retracer.active])
+            out = retracer.step(pose, label)
+            if out.advanced:
+                event(seq, "keyframe", keyframe=out.keyframe)
+            if out.done:
+                if not human:  # the human's own command already went to the camera
+                    command(ctx, seq, "finish")
+                event(seq, "finished", keyframe=out.keyframe, steps=seq)
+                return
+            if not human:
+                command(ctx, seq, out.command)
+            if not next_frame(ctx, box, seq, event):
+                return
+            seq += 1
+        event(seq, "stopped", reason=f"max_steps {p['max_steps']} reached")
+    finally:
+        if p["dataset"]:
+            write_dataset(p["dataset"], retracer.rows)
+            log.info("wrote %d rows to %s (%d failed registrations skipped)",
+                     len(retracer.rows), p["dataset"], retracer.skipped)
 
 
 if __name__ == "__main__":

@@ -12,7 +12,9 @@ footprints). Rendering (world.py) is pybullet DIRECT with TinyRenderer; EGL only
 lighting differs, so EGL images are not byte-identical to TinyRenderer's).
 Textures (textures.py) are procedural and cached as PNG under $TOPNAV_CACHE (default
 the temp dir). Ground truth: T_key_obs = inv(camera_pose_world(key)) @
-camera_pose_world(obs). Rendered vertices sit 0.1 mm off their nominal place (see
+camera_pose_world(obs). Scene edits for a navigation run (apply_scene_edits): obstacles
+(solid boxes on the path) and changes (solid, boldly textured panels beside it that
+change the view). Rendered vertices sit 0.1 mm off their nominal place (see
 world._RENDER_SHIFT): far below a pixel, it keeps TinyRenderer from dropping triangles.
 """
 
@@ -28,9 +30,16 @@ from topnav.sim.scenes import SCENES, Part, Route, SceneSpec, build_scene
 from topnav.sim.world import (
     AGENT_RADIUS_M,
     CAMERA_HEIGHT_M,
+    CHANGE_DEPTH_M,
+    CHANGE_HEIGHT_M,
+    CHANGE_SIZE_M,
+    OBSTACLE_HEIGHT_M,
+    OBSTACLE_SIZE_M,
     Env,
     Observation,
+    apply_scene_edits,
     camera_pose_world,
+    change_yaw,
     intrinsics,
     make_env,
     move,
@@ -40,6 +49,11 @@ from topnav.sim.world import (
 __all__ = [
     "AGENT_RADIUS_M",
     "CAMERA_HEIGHT_M",
+    "CHANGE_DEPTH_M",
+    "CHANGE_HEIGHT_M",
+    "CHANGE_SIZE_M",
+    "OBSTACLE_HEIGHT_M",
+    "OBSTACLE_SIZE_M",
     "SCENES",
     "Env",
     "Observation",
@@ -47,8 +61,10 @@ __all__ = [
     "Route",
     "SceneSpec",
     "Step",
+    "apply_scene_edits",
     "build_scene",
     "camera_pose_world",
+    "change_yaw",
     "drive_route",
     "expert_action",
     "intrinsics",

@@ -393,6 +393,36 @@ def obstacle(rng: np.random.Generator, h: int, w: int, d: float) -> Image:
     return img
 
 
+# Saturated hues, black and white: none of the scenes' walls, woods or stones look like them.
+_BOLD = ((225, 20, 25), (250, 205, 0), (20, 50, 215), (0, 160, 60), (225, 0, 155),
+         (0, 195, 215), (255, 110, 0), (15, 15, 15), (245, 245, 245))
+
+
+def change(rng: np.random.Generator, h: int, w: int, d: float) -> Image:
+    """A scene change: big concentric-ring targets, a metre apart, over bold diagonal stripes.
+
+    It must look like nothing else in the scenes, so that a view holding it embeds far
+    from the mapped keyframes. Of the patterns tried (colour blocks, stripes, checks,
+    rings) large rings moved the EfficientNet-Lite0 embedding most. Six distinct colours
+    of _BOLD, drawn per texture, so neighbouring rings and stripes always contrast.
+    """
+    order = rng.permutation(len(_BOLD))
+    rings, bg, stripe = [_BOLD[i] for i in order[:4]], _BOLD[order[4]], _BOLD[order[5]]
+    img = np.empty((h, w, 3), np.uint8)
+    img[:] = bg
+    band = max(4, int(0.08 * d))
+    for x in range(-h, w + h, 2 * band):
+        cv2.line(img, (x, 0), (x + h, h), stripe, band)
+    band = max(4, int(rng.uniform(0.08, 0.12) * d))
+    step, r0 = int(1.0 * d), int(0.46 * d)
+    ox, oy = int(rng.uniform(0, 0.5) * d), int(rng.uniform(0, 0.5) * d)
+    for cx in range(ox + r0 // 2, w + r0, step):
+        for cy in range(oy + r0 // 2, h + r0, step):
+            for k, r in enumerate(range(r0, 0, -band)):
+                cv2.circle(img, (cx, cy), r, rings[k % len(rings)], -1)
+    return img
+
+
 GENERATORS: dict[str, Callable[..., Image]] = {
     "wallpaper": wallpaper,
     "wood": wood,
@@ -405,6 +435,7 @@ GENERATORS: dict[str, Callable[..., Image]] = {
     "stone": stone,
     "castle_floor": castle_floor,
     "obstacle": obstacle,
+    "change": change,
 }
 THEMED = ("wallpaper", "stone")
 

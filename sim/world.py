@@ -12,6 +12,7 @@ import contextlib
 import hashlib
 import importlib.util
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,6 +37,13 @@ PANEL_M = 1.5  # largest side of one rendered quad
 # collision footprints are not moved).
 CUT_SHIFT_M = 0.0123
 _RENDER_SHIFT = np.array([1.234e-4, 0.789e-4, 0.0])
+# Scene edits (apply_scene_edits): an obstacle is a size x size x OBSTACLE_HEIGHT_M box, a
+# change a size x CHANGE_DEPTH_M x CHANGE_HEIGHT_M panel, tall enough to fill a view.
+OBSTACLE_SIZE_M = 0.4
+OBSTACLE_HEIGHT_M = 0.8
+CHANGE_SIZE_M = 1.0
+CHANGE_DEPTH_M = 0.3
+CHANGE_HEIGHT_M = 2.0
 DEFAULT_LIGHT = {"direction": (0.4, -0.3, 1.0), "ambient": 0.6, "diffuse": 0.35,
                  "specular": 0.05}
 
@@ -293,8 +301,11 @@ class Env:
         for part in sorted(spec.parts, key=lambda q: _DRAW_RANK[q.role]):
             self._add_body(part)
         self._static = _footprint_array([q for q in spec.parts if q.solid])
+        # Obstacles and changes share one id space (remove_obstacle takes either); changes
+        # are also numbered among themselves, which names (and seeds) their textures.
         self._obstacles: dict[int, tuple[Part, list[int]]] = {}
         self._obstacle_count = 0
+        self._change_count = 0
         self._footprints = self._static
         self._light = dict(DEFAULT_LIGHT)
         self._proj = p.computeProjectionMatrixFOV(HFOV_DEG, 1.0, NEAR_M, FAR_M,
@@ -413,8 +424,29 @@ class Env:
         self._refresh_footprints()
         return oid
 
+    def add_change(self, size: float = CHANGE_SIZE_M,
+                   pose: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> int:
+        """Add a scene change standing at (x, y, yaw); returns its id (for remove_obstacle).
+
+        A solid panel ``size`` m wide (along yaw), CHANGE_DEPTH_M deep and CHANGE_HEIGHT_M
+        tall, in the "change" texture: big rings over bold stripes, unlike any wall, so a
+        view that holds it embeds far from the mapped keyframes. Its texture depends on the
+        scene, its seed and the change's number (1, 2, ... in the order added).
+        """
+        x, y, yaw = (float(v) for v in pose)
+        if not (math.isfinite(size) and size > 0):
+            raise ValueError(f"change size {size!r}: expected a positive length")
+        self._obstacle_count += 1
+        self._change_count += 1
+        name = f"change{self._change_count}"
+        part = Part(name, "box", "change", (x, y),
+                    (float(size), CHANGE_DEPTH_M, CHANGE_HEIGHT_M), yaw)
+        self._obstacles[self._obstacle_count] = (part, self._add_body(part, surface=name))
+        self._refresh_footprints()
+        return self._obstacle_count
+
     def remove_obstacle(self, obstacle_id: int) -> None:
-        """Remove an obstacle added by :meth:`add_obstacle`."""
+        """Remove an obstacle or a change added by :meth:`add_obstacle` or :meth:`add_change`."""
         if obstacle_id not in self._obstacles:
             raise KeyError(f"obstacle {obstacle_id!r}: no such obstacle "
                            f"(present: {sorted(self._obstacles)})")
@@ -440,7 +472,8 @@ class Env:
                        "diffuse": float(diffuse), "specular": float(specular)}
 
     def obstacle_footprints(self) -> list[Part]:
-        """The obstacles present now, as parts (for plots)."""
+        """The obstacles and changes present now, as parts (for plots; changes have kind
+        "change")."""
         return [part for part, _ in self._obstacles.values()]
 
     def close(self) -> None:
@@ -459,6 +492,50 @@ class Env:
         # At interpreter shutdown pybullet may already be gone.
         with contextlib.suppress(Exception):
             self.close()
+
+
+def change_yaw(spec: SceneSpec, x: float, y: float) -> float:
+    """The yaw apply_scene_edits gives a change at (x, y): that of the nearest wall."""
+    walls = [q for q in spec.parts if q.role == "wall"]
+    if not walls:
+        return 0.0
+    dist = [disc_clearance(x, y, _footprint_array([q]))[0] for q in walls]
+    return walls[int(np.argmin(dist))].yaw
+
+
+def _edit_items(label: str, items: Sequence[Sequence[float]],
+                default_size: float) -> list[tuple[float, float, float]]:
+    """``[x, y]`` / ``[x, y, size]`` items as (x, y, size); a bad item -> ValueError."""
+    out = []
+    for k, item in enumerate(items):
+        values = list(item) if isinstance(item, (list, tuple, np.ndarray)) else None
+        ok = (values is not None and len(values) in (2, 3)
+              and all(isinstance(v, (int, float, np.integer, np.floating))
+                      and not isinstance(v, bool) and math.isfinite(v) for v in values))
+        if ok and len(values) == 2:
+            values.append(default_size)
+        if not ok or values[2] <= 0:
+            raise ValueError(f"{label} {k + 1} {item!r}: expected [x, y] or [x, y, size]: two "
+                             f"or three finite numbers in metres, size > 0")
+        out.append((float(values[0]), float(values[1]), float(values[2])))
+    return out
+
+
+def apply_scene_edits(env: Env, obstacles: Sequence[Sequence[float]],
+                      changes: Sequence[Sequence[float]]) -> None:
+    """Place a navigation run's obstacles and changes (each ``[x, y]`` or ``[x, y, size]``).
+
+    An obstacle is a size x size x OBSTACLE_HEIGHT_M box (default size OBSTACLE_SIZE_M),
+    yaw 0. A change (default size CHANGE_SIZE_M) stands parallel to its nearest wall, as
+    furniture would: beside a path along a corridor or a wall it then stays beside it
+    rather than reaching across. Every item is checked before any is placed.
+    """
+    boxes = _edit_items("obstacle", obstacles, OBSTACLE_SIZE_M)
+    panels = _edit_items("change", changes, CHANGE_SIZE_M)
+    for x, y, size in boxes:
+        env.add_obstacle(size=(size, size, OBSTACLE_HEIGHT_M), pose=(x, y, 0.0))
+    for x, y, size in panels:
+        env.add_change(size=size, pose=(x, y, change_yaw(env.spec, x, y)))
 
 
 def make_env(name: str, seed: int = 0, renderer: str = "tiny") -> Env:

@@ -12,15 +12,16 @@ import pytest
 from conftest import cam_world
 
 from topnav import geometry
+from topnav.memory import JSON_NAME, NPZ_NAME, VisualMemory
 from topnav.planner import NoPathError, remove_edge, replan, shortest_path
 from topnav.registration import RelativePose
 from topnav.topomap import (
-    EMBEDDINGS_FILE,
     GRAPH_FILE,
     MapFileError,
+    TopologicalMap,
+    add_teach_edges,
     build_topological_map,
-    load_topological_map,
-    save_topological_map,
+    merge_memories,
     similarity_matrix,
 )
 
@@ -36,6 +37,10 @@ def seen(key: tuple, obs: tuple) -> RelativePose:
 POSES = [(0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (1.0, 0.0, 0.0), (1.5, 0.0, 0.0), (2.0, 0.0, 0.0),
          (1.0, 0.3, 0.0), (9.0, 9.0, 0.0)]
 ANGLES_DEG = [0.0, 8.0, 16.0, 24.0, 32.0, 16.0, None]  # embedding direction: 8 deg per 0.5 m
+CORRIDOR_EDGES = {(0, 1), (1, 2), (2, 3), (3, 4),  # one step ahead
+                  (0, 2), (1, 3), (2, 4),  # two steps: still similar and ahead
+                  (0, 5), (5, 4)}  # lateral / ahead = 0.3 < 0.5
+NUMERIC = ("similarity", "ahead", "lateral", "yaw", "rmse")
 
 
 def embeddings() -> np.ndarray:
@@ -49,23 +54,46 @@ def embeddings() -> np.ndarray:
 class Registrations:
     """relative_pose_fn from ground truth, counting the pairs it is asked for."""
 
-    def __init__(self, fail: set[tuple[int, int]] = frozenset()) -> None:
+    def __init__(self, fail: set[tuple[int, int]] = frozenset(), poses=POSES) -> None:
         self.calls: list[tuple[int, int]] = []
         self.fail = fail
+        self.poses = poses
 
     def __call__(self, i: int, j: int) -> RelativePose:
         self.calls.append((i, j))
         if (i, j) in self.fail:
             return RelativePose.failed(2, 0, "too few matches")
-        return seen(POSES[j], POSES[i])  # keyframe j seen from keyframe i
+        return seen(self.poses[j], self.poses[i])  # keyframe j seen from keyframe i
+
+
+def node_info() -> list[dict]:
+    return [{"memory": "corridor", "index": i, "pose_gt": np.array(p)}
+            for i, p in enumerate(POSES)]
 
 
 @pytest.fixture()
 def graph() -> nx.DiGraph:
-    nodes = [{"memory": "corridor", "index": i, "pose_gt": np.array(p)}
-             for i, p in enumerate(POSES)]
     return build_topological_map(embeddings(), Registrations(), eps_visual=0.94, eps_z=0.3,
-                                 eps_lateral=0.5, nodes=nodes)
+                                 eps_lateral=0.5, nodes=node_info())
+
+
+def memory(n: int = 7, seed: int = 0, embedder: str = "toy", first_frame: int = 0,
+           K_scale: float = 1.0, size: int = 8) -> VisualMemory:
+    """A tiny memory: ``n`` keyframes of ``size`` x ``size`` images."""
+    rng = np.random.default_rng(seed)
+    emb = embeddings() if n == 7 else rng.normal(size=(n, 3))
+    poses = np.array(POSES, float) if n == 7 else rng.normal(size=(n, 3))
+    K = np.array([[4.0 * K_scale, 0.0, 4.0], [0.0, 4.0 * K_scale, 4.0], [0.0, 0.0, 1.0]])
+    return VisualMemory(
+        rgb=rng.integers(0, 256, size=(n, size, size, 3), dtype=np.uint8),
+        depth=rng.uniform(0.5, 3.0, size=(n, size, size)).astype(np.float32),
+        K_cam=K, embeddings=emb, frame_indices=np.arange(first_frame, first_frame + n) * 3,
+        poses_gt=poses, meta={"embedder": embedder, "eps_select": 0.9})
+
+
+@pytest.fixture()
+def topo(graph: nx.DiGraph) -> TopologicalMap:
+    return TopologicalMap(graph, memory())
 
 
 def test_similarity_matrix() -> None:
@@ -78,9 +106,7 @@ def test_similarity_matrix() -> None:
 
 
 def test_edges_follow_the_criteria(graph: nx.DiGraph) -> None:
-    assert set(graph.edges) == {(0, 1), (1, 2), (2, 3), (3, 4),  # one step ahead
-                                (0, 2), (1, 3), (2, 4),  # two steps: still similar and ahead
-                                (0, 5), (5, 4)}  # lateral / ahead = 0.3 < 0.5
+    assert set(graph.edges) == CORRIDOR_EDGES
     # never backwards (ahead < 0), never too lateral (node 1 -> 5: 0.3 / 0.5 = 0.6)
     assert not graph.has_edge(1, 0) and not graph.has_edge(1, 5)
     e = graph.edges[0, 2]
@@ -88,7 +114,9 @@ def test_edges_follow_the_criteria(graph: nx.DiGraph) -> None:
     assert e["similarity"] == pytest.approx(math.cos(math.radians(16.0)))
     assert graph.edges[0, 5]["lateral"] == pytest.approx(0.3)
     assert graph.nodes[6]["memory"] == "corridor" and graph.nodes[3]["index"] == 3
-    assert graph.graph["embeddings"].shape == (7, 3)
+    assert {d["kind"] for _, _, d in graph.edges(data=True)} == {"visual"}
+    assert set(graph.edges[0, 1]) == {"kind", *NUMERIC}
+    assert graph.edges[0, 1]["rmse"] == pytest.approx(0.02)
 
 
 def test_only_visually_similar_pairs_are_registered() -> None:
@@ -101,6 +129,7 @@ def test_only_visually_similar_pairs_are_registered() -> None:
     assert set(reg.calls) == want and len(reg.calls) == len(want)
     assert all(6 not in pair for pair in reg.calls)  # the other room: never registered
     assert seen_progress[-1] == (len(want), len(want))
+    assert [done for done, _ in seen_progress] == list(range(1, len(want) + 1))
     assert G.graph["pairs_visual"] == len(want)
 
 
@@ -117,19 +146,154 @@ def test_thresholds_matter() -> None:
     assert set(far.edges) == {(0, 2), (1, 3), (2, 4), (0, 5), (5, 4)}
 
 
-def test_save_load_round_trip(graph: nx.DiGraph, tmp_path: Path) -> None:
-    out = save_topological_map(graph, tmp_path / "map")
-    assert sorted(p.name for p in out.iterdir()) == [EMBEDDINGS_FILE, GRAPH_FILE]
-    G = load_topological_map(out)
-    assert list(G.nodes) == list(graph.nodes)
-    assert set(G.edges) == set(graph.edges)
+def test_nodes_must_match_embeddings() -> None:
+    with pytest.raises(ValueError, match="nodes has 6 entries for 7"):
+        build_topological_map(embeddings(), Registrations(), nodes=node_info()[:6])
+
+
+# --------------------------------------------------------------------------- symmetric
+
+
+def test_inverse_is_the_other_registration() -> None:
+    reg = Registrations()
+    for i, j in [(0, 1), (0, 5), (5, 4), (3, 1)]:
+        forward, backward = reg(i, j).inverse(), reg(j, i)
+        assert np.allclose(forward.R, backward.R) and np.allclose(forward.t, backward.t)
+        assert forward.ahead == pytest.approx(backward.ahead)
+        assert forward.yaw == pytest.approx(backward.yaw)
+        assert (forward.ok, forward.rmse, forward.matches, forward.inliers) == (True, 0.02, 100,
+                                                                                80)
+
+
+def test_symmetric_registers_each_pair_once_with_the_same_edges(graph: nx.DiGraph) -> None:
+    reg = Registrations()
+    progress = []
+    G = build_topological_map(embeddings(), reg, eps_visual=0.94, eps_z=0.3, eps_lateral=0.5,
+                              nodes=node_info(), symmetric=True,
+                              progress=lambda done, total: progress.append((done, total)))
+    s = similarity_matrix(embeddings())
+    want = {(i, j) for i in range(7) for j in range(i + 1, 7) if s[i, j] > 0.94}
+    assert len(reg.calls) == len(want) and set(reg.calls) == want  # once per unordered pair
+    assert progress[-1] == (len(want), len(want))
+    assert set(G.edges) == set(graph.edges) == CORRIDOR_EDGES
     for u, v in graph.edges:
-        assert G.edges[u, v] == pytest.approx(graph.edges[u, v])
+        assert G.edges[u, v]["kind"] == "visual"
+        for key in NUMERIC:
+            assert G.edges[u, v][key] == pytest.approx(graph.edges[u, v][key], abs=1e-9), key
+    assert G.graph["pairs_visual"] == graph.graph["pairs_visual"] == 2 * len(want)
+    assert G.graph["pairs_registered_ok"] == graph.graph["pairs_registered_ok"]
+    assert G.nodes[3]["index"] == 3 and G.nodes[6]["memory"] == "corridor"
+
+
+def test_symmetric_turned_keyframes_match_the_ordered_build() -> None:
+    # Keyframes facing each other (edges both ways, yaw pi) and turned ones (yaw +-30 deg).
+    poses = [(0.0, 0.0, 0.0), (1.0, 0.0, math.pi), (0.8, 0.15, math.radians(30.0)),
+             (1.6, -0.1, math.radians(-30.0)), (0.4, 0.0, 0.0)]
+    emb = np.ones((5, 3))  # all similar: every pair is registered
+    ordered = build_topological_map(emb, Registrations(poses=poses), eps_visual=0.5)
+    reg = Registrations(poses=poses)
+    sym = build_topological_map(emb, reg, eps_visual=0.5, symmetric=True)
+    assert len(reg.calls) == 10 and all(i < j for i, j in reg.calls)
+    assert set(sym.edges) == set(ordered.edges) == {(0, 1), (0, 2), (0, 3), (0, 4), (1, 0),
+                                                    (1, 4), (4, 1), (4, 2), (4, 3)}
+    assert abs(sym.edges[1, 0]["yaw"]) == pytest.approx(math.pi)
+    assert any(abs(d["yaw"]) == pytest.approx(math.radians(30.0))
+               for _, _, d in sym.edges(data=True))
+    for u, v, attrs in ordered.edges(data=True):
+        for key in NUMERIC:
+            assert sym.edges[u, v][key] == pytest.approx(attrs[key], abs=1e-9), (u, v, key)
+
+
+def test_symmetric_failed_registration_removes_both_directions() -> None:
+    G = build_topological_map(embeddings(), Registrations(fail={(0, 1)}), eps_visual=0.94,
+                              symmetric=True)
+    assert not G.has_edge(0, 1) and not G.has_edge(1, 0) and G.has_edge(0, 2)
+    assert G.graph["pairs_registered_ok"] == G.graph["pairs_visual"] - 2
+
+
+# --------------------------------------------------------------------------- teach edges
+
+
+def test_teach_edges_join_consecutive_keyframes_within_spans() -> None:
+    G = nx.DiGraph()
+    G.add_nodes_from(range(7))
+    G.add_edge(0, 1, kind="visual", similarity=0.5, ahead=0.5, lateral=0.0, yaw=0.0, rmse=0.1)
+    spans = [{"first_node": 0, "last_node": 2}, {"first_node": 3, "last_node": 6}]
+    assert add_teach_edges(G, spans, embeddings()) == 4
+    assert set(G.edges) == {(0, 1), (1, 2), (3, 4), (4, 5), (5, 6)}  # never 2 -> 3
+    assert G.edges[0, 1] == {"kind": "visual", "similarity": 0.5, "ahead": 0.5,
+                             "lateral": 0.0, "yaw": 0.0, "rmse": 0.1}  # kept as it was
+    s = similarity_matrix(embeddings())
+    for u in (1, 3, 4, 5):
+        assert G.edges[u, u + 1] == {"kind": "teach", "similarity": pytest.approx(s[u, u + 1])}
+    assert add_teach_edges(G, spans, embeddings()) == 0  # nothing left to add
+    assert G.number_of_edges() == 5
+
+
+def test_teach_edges_skip_what_a3_found(graph: nx.DiGraph) -> None:
+    spans = [{"first_node": 0, "last_node": 4}, {"first_node": 5, "last_node": 6}]
+    before = {e: dict(graph.edges[e]) for e in graph.edges}
+    assert add_teach_edges(graph, spans, embeddings()) == 1
+    assert set(graph.edges) == CORRIDOR_EDGES | {(5, 6)}
+    assert graph.edges[5, 6]["kind"] == "teach" and not graph.has_edge(4, 5)
+    assert all(graph.edges[e] == attrs for e, attrs in before.items())
+
+
+# --------------------------------------------------------------------------- storage
+
+
+def test_save_load_round_trip(topo: TopologicalMap, tmp_path: Path) -> None:
+    graph = topo.graph
+    graph.graph["memories"] = [{"source": "corridor", "first_node": 0, "last_node": 6}]
+    add_teach_edges(graph, topo.memories, embeddings())  # 4 -> 5, 5 -> 6: teach edges
+    out = topo.save(tmp_path / "map")
+    assert out == tmp_path / "map"
+    assert sorted(p.name for p in out.iterdir()) == sorted([GRAPH_FILE, NPZ_NAME, JSON_NAME])
+    assert topo.keyframes.save_id is not None
+    doc = json.loads((out / GRAPH_FILE).read_text())
+    assert doc["keyframes"] == {"save_id": topo.keyframes.save_id, "count": 7}
+    loaded = TopologicalMap.load(out)
+    G = loaded.graph
+    assert len(loaded) == 7 and list(G.nodes) == list(graph.nodes)
+    assert set(G.edges) == set(graph.edges) == CORRIDOR_EDGES | {(4, 5), (5, 6)}
+    for u, v, attrs in graph.edges(data=True):
+        assert set(G.edges[u, v]) == set(attrs)
+        assert G.edges[u, v]["kind"] == attrs["kind"]
+        for key in NUMERIC:
+            if key in attrs:
+                assert G.edges[u, v][key] == pytest.approx(attrs[key])
+    assert G.edges[5, 6]["kind"] == "teach" and set(G.edges[5, 6]) == {"kind", "similarity"}
     assert G.nodes[2]["pose_gt"] == [1.0, 0.0, 0.0]
-    assert np.array_equal(G.graph["embeddings"], graph.graph["embeddings"])
-    assert G.graph["eps_visual"] == 0.94
-    with np.load(out / EMBEDDINGS_FILE, allow_pickle=False) as npz:
-        assert npz.files == ["embeddings"]
+    assert G.graph["eps_visual"] == 0.94 and G.graph["eps_z"] == 0.3
+    assert loaded.memories == graph.graph["memories"]
+    kf = loaded.keyframes
+    assert kf.save_id == topo.keyframes.save_id
+    assert np.array_equal(kf.embeddings, topo.keyframes.embeddings)
+    assert np.array_equal(kf.rgb, topo.keyframes.rgb)
+    assert np.array_equal(kf.poses_gt, np.array(POSES))
+    assert kf.meta["embedder"] == "toy"
+    # the map also loads as one long memory
+    assert np.array_equal(VisualMemory.load(out).depth, topo.keyframes.depth)
+
+
+def test_map_needs_one_node_per_keyframe(graph: nx.DiGraph) -> None:
+    with pytest.raises(ValueError, match="one per keyframe"):
+        TopologicalMap(graph, memory(n=6))
+    G = nx.DiGraph()
+    G.add_nodes_from([1, 0, 2, 3, 4, 5, 6])
+    with pytest.raises(ValueError, match="in order"):
+        TopologicalMap(G, memory())
+
+
+def test_summary(topo: TopologicalMap) -> None:
+    topo.graph.graph["memories"] = [{"source": "m", "first_node": 0, "last_node": 6}]
+    s = topo.summary()
+    assert {"nodes", "edges", "memories", "thresholds"} <= set(s)
+    assert s["nodes"] == 7 and s["edges"] == len(CORRIDOR_EDGES)
+    assert s["memories"] == [{"source": "m", "first_node": 0, "last_node": 6}]
+    assert s["thresholds"] == {"eps_visual": 0.94, "eps_z": 0.3, "eps_lateral": 0.5}
+    assert s["embedder"] == "toy"
+    json.dumps(s)  # what `topnav map info` prints
 
 
 def _edit(directory: Path, fn) -> None:
@@ -139,31 +303,106 @@ def _edit(directory: Path, fn) -> None:
     path.write_text(json.dumps(doc))
 
 
+def _teach_edge(doc: dict, **attrs) -> None:
+    doc["edges"].append({"from": 5, "to": 6, "kind": "teach", **attrs})
+
+
 @pytest.mark.parametrize("edit, words", [
     (lambda d: d.update(format="other"), "format"),
-    (lambda d: d["edges"].append({"from": 0, "to": 99, "similarity": 1, "ahead": 1,
-                                  "lateral": 0, "yaw": 0, "rmse": 0}), "edge"),
+    (lambda d: d.update(format="topnav.topomap.v1"), "format"),
+    (lambda d: d.update(edges={}), "'edges' must be a list"),
+    (lambda d: d["edges"].append({"from": 0, "to": 99, "kind": "visual", "similarity": 1,
+                                  "ahead": 1, "lateral": 0, "yaw": 0, "rmse": 0}), "edge"),
+    (lambda d: d["edges"].append({"from": 3, "to": 3, "kind": "teach", "similarity": 1}),
+     "two different node ids"),
     (lambda d: d["edges"][0].update(ahead="far"), "ahead"),
+    (lambda d: d["edges"][0].update(rmse=math.inf), "'rmse' is inf"),
+    (lambda d: d["edges"][0].update(yaw=math.nan), "'yaw' is nan"),
+    (lambda d: d["edges"][0].pop("lateral"), "'lateral' is None"),
+    (lambda d: d["edges"][0].update(kind="magic"), "kind 'magic'"),
+    (lambda d: d["edges"][0].pop("kind"), "kind None"),
+    (lambda d: _teach_edge(d), "'similarity' is None"),
+    (lambda d: _teach_edge(d, similarity="high"), "'similarity'"),
     (lambda d: d["nodes"].pop(), "nodes"),
     (lambda d: d["nodes"][1].update(id=5), "node 1"),
 ])
-def test_bad_map_files(graph: nx.DiGraph, tmp_path: Path, edit, words: str) -> None:
-    out = save_topological_map(graph, tmp_path / "map")
+def test_bad_map_files(topo: TopologicalMap, tmp_path: Path, edit, words: str) -> None:
+    out = topo.save(tmp_path / "map")
+    TopologicalMap.load(out)  # fine before the edit
     _edit(out, edit)
     with pytest.raises(MapFileError, match=words):
-        load_topological_map(out)
+        TopologicalMap.load(out)
 
 
-def test_mismatched_or_missing_files(graph: nx.DiGraph, tmp_path: Path) -> None:
+def test_a_teach_edge_needs_only_similarity(topo: TopologicalMap, tmp_path: Path) -> None:
+    out = topo.save(tmp_path / "map")
+    _edit(out, lambda d: _teach_edge(d, similarity=0.9))
+    G = TopologicalMap.load(out).graph
+    assert G.edges[5, 6] == {"kind": "teach", "similarity": 0.9}
+    assert G.number_of_edges() == len(CORRIDOR_EDGES) + 1
+
+
+def test_boolean_edge_attribute_is_not_a_number(topo: TopologicalMap, tmp_path: Path) -> None:
+    out = topo.save(tmp_path / "map")
+    _edit(out, lambda d: d["edges"][0].update(similarity=True))
+    with pytest.raises(MapFileError, match="similarity"):
+        TopologicalMap.load(out)
+
+
+def test_mismatched_or_missing_files(topo: TopologicalMap, tmp_path: Path) -> None:
     with pytest.raises(MapFileError, match="not found"):
-        load_topological_map(tmp_path / "none")
-    out = save_topological_map(graph, tmp_path / "map")
-    np.savez(out / EMBEDDINGS_FILE, embeddings=np.zeros((7, 3), np.float32))
-    with pytest.raises(MapFileError, match="SHA-256"):
-        load_topological_map(out)
+        TopologicalMap.load(tmp_path / "none")
+    out = topo.save(tmp_path / "map")
+    memory(seed=1).save(out)  # keyframes re-saved after graph.json
+    with pytest.raises(MapFileError, match="another save"):
+        TopologicalMap.load(out)
+    topo.save(out)  # a whole save again: consistent
+    assert len(TopologicalMap.load(out)) == 7
+    (out / NPZ_NAME).unlink()
+    with pytest.raises(MapFileError, match="map keyframes"):
+        TopologicalMap.load(out)
     (out / GRAPH_FILE).write_text("{not json")
     with pytest.raises(MapFileError, match="JSON"):
-        load_topological_map(out)
+        TopologicalMap.load(out)
+
+
+# --------------------------------------------------------------------------- merge
+
+
+def test_merge_memories_concatenates_with_spans() -> None:
+    a, b = memory(n=3, seed=1), memory(n=4, seed=2, first_frame=10)
+    merged, spans = merge_memories([a, b], ["teach_a", "teach_b"])
+    assert spans == [{"source": "teach_a", "first_node": 0, "last_node": 2},
+                     {"source": "teach_b", "first_node": 3, "last_node": 6}]
+    assert len(merged) == 7
+    for name in ("rgb", "depth", "embeddings", "frame_indices", "poses_gt"):
+        want = np.concatenate([getattr(a, name), getattr(b, name)])
+        assert np.array_equal(getattr(merged, name), want), name
+    assert np.array_equal(merged.K_cam, a.K_cam)
+    assert merged.meta == {"embedder": "toy", "memories": spans, "eps_select": [0.9, 0.9],
+                           "source_frames": 7}
+    assert merged.features == {}
+    assert merge_memories([a, b], ["a", "b"], backend="orb")[0].features == {}  # not cached
+    b.poses_gt = None
+    assert merge_memories([a, b], ["a", "b"])[0].poses_gt is None  # only where all know it
+    G = nx.DiGraph()
+    G.add_nodes_from(range(7))
+    assert add_teach_edges(G, spans, merged.embeddings) == 5
+    assert not G.has_edge(2, 3)
+
+
+def test_merge_memories_refuses_incompatible_memories() -> None:
+    a = memory(n=3)
+    with pytest.raises(ValueError, match="intrinsics"):
+        merge_memories([a, memory(n=2, K_scale=2.0)], ["a", "b"])
+    with pytest.raises(ValueError, match="image size"):
+        merge_memories([a, memory(n=2, size=6)], ["a", "b"])
+    with pytest.raises(ValueError, match="embedder 'other'"):
+        merge_memories([a, memory(n=2, embedder="other")], ["a", "b"])
+    with pytest.raises(ValueError, match="2 memories for 1 sources"):
+        merge_memories([a, a], ["a"])
+    with pytest.raises(ValueError, match="0 memories"):
+        merge_memories([], [])
 
 
 # --------------------------------------------------------------------------- planner

@@ -412,6 +412,15 @@ class Inbox:
         self._sub.undeclare()
 
 
+def gather(inboxes: dict[str, Inbox], seq: int, timeout: float,
+           stop: threading.Event | None = None) -> dict[str, dict[str, Any] | None]:
+    """Frame ``seq``'s message from each inbox under one deadline for them all (``None``
+    for those that missed it): a frame waits ``timeout`` at most, not once per input."""
+    deadline = time.monotonic() + timeout
+    return {name: inbox.wait_for(seq, max(0.0, deadline - time.monotonic()), stop)
+            for name, inbox in inboxes.items()}
+
+
 def fetch(session: Any, key: str, kind: str, timeout: float = 5.0) -> dict[str, Any]:
     """Query ``key`` and decode the first good reply; :class:`MessageError` if none came."""
     problems = []

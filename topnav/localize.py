@@ -15,6 +15,11 @@ topnav.geometry), the robot is placed at the closest *frontal* keyframe:
 - cost ``C = |t| / d_step + |yaw| / theta_step`` with ``|t|`` the translation's norm (the same
   for ``t`` and ``-R.T @ t``) and yaw and theta_step both in degrees;
 - minimal cost wins; ties (within 1e-9) go to the lowest keyframe index.
+
+Algorithm A4 registers the observation against every keyframe, which grows with the map.
+:func:`candidate_keyframes` is the default's shortcut: only the ``k`` keyframes most similar
+to the observation by embedding (cosine) are registered, so the cost stays flat however
+many traversals the map holds; ``k=0`` (paper mode) keeps them all.
 """
 
 from __future__ import annotations
@@ -27,8 +32,38 @@ import numpy as np
 
 from topnav.params import D_STEP_M, THETA_STEP_DEG
 
-_TIE = 1e-9
+TIE = 1e-9  # costs this close are a tie (A4: the lowest index wins)
 ON_KEYFRAME_M = D_STEP_M / 2
+# Keyframes registered per localization in the default mode: `topnav bench localize` picks it.
+LOCALIZE_TOP_K = 12
+
+
+def candidate_keyframes(
+    embedding: np.ndarray,
+    keyframe_embeddings: np.ndarray,
+    k: int = LOCALIZE_TOP_K,
+    exclude: Sequence[int] = (),
+) -> list[int]:
+    """The keyframes to register for localization, sorted by index.
+
+    The ``k`` most similar to ``embedding`` by cosine (ties to the lower index, so that
+    duplicated keyframes keep A4's lowest-index rule), or all when ``k <= 0`` or the map
+    is no larger; ``exclude`` (keyframes known to fail, e.g. the one just given up on)
+    never counts.
+    """
+    from topnav.embedding import cosine_similarity
+
+    emb = np.asarray(keyframe_embeddings)
+    if emb.ndim != 2 or len(emb) == 0:
+        raise ValueError(f"keyframe_embeddings must be (N, D) with N >= 1, got {emb.shape}")
+    keep = np.ones(len(emb), bool)
+    keep[[i for i in exclude if 0 <= i < len(emb)]] = False
+    ids = np.flatnonzero(keep)
+    if k <= 0 or len(ids) <= k:
+        return [int(i) for i in ids]
+    sims = np.atleast_1d(cosine_similarity(emb[ids], embedding))
+    order = np.lexsort((ids, -sims))  # most similar first, then lowest index
+    return sorted(int(i) for i in ids[order[:k]])
 
 
 def _items(poses: Mapping[int, Any] | Sequence[Any]) -> list[tuple[int, Any]]:
@@ -78,4 +113,4 @@ def localize(
     if not costs:
         return None
     best = min(costs.values())
-    return min(k for k, c in costs.items() if c <= best + _TIE)
+    return min(k for k, c in costs.items() if c <= best + TIE)

@@ -87,6 +87,7 @@ class VisualMemory:
     poses_gt: np.ndarray | None = None  # (K, 3) float64 (x, y, yaw) from the sim, if known
     meta: dict[str, Any] = field(default_factory=dict)  # embedder, eps_select, source, scene...
     features: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
+    save_id: str | None = None  # of the files it was last saved to or loaded from
 
     def __post_init__(self) -> None:
         self.rgb = np.asarray(self.rgb)
@@ -163,8 +164,9 @@ class VisualMemory:
 
     # ------------------------------------------------------------------ storage
 
-    def save(self, directory: str | os.PathLike[str]) -> None:
-        """Write ``memory.npz`` and ``memory.json`` into ``directory`` (created if needed).
+    def save(self, directory: str | os.PathLike[str]) -> str:
+        """Write ``memory.npz`` and ``memory.json`` into ``directory`` (created if needed);
+        returns the save's id.
 
         Both files are written to temporary files in ``directory`` first and moved
         into place with ``os.replace`` only once both are complete, so a failed save
@@ -209,6 +211,8 @@ class VisualMemory:
         # Both files, or neither: a half-written memory never replaces a good one.
         atomic_write_files({out / NPZ_NAME: npz.getvalue(),
                             out / JSON_NAME: (text + "\n").encode("utf-8")})
+        self.save_id = save_id
+        return save_id
 
     @classmethod
     def load(cls, directory: str | os.PathLike[str]) -> VisualMemory:
@@ -257,6 +261,7 @@ class VisualMemory:
                 poses_gt=data.get("poses_gt"),
                 meta=dict(doc.get("meta") or {}),
                 features=features,
+                save_id=str(data["save_id"]),
             )
         except ValueError as exc:
             raise MemoryFileError(f"visual memory in {base} is inconsistent: {exc}") from exc

@@ -91,6 +91,7 @@ class Decision:
     done: bool
     reason: str = ""
     events: list[Event] = field(default_factory=list)
+    relocalize: bool = False  # a stop that localizing again (A4) may get past
 
 
 class Navigator:
@@ -181,13 +182,13 @@ class Navigator:
 
     # ------------------------------------------------------------------ decisions
 
-    def stop(self, reason: str, seq: int | None = None, events: list[Event] | None = None
-             ) -> Decision:
+    def stop(self, reason: str, seq: int | None = None, events: list[Event] | None = None,
+             relocalize: bool = False) -> Decision:
         """End the navigation without motion (deadline missed, operator stopped, ...)."""
         self._done, self._reason = True, reason
         last = self._last_seq if self._last_seq is not None else -1
         return Decision(last if seq is None else seq, None, self.active_keyframe, True, reason,
-                        list(events or []))
+                        list(events or []), relocalize)
 
     def step(self, inp: FrameInputs) -> Decision:
         """Decide on one frame (see the module text for the rules)."""
@@ -314,14 +315,14 @@ class Navigator:
         u, v = self.previous_keyframe, self.active_keyframe
         if u is None:
             return self.stop(f"{cause} before reaching the first keyframe {v} of the path: no "
-                             "edge to remove; localize again", seq, events)
+                             "edge to remove; localize again", seq, events, relocalize=True)
         removed = remove_edge(self.graph, u, v)
         events.append(("edge_removed", {"from": u, "to": v, "cause": cause,
                                         "existed": removed}))
         new = replan(self.graph, u, self.goal)
         if new is None or len(new) < 2:
             return self.stop(f"{cause}: no path from keyframe {u} to the goal {self.goal} once "
-                             f"edge {u} -> {v} is removed", seq, events)
+                             f"edge {u} -> {v} is removed", seq, events, relocalize=True)
         self._path, self._index = new, 1
         self._hint, self._search = None, None
         self._failures = self._blocked = self._lost = 0

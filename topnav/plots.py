@@ -24,14 +24,20 @@ def save_figure(fig: Any, path: str | Path, dpi: int = 110) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
-def _rect(ax: Any, part: Any, **style: Any) -> None:
+def _polygon(ax: Any, x: float, y: float, sx: float, sy: float, yaw: float,
+             **style: Any) -> None:
+    """An sx x sy rectangle centred at (x, y), turned by yaw."""
     from matplotlib.patches import Polygon
 
-    cx, cy, hx, hy, yaw = part.footprint()
-    c, s = math.cos(yaw), math.sin(yaw)
-    corners = [(cx + c * dx - s * dy, cy + s * dx + c * dy)
+    c, s, hx, hy = math.cos(yaw), math.sin(yaw), sx / 2, sy / 2
+    corners = [(x + c * dx - s * dy, y + s * dx + c * dy)
                for dx, dy in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))]
     ax.add_patch(Polygon(corners, closed=True, **style))
+
+
+def _rect(ax: Any, part: Any, **style: Any) -> None:
+    cx, cy, hx, hy, yaw = part.footprint()
+    _polygon(ax, cx, cy, 2 * hx, 2 * hy, yaw, **style)
 
 
 def _figure(spec: Any) -> tuple[Any, Any]:
@@ -60,6 +66,31 @@ def draw_floor_plan(ax: Any, spec: Any) -> None:
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
+
+
+def draw_scene_edits(ax: Any, obstacles: Sequence[Sequence[float]],
+                     changes: Sequence[Sequence[float]], spec: Any = None) -> None:
+    """Obstacles (red squares) and changes (magenta panels) given as [x, y] / [x, y, size].
+
+    Sizes default as in topnav.sim.apply_scene_edits. A change is drawn at yaw 0 unless
+    ``spec`` (the scene's SceneSpec) is given: then along its nearest wall, as placed.
+    """
+    from topnav.sim.world import (
+        CHANGE_DEPTH_M,
+        CHANGE_SIZE_M,
+        OBSTACLE_SIZE_M,
+        change_yaw,
+    )
+
+    for k, (x, y, *size) in enumerate(obstacles):
+        side = size[0] if size else OBSTACLE_SIZE_M
+        _polygon(ax, x, y, side, side, 0.0, facecolor="tab:red", edgecolor="darkred", lw=0.8,
+                 label="obstacle" if k == 0 else None, zorder=3)
+    for k, (x, y, *size) in enumerate(changes):
+        yaw = change_yaw(spec, x, y) if spec is not None else 0.0
+        _polygon(ax, x, y, size[0] if size else CHANGE_SIZE_M, CHANGE_DEPTH_M, yaw,
+                 facecolor="magenta", edgecolor="purple", lw=0.8,
+                 label="scene change" if k == 0 else None, zorder=3)
 
 
 def plot_floor_plan(spec: Any, path: str | Path) -> None:
@@ -136,3 +167,193 @@ def plot_goal_distances(rows: Sequence[dict[str, Any]], path: str | Path,
     ax.tick_params(axis="x", labelsize=8)
     save_figure(fig, path)
     plt.close(fig)
+
+
+# Recovery markers by cause (navigator events); other causes get the grey dot.
+_RECOVERY_STYLE = {
+    "obstacle": ("X", "tab:red"),
+    "low_similarity": ("v", "tab:purple"),
+    "relocalized": ("D", "tab:cyan"),
+    "registration_failed": ("P", "tab:brown"),
+}
+
+
+def _node_poses(G: Any) -> dict[Any, tuple[float, float, float]]:
+    """(x, y, yaw) of the nodes that have a pose_gt; the others cannot be placed."""
+    poses = {}
+    for n, d in G.nodes(data=True):
+        pose = d.get("pose_gt")
+        if pose is not None and len(pose) >= 3:
+            poses[n] = (float(pose[0]), float(pose[1]), float(pose[2]))
+    return poses
+
+
+def _memory_count(G: Any) -> int:
+    return len(G.graph.get("memories") or {d.get("memory") for _, d in G.nodes(data=True)})
+
+
+def _legend(ax: Any) -> None:
+    # An empty map leaves nothing to label, and matplotlib warns on an empty legend.
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+
+
+def draw_topological_map(ax: Any, G: Any, node_size: float = 14.0, alpha: float = 1.0) -> None:
+    """A topological map (networkx DiGraph, nodes with memory and pose_gt) on ``ax``.
+
+    Nodes are dots coloured per memory with a tick along their heading; edges within a
+    memory are thin lines in a light shade of its colour, edges between memories black
+    dashed lines. ``alpha`` < 1 draws the whole map faintly. Nodes without pose_gt are left
+    out, and so are their edges. Edge direction is not shown.
+    """
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+    from matplotlib.colors import to_rgba
+
+    poses = _node_poses(G)
+    if not poses:
+        return
+    cmap = plt.get_cmap("tab10")
+    memory = {n: int(G.nodes[n].get("memory", 0)) for n in poses}
+    within: list[Any] = []
+    within_colours: list[Any] = []
+    between: list[Any] = []
+    for u, v in G.edges():
+        if u in poses and v in poses:
+            segment = (poses[u][:2], poses[v][:2])
+            if memory[u] == memory[v]:
+                within.append(segment)
+                within_colours.append(to_rgba(cmap(memory[u] % 10), 0.45 * alpha))
+            else:
+                between.append(segment)
+    # One collection per kind: thousands of edges stay one artist each.
+    if within:
+        ax.add_collection(LineCollection(within, colors=within_colours, linewidths=0.5,
+                                         zorder=3, label=f"edges within a memory ({len(within)})"))
+    if between:
+        # Black, not a memory colour: tab10 has its own greens.
+        ax.add_collection(LineCollection(between, colors=[to_rgba("black", 0.7 * alpha)],
+                                         linewidths=0.7, linestyles="--", zorder=3,
+                                         label=f"edges between memories ({len(between)})"))
+    xy = np.array([p[:2] for p in poses.values()])
+    # Ticks scale with the map so they stay visible in the castle and short in the room.
+    tick = max(0.12, 0.015 * float(np.ptp(xy, axis=0).max()))
+    sources = G.graph.get("memories") or []
+    for k in sorted(set(memory.values())):
+        nodes = [n for n in poses if memory[n] == k]
+        colour = to_rgba(cmap(k % 10), alpha)
+        pts = np.array([poses[n] for n in nodes])
+        ends = pts[:, :2] + tick * np.column_stack([np.cos(pts[:, 2]), np.sin(pts[:, 2])])
+        ax.add_collection(LineCollection(np.stack([pts[:, :2], ends], axis=1), colors=[colour],
+                                         linewidths=0.8, zorder=4))
+        source = sources[k].get("source", "") if 0 <= k < len(sources) else ""
+        ax.scatter(pts[:, 0], pts[:, 1], s=node_size, color=colour, edgecolors="none", zorder=4,
+                   label=f"memory {k}: {Path(source).name}" if source else f"memory {k}")
+
+
+def plot_topological_map(scene: str, seed: int, G: Any, path: str | Path,
+                         title: str = "") -> None:
+    """A topological map over the floor plan of ``scene`` (built with ``seed``), saved as PNG."""
+    import matplotlib.pyplot as plt
+
+    from topnav.sim import build_scene
+
+    spec = build_scene(scene, seed)
+    fig, ax = _figure(spec)
+    draw_floor_plan(ax, spec)
+    draw_topological_map(ax, G)
+    m = _memory_count(G)
+    ax.set_title(title or f"{scene} (seed {seed}): {G.number_of_nodes()} nodes, "
+                          f"{G.number_of_edges()} edges, {m} memor{'y' if m == 1 else 'ies'}")
+    _legend(ax)
+    save_figure(fig, path)
+    plt.close(fig)
+
+
+def plot_navigation(scene: str, seed: int, G: Any, result: dict[str, Any], path: str | Path,
+                    obstacles: Sequence[Sequence[float]] = (),
+                    changes: Sequence[Sequence[float]] = (), title: str = "") -> None:
+    """One navigation run on the floor plan over the faint map ``G``, saved as PNG.
+
+    ``result`` may hold trajectory ([x, y, yaw] per step), path_initial and path_final (node
+    ids), removed_edges ([u, v]), recoveries (dicts with step, cause, edge, or just a count),
+    goal (node id), finished and goal_distance_m; whatever is missing is not drawn.
+    """
+    import matplotlib.pyplot as plt
+    from matplotlib import patheffects
+    from matplotlib.collections import LineCollection
+
+    from topnav.sim import build_scene
+
+    spec = build_scene(scene, seed)
+    fig, ax = _figure(spec)
+    draw_floor_plan(ax, spec)
+    draw_topological_map(ax, G, node_size=8.0, alpha=0.3)
+    draw_scene_edits(ax, obstacles, changes, spec)
+    poses = _node_poses(G)
+    for key, style in (("path_initial", {"ls": "--", "color": "0.35", "lw": 1.5,
+                                         "label": "initial planned path"}),
+                       ("path_final", {"ls": "-", "color": "tab:orange", "lw": 3.5,
+                                       "alpha": 0.8, "label": "final path"})):
+        nodes = [n for n in result.get(key) or [] if n in poses]
+        if nodes:
+            pts = np.array([poses[n][:2] for n in nodes])
+            ax.plot(pts[:, 0], pts[:, 1], zorder=6, **style)
+    removed = [(poses[u][:2], poses[v][:2]) for u, v in result.get("removed_edges") or []
+               if u in poses and v in poses]
+    if removed:
+        # A white halo: removed edges usually run right through a (red) obstacle.
+        halo = [patheffects.withStroke(linewidth=4.5, foreground="white")]
+        ax.add_collection(LineCollection(removed, colors="tab:red", linewidths=2.0, zorder=7,
+                                         path_effects=halo,
+                                         label=f"removed edges ({len(removed)})"))
+        mid = np.array(removed).mean(axis=1)
+        ax.plot(mid[:, 0], mid[:, 1], "x", color="tab:red", ms=9, mew=2.5, zorder=7,
+                path_effects=halo)
+    traj = np.asarray(result.get("trajectory") or [], float).reshape(-1, 3)
+    if len(traj):
+        ax.plot(traj[:, 0], traj[:, 1], "-", color="tab:blue", lw=1.5, zorder=8,
+                label="driven trajectory")
+        x, y, yaw = traj[0]
+        ax.annotate("", xy=(x + 0.6 * math.cos(yaw), y + 0.6 * math.sin(yaw)), xytext=(x, y),
+                    arrowprops={"arrowstyle": "-|>", "color": "tab:blue", "lw": 2}, zorder=8)
+        ax.plot(traj[-1, 0], traj[-1, 1], "s", color="tab:blue", ms=7, zorder=8,
+                label="final pose")
+    recoveries = result.get("recoveries") or []
+    if isinstance(recoveries, list) and len(traj):
+        by_cause: dict[str, list[Any]] = {}
+        for rec in recoveries:
+            step = min(max(int(rec.get("step", 0)), 0), len(traj) - 1)
+            by_cause.setdefault(str(rec.get("cause", "?")), []).append(traj[step, :2])
+        for cause, pts in sorted(by_cause.items()):
+            marker, colour = _RECOVERY_STYLE.get(cause, ("o", "0.3"))
+            pts_a = np.array(pts)
+            ax.plot(pts_a[:, 0], pts_a[:, 1], marker, color=colour, mec="black", mew=0.6, ms=9,
+                    ls="none", zorder=9, label=f"recovery: {cause} ({len(pts)})")
+    goal = result.get("goal")
+    if goal in poses:
+        ax.plot(*poses[goal][:2], "*", color="tab:red", mec="darkred", ms=16, zorder=10,
+                label=f"goal node {goal}")
+    ax.set_title(title or _navigation_title(scene, result, traj, poses.get(goal)))
+    _legend(ax)
+    save_figure(fig, path)
+    plt.close(fig)
+
+
+def _navigation_title(scene: str, result: dict[str, Any], traj: Any,
+                      goal_pose: tuple[float, float, float] | None) -> str:
+    goal = result.get("goal")
+    parts = [f"{scene}: navigation" + (f" to node {goal}" if goal is not None else "")]
+    if "finished" in result:
+        parts.append("finished" if result["finished"] else "stopped")
+    distance = result.get("goal_distance_m")
+    if distance is None and goal_pose is not None and len(traj):
+        # Ground truth from the drawn poses when the run did not report it.
+        distance = math.hypot(traj[-1, 0] - goal_pose[0], traj[-1, 1] - goal_pose[1])
+    if distance is not None:
+        parts.append(f"goal distance {distance:.2f} m")
+    recoveries = result.get("recoveries")
+    if recoveries is not None:
+        count = recoveries if isinstance(recoveries, int) else len(recoveries)
+        parts.append(f"{count} recover{'y' if count == 1 else 'ies'}")
+    return ", ".join(parts)

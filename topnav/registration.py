@@ -69,6 +69,11 @@ class RelativePose:
         """The navigator's input [x, y, z, q0, q1, q2, q3, rmse] (paper section 5.2.1)."""
         return np.array([*self.t, *self.q, self.rmse], dtype=np.float64)
 
+    def inverse(self) -> RelativePose:
+        """T_obs_key: the same fit seen from the other frame (same error and matches)."""
+        R = self.R.T
+        return RelativePose.from_fit(R, -R @ self.t, self.rmse, self.matches, self.inliers)
+
     @classmethod
     def failed(cls, matches: int, inliers: int, reason: str) -> RelativePose:
         return cls(np.eye(3), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), math.inf,

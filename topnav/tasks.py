@@ -25,7 +25,14 @@ import numpy as np
 from topnav.bus import Inbox, decode, open_session
 from topnav.dataflow import Dataflow, Supervisor
 from topnav.features import DEFAULT_BACKEND
-from topnav.params import D_STEP_M, EPS_SELECT, THETA_STEP_RAD
+from topnav.params import (
+    D_STEP_M,
+    EPS_LATERAL,
+    EPS_SELECT,
+    EPS_VISUAL,
+    EPS_Z_M,
+    THETA_STEP_RAD,
+)
 from topnav.runtime import alive_key
 
 log = logging.getLogger("topnav.tasks")
@@ -140,10 +147,10 @@ def recorded_frames(recording: Path) -> Iterator[dict[str, Any]]:
             yield msg
 
 
-def build_memory(recording: Path, out: Path, eps_select: float = EPS_SELECT,
-                 embedder: str = "efficientnet-lite0",
-                 backends: tuple[str, ...] = (DEFAULT_BACKEND,),
-                 progress: Progress = log.info) -> dict[str, Any]:
+def memory_from_recording(recording: Path, eps_select: float = EPS_SELECT,
+                          embedder: str = "efficientnet-lite0",
+                          backends: tuple[str, ...] = (DEFAULT_BACKEND,),
+                          progress: Progress = log.info) -> Any:
     """Visual memory (Algorithm A2) of a recorded traversal, with cached keyframe features."""
     from topnav.embedding import make_embedder
     from topnav.features import make_backend
@@ -155,7 +162,7 @@ def build_memory(recording: Path, out: Path, eps_select: float = EPS_SELECT,
     model = make_embedder(embedder)
     rgb = np.stack([f["rgb"] for f in frames])
     embeddings = model.embed(rgb)  # batched inside the embedder
-    progress(f"memory: embedded {len(frames)} frames")
+    progress(f"memory: embedded {len(frames)} frames of {recording}")
     memory = build_visual_memory(
         rgb=rgb,
         depth=np.stack([f["depth"] for f in frames]),
@@ -166,9 +173,83 @@ def build_memory(recording: Path, out: Path, eps_select: float = EPS_SELECT,
         backend = make_backend(name)
         memory.set_keyframe_features(name, [backend.extract(im) for im in memory.rgb])
         progress(f"memory: {name} features of {len(memory)} keyframes")
+    return memory
+
+
+def build_memory(recording: Path, out: Path, eps_select: float = EPS_SELECT,
+                 embedder: str = "efficientnet-lite0",
+                 backends: tuple[str, ...] = (DEFAULT_BACKEND,),
+                 progress: Progress = log.info) -> dict[str, Any]:
+    """:func:`memory_from_recording`, saved to ``out``; returns a summary."""
+    memory = memory_from_recording(recording, eps_select, embedder, backends, progress)
     memory.save(out)
-    return {"memory": str(out), "frames": len(frames), "keyframes": len(memory),
-            "frames_per_keyframe": round(len(frames) / len(memory), 2)}
+    frames = int(memory.meta["source_frames"])
+    return {"memory": str(out), "frames": frames, "keyframes": len(memory),
+            "frames_per_keyframe": round(frames / len(memory), 2)}
+
+
+def build_map(sources: list[Path], out: Path, eps_select: float = EPS_SELECT,
+              eps_visual: float = EPS_VISUAL, eps_z: float = EPS_Z_M,
+              eps_lateral: float = EPS_LATERAL, backend: str = DEFAULT_BACKEND,
+              mode: str = "robust", symmetric: bool = True,
+              progress: Progress = log.info,
+              pairs_progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """Topological map (Algorithm A3) of teach recordings and/or visual memories.
+
+    Every source becomes a visual memory (a recording through A2 with ``eps_select``; a
+    memory folder as it is); all keyframes become nodes, memory by memory; edges join the
+    pairs that pass the cosine prefilter and then A3's geometric criteria on a registration
+    from cached features. Writes the self-contained map to ``out``; returns its summary.
+    """
+    from topnav.features import make_backend
+    from topnav.memory import VisualMemory
+    from topnav.registration import Registrar
+    from topnav.topomap import (
+        TopologicalMap,
+        add_teach_edges,
+        build_topological_map,
+        merge_memories,
+    )
+
+    t0 = time.monotonic()
+    registrar = Registrar(make_backend(backend), mode=mode)
+    memories = []
+    for src in sources:
+        mem = (VisualMemory.load(src) if Path(src).is_dir()
+               else memory_from_recording(Path(src), eps_select, backends=(), progress=progress))
+        if backend not in mem.features:
+            progress(f"map: extracting {backend} features of {len(mem)} keyframes of {src}")
+            mem.set_keyframe_features(backend, [registrar.features(im) for im in mem.rgb])
+        memories.append(mem)
+    keyframes, spans = merge_memories(memories, [str(s) for s in sources], backend)
+    feats = keyframes.keyframe_features(backend)
+    nodes = []
+    for m, span in enumerate(spans):
+        for k, node in enumerate(range(span["first_node"], span["last_node"] + 1)):
+            info: dict[str, Any] = {"memory": m, "keyframe": k}
+            if keyframes.poses_gt is not None:
+                info["pose_gt"] = keyframes.poses_gt[node].round(4).tolist()
+            nodes.append(info)
+
+    def pose(i: int, j: int) -> Any:  # keyframe j seen from keyframe i (T_j_i)
+        return registrar.register(feats[i], keyframes.depth[i], feats[j], keyframes.depth[j],
+                                  keyframes.K_cam)
+
+    progress(f"map: {len(keyframes)} keyframes from {len(sources)} memories; registering the "
+             f"pairs with cosine similarity above {eps_visual}")
+    G = build_topological_map(keyframes.embeddings, pose, eps_visual, eps_z, eps_lateral,
+                              progress=pairs_progress, nodes=nodes, symmetric=symmetric)
+    teach = add_teach_edges(G, spans, keyframes.embeddings)
+    G.graph.update(memories=spans, teach_edges=teach, feature_backend=backend, mode=mode,
+                   embedder=keyframes.meta.get("embedder"), eps_select=eps_select,
+                   symmetric=symmetric)
+    topo = TopologicalMap(G, keyframes)
+    topo.save(out)
+    summary = topo.summary()
+    summary.update(map=str(out), pairs_registered=G.graph["pairs_visual"] // (2 if symmetric
+                                                                             else 1),
+                   wall_s=round(time.monotonic() - t0, 1))
+    return summary
 
 
 def _events(session: Any, flow: Dataflow) -> tuple[queue.Queue, Inbox]:
@@ -177,13 +258,15 @@ def _events(session: Any, flow: Dataflow) -> tuple[queue.Queue, Inbox]:
 
 
 def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
-                 start: tuple[float, float, float], memory: Path, recording: Path | None,
+                 start: tuple[float, float, float], recording: Path | None,
                  log_dir: Path, timeout_s: float, progress: Progress,
-                 planner: dict[str, Any], what: str) -> tuple[list[dict[str, Any]], Trajectory]:
+                 planner: dict[str, Any], what: str,
+                 edits: dict[str, list[list[float]]] | None = None,
+                 ) -> tuple[list[dict[str, Any]], Trajectory]:
     run = uuid.uuid4().hex[:12]
     camera = {"scene": scene, "seed": seed, "start": list(start),
-              "wait_for": [*operators, OBSERVER]}
-    params = {"camera": camera, "planner": {"memory": str(memory), "run": run, **planner}}
+              "wait_for": [*operators, OBSERVER], **(edits or {})}
+    params = {"camera": camera, "planner": {"run": run, **planner}}
     if recording is not None:
         params["recorder"] = {"out": str(recording)}
         operators = [*operators, "recorder"]
@@ -201,8 +284,9 @@ def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
                 if ev["detail"].get("run") != run:
                     continue  # another run's planner on the same hub
                 seen.append(ev)
-                if ev["event"] not in ("keyframe",):
-                    progress(f"{what}: frame {ev['seq']} {ev['event']} {ev['detail']}")
+                line = describe_event(ev)
+                if line:
+                    progress(f"{what}: {line}")
             return any(e["event"] in ("finished", "stopped") for e in seen)
 
         _wait(sup, ended, timeout_s, what)
@@ -252,9 +336,10 @@ def retrace(flow: Dataflow, scene: str, memory: Path, out: Path, seed: int = 0,
     out.parent.mkdir(parents=True, exist_ok=True)
     events, traj = _run_planner(
         flow, ["registration", "planner", *(["teleop"] if teleop else [])], scene, seed,
-        start, memory, None, out.parent / "logs", timeout_s, progress,
-        {"driver": "teleop" if teleop else "expert", "dataset": str(out), "localize": False,
-         "explore": explore, "seed": explore_seed}, f"retrace {scene}")
+        start, None, out.parent / "logs", timeout_s, progress,
+        {"memory": str(memory), "driver": "teleop" if teleop else "expert",
+         "dataset": str(out), "localize": False, "explore": explore, "seed": explore_seed},
+        f"retrace {scene}")
     end = events[-1] if events else {"event": "none", "detail": {}}
     return {"dataset": str(out), "finished": end["event"] == "finished",
             "steps": len(traj.poses), "start": [round(float(v), 4) for v in start],
@@ -264,7 +349,8 @@ def retrace(flow: Dataflow, scene: str, memory: Path, out: Path, seed: int = 0,
 def repeat(flow: Dataflow, scene: str, memory: Path, seed: int = 0,
            start: tuple[float, float, float] | None = None, recording: Path | None = None,
            model: str | None = None, timeout_s: float = 3600.0,
-           progress: Progress = log.info) -> dict[str, Any]:
+           progress: Progress = log.info,
+           edits: dict[str, list[list[float]]] | None = None) -> dict[str, Any]:
     """Follow a visual memory autonomously (paper tasks 1 and 2) and score it."""
     from topnav.memory import VisualMemory
 
@@ -273,13 +359,13 @@ def repeat(flow: Dataflow, scene: str, memory: Path, seed: int = 0,
     # A bounded run: three times the taught traversal's frames is far more than a
     # successful repeat needs (the paper's took fewer steps than the teaching).
     taught = int(mem.meta.get("source_frames", len(mem)))
-    planner: dict[str, Any] = {"driver": "navigator", "max_steps": max(200, 3 * taught)}
-    ops = ["embedding", "registration", "policy", "watchdog", "planner"]
+    planner: dict[str, Any] = {"memory": str(memory), "driver": "navigator",
+                               "max_steps": max(200, 3 * taught)}
     if model is not None:
         flow = flow.with_params(policy={"model": model})
     log_dir = (recording.parent if recording is not None else Path(memory)) / "logs"
-    events, traj = _run_planner(flow, ops, scene, seed, start, memory, recording, log_dir,
-                                timeout_s, progress, planner, f"repeat {scene}")
+    events, traj = _run_planner(flow, NAVIGATION_OPERATORS, scene, seed, start, recording,
+                                log_dir, timeout_s, progress, planner, f"repeat {scene}", edits)
     end = events[-1] if events else {"event": "none", "detail": {}}
     poses = traj.ordered()
     goal = mem.poses_gt[-1]
@@ -293,6 +379,107 @@ def repeat(flow: Dataflow, scene: str, memory: Path, seed: int = 0,
         "recording": str(recording) if recording is not None else None,
         "trajectory": poses.round(4).tolist(),
     }
+
+
+def navigate(flow: Dataflow, scene: str, map_dir: Path, goal: int,
+             start: tuple[float, float, float], seed: int = 0, recording: Path | None = None,
+             model: str | None = None, max_steps: int = 3000, timeout_s: float = 3600.0,
+             progress: Progress = log.info,
+             edits: dict[str, list[list[float]]] | None = None) -> dict[str, Any]:
+    """Navigate the topological map to node ``goal`` from ``start`` (A4 + A5) and score it
+    against the goal keyframe's ground-truth pose."""
+    from topnav.topomap import TopologicalMap
+
+    topo = TopologicalMap.load(map_dir)
+    if not 0 <= goal < len(topo):
+        raise TaskError(f"goal node {goal} is not in the map {map_dir} (0..{len(topo) - 1})")
+    if model is not None:
+        flow = flow.with_params(policy={"model": model})
+    planner = {"map": str(map_dir), "goal": int(goal), "driver": "navigator",
+               "max_steps": max_steps}
+    log_dir = (recording.parent if recording is not None else Path(map_dir)) / "logs"
+    events, traj = _run_planner(flow, NAVIGATION_OPERATORS, scene, seed, start, recording,
+                                log_dir, timeout_s, progress, planner,
+                                f"navigate {scene}", edits)
+    end = events[-1] if events else {"event": "none", "detail": {}}
+    poses = traj.ordered()
+    result: dict[str, Any] = {
+        "finished": end["event"] == "finished",
+        "goal": int(goal),
+        "goal_distance_m": None,
+        "steps": max(len(poses) - 1, 0),
+        "trajectory_m": round(traj.length_m(), 3),
+        "initial_node": None, "path_initial": [], "path_final": [],
+        "recoveries": recoveries(events), "removed_edges": [],
+        "end": end["event"], "reason": end["detail"].get("reason", ""),
+        "recording": str(recording) if recording is not None else None,
+        "trajectory": poses.round(4).tolist(),
+    }
+    if topo.keyframes.poses_gt is not None and len(poses):
+        goal_xy = topo.keyframes.poses_gt[goal][:2]
+        result["goal_distance_m"] = round(float(np.linalg.norm(poses[-1, :2] - goal_xy)), 4)
+    located = [e for e in events if e["event"] == "localized"]
+    if located:
+        result["initial_node"] = located[0]["detail"]["keyframe"]
+        result["path_initial"] = located[0]["detail"]["path"]
+    result["path_final"] = next(
+        (list(e["detail"]["path"]) for e in reversed(events)
+         if e["event"] in ("replanned", "localized")), result["path_initial"])
+    result["removed_edges"] = [[e["detail"]["from"], e["detail"]["to"]] for e in events
+                               if e["event"] == "edge_removed" and e["detail"].get("existed")]
+    return result
+
+
+def recoveries(events: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The recoveries that changed the plan: an edge removed (obstacle, low similarity, ...)
+    or a relocalization, with the frame (= trajectory index) each happened at."""
+    out = []
+    for e in events:
+        d = e["detail"]
+        if e["event"] == "edge_removed":
+            out.append({"step": e["seq"], "cause": d["cause"], "edge": [d["from"], d["to"]]})
+        elif e["event"] == "relocalize":
+            out.append({"step": e["seq"], "cause": "relocalized", "edge": None,
+                        "failed_keyframe": d["failed_keyframe"]})
+    return out
+
+
+def describe_event(ev: dict[str, Any]) -> str:
+    """One planner event as a short line for people; '' for the ones not worth a line."""
+    d, seq, what = ev["detail"], ev["seq"], ev["event"]
+    if what == "keyframe":
+        return f"step {seq}  keyframe {d['keyframe']} is next (path position {d['index']})"
+    if what == "localized":
+        path = d.get("path") or []
+        return (f"step {seq}  localized at node {d['keyframe']} (cost {d.get('cost')}); "
+                f"path of {len(path)} nodes to {path[-1] if path else '?'}")
+    if what == "relocalizing":
+        return f"step {seq}  {d['reason']}: turning {d['action']} ({d['turn']})"
+    if what == "relocalize":
+        return f"step {seq}  relocalizing (attempt {d['attempt']}): {d['reason']}"
+    if what == "recovery":
+        extra = f" {d['similarity']:.2f}" if "similarity" in d else ""
+        return (f"step {seq}  {d['cause'].replace('_', ' ')}{extra} at node {d['keyframe']} "
+                f"-> {d['action']}")
+    if what == "edge_removed":
+        return f"step {seq}  edge {d['from']} -> {d['to']} removed ({d['cause']})"
+    if what == "replanned":
+        return f"step {seq}  replanned from node {d['from']}: {len(d['path'])} nodes to go"
+    if what == "finished":
+        return f"step {seq}  finished at keyframe {d['keyframe']}"
+    if what == "stopped":
+        return f"step {seq}  stopped: {d['reason']}"
+    if what == "started":
+        return f"step {seq}  started ({d['keyframes']} keyframes, driver {d['driver']})"
+    if what == "guide":
+        if not d.get("ok"):
+            return f"step {seq}  keyframe {d['keyframe']}: not registered, turn to find it"
+        return (f"step {seq}  keyframe {d['keyframe']}: {d['ahead_m']:.2f} m ahead, "
+                f"{d['right_m']:.2f} m right, you are turned {d['yaw_deg']:.0f} deg from it")
+    return f"step {seq}  {what}"
+
+
+NAVIGATION_OPERATORS = ["embedding", "registration", "policy", "watchdog", "planner"]
 
 
 def teach_and_repeat(flow: Dataflow, scene: str, route: str, out: Path, seed: int = 0,

@@ -1,4 +1,4 @@
-"""Topological map generation (paper section 4.2, Algorithm A3), storage as JSON + npz.
+"""Topological map generation (paper section 4.2, Algorithm A3) and its storage.
 
 Nodes are keyframes (ids 0..N-1, in the order of ``embeddings``); a directed edge ``i -> j``
 means "from keyframe i the robot can drive to keyframe j". For every ordered pair ``i != j``:
@@ -8,26 +8,34 @@ means "from keyframe i the robot can drive to keyframe j". For every ordered pai
 2. ``relative_pose_fn(i, j)`` returns the pose of keyframe ``j`` seen from keyframe ``i``: the
    registration with keyframe i as the *observed* frame and keyframe j as the *keyframe*, i.e.
    ``T_j_i`` in the ``T_key_obs`` convention of topnav.geometry. Its ``ahead`` is how far j lies
-   in front of i and ``lateral`` the rest of the offset;
+   in front of i and ``lateral`` the rest of the offset. With ``symmetric=True`` each unordered
+   pair is registered once and ``T_i_j`` is the inverse of ``T_j_i`` (half the registrations;
+   A3 literally registers both orders);
 3. geometric criteria (4.2.2): the registration is ok, ``ahead > eps_z`` (backward constraint)
    and ``lateral / ahead < eps_lateral`` (lateral constraint).
 
-Edges carry ``similarity``, ``ahead``, ``lateral``, ``yaw`` (rad) and ``rmse``. The embeddings
-are kept in ``G.graph["embeddings"]`` (N, D) float32 for the recovery's similarity checks.
+Edges carry ``kind`` and ``similarity``; A3's (``kind: "visual"``) also ``ahead``, ``lateral``,
+``yaw`` (rad) and ``rmse``. Beyond the paper, :func:`add_teach_edges` joins each traversal's
+consecutive keyframes (``kind: "teach"``): the teacher drove from one to the next, which
+proves the unicycle can, even where A3's test cannot see it (a keyframe taken while turning
+in place lies 0 m ahead, below ``eps_z``; one a single 0.25 m step on is also below it), so
+that a map always holds every taught route.
 
-On disk a map is a directory with ``graph.json`` (thresholds, nodes with their metadata, edges
-with their attributes) and ``embeddings.npz``; both are written atomically (temp file +
-``os.replace``, the npz first) and ``graph.json`` records the npz's SHA-256 so that a torn or
-mismatched pair is an error on load. Nothing is pickled.
+A :class:`TopologicalMap` is the graph plus its keyframes (a :class:`VisualMemory` whose
+keyframe i is node i: colour, depth, embeddings, cached features, ground-truth poses where
+the sim knows them), so a map directory is self-contained: the keyframe files of a visual
+memory (``memory.npz`` + ``memory.json``, so a map also loads as one long memory) and
+``graph.json`` (thresholds, provenance, nodes with their metadata, edges with their
+attributes). ``graph.json`` records the keyframes' ``save_id``, so a torn or mismatched pair
+is an error on load. Every file is written atomically; nothing is pickled.
 """
 
 from __future__ import annotations
 
-import hashlib
-import io
 import json
 import math
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -35,12 +43,14 @@ import networkx as nx
 import numpy as np
 
 from topnav.files import PathLike, atomic_write_bytes
+from topnav.memory import MemoryFileError, VisualMemory
 from topnav.params import EPS_LATERAL, EPS_VISUAL, EPS_Z_M
 
-MAP_FORMAT = "topnav.topomap.v1"
+MAP_FORMAT = "topnav.topomap.v2"
 GRAPH_FILE = "graph.json"
-EMBEDDINGS_FILE = "embeddings.npz"
+THRESHOLDS = ("eps_visual", "eps_z", "eps_lateral")
 EDGE_KEYS: tuple[str, ...] = ("similarity", "ahead", "lateral", "yaw", "rmse")
+EDGE_KINDS = ("visual", "teach")
 
 
 class MapFileError(ValueError):
@@ -78,12 +88,14 @@ def build_topological_map(
     eps_lateral: float = EPS_LATERAL,
     progress: Callable[[int, int], None] | None = None,
     nodes: Sequence[Mapping[str, Any]] | None = None,
+    symmetric: bool = False,
 ) -> nx.DiGraph:
     """Algorithm A3: a DiGraph over the keyframes (see the module text for the criteria).
 
     ``nodes`` (optional) gives each keyframe's JSON-able metadata (memory name, index in its
     memory, ground-truth pose...). ``progress(done, total)`` is called after each registration;
-    ``total`` is the number of pairs passing the visual criterion.
+    ``total`` is the number of registrations: the pairs passing the visual criterion (the
+    unordered ones with ``symmetric``).
     """
     sims = similarity_matrix(embeddings)
     n = sims.shape[0]
@@ -93,20 +105,46 @@ def build_topological_map(
                    eps_lateral=float(eps_lateral))
     for i in range(n):
         G.add_node(i, **(dict(nodes[i]) if nodes is not None else {}))
-    pairs = [(i, j) for i in range(n) for j in range(n) if i != j and sims[i, j] > eps_visual]
+    passing = sims > eps_visual
+    np.fill_diagonal(passing, False)
+    if symmetric:  # the cosine matrix is symmetric: one registration per unordered pair
+        pairs = [(int(i), int(j)) for i, j in zip(*np.nonzero(np.triu(passing)), strict=True)]
+    else:
+        pairs = [(int(i), int(j)) for i, j in zip(*np.nonzero(passing), strict=True)]
     registered_ok = 0
+
+    def consider(i: int, j: int, pose: Any) -> None:
+        if edge_criteria(pose, sims[i, j], eps_visual, eps_z, eps_lateral):
+            G.add_edge(i, j, kind="visual", similarity=float(sims[i, j]),
+                       ahead=float(pose.ahead),
+                       lateral=float(pose.lateral), yaw=float(pose.yaw), rmse=float(pose.rmse))
+
     for done, (i, j) in enumerate(pairs, start=1):
         pose = relative_pose_fn(i, j)
-        registered_ok += bool(pose is not None and pose.ok)
-        if edge_criteria(pose, sims[i, j], eps_visual, eps_z, eps_lateral):
-            G.add_edge(i, j, similarity=float(sims[i, j]), ahead=float(pose.ahead),
-                       lateral=float(pose.lateral), yaw=float(pose.yaw), rmse=float(pose.rmse))
+        ok = pose is not None and pose.ok
+        registered_ok += bool(ok) * (2 if symmetric else 1)
+        consider(i, j, pose)
+        if symmetric:
+            consider(j, i, pose.inverse() if ok else pose)
         if progress is not None:
             progress(done, len(pairs))
-    G.graph["pairs_visual"] = len(pairs)
+    G.graph["pairs_visual"] = int(passing.sum())
     G.graph["pairs_registered_ok"] = registered_ok
-    G.graph["embeddings"] = np.asarray(embeddings, dtype=np.float32)
     return G
+
+
+def add_teach_edges(G: nx.DiGraph, spans: Sequence[Mapping[str, int]],
+                    embeddings: np.ndarray) -> int:
+    """Join consecutive keyframes of each traversal (``first_node..last_node``) where A3 did
+    not already; returns how many edges were added."""
+    sims = similarity_matrix(embeddings)
+    added = 0
+    for span in spans:
+        for u in range(int(span["first_node"]), int(span["last_node"])):
+            if not G.has_edge(u, u + 1):
+                G.add_edge(u, u + 1, kind="teach", similarity=float(sims[u, u + 1]))
+                added += 1
+    return added
 
 
 def _jsonable(value: Any) -> Any:
@@ -117,85 +155,142 @@ def _jsonable(value: Any) -> Any:
     raise TypeError(f"{type(value).__name__} is not JSON-serialisable")
 
 
-def save_topological_map(G: nx.DiGraph, directory: PathLike) -> Path:
-    """Write ``graph.json`` + ``embeddings.npz`` into ``directory`` (created); returns it."""
-    directory = Path(directory)
-    emb = G.graph.get("embeddings")
-    if emb is None:
-        raise ValueError("G.graph['embeddings'] is missing (build the map with "
-                         "build_topological_map)")
-    emb = np.asarray(emb, dtype=np.float32)
-    ids = list(G.nodes)
-    if ids != list(range(len(ids))) or emb.shape[0] != len(ids):
-        raise ValueError(f"nodes must be 0..N-1 in order with one embedding each; got "
-                         f"{len(ids)} nodes and embeddings {emb.shape}")
-    buf = io.BytesIO()
-    np.savez(buf, embeddings=emb)
-    blob = buf.getvalue()
-    doc = {
-        "format": MAP_FORMAT,
-        "graph": {k: v for k, v in G.graph.items() if k != "embeddings"},
-        "embeddings": {"file": EMBEDDINGS_FILE, "shape": list(emb.shape),
-                       "sha256": hashlib.sha256(blob).hexdigest()},
-        "nodes": [{"id": i, **G.nodes[i]} for i in ids],
-        "edges": [{"from": u, "to": v, **d} for u, v, d in G.edges(data=True)],
-    }
-    text = json.dumps(doc, indent=1, default=_jsonable) + "\n"
-    atomic_write_bytes(directory / EMBEDDINGS_FILE, blob)
-    atomic_write_bytes(directory / GRAPH_FILE, text.encode("utf-8"))
-    return directory
+@dataclass
+class TopologicalMap:
+    """A4/A5's map: the graph and its keyframes (``keyframes`` keyframe i is node i)."""
+
+    graph: nx.DiGraph
+    keyframes: VisualMemory
+
+    def __post_init__(self) -> None:
+        ids = list(self.graph.nodes)
+        if ids != list(range(len(self.keyframes))):
+            raise ValueError(f"map nodes must be 0..{len(self.keyframes) - 1} in order, one per "
+                             f"keyframe; got {len(ids)} nodes")
+
+    def __len__(self) -> int:
+        return len(self.keyframes)
+
+    @property
+    def memories(self) -> list[dict[str, Any]]:
+        """One entry per traversal: ``source``, ``first_node``, ``last_node``."""
+        return list(self.graph.graph.get("memories", []))
+
+    def summary(self) -> dict[str, Any]:
+        """What `topnav map info` prints."""
+        thresholds = {k: self.graph.graph[k] for k in THRESHOLDS if k in self.graph.graph}
+        return {"nodes": self.graph.number_of_nodes(), "edges": self.graph.number_of_edges(),
+                "memories": self.memories, "thresholds": thresholds,
+                "backend": self.graph.graph.get("feature_backend"),
+                "embedder": self.keyframes.meta.get("embedder")}
+
+    def save(self, directory: PathLike) -> Path:
+        """Write the keyframes, then ``graph.json`` naming their save; returns the directory."""
+        directory = Path(directory)
+        save_id = self.keyframes.save(directory)
+        doc = {
+            "format": MAP_FORMAT,
+            "graph": dict(self.graph.graph),
+            "keyframes": {"save_id": save_id, "count": len(self.keyframes)},
+            "nodes": [{"id": i, **self.graph.nodes[i]} for i in self.graph.nodes],
+            "edges": [{"from": u, "to": v, **d} for u, v, d in self.graph.edges(data=True)],
+        }
+        text = json.dumps(doc, indent=1, default=_jsonable) + "\n"
+        atomic_write_bytes(directory / GRAPH_FILE, text.encode("utf-8"))
+        return directory
+
+    @classmethod
+    def load(cls, directory: PathLike) -> TopologicalMap:
+        """Read a map written by :meth:`save`, validating every file."""
+        directory = Path(directory)
+        gpath = directory / GRAPH_FILE
+        try:
+            doc = json.loads(gpath.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise MapFileError(f"{gpath}: topological map file not found") from None
+        except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise MapFileError(f"{gpath}: not a JSON topological map ({exc})") from None
+        if not isinstance(doc, dict) or doc.get("format") != MAP_FORMAT:
+            got = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
+            raise MapFileError(f"{gpath}: format {got!r}, expected {MAP_FORMAT!r}")
+        for key, kind in (("graph", dict), ("keyframes", dict), ("nodes", list),
+                          ("edges", list)):
+            if not isinstance(doc.get(key), kind):
+                raise MapFileError(f"{gpath}: {key!r} must be a {kind.__name__}")
+        try:
+            keyframes = VisualMemory.load(directory)
+        except MemoryFileError as exc:
+            raise MapFileError(f"{directory}: map keyframes: {exc}") from None
+        if keyframes.save_id != doc["keyframes"].get("save_id"):
+            raise MapFileError(f"{gpath}: its keyframes come from another save (torn or "
+                               "mismatched map)")
+        n = len(doc["nodes"])
+        if n != len(keyframes):
+            raise MapFileError(f"{gpath}: {n} nodes for {len(keyframes)} keyframes")
+        G = nx.DiGraph()
+        G.graph.update(doc["graph"])
+        for position, node in enumerate(doc["nodes"]):
+            if not isinstance(node, dict) or type(node.get("id")) is not int or node[
+                    "id"] != position:
+                raise MapFileError(f"{gpath}: node {position} must be an object with id "
+                                   f"{position}")
+            G.add_node(position, **{k: v for k, v in node.items() if k != "id"})
+        for number, edge in enumerate(doc["edges"]):
+            if not isinstance(edge, dict):
+                raise MapFileError(f"{gpath}: edge {number} is not an object")
+            u, v = edge.get("from"), edge.get("to")
+            if not (type(u) is int and type(v) is int and 0 <= u < n and 0 <= v < n
+                    and u != v):
+                raise MapFileError(f"{gpath}: edge {number} joins {u!r} -> {v!r}, expected two "
+                                   f"different node ids in 0..{n - 1}")
+            attrs = {k: val for k, val in edge.items() if k not in ("from", "to")}
+            if attrs.get("kind") not in EDGE_KINDS:
+                raise MapFileError(f"{gpath}: edge {u} -> {v} kind {attrs.get('kind')!r}, "
+                                   f"expected one of {EDGE_KINDS}")
+            required = EDGE_KEYS if attrs["kind"] == "visual" else EDGE_KEYS[:1]
+            for key in required:
+                val = attrs.get(key)
+                if (isinstance(val, bool) or not isinstance(val, (int, float))
+                        or not math.isfinite(val)):
+                    raise MapFileError(f"{gpath}: edge {u} -> {v} attribute {key!r} is "
+                                       f"{val!r}, expected a finite number")
+            G.add_edge(u, v, **attrs)
+        return cls(G, keyframes)
 
 
-def load_topological_map(directory: PathLike) -> nx.DiGraph:
-    """Read a map written by :func:`save_topological_map`, validating both files."""
-    directory = Path(directory)
-    gpath, epath = directory / GRAPH_FILE, directory / EMBEDDINGS_FILE
-    try:
-        doc = json.loads(gpath.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise MapFileError(f"{gpath}: topological map file not found") from None
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise MapFileError(f"{gpath}: not a JSON topological map ({exc})") from None
-    if not isinstance(doc, dict) or doc.get("format") != MAP_FORMAT:
-        got = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
-        raise MapFileError(f"{gpath}: format {got!r}, expected {MAP_FORMAT!r}")
-    for key, kind in (("graph", dict), ("embeddings", dict), ("nodes", list), ("edges", list)):
-        if not isinstance(doc.get(key), kind):
-            raise MapFileError(f"{gpath}: {key!r} must be a {kind.__name__}")
-    try:
-        blob = epath.read_bytes()
-    except OSError as exc:
-        raise MapFileError(f"{epath}: cannot read embeddings ({exc})") from None
-    if hashlib.sha256(blob).hexdigest() != doc["embeddings"].get("sha256"):
-        raise MapFileError(f"{epath}: SHA-256 does not match {gpath} (torn or mismatched map)")
-    try:
-        with np.load(io.BytesIO(blob), allow_pickle=False) as npz:
-            emb = npz["embeddings"]
-    except (OSError, ValueError, KeyError) as exc:
-        raise MapFileError(f"{epath}: no 'embeddings' array ({exc})") from None
-    n = len(doc["nodes"])
-    if emb.ndim != 2 or emb.shape[0] != n or list(emb.shape) != doc["embeddings"].get("shape"):
-        raise MapFileError(f"{epath}: embeddings {emb.shape} do not fit {n} nodes")
+def merge_memories(memories: Sequence[VisualMemory], sources: Sequence[str],
+                   backend: str | None = None) -> tuple[VisualMemory, list[dict[str, Any]]]:
+    """All keyframes of ``memories`` as one memory, memory by memory in teach order.
 
-    G = nx.DiGraph(**doc["graph"])
-    for position, node in enumerate(doc["nodes"]):
-        if not isinstance(node, dict) or node.get("id") != position:
-            raise MapFileError(f"{gpath}: node {position} must be an object with id {position}")
-        G.add_node(position, **{k: v for k, v in node.items() if k != "id"})
-    for number, edge in enumerate(doc["edges"]):
-        if not isinstance(edge, dict):
-            raise MapFileError(f"{gpath}: edge {number} is not an object")
-        u, v = edge.get("from"), edge.get("to")
-        if not (isinstance(u, int) and isinstance(v, int) and 0 <= u < n and 0 <= v < n
-                and u != v):
-            raise MapFileError(f"{gpath}: edge {number} joins {u!r} -> {v!r}, expected two "
-                               f"different node ids in 0..{n - 1}")
-        attrs = {k: val for k, val in edge.items() if k not in ("from", "to")}
-        for key in EDGE_KEYS:
-            val = attrs.get(key)
-            if not isinstance(val, (int, float)) or not math.isfinite(val):
-                raise MapFileError(f"{gpath}: edge {u} -> {v} attribute {key!r} is {val!r}, "
-                                   "expected a finite number")
-        G.add_edge(u, v, **attrs)
-    G.graph["embeddings"] = emb.astype(np.float32)
-    return G
+    Returns it and one ``{"source", "first_node", "last_node"}`` per memory. ``backend``'s
+    cached features are carried over where every memory has them. The memories must share
+    intrinsics, image size and embedder: edges between them compare their keyframes.
+    """
+    if not memories or len(memories) != len(sources):
+        raise ValueError(f"merge_memories: {len(memories)} memories for {len(sources)} sources")
+    first = memories[0]
+    for mem, src in zip(memories, sources, strict=True):
+        if mem.rgb.shape[1:] != first.rgb.shape[1:] or not np.allclose(mem.K_cam, first.K_cam):
+            raise ValueError(f"{src}: image size or intrinsics differ from {sources[0]}")
+        if mem.meta.get("embedder") != first.meta.get("embedder"):
+            raise ValueError(f"{src}: embedder {mem.meta.get('embedder')!r} differs from "
+                             f"{first.meta.get('embedder')!r} of {sources[0]}")
+    spans, start = [], 0
+    for mem, src in zip(memories, sources, strict=True):
+        spans.append({"source": str(src), "first_node": start, "last_node": start + len(mem) - 1})
+        start += len(mem)
+    gt = all(m.poses_gt is not None for m in memories)
+    merged = VisualMemory(
+        rgb=np.concatenate([m.rgb for m in memories]),
+        depth=np.concatenate([m.depth for m in memories]),
+        K_cam=first.K_cam,
+        embeddings=np.concatenate([m.embeddings for m in memories]),
+        frame_indices=np.concatenate([m.frame_indices for m in memories]),
+        poses_gt=np.concatenate([m.poses_gt for m in memories]) if gt else None,
+        meta={"embedder": first.meta.get("embedder"), "memories": spans,
+              "eps_select": [m.meta.get("eps_select") for m in memories],
+              "source_frames": sum(int(m.meta.get("source_frames", len(m))) for m in memories)})
+    if backend is not None and all(backend in m.features for m in memories):
+        merged.set_keyframe_features(
+            backend, [f for m in memories for f in m.keyframe_features(backend)])
+    return merged, spans

@@ -22,6 +22,8 @@ COMMANDS: dict[str, str] = {
     "retrace": "label a retraced path for navigator training",
     "train": "train and select the MLP navigator",
     "repeat": "follow a visual memory autonomously",
+    "map": "build, inspect and draw a topological map",
+    "navigate": "localize on a map and drive to a goal node, replanning around trouble",
     "demo": "the end-to-end demo of the README",
 }
 

@@ -12,6 +12,8 @@ BENCHES: dict[str, str] = {
     "embedding": "embedding speed and recall@1 per scene",
     "loop": "per-stage latency of the operator graph during a repeat task",
     "repeat": "teach-and-repeat goal distance over routes of every scene",
+    "nav": "topological navigation: the paper's Table 2 suite, or kidnapped random starts",
+    "localize": "localization (A4) time and agreement, top-k candidates vs every keyframe",
 }
 
 

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
+import time
 from typing import Any
 
 
@@ -37,3 +39,62 @@ def parse_pose(text: str) -> tuple[float, float, float]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"pose {text!r}: expected x,y,yaw") from None
     return x, y, yaw
+
+
+class ProgressBar:
+    """``bar(done, total)``: a progress bar on stderr (one redrawn line on a terminal, a line
+    per tenth otherwise), with the rate and the time left."""
+
+    def __init__(self, label: str, width: int = 30) -> None:
+        self.label, self.width = label, width
+        self._t0 = time.monotonic()
+        self._tty = sys.stderr.isatty()
+        self._shown = -1
+
+    def __call__(self, done: int, total: int) -> None:
+        if total <= 0:
+            return
+        tenth = done * 10 // total
+        if not self._tty and tenth == self._shown and done != total:
+            return
+        self._shown = tenth
+        elapsed = time.monotonic() - self._t0
+        rate = done / elapsed if elapsed > 0 else 0.0
+        left = (total - done) / rate if rate > 0 else 0.0
+        fill = self.width * done // total
+        line = (f"{self.label} [{'#' * fill}{'.' * (self.width - fill)}] {done}/{total} "
+                f"{rate:.1f}/s, {left:.0f} s left")
+        end = "\n" if not self._tty or done == total else ""
+        print(("\r" if self._tty else "") + line, end=end, file=sys.stderr, flush=True)
+
+
+def fail(command: str, message: str) -> int:
+    """A user's mistake: one line on stderr naming what is wrong; exit status 2."""
+    print(f"{command}: {message}", file=sys.stderr)
+    return 2
+
+
+def parse_box(text: str) -> list[float]:
+    """``"x,y"`` or ``"x,y,size"`` (metres) -> ``[x, y]`` / ``[x, y, size]`` for scene edits."""
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) not in (2, 3) or not all(math.isfinite(v) for v in values) or (
+            len(values) == 3 and values[2] <= 0):
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected x,y or x,y,size in metres (size > 0)")
+    return values
+
+
+def add_scene_edit_args(parser: argparse.ArgumentParser) -> None:
+    """``--obstacle`` and ``--change`` (repeatable): scene edits for the navigation runs."""
+    parser.add_argument(
+        "--obstacle", action="append", default=[], type=parse_box, metavar="X,Y[,SIZE]",
+        help="place a solid box (SIZE x SIZE x 0.8 m, default SIZE 0.4) for the navigation "
+             "runs only; the mapping runs never see it (repeatable)")
+    parser.add_argument(
+        "--change", action="append", default=[], type=parse_box, metavar="X,Y[,SIZE]",
+        help="place a scene change, a boldly textured solid panel SIZE m wide (default 1.0) "
+             "beside the path, for the navigation runs only; the mapping runs never see it "
+             "(repeatable)")

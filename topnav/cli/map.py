@@ -1,0 +1,88 @@
+"""`topnav map build|info|show`: the topological map (paper section 4.2, Algorithm A3)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from topnav.cli.common import ProgressBar, fail, say
+from topnav.features import BACKENDS, DEFAULT_BACKEND
+from topnav.params import EPS_LATERAL, EPS_SELECT, EPS_VISUAL, EPS_Z_M
+
+
+def format_info(info: dict[str, Any]) -> str:
+    lines = [f"nodes       {info['nodes']}", f"edges       {info['edges']}",
+             f"backend     {info['backend']}", f"embedder    {info['embedder']}",
+             "thresholds  " + ", ".join(f"{k} {v}" for k, v in info["thresholds"].items()),
+             "memories"]
+    lines += [f"  nodes {m['first_node']:>4}-{m['last_node']:<4} {m['source']}"
+              for m in info["memories"]]
+    return "\n".join(lines)
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="topnav map", description=__doc__)
+    sub = parser.add_subparsers(dest="action", required=True)
+    build = sub.add_parser("build", help="build a map from teach recordings or memories")
+    build.add_argument("sources", type=Path, nargs="+",
+                       help="teach recordings (.mcap) and/or visual memory folders")
+    build.add_argument("--out", type=Path, required=True, help="map folder to write")
+    build.add_argument("--eps-select", type=float, default=EPS_SELECT,
+                       help=f"keyframe selection of recordings (A2; default {EPS_SELECT})")
+    build.add_argument("--eps-visual", type=float, default=EPS_VISUAL,
+                       help=f"cosine similarity an edge needs (default {EPS_VISUAL})")
+    build.add_argument("--eps-z", type=float, default=EPS_Z_M,
+                       help=f"how far ahead an edge's end must lie, m (default {EPS_Z_M})")
+    build.add_argument("--eps-lateral", type=float, default=EPS_LATERAL,
+                       help=f"largest lateral / ahead ratio (default {EPS_LATERAL})")
+    build.add_argument("--backend", default=DEFAULT_BACKEND, choices=BACKENDS)
+    build.add_argument("--json", action="store_true")
+    info = sub.add_parser("info", help="what a map holds")
+    info.add_argument("map", type=Path)
+    info.add_argument("--json", action="store_true")
+    show = sub.add_parser("show", help="draw a map over its scene's floor plan (PNG)")
+    show.add_argument("map", type=Path)
+    show.add_argument("--env", required=True, help="the scene the map was taught in")
+    show.add_argument("--seed", type=int, default=0)
+    show.add_argument("--out", type=Path, required=True, help="PNG file to write")
+    args = parser.parse_args(argv)
+    from topnav.memory import MemoryFileError
+    from topnav.recording import RecordingError
+    from topnav.tasks import TaskError, build_map
+    from topnav.topomap import MapFileError, TopologicalMap
+
+    command = f"topnav map {args.action}"
+    try:
+        if args.action == "build":
+            for src in args.sources:
+                if not src.exists():
+                    return fail(command, f"{src}: no such recording or memory folder")
+            result = build_map(args.sources, args.out, eps_select=args.eps_select,
+                               eps_visual=args.eps_visual, eps_z=args.eps_z,
+                               eps_lateral=args.eps_lateral, backend=args.backend,
+                               progress=say, pairs_progress=ProgressBar("map: registering"))
+            print(json.dumps(result) if args.json else
+                  format_info(result) + f"\nwritten     {result['map']} in {result['wall_s']} s")
+            return 0
+        topo = TopologicalMap.load(args.map)
+        if args.action == "info":
+            summary = topo.summary()
+            print(json.dumps(summary) if args.json else format_info(summary))
+            return 0
+        from topnav.plots import plot_topological_map
+        from topnav.sim import SCENES
+
+        if args.env not in SCENES:
+            return fail(command, f"--env {args.env!r}: expected one of {', '.join(SCENES)}")
+        plot_topological_map(args.env, args.seed, topo.graph, args.out)
+        say(f"wrote {args.out}")
+        return 0
+    except (MapFileError, MemoryFileError, RecordingError, TaskError) as exc:
+        return fail(command, str(exc))
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,84 @@
+"""`topnav navigate`: localize on a topological map and drive to a goal node (A4 + A5)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from topnav.cli.common import (
+    add_dataflow_args,
+    add_scene_args,
+    add_scene_edit_args,
+    fail,
+    load_flow,
+    parse_pose,
+    say,
+)
+
+
+def format_result(result: dict) -> str:
+    state = "finished" if result["finished"] else f"stopped ({result['reason']})"
+    dist = result["goal_distance_m"]
+    lines = [f"outcome        {state}",
+             f"goal           node {result['goal']}"
+             + ("" if dist is None else f", {dist:.3f} m from its keyframe"),
+             f"steps          {result['steps']}, {result['trajectory_m']:.2f} m driven",
+             f"initial node   {result['initial_node']}",
+             f"initial path   {len(result['path_initial'])} nodes",
+             f"final path     {len(result['path_final'])} nodes",
+             f"recoveries     {len(result['recoveries'])}"]
+    lines += [f"  step {r['step']:>4}  {r['cause'].replace('_', ' ')}"
+              + (f", edge {r['edge'][0]} -> {r['edge'][1]} removed" if r["edge"] else "")
+              for r in result["recoveries"]]
+    lines += [f"recording      {result['recording']}", f"plot           {result['png']}"]
+    return "\n".join(lines)
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="topnav navigate", description=__doc__)
+    add_scene_args(parser)
+    parser.add_argument("--map", type=Path, required=True, help="topological map folder")
+    parser.add_argument("--start", type=parse_pose, required=True, help="x,y,yaw (m, rad)")
+    parser.add_argument("--goal", type=int, required=True, help="goal node id")
+    parser.add_argument("--model", default=None, help="navigator model (default: dataflow's)")
+    parser.add_argument("--max-steps", type=int, default=3000)
+    parser.add_argument("--recording", type=Path, default=None,
+                        help="MCAP file (default recordings/navigate-ENV-TIME.mcap)")
+    parser.add_argument("--png", type=Path, default=None,
+                        help="top-down plot (default: beside the recording)")
+    parser.add_argument("--json", action="store_true", help="print the result as JSON")
+    add_scene_edit_args(parser)
+    add_dataflow_args(parser)
+    args = parser.parse_args(argv)
+    from topnav.plots import plot_navigation
+    from topnav.sim import SCENES
+    from topnav.tasks import TaskError, navigate
+    from topnav.topomap import MapFileError, TopologicalMap
+
+    command = "topnav navigate"
+    if args.env not in SCENES:
+        return fail(command, f"--env {args.env!r}: expected one of {', '.join(SCENES)}")
+    try:
+        topo = TopologicalMap.load(args.map)
+        recording = args.recording or Path(
+            f"recordings/navigate-{args.env}-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
+        result = navigate(load_flow(args), args.env, args.map, args.goal, args.start,
+                          seed=args.seed, recording=recording, model=args.model,
+                          max_steps=args.max_steps, progress=say,
+                          edits={"obstacles": args.obstacle, "changes": args.change})
+    except (MapFileError, TaskError) as exc:
+        return fail(command, str(exc))
+    png = args.png or recording.with_suffix(".png")
+    plot_navigation(args.env, args.seed, topo.graph, result, png, obstacles=args.obstacle,
+                    changes=args.change)
+    result["png"] = str(png)
+    del result["trajectory"]
+    print(json.dumps(result) if args.json else format_result(result))
+    return 0 if result["finished"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,197 @@
+"""One navigation task, start to goal, as a pure state machine: localize (A4), plan (Dijkstra),
+follow and recover (A5, :class:`topnav.navigator.Navigator`), and relocalize when recovery
+runs out.
+
+The caller (the planner operator) feeds it one frame at a time. While :attr:`Mission.localizing`
+it asks :meth:`candidates` which keyframes to register the frame against and hands the
+resulting poses to :meth:`localized`; otherwise it registers against
+:attr:`active_keyframe` and calls :meth:`step` with the frame's inputs. Both return a
+:class:`~topnav.navigator.Decision`. No I/O, no clock.
+
+Two settings:
+
+- **a map** (``graph`` given): localization registers the ``top_k`` keyframes most similar
+  to the frame by embedding (0: all, paper mode); the path is Dijkstra's from the localized
+  node to ``goal``, and the navigator recovers on the graph;
+- **a single memory** (``graph`` None, ``route`` the keyframes in order): localization
+  registers every keyframe and the path is the rest of the route, as in the paper's
+  path-retracing tasks 1 and 2.
+
+Relocalization (beyond the paper): when no keyframe is frontal, the robot turns in place one
+``theta_step`` at a time, localizing at each heading, for at most a full turn. With a map,
+when the navigator gives up (no edge left to remove, no path once an edge is removed) the
+mission relocalizes against the whole map, the keyframe it failed on excluded, and replans on
+the edited graph from there, at most ``max_relocalizations`` times. Among the frontal
+keyframes of least cost (A4) it takes the cheapest one from which the goal is still
+reachable. The robot never moves forward without a registration to follow.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import networkx as nx
+import numpy as np
+
+from topnav.localize import LOCALIZE_TOP_K, TIE, candidate_keyframes, localization_costs
+from topnav.navigator import FULL_TURN, NO_MOTION, Decision, FrameInputs, Navigator
+from topnav.params import EPS_NAV
+from topnav.planner import replan
+
+SEARCH_TURN = "left"
+
+
+def by_cost(costs: Mapping[int, float]) -> list[int]:
+    """Keyframes from the cheapest on, with A4's tie rule at each place: costs within
+    ``TIE`` of the cheapest left count as equal and go to the lowest index."""
+    left = dict(costs)
+    order = []
+    while left:
+        best = min(left.values())
+        node = min(k for k, c in left.items() if c <= best + TIE)
+        order.append(node)
+        del left[node]
+    return order
+
+
+class Mission:
+    """Navigate to ``goal`` on ``graph`` (or along ``route`` without a map)."""
+
+    def __init__(
+        self,
+        embeddings: np.ndarray,
+        goal: int,
+        graph: nx.DiGraph | None = None,
+        route: Sequence[int] | None = None,
+        eps_nav: float = EPS_NAV,
+        top_k: int = LOCALIZE_TOP_K,
+        max_relocalizations: int = 5,
+        search_turns: int = FULL_TURN,
+        localize: bool = True,
+        navigator_options: Mapping[str, Any] | None = None,
+    ) -> None:
+        self.embeddings = np.asarray(embeddings)
+        if (graph is None) == (route is None):
+            raise ValueError("give either a map graph or a route, not both or neither")
+        if graph is not None:
+            if goal not in graph:
+                raise ValueError(f"goal node {goal} is not in the map (0.."
+                                 f"{graph.number_of_nodes() - 1})")
+            graph = graph.copy()  # recoveries edit the mission's copy, never the caller's map
+        self.route = [int(n) for n in route] if route is not None else None
+        if self.route is not None and goal != self.route[-1]:
+            raise ValueError(f"goal {goal} is not the last keyframe of the route")
+        self.graph = graph
+        self.goal = int(goal)
+        self.eps_nav = eps_nav
+        self.top_k = top_k if graph is not None else 0
+        self.max_relocalizations = max_relocalizations
+        self.search_turns = search_turns
+        self.navigator_options = dict(navigator_options or {})
+        self.navigator: Navigator | None = None
+        self.localizing = True
+        self.relocalizations = 0
+        self.initial_node: int | None = None
+        self.path_initial: list[int] = []
+        self.removed_edges: list[tuple[int, int]] = []
+        self._turns = 0
+        self._exclude: set[int] = set()
+        if not localize:
+            first = self.route[0] if self.route is not None else None
+            if first is None:
+                raise ValueError("localize=False needs a route (start on its first keyframe)")
+            self._start(first, [])
+
+    # ------------------------------------------------------------------ state
+
+    @property
+    def active_keyframe(self) -> int:
+        """The keyframe being approached (while localizing: the goal, or the keyframe the
+        mission failed on; registration then uses :meth:`candidates`)."""
+        return self.navigator.active_keyframe if self.navigator is not None else self.goal
+
+    @property
+    def path(self) -> list[int]:
+        return self.navigator.path if self.navigator is not None else []
+
+    @property
+    def steps(self) -> int:
+        return self.navigator.steps if self.navigator is not None else 0
+
+    # ------------------------------------------------------------------ localization
+
+    def candidates(self, embedding: np.ndarray | None) -> list[int]:
+        """Keyframes to register the current frame against while localizing."""
+        if self.route is not None:
+            return list(self.route)
+        if embedding is None and self.top_k > 0:
+            raise ValueError("a map localization needs the frame's embedding")
+        return candidate_keyframes(embedding, self.embeddings, self.top_k,
+                                   exclude=sorted(self._exclude))
+
+    def localized(self, seq: int, poses: Mapping[int, Any]) -> Decision:
+        """A4 over this frame's registrations: start (or resume) navigating, or turn on."""
+        costs = localization_costs(poses)
+        for node in by_cost(costs):
+            path = self._plan(node)
+            if path is not None:
+                self.localizing = False
+                self._turns = 0
+                events = [("localized", {"keyframe": node, "cost": round(costs[node], 3),
+                                         "path": path, "attempt": self.relocalizations})]
+                self._start(node, path)
+                return Decision(seq, NO_MOTION, self.active_keyframe, False, "", events)
+        self._turns += 1
+        why = ("no frontal keyframe" if not costs else
+               f"no path to the goal {self.goal} from the frontal keyframes {sorted(costs)}")
+        if self._turns > self.search_turns:
+            return self._stop(seq, f"cannot localize: {why} after turning {self.search_turns} "
+                                   "steps in place")
+        event = ("relocalizing", {"reason": why, "turn": self._turns, "action": SEARCH_TURN})
+        return Decision(seq, SEARCH_TURN, self.active_keyframe, False, "", [event])
+
+    def _plan(self, node: int) -> list[int] | None:
+        if self.route is not None:
+            return self.route[self.route.index(node):]
+        return replan(self.graph, node, self.goal)
+
+    def _start(self, node: int, path: list[int]) -> None:
+        path = path or (self.route[self.route.index(node):] if self.route is not None else [node])
+        if self.initial_node is None:
+            self.initial_node, self.path_initial = node, list(path)
+        self.navigator = Navigator(path, eps_nav=self.eps_nav, graph=self.graph,
+                                   **self.navigator_options)
+        self.localizing = False
+
+    # ------------------------------------------------------------------ navigation
+
+    def step(self, inp: FrameInputs) -> Decision:
+        """The navigator's decision on one frame; relocalizes where it gives up on a map."""
+        if self.navigator is None or self.localizing:
+            raise RuntimeError("the mission is localizing: register against candidates()")
+        decision = self.navigator.step(inp)
+        for what, detail in decision.events:
+            if what == "edge_removed" and detail.get("existed"):
+                self.removed_edges.append((int(detail["from"]), int(detail["to"])))
+        if not decision.relocalize or self.graph is None:
+            return decision
+        self.graph = self.navigator.graph  # keep the edges it removed
+        failed = self.navigator.active_keyframe
+        if self.relocalizations >= self.max_relocalizations:
+            return self._stop(inp.seq, f"{decision.reason}; gave up after "
+                                       f"{self.relocalizations} relocalizations",
+                              decision.events)
+        self.relocalizations += 1
+        if failed != self.goal:  # excluding the goal would make it unreachable for good
+            self._exclude.add(failed)
+        self.localizing = True
+        self._turns = 0
+        events = [*decision.events, ("relocalize", {
+            "reason": decision.reason, "failed_keyframe": failed,
+            "attempt": self.relocalizations})]
+        return Decision(inp.seq, NO_MOTION, failed, False, "", events)
+
+    def _stop(self, seq: int, reason: str, events: Sequence[Any] = ()) -> Decision:
+        self.localizing = False
+        return Decision(seq, None, self.active_keyframe, True, reason, list(events))

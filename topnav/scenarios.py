@@ -1,0 +1,198 @@
+"""The navigation scenarios of the demo and of `topnav bench nav`: which routes each scene's
+map is taught from, with which thresholds, and the tasks run on it (the paper's Table 2).
+
+A scene's map is taught once per output folder and reused: every route is driven by the
+scripted expert and recorded, becomes a visual memory (A2) and then a node range of the map
+(A3). A task starts at a pose, navigates to a node given as (route, keyframe index), with
+obstacles and scene changes placed after mapping, and is scored against the goal
+keyframe's ground-truth pose.
+
+Thresholds: the paper's values are for ResNet50 embeddings; ours are EfficientNet-Lite0's,
+whose cosine similarities are compressed towards 1 (castle: keyframes of two traversals
+within 0.5 m and 15 deg of each other score 0.88-0.94, views 5 m apart still 0.82 on median),
+so ``eps_visual`` is set per scene from those measurements (see the README's table).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from topnav.dataflow import Dataflow
+from topnav.params import EPS_LATERAL, EPS_NAV, EPS_Z_M
+
+log = logging.getLogger("topnav.scenarios")
+
+Progress = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class SceneMap:
+    """How one scene's map is taught: routes in teach order and the thresholds."""
+
+    scene: str
+    routes: tuple[str, ...]
+    eps_select: float
+    eps_visual: float
+    eps_nav: float = EPS_NAV
+    eps_z: float = EPS_Z_M
+    eps_lateral: float = EPS_LATERAL
+
+
+@dataclass(frozen=True)
+class Task:
+    """One navigation task; ``goal`` is (route, keyframe index in its memory; -1 = last)."""
+
+    number: int
+    scene: str
+    what: str
+    start: tuple[str, int] | tuple[float, float, float]  # a route's start, or a pose
+    goal: tuple[str, int]
+    obstacles: tuple[tuple[float, ...], ...] = ()
+    changes: tuple[tuple[float, ...], ...] = ()
+    expect: str = "none"  # the recovery the task is built to show
+    repeat: bool = False  # the paper's path retracing (tasks 1, 2): one memory, no map
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+SCENE_MAPS: dict[str, SceneMap] = {
+    "apartment": SceneMap("apartment", ("right", "left"), 0.90, 0.92),
+    "room": SceneMap("room", ("left", "right-south", "right-bed", "right-top", "right-corner"),
+                     0.94, 0.88),
+    "castle": SceneMap("castle", ("loop", "door-to-door"), 0.90, 0.92),
+    "house": SceneMap("house", ("family-dining", "bedroom-entry"), 0.90, 0.92),
+}
+
+PAPER_TASKS: tuple[Task, ...] = (
+    Task(1, "apartment", "path retracing (right)", ("right", 0), ("right", -1), repeat=True),
+    Task(2, "apartment", "path retracing (left)", ("left", 0), ("left", -1), repeat=True),
+    Task(3, "room", "short range", ("right-top", 0), ("right-top", -1)),
+    Task(4, "room", "medium range", ("right-bed", 0), ("right-bed", -1)),
+    Task(5, "room", "long range, obstacle on the planned path", ("right-south", 0),
+         ("right-south", -1), obstacles=((3.9, 0.93, 0.4),), expect="obstacle"),
+    Task(6, "castle", "door to door across both teach routes, a scene change",
+         ("door-to-door", 0), ("loop", -1), changes=((6.0, 13.2, 1.5),),
+         expect="low_similarity"),
+    Task(7, "castle", "extended loop", ("loop", 0), ("loop", -1)),
+    Task(8, "house", "across the main corridor on both teach routes, a scene change",
+         ("family-dining", 0), ("bedroom-entry", -1), changes=((9.0, 5.2, 1.5),),
+         expect="low_similarity"),
+)
+
+DEMO_MAP = SceneMap("room", ("right-south", "right-bed"), 0.94, 0.88)
+DEMO_TASK = Task(0, "room", "across both routes, an obstacle on the first one",
+                 ("right-south", 0), ("right-south", -1), obstacles=((3.9, 0.93, 0.4),),
+                 expect="obstacle")
+
+
+def teach_scene(flow: Dataflow, spec: SceneMap, out: Path, seed: int = 0,
+                progress: Progress = log.info) -> dict[str, Any]:
+    """Teach every route of ``spec`` and build its memories and map under ``out`` (reusing
+    what a previous call left there); returns the map's summary plus teach frames."""
+    from topnav.tasks import build_map, teach
+    from topnav.topomap import MapFileError, TopologicalMap
+
+    out.mkdir(parents=True, exist_ok=True)
+    recordings, frames = [], 0
+    for route in spec.routes:
+        rec = out / f"teach-{spec.scene}-{route}.mcap"
+        if not rec.exists():
+            progress(f"teach {spec.scene}/{route}: the scripted expert drives, the recorder "
+                     "records")
+            frames += teach(flow, spec.scene, route, rec, seed=seed, progress=progress)["frames"]
+        else:
+            from topnav.tasks import recorded_frames
+
+            frames += sum(1 for _ in recorded_frames(rec))
+        recordings.append(rec)
+    map_dir = out / f"map-{spec.scene}"
+    try:
+        summary = TopologicalMap.load(map_dir).summary()
+        summary["map"] = str(map_dir)
+    except MapFileError:
+        from topnav.cli.common import ProgressBar
+
+        backend = flow.operators["registration"].params.get("backend")
+        summary = build_map(recordings, map_dir, eps_select=spec.eps_select,
+                            eps_visual=spec.eps_visual, eps_z=spec.eps_z,
+                            eps_lateral=spec.eps_lateral,
+                            **({"backend": backend} if backend else {}), progress=progress,
+                            pairs_progress=ProgressBar(f"map {spec.scene}: registering"))
+    summary["teach_frames"] = frames
+    return summary
+
+
+def node_of(topo: Any, routes: tuple[str, ...], where: tuple[str, int]) -> int:
+    """The map node of (route, keyframe index in its memory; negative from the end)."""
+    route, index = where
+    span = topo.memories[routes.index(route)]
+    first, last = span["first_node"], span["last_node"]
+    node = (last + 1 + index) if index < 0 else first + index
+    if not first <= node <= last:
+        raise ValueError(f"{route}: keyframe {index} is not in its memory of "
+                         f"{last - first + 1} keyframes")
+    return node
+
+
+def start_pose(topo: Any, routes: tuple[str, ...], task: Task, seed: int
+               ) -> tuple[float, float, float]:
+    """The task's start: a pose, or the start of a route's teaching."""
+    if len(task.start) == 3:
+        return tuple(float(v) for v in task.start)  # type: ignore[return-value]
+    from topnav.sim import build_scene
+
+    return tuple(build_scene(task.scene, seed).routes[str(task.start[0])].start)
+
+
+def run_task(flow: Dataflow, task: Task, out: Path, seed: int = 0,
+             progress: Progress = log.info) -> dict[str, Any]:
+    """Teach the scene's map (once), then run ``task`` through the operator graph; returns
+    the row of the paper's Table 2 plus the navigation's details, and writes a PNG."""
+    from topnav.plots import plot_navigation, plot_run
+    from topnav.tasks import navigate, repeat
+    from topnav.topomap import TopologicalMap
+
+    spec = DEMO_MAP if task.number == 0 else SCENE_MAPS[task.scene]
+    if task.repeat:
+        spec = SceneMap(spec.scene, (str(task.start[0]),), spec.eps_select, spec.eps_visual,
+                        spec.eps_nav)
+        scene_dir = out / f"{task.scene}-{task.start[0]}"
+    else:
+        scene_dir = out / task.scene
+    summary = teach_scene(flow, spec, scene_dir, seed=seed, progress=progress)
+    topo = TopologicalMap.load(summary["map"])
+    goal = node_of(topo, spec.routes, task.goal)
+    start = start_pose(topo, spec.routes, task, seed)
+    recording = out / f"task{task.number}-{task.scene}.mcap"
+    png = out / f"task{task.number}-{task.scene}.png"
+    edits = {"obstacles": [list(o) for o in task.obstacles],
+             "changes": [list(c) for c in task.changes]}
+    task_flow = flow.with_params(planner={"eps_nav": spec.eps_nav})
+    progress(f"task {task.number} ({task.scene}, {task.what}): from {start} to node {goal}")
+    if task.repeat:
+        result = repeat(task_flow, task.scene, Path(summary["map"]), seed=seed, start=start,
+                        recording=recording, progress=progress, edits=edits)
+        plot_run(task.scene, seed, summary["map"], result.pop("trajectory"), png)
+        recovery = "none"
+    else:
+        result = navigate(task_flow, task.scene, Path(summary["map"]), goal, start, seed=seed,
+                          recording=recording, progress=progress, edits=edits)
+        plot_navigation(task.scene, seed, topo.graph, result, png,
+                        obstacles=edits["obstacles"], changes=edits["changes"],
+                        title=f"task {task.number}: {task.scene}, {task.what}")
+        result.pop("trajectory")
+        causes = [r["cause"] for r in result["recoveries"]]
+        recovery = next((c for c in ("obstacle", "low_similarity") if c in causes),
+                        causes[0] if causes else "none")
+    row = {"task": task.number, "env": task.scene, "what": task.what,
+           "eps_select": spec.eps_select,
+           "eps_visual": None if task.repeat else spec.eps_visual, "eps_nav": spec.eps_nav,
+           "manual_steps": summary["teach_frames"], "keyframes": summary["nodes"],
+           "auto_steps": result["steps"], "recovery": recovery, "expected_recovery": task.expect,
+           "goal_distance_m": result["goal_distance_m"], "trajectory_m": result["trajectory_m"],
+           "finished": result["finished"], "png": str(png), "recording": str(recording),
+           "detail": result}
+    return row
