@@ -53,7 +53,7 @@ operators:
     machine: local                  # eps_distance defaults to topnav.params.EPS_DISTANCE_M
   planner:
     machine: local
-    params: {memory: memories/apartment}   # `topnav repeat --memory` sets it per run
+    params: {}                      # `topnav navigate --map` or `repeat --memory` sets one
   recorder:
     machine: local
     params: {out: recordings/run.mcap}

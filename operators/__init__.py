@@ -1,1 +1,1 @@
-"""Operator processes: each a short loop over its inputs (see DESIGN.md)."""
+"""Operator processes: each a short loop over its inputs (see docs/architecture.md)."""

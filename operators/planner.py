@@ -41,6 +41,10 @@ PARAMS = {
     "goal": -1,
     "top_k": LOCALIZE_TOP_K,  # keyframes registered per localization; 0: all (paper A4)
     "max_relocalizations": 5,
+    # Low similarity must last this many frames before a map recovery: one frame below eps_nav
+    # is often a view between keyframes (our embedder's cosines are compressed, see
+    # topnav.scenarios), and the ok registration beside it says the robot is on its way.
+    "low_similarity_frames": 3,
     "driver": "navigator",  # "expert" / "teleop": path retracing (ground truth / human)
     "dataset": "",
     "eps_nav": EPS_NAV,
@@ -186,16 +190,19 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], keyframes: Any, graph: A
     mission = Mission(keyframes.embeddings, goal, graph=graph,
                       route=None if graph is not None else range(len(keyframes)),
                       eps_nav=p["eps_nav"], top_k=p["top_k"],
-                      max_relocalizations=p["max_relocalizations"], localize=p["localize"])
+                      max_relocalizations=p["max_relocalizations"], localize=p["localize"],
+                      navigator_options={"low_similarity_frames": p["low_similarity_frames"]})
     inputs = {k: box[k] for k in ("registration", "embedding", "policy", "obstacle", "frame")}
     for _ in range(p["max_steps"]):
         if mission.localizing:
-            emb = box["embedding"].wait_for(seq, p["deadline_s"], ctx.stop)
-            if emb is None:
-                event(seq, "stopped", reason=f"the embedding of frame {seq} missed the "
+            got = gather({k: box[k] for k in ("embedding", "obstacle")}, seq, p["deadline_s"],
+                         ctx.stop)
+            late = [k for k, v in got.items() if v is None]
+            if late:
+                event(seq, "stopped", reason=f"{', '.join(late)} of frame {seq} missed the "
                                              f"{p['deadline_s']} s deadline")
                 return
-            candidates = mission.candidates(emb["vector"])
+            candidates = mission.candidates(got["embedding"]["vector"])
             if not candidates:
                 event(seq, "stopped", reason="no keyframe left to localize against")
                 return
@@ -205,7 +212,8 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], keyframes: Any, graph: A
                 event(seq, "stopped", reason=f"no localization of frame {seq} within "
                                              "startup_timeout_s")
                 return
-            decision = mission.localized(seq, poses_from(loc))
+            blocked = got["obstacle"]["nearest_m"] if got["obstacle"]["blocked"] else None
+            decision = mission.localized(seq, poses_from(loc), blocked_at_m=blocked)
         else:
             ask(seq, mission.active_keyframe)
             got = gather(inputs, seq, p["deadline_s"], ctx.stop)

@@ -12,7 +12,7 @@ from conftest import cam_world
 
 from topnav import geometry
 from topnav.localize import localize
-from topnav.mission import Mission
+from topnav.mission import Mission, behind_obstacle
 from topnav.navigator import FULL_TURN, NO_MOTION, Decision, FrameInputs
 from topnav.registration import RelativePose
 
@@ -406,3 +406,22 @@ def test_never_forward_without_an_ok_registration(graph: nx.DiGraph) -> None:
                                     "relocalizations")
     assert m.relocalizations == 2
     assert m.removed_edges == [(0, 1), (2, 3), (4, 5)]
+
+
+# --------------------------------------------------------------------------- obstacles
+
+
+def test_keyframes_behind_a_reported_obstacle_do_not_localize(graph: nx.DiGraph) -> None:
+    """After an obstacle, the keyframes straight ahead beyond it cannot be driven to: the
+    cheapest keyframe to the side is taken instead, or the robot turns when none is left."""
+    ahead, aside = seen((1.0, 0.0, 0.0)), seen((1.2, 0.6, 0.0))
+    assert behind_obstacle(ahead, 0.5) and not behind_obstacle(ahead, 1.5)
+    assert not behind_obstacle(aside, 0.5)
+    m = Mission(embeddings(), GOAL, graph=graph, top_k=0)
+    d = m.localized(7, {1: ahead, 4: aside}, blocked_at_m=0.5)
+    assert m.initial_node == 4 and d.command == NO_MOTION
+    m = Mission(embeddings(), GOAL, graph=graph, top_k=0)
+    assert m.localized(7, {1: ahead, 4: aside}).events[0][1]["keyframe"] == 1  # not blocked
+    m = Mission(embeddings(), GOAL, graph=graph, top_k=0)
+    d = m.localized(7, {1: ahead}, blocked_at_m=0.5)
+    assert d.command == "left" and m.localizing

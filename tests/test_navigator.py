@@ -184,6 +184,31 @@ def test_low_similarity_with_map_recovers(graph: nx.DiGraph) -> None:
     assert d.events[1][1]["cause"] == "low_similarity"
 
 
+def test_low_similarity_with_map_waits_for_a_streak(graph: nx.DiGraph) -> None:
+    run = Run(Navigator([0, 1, 2, 3], graph=graph, eps_nav=0.84, low_similarity_frames=3))
+    run("update")
+    run("update")
+    for _ in range(2):  # two frames below eps_nav: followed, reported as "continue"
+        d = run("forward", similarity=0.8)
+        assert d.command == "forward"
+        assert d.events[0][1]["action"] == "continue"
+    assert run("forward", similarity=0.9).events == []  # the streak is broken
+    run("forward", similarity=0.8)
+    run("forward", similarity=0.8)
+    d = run("left", similarity=0.8)  # the third in a row: recovery
+    assert d.command == NO_MOTION and d.events[0][1]["action"] == "replan"
+    with pytest.raises(ValueError, match="low_similarity_frames"):
+        Navigator([0, 1], low_similarity_frames=0)
+
+
+def test_oscillation_never_turns_into_forward_while_blocked() -> None:
+    run = Run(Navigator([0, 1]))
+    assert run("left").command == "left"
+    assert run("right", obstacle=True).command == "right"
+    assert run("left", bumped=True).command == "left"
+    assert run("right").command == "forward"  # the way is clear again: the usual rule
+
+
 def test_obstacle_is_checked_before_similarity(graph: nx.DiGraph) -> None:
     run = Run(Navigator([0, 1, 2, 3], graph=graph))
     run("update")

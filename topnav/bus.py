@@ -186,8 +186,10 @@ SCHEMAS: dict[str, Schema] = {
         Schema("topnav.Event", "planner/event", {
             "event": Field(str, choices=(
                 "started", "localized", "keyframe", "replanned", "edge_removed",
-                "recovery", "guide", "stopped", "finished",
-            )),  # guide: where the active keyframe is, for a human labelling a retrace
+                "recovery", "guide", "stopped", "finished", "relocalizing", "relocalize",
+            )),  # guide: where the active keyframe is, for a human labelling a retrace;
+            # relocalizing: a search turn while no keyframe is frontal; relocalize: A4 again
+            # after the navigator gave up on the map
             "detail": Field(dict),
         }),
         Schema("topnav.Command", "cmd/action", {

@@ -112,7 +112,7 @@ class OperatorSpec:
     summary: str = ""
 
 
-# The one publish/subscribe table of the system (DESIGN.md "Dataflow and key expressions").
+# The one publish/subscribe table of the system (docs/architecture.md, "Key expressions").
 OPERATORS: dict[str, OperatorSpec] = {
     "camera": OperatorSpec(
         inputs=("cmd/action",), outputs=("camera/rgbd",),

@@ -20,8 +20,9 @@ Two settings:
 Relocalization (beyond the paper): when no keyframe is frontal, the robot turns in place one
 ``theta_step`` at a time, localizing at each heading, for at most a full turn. With a map,
 when the navigator gives up (no edge left to remove, no path once an edge is removed) the
-mission relocalizes against the whole map, the keyframe it failed on excluded, and replans on
-the edited graph from there, at most ``max_relocalizations`` times. Among the frontal
+mission localizes again (the ``top_k`` keyframes most similar to the view, the one it
+failed on excluded) and replans on the edited graph from there, at most
+``max_relocalizations`` times. Among the frontal
 keyframes of least cost (A4) it takes the cheapest one from which the goal is still
 reachable. The robot never moves forward without a registration to follow.
 """
@@ -34,12 +35,22 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
+from topnav import geometry
 from topnav.localize import LOCALIZE_TOP_K, TIE, candidate_keyframes, localization_costs
 from topnav.navigator import FULL_TURN, NO_MOTION, Decision, FrameInputs, Navigator
 from topnav.params import EPS_NAV
 from topnav.planner import replan
 
 SEARCH_TURN = "left"
+# A keyframe this close to the straight line ahead (m, either side) is reached through the
+# corridor the robot's disc sweeps: blocked when that corridor is.
+CORRIDOR_HALF_WIDTH_M = 0.3
+
+
+def behind_obstacle(pose: Any, blocked_at_m: float) -> bool:
+    """Whether the keyframe of ``pose`` (T_key_obs) lies in the blocked corridor ahead."""
+    offset = geometry.keyframe_offset(np.asarray(pose.R), pose.t)
+    return bool(offset[2] >= blocked_at_m and abs(offset[0]) < CORRIDOR_HALF_WIDTH_M)
 
 
 def by_cost(costs: Mapping[int, float]) -> list[int]:
@@ -130,9 +141,18 @@ class Mission:
         return candidate_keyframes(embedding, self.embeddings, self.top_k,
                                    exclude=sorted(self._exclude))
 
-    def localized(self, seq: int, poses: Mapping[int, Any]) -> Decision:
-        """A4 over this frame's registrations: start (or resume) navigating, or turn on."""
+    def localized(self, seq: int, poses: Mapping[int, Any],
+                  blocked_at_m: float | None = None) -> Decision:
+        """A4 over this frame's registrations: start (or resume) navigating, or turn on.
+
+        ``blocked_at_m``: the watchdog's nearest depth ahead when it reports the way ahead
+        blocked; a keyframe straight ahead beyond it cannot be driven to, so it does not count
+        (without this, relocalizing after an obstacle picks the keyframes behind it again).
+        """
         costs = localization_costs(poses)
+        if blocked_at_m is not None:
+            costs = {k: c for k, c in costs.items()
+                     if not behind_obstacle(poses[k], blocked_at_m)}
         for node in by_cost(costs):
             path = self._plan(node)
             if path is not None:

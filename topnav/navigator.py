@@ -13,7 +13,9 @@ Rules, in the order they are applied to a frame:
    for up to ``max_blocked`` consecutive frames, then stop: a memory path has no alternative
    route, and the paper assumes static obstacles, but a passing one may clear.
 2. **Low similarity** (A5 line 16): embedding similarity to the active keyframe below
-   ``eps_nav``. With a map: recovery. Without a map there is nothing to replan; an ``recovery``
+   ``eps_nav``. With a map: recovery, once it has lasted ``low_similarity_frames`` frames in a
+   row (1, the paper's rule, by default; until then the frame goes on to the rules below).
+   Without a map there is nothing to replan; a ``recovery``
    event (``action: "continue"``) is reported and the frame goes on to the rules below: the
    registration is local geometric evidence, stronger than a global embedding, so an ok
    registration is still followed; a ``low_similarity`` streak of ``max_lost`` frames stops.
@@ -29,6 +31,7 @@ Rules, in the order they are applied to a frame:
    A turn proposed right after the opposite turn becomes ``forward`` (an ``oscillation``
    recovery event): the keyframe's bearing lies between the two headings, within one turn
    step, and an MLP boundary off by a few degrees would otherwise swing between them forever.
+   Never while the way ahead is blocked: the turn is executed as proposed.
 
 **Recovery** (4.3.3, with a map): the edge ``previous -> active`` (the last keyframe reached ->
 the one being approached) is disconnected, the path is replanned from ``previous`` to the goal
@@ -107,6 +110,7 @@ class Navigator:
         max_registration_failures: int = FULL_TURN,
         max_blocked: int = 10,
         max_lost: int = FULL_TURN,
+        low_similarity_frames: int = 1,
         max_steps: int | None = None,
         search_depth_m: float = 2.0,
     ) -> None:
@@ -126,7 +130,8 @@ class Navigator:
             graph = graph.copy()  # recovery edits our copy, never the caller's map
         for name, value in (("max_recoveries", max_recoveries),
                             ("max_registration_failures", max_registration_failures),
-                            ("max_blocked", max_blocked), ("max_lost", max_lost)):
+                            ("max_blocked", max_blocked), ("max_lost", max_lost),
+                            ("low_similarity_frames", low_similarity_frames)):
             if value < 1:
                 raise ValueError(f"{name} must be >= 1, got {value}")
         self.eps_nav = float(eps_nav)
@@ -136,6 +141,7 @@ class Navigator:
         self.max_registration_failures = max_registration_failures
         self.max_blocked = max_blocked
         self.max_lost = max_lost
+        self.low_similarity_frames = low_similarity_frames
         self.max_steps = max_steps
         self.search_depth_m = search_depth_m
         self._path = path
@@ -224,7 +230,7 @@ class Navigator:
         # 2. low similarity to the active keyframe.
         if inp.similarity is not None and inp.similarity < self.eps_nav:
             self._lost += 1
-            if self.graph is not None:
+            if self.graph is not None and self._lost >= self.low_similarity_frames:
                 return self._recover("low_similarity", inp.seq, similarity=inp.similarity)
             if self._lost >= self.max_lost:
                 return self.stop(f"similarity below eps_nav {self.eps_nav} for {self._lost} "
@@ -267,7 +273,8 @@ class Navigator:
             events.append(("keyframe", {"keyframe": self.active_keyframe,
                                         "index": self._index}))
             return self._decide(inp.seq, "update", events)
-        if proposal in UNDO and self._last_command == UNDO[proposal]:
+        if (proposal in UNDO and self._last_command == UNDO[proposal]
+                and not (inp.obstacle or inp.bumped)):
             # A turn that undoes the previous one: the keyframe lies between the two
             # headings, within one turn step, so go forward instead of oscillating.
             events.append(("recovery", {"cause": "oscillation", "action": "forward",

@@ -1,6 +1,7 @@
 """The paper's parameters: the one place where each default lives.
 
-Values from Rodriguez-Martinez et al., Entropy 2025, 27(6), 641 (shared/paper.txt).
+Values from Rodríguez-Martínez et al., "Efficient Learning-Based Robotic Navigation Using
+Feature-Based RGB-D Pose Estimation and Topological Maps", Entropy 2025, 27(6), 641.
 Where the paper gives a range, the default is the value it used most and the
 range is noted.
 """
@@ -14,7 +15,7 @@ D_STEP_M = 0.25
 THETA_STEP_DEG = 10.0
 THETA_STEP_RAD = math.radians(THETA_STEP_DEG)
 
-# Camera (section 5.2, DESIGN.md conventions).
+# Camera (section 5.2; docs/architecture.md, "Conventions").
 IMAGE_SIZE = 256
 HFOV_DEG = 90.0
 

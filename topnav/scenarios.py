@@ -22,9 +22,13 @@ from pathlib import Path
 from typing import Any
 
 from topnav.dataflow import Dataflow
-from topnav.params import EPS_LATERAL, EPS_NAV, EPS_Z_M
+from topnav.params import EPS_LATERAL, EPS_Z_M
 
 log = logging.getLogger("topnav.scenarios")
+
+# Low-similarity threshold for EfficientNet-Lite0 (the paper's 0.84 is ResNet50's): views a
+# step or two off a keyframe score 0.78-0.83 here, a scene change in view 0.6-0.7.
+EPS_NAV_LITE0 = 0.75
 
 Progress = Callable[[str], None]
 
@@ -37,7 +41,7 @@ class SceneMap:
     routes: tuple[str, ...]
     eps_select: float
     eps_visual: float
-    eps_nav: float = EPS_NAV
+    eps_nav: float = EPS_NAV_LITE0
     eps_z: float = EPS_Z_M
     eps_lateral: float = EPS_LATERAL
 
@@ -61,7 +65,7 @@ class Task:
 SCENE_MAPS: dict[str, SceneMap] = {
     "apartment": SceneMap("apartment", ("right", "left"), 0.90, 0.92),
     "room": SceneMap("room", ("left", "right-south", "right-bed", "right-top", "right-corner"),
-                     0.94, 0.88),
+                     0.94, 0.82),
     "castle": SceneMap("castle", ("loop", "door-to-door"), 0.90, 0.92),
     "house": SceneMap("house", ("family-dining", "bedroom-entry"), 0.90, 0.92),
 }
@@ -72,7 +76,7 @@ PAPER_TASKS: tuple[Task, ...] = (
     Task(3, "room", "short range", ("right-top", 0), ("right-top", -1)),
     Task(4, "room", "medium range", ("right-bed", 0), ("right-bed", -1)),
     Task(5, "room", "long range, obstacle on the planned path", ("right-south", 0),
-         ("right-south", -1), obstacles=((3.9, 0.93, 0.4),), expect="obstacle"),
+         ("right-south", -1), obstacles=((3.75, 0.9, 0.3),), expect="obstacle"),
     Task(6, "castle", "door to door across both teach routes, a scene change",
          ("door-to-door", 0), ("loop", -1), changes=((6.0, 13.2, 1.5),),
          expect="low_similarity"),
@@ -82,9 +86,9 @@ PAPER_TASKS: tuple[Task, ...] = (
          expect="low_similarity"),
 )
 
-DEMO_MAP = SceneMap("room", ("right-south", "right-bed"), 0.94, 0.88)
+DEMO_MAP = SceneMap("room", ("right-south", "right-bed"), 0.94, 0.82)
 DEMO_TASK = Task(0, "room", "across both routes, an obstacle on the first one",
-                 ("right-south", 0), ("right-south", -1), obstacles=((3.9, 0.93, 0.4),),
+                 ("right-south", 0), ("right-south", -1), obstacles=((3.75, 0.9, 0.3),),
                  expect="obstacle")
 
 

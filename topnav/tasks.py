@@ -337,7 +337,7 @@ def retrace(flow: Dataflow, scene: str, memory: Path, out: Path, seed: int = 0,
     events, traj = _run_planner(
         flow, ["registration", "planner", *(["teleop"] if teleop else [])], scene, seed,
         start, None, out.parent / "logs", timeout_s, progress,
-        {"memory": str(memory), "driver": "teleop" if teleop else "expert",
+        {"memory": str(memory), "map": "", "driver": "teleop" if teleop else "expert",
          "dataset": str(out), "localize": False, "explore": explore, "seed": explore_seed},
         f"retrace {scene}")
     end = events[-1] if events else {"event": "none", "detail": {}}
@@ -359,7 +359,7 @@ def repeat(flow: Dataflow, scene: str, memory: Path, seed: int = 0,
     # A bounded run: three times the taught traversal's frames is far more than a
     # successful repeat needs (the paper's took fewer steps than the teaching).
     taught = int(mem.meta.get("source_frames", len(mem)))
-    planner: dict[str, Any] = {"memory": str(memory), "driver": "navigator",
+    planner: dict[str, Any] = {"memory": str(memory), "map": "", "driver": "navigator",
                                "max_steps": max(200, 3 * taught)}
     if model is not None:
         flow = flow.with_params(policy={"model": model})
@@ -395,7 +395,7 @@ def navigate(flow: Dataflow, scene: str, map_dir: Path, goal: int,
         raise TaskError(f"goal node {goal} is not in the map {map_dir} (0..{len(topo) - 1})")
     if model is not None:
         flow = flow.with_params(policy={"model": model})
-    planner = {"map": str(map_dir), "goal": int(goal), "driver": "navigator",
+    planner = {"map": str(map_dir), "memory": "", "goal": int(goal), "driver": "navigator",
                "max_steps": max_steps}
     log_dir = (recording.parent if recording is not None else Path(map_dir)) / "logs"
     events, traj = _run_planner(flow, NAVIGATION_OPERATORS, scene, seed, start, recording,
