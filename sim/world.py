@@ -15,14 +15,40 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
-import pybullet as p
 
 from topnav.files import atomic_write_bytes
 from topnav.params import ALL_ACTIONS, D_STEP_M, HFOV_DEG, IMAGE_SIZE, THETA_STEP_RAD
 from topnav.sim.scenes import SCENES, Part, Route, SceneSpec, build_scene
 from topnav.sim.textures import cache_dir, texture_file
+
+
+def _import_pybullet() -> ModuleType:
+    """pybullet prints its build time on import: keep it out of people's output (commands
+    print one line for a mistake) and out of `--json` output."""
+    import ctypes
+    import os
+    import sys
+
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = {fd: os.dup(fd) for fd in (1, 2)}
+    try:
+        with open(os.devnull, "w") as null:
+            for fd in saved:
+                os.dup2(null.fileno(), fd)
+            import pybullet
+            ctypes.CDLL(None).fflush(None)  # C stdio may still hold it in a buffer
+    finally:
+        for fd, copy in saved.items():
+            os.dup2(copy, fd)
+            os.close(copy)
+    return pybullet
+
+
+p = _import_pybullet()
 
 CAMERA_HEIGHT_M = 1.0
 AGENT_RADIUS_M = 0.2

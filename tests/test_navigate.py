@@ -1,0 +1,112 @@
+"""Topological navigation end to end through real processes (camera, embedding,
+registration, policy, watchdog, planner, recorder over Zenoh on a free loopback port): the
+demo's room map of two teach routes, and an obstacle on the first route that forces a
+recovery. SIFT registration keeps it quick; the shipped castle-trained navigator drives."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import free_endpoint
+
+from topnav.dataflow import load_dataflow
+from topnav.recording import iter_messages
+from topnav.scenarios import DEMO_MAP, DEMO_TASK, run_task
+from topnav.topomap import TopologicalMap
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def flow():
+    return load_dataflow(ROOT / "dataflow.yaml").with_overrides({
+        "zenoh.endpoint": free_endpoint(), "registration.backend": "sift",
+        "policy.model": str(ROOT / "models" / "navigator.npz"),
+    })
+
+
+@pytest.fixture(scope="module")
+def demo(flow, tmp_path_factory) -> dict:
+    out = tmp_path_factory.mktemp("demo")
+    return {"out": out, "row": run_task(flow, DEMO_TASK, out)}
+
+
+def test_the_map_holds_both_routes_and_edges_between_them(demo) -> None:
+    topo = TopologicalMap.load(demo["out"] / DEMO_MAP.scene / f"map-{DEMO_MAP.scene}")
+    assert [Path(m["source"]).stem for m in topo.memories] == [
+        f"teach-room-{r}" for r in DEMO_MAP.routes]
+    memory = {n: d["memory"] for n, d in topo.graph.nodes(data=True)}
+    kinds = {d["kind"] for *_, d in topo.graph.edges(data=True)}
+    assert kinds == {"teach", "visual"}
+    assert any(memory[u] != memory[v] for u, v in topo.graph.edges)
+    assert topo.graph.graph["eps_visual"] == DEMO_MAP.eps_visual
+
+
+def test_an_obstacle_on_the_path_is_recovered_from(demo) -> None:
+    row, detail = demo["row"], demo["row"]["detail"]
+    causes = [r["cause"] for r in detail["recoveries"]]
+    assert "obstacle" in causes, causes
+    blocked = next(r for r in detail["recoveries"] if r["cause"] == "obstacle")
+    assert blocked["edge"] in detail["removed_edges"]
+    assert detail["path_initial"][0] == detail["initial_node"]
+    assert detail["path_final"][-1] == detail["goal"]
+    assert row["finished"], detail["reason"]
+    assert row["goal_distance_m"] <= 0.25
+    assert Path(row["png"]).stat().st_size > 10_000
+
+
+def test_the_robot_never_entered_the_obstacle(demo) -> None:
+    from topnav.bus import decode
+
+    x, y, size = DEMO_TASK.obstacles[0]
+    poses = [decode(p, "topnav.RGBD")["pose_gt"]
+             for _t, p, _s in iter_messages(demo["row"]["recording"], topics="*/camera/rgbd")]
+    assert len(poses) > 10
+    # The disc (radius 0.2 m) never overlaps the box: the sim refuses such moves anyway,
+    # and the planner must not have driven forward into it.
+    gap = np.max(np.abs(np.array(poses)[:, :2] - [x, y]), axis=1) - size / 2
+    assert gap.min() > 0.0
+
+
+def topnav(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "topnav", *args], capture_output=True,
+                          text=True, timeout=120, cwd=ROOT)
+
+
+def test_map_info_prints_the_summary(demo) -> None:
+    out = topnav("map", "info", str(demo["out"] / "room" / "map-room"), "--json")
+    assert out.returncode == 0, out.stderr
+    info = json.loads(out.stdout)
+    assert set(info) >= {"nodes", "edges", "memories", "thresholds"}
+    assert info["memories"][0]["first_node"] == 0
+    assert info["thresholds"]["eps_visual"] == DEMO_MAP.eps_visual
+    text = topnav("map", "info", str(demo["out"] / "room" / "map-room")).stdout
+    assert "nodes" in text and "{" not in text
+
+
+@pytest.mark.parametrize("args, words", [
+    (("map", "info", "no/such/map"), "not found"),
+    (("map", "build", "no/such.mcap", "--out", "x"), "no such recording"),
+    (("navigate", "--map", "no/such/map", "--env", "room", "--start", "1,1,0", "--goal", "0"),
+     "not found"),
+    (("navigate", "--map", "m", "--env", "moon", "--start", "1,1,0", "--goal", "0"), "moon"),
+])
+def test_bad_input_is_one_line_and_exit_2(args, words: str, tmp_path: Path) -> None:
+    out = topnav(*args)
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0] and "Traceback" not in out.stderr
+
+
+def test_map_build_refuses_a_file_that_is_not_a_recording(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not an mcap file at all")
+    out = topnav("map", "build", str(bad), "--out", str(tmp_path / "map"))
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert str(bad) in out.stderr
+    assert not (tmp_path / "map").exists()
