@@ -66,7 +66,7 @@ SCENE_MAPS: dict[str, SceneMap] = {
     "apartment": SceneMap("apartment", ("right", "left"), 0.90, 0.92),
     "room": SceneMap("room", ("left", "right-south", "right-bed", "right-top", "right-corner"),
                      0.94, 0.82),
-    "castle": SceneMap("castle", ("loop", "door-to-door"), 0.90, 0.92),
+    "castle": SceneMap("castle", ("loop", "door-to-door", "gallery"), 0.90, 0.92),
     "house": SceneMap("house", ("family-dining", "bedroom-entry"), 0.90, 0.92),
 }
 
@@ -77,9 +77,9 @@ PAPER_TASKS: tuple[Task, ...] = (
     Task(4, "room", "medium range", ("right-bed", 0), ("right-bed", -1)),
     Task(5, "room", "long range, obstacle on the planned path", ("right-south", 0),
          ("right-south", -1), obstacles=((3.75, 0.9, 0.3),), expect="obstacle"),
-    Task(6, "castle", "door to door across both teach routes, a scene change",
-         ("door-to-door", 0), ("loop", -1), changes=((6.0, 13.2, 1.5),),
-         expect="low_similarity"),
+    Task(6, "castle", "corridor door to the west door across two teach routes (they share "
+         "the gallery), a scene change in the gallery", ("gallery", 0), ("door-to-door", -1),
+         changes=((26.9, 11.0, 1.5),), expect="low_similarity"),
     Task(7, "castle", "extended loop", ("loop", 0), ("loop", -1)),
     Task(8, "house", "across the main corridor on both teach routes, a scene change",
          ("family-dining", 0), ("bedroom-entry", -1), changes=((9.0, 5.2, 1.5),),

@@ -3,8 +3,9 @@
 ``--suite paper``: the eight tasks of the paper's Table 2 (topnav.scenarios.PAPER_TASKS):
 each scene's routes are taught by the scripted expert, mapped with the scene's thresholds,
 and every task runs from its start to its goal node with its obstacles and scene changes.
-Prints one row per task and a summary, writes a PNG per task and ``table.md`` beside the
-paper's numbers.
+Prints one row per task and a summary, writes a PNG and a JSON row per task and
+``table.md`` beside the paper's numbers (with ``--only``, the table also takes the other
+tasks' rows left in ``--out`` by earlier runs).
 
 ``--suite random``: kidnapped starts. Per task (scenes in turn): a random map node, a start
 within 0.5 m of its keyframe (collision-free) with a uniformly random heading, and a random
@@ -65,17 +66,20 @@ def paper_suite(flow: Any, out: Path, seed: int, only: list[int] | None) -> dict
     from topnav.scenarios import PAPER_TASKS, run_task
 
     tasks = [t for t in PAPER_TASKS if not only or t.number in only]
-    rows = []
     for k, task in enumerate(tasks, start=1):
         say(f"bench nav paper [{k}/{len(tasks)}] task {task.number}: {task.scene}, {task.what}")
         t0 = time.monotonic()
         row = run_task(flow, task, out, seed=seed, progress=say)
         row["wall_s"] = round(time.monotonic() - t0, 1)
         row.pop("detail")
-        rows.append(row)
+        atomic_write_bytes(out / f"task{task.number}.json", json.dumps(row).encode())
         say(f"  -> {'finished' if row['finished'] else 'NOT finished'}, goal distance "
             f"{row['goal_distance_m']} m, {row['trajectory_m']} m driven, recovery "
             f"{row['recovery']} ({row['wall_s']} s)")
+    # The table holds every task of the suite whose row is in ``out``: those just run and,
+    # with --only, the others' rows from earlier runs into the same folder.
+    rows = [json.loads((out / f"task{t.number}.json").read_text()) for t in PAPER_TASKS
+            if (out / f"task{t.number}.json").is_file()]
     table = out / "table.md"
     atomic_write_bytes(table, markdown_table(rows).encode())
     return {"tasks": rows, "summary": summary_of(rows), "table": str(table)}
