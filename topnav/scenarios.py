@@ -116,6 +116,10 @@ def teach_scene(flow: Dataflow, spec: SceneMap, out: Path, seed: int = 0,
     try:
         summary = TopologicalMap.load(map_dir).summary()
         summary["map"] = str(map_dir)
+        wanted = {"eps_visual": spec.eps_visual, "eps_z": spec.eps_z,
+                  "eps_lateral": spec.eps_lateral}
+        if summary["thresholds"] != wanted or len(summary["memories"]) != len(spec.routes):
+            raise MapFileError(f"{map_dir} was built with other thresholds or routes")
     except MapFileError:
         from topnav.cli.common import ProgressBar
 

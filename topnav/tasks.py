@@ -448,7 +448,8 @@ def describe_event(ev: dict[str, Any]) -> str:
     """One planner event as a short line for people; '' for the ones not worth a line."""
     d, seq, what = ev["detail"], ev["seq"], ev["event"]
     if what == "keyframe":
-        return f"step {seq}  keyframe {d['keyframe']} is next (path position {d['index']})"
+        where = f" (path position {d['index']})" if "index" in d else ""
+        return f"step {seq}  keyframe {d['keyframe']} is next{where}"
     if what == "localized":
         path = d.get("path") or []
         return (f"step {seq}  localized at node {d['keyframe']} (cost {d.get('cost')}); "
