@@ -170,6 +170,22 @@ def command(ctx: OperatorContext, seq: int, action: str) -> None:
                 source=ctx.params["driver"])
 
 
+NAVIGATION_INPUTS = ("registration", "embedding", "policy", "obstacle", "frame")
+
+
+def frame_inputs(ctx: OperatorContext, box: dict[str, Any], names: tuple[str, ...], seq: int,
+                 event: Any) -> dict[str, Any] | None:
+    """Frame ``seq``'s messages from ``names`` under one deadline; None (and a ``stopped``
+    event naming the late ones) when any missed it."""
+    got = gather({k: box[k] for k in names}, seq, ctx.params["deadline_s"], ctx.stop)
+    late = [k for k, v in got.items() if v is None]
+    if late:
+        event(seq, "stopped", reason=f"{', '.join(late)} of frame {seq} missed the "
+                                     f"{ctx.params['deadline_s']} s deadline")
+        return None
+    return got
+
+
 def next_frame(ctx: OperatorContext, box: dict[str, Any], seq: int, event: Any) -> bool:
     """Wait for frame ``seq + 1`` (the answer to the command just sent)."""
     if box["frame"].wait_for(seq + 1, timeout=ctx.params["deadline_s"], stop=ctx.stop) is None:
@@ -192,15 +208,10 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], keyframes: Any, graph: A
                       eps_nav=p["eps_nav"], top_k=p["top_k"],
                       max_relocalizations=p["max_relocalizations"], localize=p["localize"],
                       navigator_options={"low_similarity_frames": p["low_similarity_frames"]})
-    inputs = {k: box[k] for k in ("registration", "embedding", "policy", "obstacle", "frame")}
     for _ in range(p["max_steps"]):
         if mission.localizing:
-            got = gather({k: box[k] for k in ("embedding", "obstacle")}, seq, p["deadline_s"],
-                         ctx.stop)
-            late = [k for k, v in got.items() if v is None]
-            if late:
-                event(seq, "stopped", reason=f"{', '.join(late)} of frame {seq} missed the "
-                                             f"{p['deadline_s']} s deadline")
+            got = frame_inputs(ctx, box, ("embedding", "obstacle"), seq, event)
+            if got is None:
                 return
             candidates = mission.candidates(got["embedding"]["vector"])
             if not candidates:
@@ -216,11 +227,8 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], keyframes: Any, graph: A
             decision = mission.localized(seq, poses_from(loc), blocked_at_m=blocked)
         else:
             ask(seq, mission.active_keyframe)
-            got = gather(inputs, seq, p["deadline_s"], ctx.stop)
-            late = [k for k, v in got.items() if v is None]
-            if late:
-                event(seq, "stopped", reason=f"{', '.join(late)} of frame {seq} missed the "
-                                             f"{p['deadline_s']} s deadline")
+            got = frame_inputs(ctx, box, NAVIGATION_INPUTS, seq, event)
+            if got is None:
                 return
             active = mission.active_keyframe
             decision = mission.step(FrameInputs(
@@ -261,12 +269,8 @@ def retrace(ctx: OperatorContext, box: dict[str, Any], memory: Any, seq: int, ev
     try:
         for _ in range(p["max_steps"]):
             ask(seq, retracer.active)
-            got = gather({k: box[k] for k in ("registration", "frame")}, seq, p["deadline_s"],
-                         ctx.stop)
-            late = [k for k, v in got.items() if v is None]
-            if late:
-                event(seq, "stopped", reason=f"{', '.join(late)} of frame {seq} missed the "
-                                             f"{p['deadline_s']} s deadline")
+            got = frame_inputs(ctx, box, ("registration", "frame"), seq, event)
+            if got is None:
                 return
             pose = relative_pose_from(got["registration"])
             if human:
