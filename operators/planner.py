@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from topnav.bus import encode, gather
-from topnav.localize import LOCALIZE_TOP_K
+from topnav.localize import LOCALIZE_ACCEPT_COST, LOCALIZE_TOP_K
 from topnav.params import EPS_NAV
 from topnav.runtime import OperatorContext, operator_context
 
@@ -41,6 +41,8 @@ PARAMS = {
     "goal": -1,
     "top_k": LOCALIZE_TOP_K,  # keyframes registered per localization; 0: all (paper A4)
     "max_relocalizations": 5,
+    # A dearer localization is taken only after looking around (topnav.mission).
+    "accept_cost": LOCALIZE_ACCEPT_COST,
     # Low similarity must last this many frames before a map recovery: one frame below eps_nav
     # is often a view between keyframes (our embedder's cosines are compressed, see
     # topnav.scenarios), and the ok registration beside it says the robot is on its way.
@@ -206,7 +208,8 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], keyframes: Any, graph: A
     mission = Mission(keyframes.embeddings, goal, graph=graph,
                       route=None if graph is not None else range(len(keyframes)),
                       eps_nav=p["eps_nav"], top_k=p["top_k"],
-                      max_relocalizations=p["max_relocalizations"], localize=p["localize"],
+                      max_relocalizations=p["max_relocalizations"],
+                      accept_cost=p["accept_cost"], localize=p["localize"],
                       navigator_options={"low_similarity_frames": p["low_similarity_frames"]})
     for _ in range(p["max_steps"]):
         if mission.localizing:

@@ -31,7 +31,8 @@ class Part:
     role "box": furniture (``center``, ``size`` = (sx, sy, sz) in the part's frame, ``yaw``,
     bottom at ``z0``); role "floor" / "ceiling": a horizontal rectangle at height ``z0``.
     ``solid`` parts block the agent. ``theme`` makes surfaces share a wallpaper pattern;
-    ``tile_m`` repeats a square texture of that size instead of covering the surface once.
+    ``tile_m`` covers a floor with square pieces of that size, each with its own texture
+    (full texture density on a large floor, no repetition).
     """
 
     name: str

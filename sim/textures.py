@@ -146,10 +146,20 @@ def _motif_tile(rng: np.random.Generator, size: int) -> Image:
     return tile
 
 
-def _tiled(tile: Image, h: int, w: int) -> Image:
-    th, tw = tile.shape[:2]
-    reps = (h // th + 1, w // tw + 1, 1)
-    return np.tile(tile, reps)[:h, :w].copy()
+def _tiled(tile: Image, h: int, w: int, rng: np.random.Generator) -> Image:
+    """A square motif tiled over h x w, each tile turned or mirrored at random.
+
+    The layout repeats, the detail does not: a strictly periodic wall let registration
+    match a corridor view to the view a few periods (metres) further along with a hundred
+    inliers, and the robot then believed it had reached keyframes it had not.
+    """
+    size = tile.shape[0]
+    variants = [np.rot90(t, k) for t in (tile, tile[:, ::-1]) for k in range(4)]
+    rows, cols = h // size + 1, w // size + 1
+    picks = rng.integers(len(variants), size=(rows, cols))
+    img = np.concatenate([np.concatenate([variants[i] for i in row], axis=1)
+                          for row in picks], axis=0)
+    return np.ascontiguousarray(img[:h, :w])
 
 
 def wallpaper(rng: np.random.Generator, h: int, w: int, d: float,
@@ -161,7 +171,7 @@ def wallpaper(rng: np.random.Generator, h: int, w: int, d: float,
     """
     pattern_rng = theme if theme is not None else rng
     tile = _motif_tile(pattern_rng, max(8, int(pattern_rng.uniform(0.12, 0.3) * d)))
-    img = _tiled(tile, h, w)
+    img = _tiled(tile, h, w, rng)
     img = _shade(img, rng, 0.15)
     # Sparse decorations over the pattern break its repetition at small scale.
     _shapes(img, rng, int(w * h / (d * d) * 6), (0.03 * d, 0.2 * d))
@@ -305,10 +315,15 @@ def ceiling(rng: np.random.Generator, h: int, w: int, d: float) -> Image:
     img[:] = _color(rng, 170, 240)
     panel = max(8, int(rng.uniform(0.4, 0.8) * d))
     line = _color(rng, 60, 160)
-    for x in range(0, w, panel):
-        img[:, x:x + 3] = line
-    for y in range(0, h, panel):
-        img[y:y + 3] = line
+    # Panels of varied size: a regular grid's crossings align any two views of a long room.
+    for extent, axis in ((w, 1), (h, 0)):
+        at = int(rng.uniform(0, panel))
+        while at < extent:
+            if axis:
+                img[:, at:at + 3] = line
+            else:
+                img[at:at + 3] = line
+            at += int(panel * rng.uniform(0.6, 1.5))
     _shapes(img, rng, int(w * h / (d * d) * 5), (0.05 * d, 0.4 * d))
     return _shade(img, rng, 0.1)
 
@@ -321,18 +336,21 @@ def stone(rng: np.random.Generator, h: int, w: int, d: float,
     bw = int(bh * pattern_rng.uniform(1.6, 2.4))
     base = np.array(_color(pattern_rng, 110, 200), np.float32)
     img = np.empty((h, w, 3), np.uint8)
-    for row, y0 in enumerate(range(0, h, bh)):
-        off = (bw // 2) * (row % 2)
-        for x0 in range(-off, w, bw):
+    # Blocks of varied length, as in real ashlar: a regular grid repeats along a wall.
+    for y0 in range(0, h, bh):
+        x0 = -int(rng.uniform(0, bw))
+        while x0 < w:
+            length = int(bw * rng.uniform(0.6, 1.5))
             c = np.clip(base * rng.uniform(0.7, 1.2), 0, 255).astype(np.uint8)
-            img[y0:y0 + bh, max(0, x0):x0 + bw] = c
-            cv2.rectangle(img, (x0, y0), (x0 + bw, y0 + bh), (70, 65, 60), 2)
+            img[y0:y0 + bh, max(0, x0):x0 + length] = c
+            cv2.rectangle(img, (x0, y0), (x0 + length, y0 + bh), (70, 65, 60), 2)
+            x0 += length
     img = _shade(img, rng, 0.15)
     _shapes(img, rng, int(w * h / (d * d) * 3), (0.03 * d, 0.12 * d))
     # Frieze band of the theme's motif and, under it, portraits spaced along the wall.
     fh = max(6, int(0.4 * d))
     tile = _motif_tile(pattern_rng, fh)
-    img[:fh] = _tiled(tile, fh, w)
+    img[:fh] = _tiled(tile, fh, w, rng)
     x = int(rng.uniform(0.3, 1.0) * d)
     while x < w - 0.8 * d:
         pw = int(rng.uniform(0.7, 1.8) * d)

@@ -251,20 +251,29 @@ def _box_mesh(part: Part) -> tuple[_Mesh, float, float]:
     return mesh, tw, th
 
 
-def _flat_mesh(part: Part) -> tuple[_Mesh, float, float]:
-    """A floor (facing up) or ceiling (facing down) rectangle."""
+def _flat_meshes(part: Part) -> list[tuple[_Mesh, float, float]]:
+    """A floor (facing up) or ceiling (facing down) rectangle; with ``tile_m``, square
+    pieces of that size, each with a texture of its own (one texture repeated would make
+    the floor repeat every ``tile_m``, and registration fits whole-piece shifts)."""
     cx, cy = part.center
     sx, sy, _ = part.size
-    tw, th = (part.tile_m, part.tile_m) if part.tile_m else (sx, sy)
-    uv = (0.0, 0.0, sx / tw, sy / th)
-    mesh = _Mesh()
-    if part.role == "floor":
-        mesh.face(np.array([cx - sx / 2, cy - sy / 2, part.z0]), np.array([sx, 0, 0.0]),
-                  np.array([0, sy, 0.0]), uv)
-    else:
-        mesh.face(np.array([cx - sx / 2, cy + sy / 2, part.z0]), np.array([sx, 0, 0.0]),
-                  np.array([0, -sy, 0.0]), uv)
-    return mesh, tw, th
+    step = part.tile_m or max(sx, sy)
+    x0, y0 = cx - sx / 2, cy - sy / 2
+    meshes = []
+    for px in np.arange(0.0, sx - 1e-9, step):
+        for py in np.arange(0.0, sy - 1e-9, step):
+            w, h = min(step, sx - px), min(step, sy - py)
+            tw, th = (step, step) if part.tile_m else (sx, sy)
+            uv = (0.0, 0.0, w / tw, h / th)
+            mesh = _Mesh()
+            if part.role == "floor":
+                mesh.face(np.array([x0 + px, y0 + py, part.z0]), np.array([w, 0, 0.0]),
+                          np.array([0, h, 0.0]), uv)
+            else:
+                mesh.face(np.array([x0 + px, y0 + py + h, part.z0]), np.array([w, 0, 0.0]),
+                          np.array([0, -h, 0.0]), uv)
+            meshes.append((mesh, tw, th))
+    return meshes
 
 
 def part_meshes(part: Part) -> list[tuple[_Mesh, float, float]]:
@@ -274,7 +283,7 @@ def part_meshes(part: Part) -> list[tuple[_Mesh, float, float]]:
     if part.role == "box":
         return [_box_mesh(part)]
     if part.role in ("floor", "ceiling"):
-        return [_flat_mesh(part)]
+        return _flat_meshes(part)
     raise ValueError(f"part {part.name!r}: unknown role {part.role!r}")
 
 

@@ -195,6 +195,44 @@ def test_turns_restart_after_localizing(graph: nx.DiGraph) -> None:
     assert d.command == NO_MOTION and d.events[0][0] == "localized"
 
 
+FAR = seen((3.0, 0.0, 0.0))  # cost 12: above the default accept_cost (8)
+FARTHER = seen((4.0, 0.0, 0.0))  # cost 16
+
+
+def test_a_far_localization_is_taken_only_after_looking_around(graph: nx.DiGraph) -> None:
+    m = Mission(embeddings(), GOAL, graph=graph, search_turns=4)
+    looks = [{0: FARTHER}, {1: FAR}, {0: FARTHER}, {}]  # the cheapest (12) at the 2nd heading
+    decisions = [m.localized(seq, poses) for seq, poses in enumerate(looks, start=1)]
+    assert [d.command for d in decisions] == ["left"] * 4 and m.localizing
+    assert decisions[0].events[0][1]["reason"] == (
+        "the nearest frontal keyframe 0 is far (cost 16.0 > 8); looking around")
+    # Back at the first heading after a full turn: 16 is not within the margin of 12 ...
+    d = m.localized(5, {0: FARTHER})
+    assert d.command == "left" and "turning back to the cheapest seen (12.0)" in (
+        d.events[0][1]["reason"])
+    # ... the second heading again (a little noisier) is.
+    d = m.localized(6, {1: seen((3.3, 0.0, 0.0))})
+    assert d.command == NO_MOTION and d.events[0][0] == "localized"
+    assert d.events[0][1]["keyframe"] == 1 and m.path == [1, 2, 3]
+
+
+def test_a_near_localization_is_taken_at_once(graph: nx.DiGraph) -> None:
+    m = Mission(embeddings(), GOAL, graph=graph, search_turns=4)
+    d = m.localized(1, {0: NEAR, 1: FAR})
+    assert d.command == NO_MOTION and d.events[0][1]["keyframe"] == 0
+
+
+def test_looking_around_ends_after_a_second_turn_with_the_best_at_hand(
+        graph: nx.DiGraph) -> None:
+    # accept_cost 0: nothing is near enough; the costs drift up, so no heading matches the
+    # first look within the margin, and after two full turns the robot takes what it sees.
+    m = Mission(embeddings(), GOAL, graph=graph, search_turns=2, accept_cost=0.0)
+    commands = [m.localized(seq, {0: seen((1.0 + seq, 0.0, 0.0))}).command
+                for seq in range(1, 6)]
+    assert commands == ["left"] * 4 + [NO_MOTION]
+    assert m.path == [0, 1, 2, 3]
+
+
 # --------------------------------------------------------------------------- (c) reachability
 
 

@@ -1,7 +1,8 @@
 """Topological navigation end to end through real processes (camera, embedding,
 registration, policy, watchdog, planner, recorder over Zenoh on a free loopback port): the
 demo's room map of two teach routes, and an obstacle on the first route that forces a
-recovery. SIFT registration keeps it quick; the shipped castle-trained navigator drives."""
+recovery. DISK + LightGlue registration (with SIFT the robot no longer gets past the obstacle);
+the shipped castle-trained navigator drives."""
 
 from __future__ import annotations
 
@@ -25,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def flow():
     return load_dataflow(ROOT / "dataflow.yaml").with_overrides({
-        "zenoh.endpoint": free_endpoint(), "registration.backend": "sift",
+        "zenoh.endpoint": free_endpoint(),
         "policy.model": str(ROOT / "models" / "navigator.npz"),
     })
 

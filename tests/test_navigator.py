@@ -201,12 +201,41 @@ def test_low_similarity_with_map_waits_for_a_streak(graph: nx.DiGraph) -> None:
         Navigator([0, 1], low_similarity_frames=0)
 
 
-def test_oscillation_never_turns_into_forward_while_blocked() -> None:
+def test_low_similarity_before_the_first_keyframe_follows_the_registration(
+        graph: nx.DiGraph) -> None:
+    # No edge to disconnect yet (the robot was just localized on keyframe 0): the frame is
+    # followed; once on the edge 0 -> 1 the same similarity recovers.
+    run = Run(Navigator([0, 1, 2, 3], graph=graph, eps_nav=0.84, max_lost=3))
+    d = run("forward", similarity=0.5)
+    assert d.command == "forward" and d.events[0][1]["action"] == "continue"
+    assert run("update", similarity=0.5).command == "update"
+    d = run("forward", similarity=0.5)
+    assert d.command is None and d.done and d.relocalize  # no path once 0 -> 1 is removed
+    assert names(d) == ["recovery", "edge_removed"]
+    # A streak of max_lost frames before the first keyframe: localize again.
+    run = Run(Navigator([0, 1, 2, 3], graph=graph, eps_nav=0.84, max_lost=3))
+    run("left", similarity=0.5)
+    run("left", similarity=0.5)
+    assert run("left", similarity=0.9).command == "left"  # counted in all, not in a row
+    d = run("left", similarity=0.5)
+    assert d.done and d.relocalize and "in 3 frames before reaching the first keyframe 0" in (
+        d.reason)
+
+
+def test_oscillation_in_front_of_an_obstacle_is_a_blocked_forward(graph: nx.DiGraph) -> None:
     run = Run(Navigator([0, 1]))
     assert run("left").command == "left"
-    assert run("right", obstacle=True).command == "right"
-    assert run("left", bumped=True).command == "left"
-    assert run("right").command == "forward"  # the way is clear again: the usual rule
+    d = run("right", obstacle=True)  # never forward; without a map: hold
+    assert d.command == NO_MOTION and names(d) == ["recovery", "recovery"]
+    assert [e[1]["cause"] for e in d.events] == ["oscillation", "obstacle"]
+    assert run("left", bumped=True).command == "left"  # after the hold: no oscillation
+    assert run("right").command == "forward"  # the way is clear: the usual rule
+    run = Run(Navigator([0, 1, 2, 3], graph=graph))
+    run("update")
+    run("update")
+    run("left")
+    d = run("right", obstacle=True)  # with a map: edge 1 -> 2 is removed, 1 -> 4 taken
+    assert d.command == NO_MOTION and d.keyframe == 4 and "edge_removed" in names(d)
 
 
 def test_obstacle_is_checked_before_similarity(graph: nx.DiGraph) -> None:

@@ -225,3 +225,36 @@ def test_egl_renderer_when_available() -> None:
         pytest.skip("EGL present but unusable here: " + proc.stderr.strip().splitlines()[-1])
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert float(proc.stdout.strip().splitlines()[-1]) < 0.02
+
+
+def test_large_floors_are_pieces_with_textures_of_their_own() -> None:
+    from topnav.sim.world import part_meshes
+
+    hall = next(q for q in build_scene("castle", 0).parts if q.name == "hall-floor")
+    pieces = part_meshes(hall)
+    assert hall.tile_m == 6.4 and len(pieces) == 4 * 3  # 24 x 16 m in 6.4 m squares
+    area = sum(float(np.prod(np.ptp(np.asarray(m.vertices)[:, :2], axis=0))) for m, _, _ in pieces)
+    assert area == pytest.approx(24 * 16)
+
+
+def test_a_corridor_view_does_not_register_to_the_view_metres_further_along() -> None:
+    """Periodic floors and walls once registered the castle corridor to itself 6.4 m on
+    (one floor texture further) with 70-90 inliers; the robot then skipped keyframes."""
+    from topnav.registration import Registrar
+    from topnav.sim.world import intrinsics
+
+    reg = Registrar("disk+lightglue")
+    with make_env("castle", seed=0) as env:
+        views = {x: env.reset((x, y, 0.0)) for x, y in ((5.0, 12.0), (5.5, 12.0),
+                                                        (12.0, 12.0), (7.5, 17.75),
+                                                        (14.25, 17.75))}
+    K = intrinsics()
+
+    def inliers(a: float, b: float) -> int:
+        r = reg.register(views[a].rgb, views[a].depth, reg.features(views[b].rgb),
+                         views[b].depth, K)
+        return r.inliers if r.ok else 0
+
+    assert inliers(5.0, 5.5) > 100  # half a metre on: the true match
+    assert inliers(5.0, 12.0) < 30
+    assert inliers(7.5, 14.25) < 30

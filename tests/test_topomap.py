@@ -133,6 +133,21 @@ def test_only_visually_similar_pairs_are_registered() -> None:
     assert G.graph["pairs_visual"] == len(want)
 
 
+def test_pairs_a_teach_edge_joins_are_not_registered() -> None:
+    reg = Registrations()
+    joined = [(0, 1), (1, 2)]
+    G = build_topological_map(embeddings(), reg, eps_visual=0.94, symmetric=True,
+                              joined=joined)
+    s = similarity_matrix(embeddings())
+    want = {(i, j) for i in range(7) for j in range(i + 1, 7) if s[i, j] > 0.94} - set(joined)
+    assert {(0, 1), (1, 2)} <= {(i, j) for i in range(7) for j in range(i + 1, 7)
+                                if s[i, j] > 0.94}  # they would pass the visual test
+    assert set(reg.calls) == want and G.graph["pairs_registered"] == len(want)
+    assert not G.has_edge(0, 1) and not G.has_edge(1, 0)
+    add_teach_edges(G, [{"first_node": 0, "last_node": 2}], embeddings())
+    assert G.edges[0, 1]["kind"] == G.edges[1, 2]["kind"] == "teach"
+
+
 def test_failed_registration_makes_no_edge() -> None:
     G = build_topological_map(embeddings(), Registrations(fail={(0, 1)}), eps_visual=0.94)
     assert not G.has_edge(0, 1) and G.has_edge(0, 2)

@@ -36,6 +36,11 @@ TIE = 1e-9  # costs this close are a tie (A4: the lowest index wins)
 ON_KEYFRAME_M = D_STEP_M / 2
 # Keyframes registered per localization in the default mode: `topnav bench localize` picks it.
 LOCALIZE_TOP_K = 12
+# A localization this cheap (cost C below: about 1 m and 40 deg) is taken at once; a dearer
+# one only after looking around (topnav.mission): from a kidnapped start the cheapest
+# frontal keyframe at the first heading is often metres away, and one near the robot
+# lies behind it.
+LOCALIZE_ACCEPT_COST = 8.0
 
 
 def candidate_keyframes(

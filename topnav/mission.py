@@ -18,7 +18,10 @@ Two settings:
   path-retracing tasks 1 and 2.
 
 Relocalization (beyond the paper): when no keyframe is frontal, the robot turns in place one
-``theta_step`` at a time, localizing at each heading, for at most a full turn. With a map,
+``theta_step`` at a time, localizing at each heading, for at most a full turn. A localization
+dearer than ``accept_cost`` is not taken at once either: the robot looks around for a full
+turn, remembering the cheapest cost it saw, then turns on until a heading gives one within
+``LOOK_AROUND_MARGIN`` of it (at most a second full turn). With a map,
 when the navigator gives up (no edge left to remove, no path once an edge is removed) the
 mission localizes again (the ``top_k`` keyframes most similar to the view, the one it
 failed on excluded) and replans on the edited graph from there, at most
@@ -29,6 +32,7 @@ reachable. The robot never moves forward without a registration to follow.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -36,7 +40,13 @@ import networkx as nx
 import numpy as np
 
 from topnav import geometry
-from topnav.localize import LOCALIZE_TOP_K, TIE, candidate_keyframes, localization_costs
+from topnav.localize import (
+    LOCALIZE_ACCEPT_COST,
+    LOCALIZE_TOP_K,
+    TIE,
+    candidate_keyframes,
+    localization_costs,
+)
 from topnav.navigator import FULL_TURN, NO_MOTION, Decision, FrameInputs, Navigator
 from topnav.params import EPS_NAV
 from topnav.planner import replan
@@ -45,6 +55,10 @@ SEARCH_TURN = "left"
 # A keyframe this close to the straight line ahead (m, either side) is reached through the
 # corridor the robot's disc sweeps: blocked when that corridor is.
 CORRIDOR_HALF_WIDTH_M = 0.3
+# After a full turn of looking around, a heading whose cost is within this of the cheapest
+# seen is taken (A4 cost units: 2 = half a metre or 20 deg; registration noise between
+# the two looks at one heading).
+LOOK_AROUND_MARGIN = 2.0
 
 
 def behind_obstacle(pose: Any, blocked_at_m: float) -> bool:
@@ -79,6 +93,7 @@ class Mission:
         top_k: int = LOCALIZE_TOP_K,
         max_relocalizations: int = 5,
         search_turns: int = FULL_TURN,
+        accept_cost: float = LOCALIZE_ACCEPT_COST,
         localize: bool = True,
         navigator_options: Mapping[str, Any] | None = None,
     ) -> None:
@@ -99,6 +114,7 @@ class Mission:
         self.top_k = top_k if graph is not None else 0
         self.max_relocalizations = max_relocalizations
         self.search_turns = search_turns
+        self.accept_cost = float(accept_cost)
         self.navigator_options = dict(navigator_options or {})
         self.navigator: Navigator | None = None
         self.localizing = True
@@ -107,6 +123,7 @@ class Mission:
         self.path_initial: list[int] = []
         self.removed_edges: list[tuple[int, int]] = []
         self._turns = 0
+        self._best_seen = math.inf  # the cheapest localization seen while looking around
         self._exclude: set[int] = set()
         if not localize:
             first = self.route[0] if self.route is not None else None
@@ -153,21 +170,35 @@ class Mission:
         if blocked_at_m is not None:
             costs = {k: c for k, c in costs.items()
                      if not behind_obstacle(poses[k], blocked_at_m)}
-        for node in by_cost(costs):
-            path = self._plan(node)
-            if path is not None:
+        choice = next(((node, path) for node in by_cost(costs)
+                       if (path := self._plan(node)) is not None), None)
+        if choice is not None:
+            node, path = choice
+            cost = costs[node]
+            self._best_seen = min(self._best_seen, cost)
+            looked = self._turns >= self.search_turns
+            if (cost <= self.accept_cost or self._turns >= 2 * self.search_turns
+                    or (looked and cost <= self._best_seen + LOOK_AROUND_MARGIN)):
                 self.localizing = False
                 self._turns = 0
-                events = [("localized", {"keyframe": node, "cost": round(costs[node], 3),
+                self._best_seen = math.inf
+                events = [("localized", {"keyframe": node, "cost": round(cost, 3),
                                          "path": path, "attempt": self.relocalizations})]
                 self._start(node, path)
                 return Decision(seq, NO_MOTION, self.active_keyframe, False, "", events)
+            why = (f"the nearest frontal keyframe {node} is far (cost {cost:.1f} > "
+                   f"{self.accept_cost:g}); looking around" if not looked else
+                   f"keyframe {node} at cost {cost:.1f}; turning back to the cheapest seen "
+                   f"({self._best_seen:.1f})")
+        else:
+            why = ("no frontal keyframe" if not costs else
+                   f"no path to the goal {self.goal} from the frontal keyframes {sorted(costs)}")
         self._turns += 1
-        why = ("no frontal keyframe" if not costs else
-               f"no path to the goal {self.goal} from the frontal keyframes {sorted(costs)}")
-        if self._turns > self.search_turns:
-            return self._stop(seq, f"cannot localize: {why} after turning {self.search_turns} "
-                                   "steps in place")
+        # Nothing seen in a full turn: give up; something seen: at most a second turn.
+        limit = self.search_turns if math.isinf(self._best_seen) else 2 * self.search_turns
+        if self._turns > limit:
+            return self._stop(seq, f"cannot localize: {why} after turning {limit} steps in "
+                                   "place")
         event = ("relocalizing", {"reason": why, "turn": self._turns, "action": SEARCH_TURN})
         return Decision(seq, SEARCH_TURN, self.active_keyframe, False, "", [event])
 
@@ -207,6 +238,7 @@ class Mission:
             self._exclude.add(failed)
         self.localizing = True
         self._turns = 0
+        self._best_seen = math.inf
         events = [*decision.events, ("relocalize", {
             "reason": decision.reason, "failed_keyframe": failed,
             "attempt": self.relocalizations})]

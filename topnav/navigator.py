@@ -14,7 +14,12 @@ Rules, in the order they are applied to a frame:
    route, and the paper assumes static obstacles, but a passing one may clear.
 2. **Low similarity** (A5 line 16): embedding similarity to the active keyframe below
    ``eps_nav``. With a map: recovery, once it has lasted ``low_similarity_frames`` frames in a
-   row (1, the paper's rule, by default; until then the frame goes on to the rules below).
+   row (1, the paper's rule, by default; until then the frame goes on to the rules below),
+   and only on an edge: before the first keyframe of the path (just localized, with a
+   registration that found it frontal) there is no edge to disconnect, and localizing again
+   would pick the same keyframe (always so for the goal, which is never excluded), so the
+   frame goes on as without a map, until ``max_lost`` such frames (in all) say the
+   localization was wrong: then it stops for localizing again.
    Without a map there is nothing to replan; a ``recovery``
    event (``action: "continue"``) is reported and the frame goes on to the rules below: the
    registration is local geometric evidence, stronger than a global embedding, so an ok
@@ -29,9 +34,10 @@ Rules, in the order they are applied to a frame:
    to the next keyframe of the path (command ``update``); on the last keyframe it is
    ``finish`` and the navigation is done. A missing proposal with an ok registration stops.
    A turn proposed right after the opposite turn becomes ``forward`` (an ``oscillation``
-   recovery event): the keyframe's bearing lies between the two headings, within one turn
-   step, and an MLP boundary off by a few degrees would otherwise swing between them forever.
-   Never while the way ahead is blocked: the turn is executed as proposed.
+   recovery event) before rule 1 is applied: the keyframe's bearing lies between the two
+   headings, within one turn step, and an MLP boundary off by a few degrees would otherwise
+   swing between them forever; where the way ahead is blocked, that forward is an obstacle
+   (measured: the demo's robot turned left and right in front of the obstacle for 3000 steps).
 
 **Recovery** (4.3.3, with a map): the edge ``previous -> active`` (the last keyframe reached ->
 the one being approached) is disconnected, the path is replanned from ``previous`` to the goal
@@ -154,6 +160,7 @@ class Navigator:
         self._failures = 0
         self._blocked = 0
         self._lost = 0
+        self._lost_unreached = 0  # low-similarity frames before the path's first keyframe
         self._search: str | None = None  # turn of the current registration-failure streak
         self._hint: str | None = None  # search turn from the last ok registration
         self._last_command: str | None = None
@@ -213,16 +220,24 @@ class Navigator:
         reg_ok = reg is not None and bool(reg.ok)
         proposal = inp.action if reg_ok else None
         events: list[Event] = []
+        if proposal in UNDO and self._last_command == UNDO[proposal]:
+            # A turn that undoes the previous one: the keyframe lies between the two
+            # headings, within one turn step, so this is a forward proposal (and where the
+            # way ahead is blocked, rule 1 holds it: turning back and forth there never ends).
+            events.append(("recovery", {"cause": "oscillation", "action": "forward",
+                                        "keyframe": self.active_keyframe}))
+            proposal = "forward"
 
         # 1. obstacle while the proposal is forward: never forward.
         if (inp.obstacle or inp.bumped) and proposal == "forward":
             self._blocked += 1
             if self.graph is not None:
-                return self._recover("obstacle" if inp.obstacle else "bumped", inp.seq)
+                return self._recover("obstacle" if inp.obstacle else "bumped", inp.seq,
+                                     events=events)
             if self._blocked > self.max_blocked:
                 return self.stop(f"obstacle ahead for {self._blocked} frames and no map to "
-                                 "replan around it", inp.seq)
-            return self._decide(inp.seq, NO_MOTION, [("recovery", {
+                                 "replan around it", inp.seq, events)
+            return self._decide(inp.seq, NO_MOTION, [*events, ("recovery", {
                 "cause": "obstacle" if inp.obstacle else "bumped", "action": "hold",
                 "keyframe": self.active_keyframe, "count": self._blocked})])
         self._blocked = 0
@@ -230,9 +245,18 @@ class Navigator:
         # 2. low similarity to the active keyframe.
         if inp.similarity is not None and inp.similarity < self.eps_nav:
             self._lost += 1
-            if self.graph is not None and self._lost >= self.low_similarity_frames:
+            on_edge = self.previous_keyframe is not None
+            self._lost_unreached += not on_edge
+            if self.graph is not None and on_edge and self._lost >= self.low_similarity_frames:
                 return self._recover("low_similarity", inp.seq, similarity=inp.similarity)
-            if self._lost >= self.max_lost:
+            if self.graph is not None and self._lost_unreached >= self.max_lost:
+                # Counted in all, not in a row: a wrong localization shows as low similarity
+                # broken now and then by a frame that passes, and must not be followed for ever.
+                return self.stop(f"similarity below eps_nav {self.eps_nav} in "
+                                 f"{self._lost_unreached} frames before reaching the first "
+                                 f"keyframe {self.active_keyframe}; localize again", inp.seq,
+                                 relocalize=True)
+            if self.graph is None and self._lost >= self.max_lost:
                 return self.stop(f"similarity below eps_nav {self.eps_nav} for {self._lost} "
                                  "frames and no map to replan", inp.seq)
             events.append(("recovery", {
@@ -273,18 +297,13 @@ class Navigator:
             events.append(("keyframe", {"keyframe": self.active_keyframe,
                                         "index": self._index}))
             return self._decide(inp.seq, "update", events)
-        if (proposal in UNDO and self._last_command == UNDO[proposal]
-                and not (inp.obstacle or inp.bumped)):
-            # A turn that undoes the previous one: the keyframe lies between the two
-            # headings, within one turn step, so go forward instead of oscillating.
-            events.append(("recovery", {"cause": "oscillation", "action": "forward",
-                                        "keyframe": self.active_keyframe}))
-            proposal = "forward"
         return self._decide(inp.seq, proposal, events)
 
     # ------------------------------------------------------------------ helpers
 
     def _decide(self, seq: int, command: str, events: list[Event]) -> Decision:
+        # A search turn counts too: the policy's turn back after it becomes forward, which
+        # breaks the two-frame cycle of a registration that fails at one heading only.
         self._last_command = command
         return Decision(seq, command, self.active_keyframe, False, "", events)
 

@@ -66,7 +66,7 @@ SCENE_MAPS: dict[str, SceneMap] = {
     "apartment": SceneMap("apartment", ("right", "left"), 0.90, 0.92),
     "room": SceneMap("room", ("left", "right-south", "right-bed", "right-top", "right-corner"),
                      0.94, 0.82),
-    "castle": SceneMap("castle", ("loop", "door-to-door", "gallery"), 0.90, 0.92),
+    "castle": SceneMap("castle", ("loop", "door-to-door", "gallery"), 0.93, 0.92),
     "house": SceneMap("house", ("family-dining", "bedroom-entry"), 0.90, 0.92),
 }
 
@@ -81,8 +81,9 @@ PAPER_TASKS: tuple[Task, ...] = (
          "the gallery), a scene change in the gallery", ("gallery", 0), ("door-to-door", -1),
          changes=((26.9, 11.0, 1.5),), expect="low_similarity"),
     Task(7, "castle", "extended loop", ("loop", 0), ("loop", -1)),
-    Task(8, "house", "across the main corridor on both teach routes, a scene change",
-         ("family-dining", 0), ("bedroom-entry", -1), changes=((9.0, 5.2, 1.5),),
+    Task(8, "house", "across the main corridor on both teach routes, a scene change in the "
+         "living room",
+         ("family-dining", 0), ("bedroom-entry", -1), changes=((19.25, 9.2, 1.5),),
          expect="low_similarity"),
 )
 
@@ -114,11 +115,13 @@ def teach_scene(flow: Dataflow, spec: SceneMap, out: Path, seed: int = 0,
         recordings.append(rec)
     map_dir = out / f"map-{spec.scene}"
     try:
-        summary = TopologicalMap.load(map_dir).summary()
+        topo = TopologicalMap.load(map_dir)
+        summary = topo.summary()
         summary["map"] = str(map_dir)
         wanted = {"eps_visual": spec.eps_visual, "eps_z": spec.eps_z,
                   "eps_lateral": spec.eps_lateral}
-        if summary["thresholds"] != wanted or len(summary["memories"]) != len(spec.routes):
+        if (summary["thresholds"] != wanted or len(summary["memories"]) != len(spec.routes)
+                or topo.graph.graph.get("eps_select") != spec.eps_select):
             raise MapFileError(f"{map_dir} was built with other thresholds or routes")
     except MapFileError:
         from topnav.cli.common import ProgressBar

@@ -237,8 +237,11 @@ def build_map(sources: list[Path], out: Path, eps_select: float = EPS_SELECT,
 
     progress(f"map: {len(keyframes)} keyframes from {len(sources)} memories; registering the "
              f"pairs with cosine similarity above {eps_visual}")
+    consecutive = [(u, u + 1) for span in spans
+                   for u in range(int(span["first_node"]), int(span["last_node"]))]
     G = build_topological_map(keyframes.embeddings, pose, eps_visual, eps_z, eps_lateral,
-                              progress=pairs_progress, nodes=nodes, symmetric=symmetric)
+                              progress=pairs_progress, nodes=nodes, symmetric=symmetric,
+                              joined=consecutive)
     teach = add_teach_edges(G, spans, keyframes.embeddings)
     G.graph.update(memories=spans, teach_edges=teach, feature_backend=backend, mode=mode,
                    embedder=keyframes.meta.get("embedder"), eps_select=eps_select,
@@ -246,8 +249,7 @@ def build_map(sources: list[Path], out: Path, eps_select: float = EPS_SELECT,
     topo = TopologicalMap(G, keyframes)
     topo.save(out)
     summary = topo.summary()
-    summary.update(map=str(out), pairs_registered=G.graph["pairs_visual"] // (2 if symmetric
-                                                                             else 1),
+    summary.update(map=str(out), pairs_registered=G.graph["pairs_registered"],
                    wall_s=round(time.monotonic() - t0, 1))
     return summary
 

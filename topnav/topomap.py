@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -89,13 +89,17 @@ def build_topological_map(
     progress: Callable[[int, int], None] | None = None,
     nodes: Sequence[Mapping[str, Any]] | None = None,
     symmetric: bool = False,
+    joined: Collection[tuple[int, int]] = (),
 ) -> nx.DiGraph:
     """Algorithm A3: a DiGraph over the keyframes (see the module text for the criteria).
 
     ``nodes`` (optional) gives each keyframe's JSON-able metadata (memory name, index in its
     memory, ground-truth pose...). ``progress(done, total)`` is called after each registration;
     ``total`` is the number of registrations: the pairs passing the visual criterion (the
-    unordered ones with ``symmetric``).
+    unordered ones with ``symmetric``), less ``joined``: pairs that a teach edge joins anyway
+    (consecutive keyframes of one traversal, :func:`add_teach_edges`), registered in neither
+    direction. With dense keyframes they are most of the pairs that pass (castle, eps_select
+    0.93: about 60%), and a map's edges are unweighted, so registering them adds nothing.
     """
     sims = similarity_matrix(embeddings)
     n = sims.shape[0]
@@ -107,6 +111,8 @@ def build_topological_map(
         G.add_node(i, **(dict(nodes[i]) if nodes is not None else {}))
     passing = sims > eps_visual
     np.fill_diagonal(passing, False)
+    for u, v in joined:
+        passing[u, v] = passing[v, u] = False
     if symmetric:  # the cosine matrix is symmetric: one registration per unordered pair
         pairs = [(int(i), int(j)) for i, j in zip(*np.nonzero(np.triu(passing)), strict=True)]
     else:
@@ -129,6 +135,7 @@ def build_topological_map(
         if progress is not None:
             progress(done, len(pairs))
     G.graph["pairs_visual"] = int(passing.sum())
+    G.graph["pairs_registered"] = len(pairs)
     G.graph["pairs_registered_ok"] = registered_ok
     return G
 

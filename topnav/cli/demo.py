@@ -14,15 +14,16 @@ import time
 from pathlib import Path
 
 from topnav.cli.common import add_dataflow_args, load_flow, say
+from topnav.features import DEFAULT_BACKEND
 
 
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="topnav demo", description=__doc__)
     parser.add_argument("--seed", type=int, default=0, help="scene variant seed (default 0)")
     parser.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
-    parser.add_argument("--backend", default="sift",
-                        help="registration backend (default sift: the demo fits in a few "
-                             "minutes here; `topnav bench nav` runs DISK + LightGlue)")
+    parser.add_argument("--backend", default=DEFAULT_BACKEND,
+                        help=f"registration backend (default {DEFAULT_BACKEND}; with sift "
+                             "the robot no longer gets past the obstacle)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
     add_dataflow_args(parser)
     args = parser.parse_args(argv)
