@@ -316,14 +316,17 @@ def ceiling(rng: np.random.Generator, h: int, w: int, d: float) -> Image:
     panel = max(8, int(rng.uniform(0.4, 0.8) * d))
     line = _color(rng, 60, 160)
     # Panels of varied size: a regular grid's crossings align any two views of a long room.
-    for extent, axis in ((w, 1), (h, 0)):
-        at = int(rng.uniform(0, panel))
+    def lines(extent: int) -> list[int]:
+        at, out = int(rng.uniform(0, panel)), []
         while at < extent:
-            if axis:
-                img[:, at:at + 3] = line
-            else:
-                img[at:at + 3] = line
+            out.append(at)
             at += int(panel * rng.uniform(0.6, 1.5))
+        return out
+
+    for x in lines(w):
+        img[:, x:x + 3] = line
+    for y in lines(h):
+        img[y:y + 3] = line
     _shapes(img, rng, int(w * h / (d * d) * 5), (0.05 * d, 0.4 * d))
     return _shade(img, rng, 0.1)
 

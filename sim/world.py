@@ -258,12 +258,12 @@ def _flat_meshes(part: Part) -> list[tuple[_Mesh, float, float]]:
     cx, cy = part.center
     sx, sy, _ = part.size
     step = part.tile_m or max(sx, sy)
+    tw, th = (step, step) if part.tile_m else (sx, sy)  # the texture's size in metres
     x0, y0 = cx - sx / 2, cy - sy / 2
     meshes = []
     for px in np.arange(0.0, sx - 1e-9, step):
         for py in np.arange(0.0, sy - 1e-9, step):
             w, h = min(step, sx - px), min(step, sy - py)
-            tw, th = (step, step) if part.tile_m else (sx, sy)
             uv = (0.0, 0.0, w / tw, h / th)
             mesh = _Mesh()
             if part.role == "floor":

@@ -143,6 +143,7 @@ def test_pairs_a_teach_edge_joins_are_not_registered() -> None:
     assert {(0, 1), (1, 2)} <= {(i, j) for i in range(7) for j in range(i + 1, 7)
                                 if s[i, j] > 0.94}  # they would pass the visual test
     assert set(reg.calls) == want and G.graph["pairs_registered"] == len(want)
+    assert G.graph["pairs_visual"] == 2 * (len(want) + len(joined))  # both directions pass
     assert not G.has_edge(0, 1) and not G.has_edge(1, 0)
     add_teach_edges(G, [{"first_node": 0, "last_node": 2}], embeddings())
     assert G.edges[0, 1]["kind"] == G.edges[1, 2]["kind"] == "teach"

@@ -209,6 +209,7 @@ def build_map(sources: list[Path], out: Path, eps_select: float = EPS_SELECT,
         add_teach_edges,
         build_topological_map,
         merge_memories,
+        teach_pairs,
     )
 
     t0 = time.monotonic()
@@ -237,11 +238,9 @@ def build_map(sources: list[Path], out: Path, eps_select: float = EPS_SELECT,
 
     progress(f"map: {len(keyframes)} keyframes from {len(sources)} memories; registering the "
              f"pairs with cosine similarity above {eps_visual}")
-    consecutive = [(u, u + 1) for span in spans
-                   for u in range(int(span["first_node"]), int(span["last_node"]))]
     G = build_topological_map(keyframes.embeddings, pose, eps_visual, eps_z, eps_lateral,
                               progress=pairs_progress, nodes=nodes, symmetric=symmetric,
-                              joined=consecutive)
+                              joined=teach_pairs(spans))
     teach = add_teach_edges(G, spans, keyframes.embeddings)
     G.graph.update(memories=spans, teach_edges=teach, feature_backend=backend, mode=mode,
                    embedder=keyframes.meta.get("embedder"), eps_select=eps_select,

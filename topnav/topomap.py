@@ -97,7 +97,7 @@ def build_topological_map(
     memory, ground-truth pose...). ``progress(done, total)`` is called after each registration;
     ``total`` is the number of registrations: the pairs passing the visual criterion (the
     unordered ones with ``symmetric``), less ``joined``: pairs that a teach edge joins anyway
-    (consecutive keyframes of one traversal, :func:`add_teach_edges`), registered in neither
+    (:func:`teach_pairs`, joined by :func:`add_teach_edges`), registered in neither
     direction. With dense keyframes they are most of the pairs that pass (castle, eps_select
     0.93: about 60%), and a map's edges are unweighted, so registering them adds nothing.
     """
@@ -111,12 +111,13 @@ def build_topological_map(
         G.add_node(i, **(dict(nodes[i]) if nodes is not None else {}))
     passing = sims > eps_visual
     np.fill_diagonal(passing, False)
+    wanted = passing.copy()
     for u, v in joined:
-        passing[u, v] = passing[v, u] = False
+        wanted[u, v] = wanted[v, u] = False
     if symmetric:  # the cosine matrix is symmetric: one registration per unordered pair
-        pairs = [(int(i), int(j)) for i, j in zip(*np.nonzero(np.triu(passing)), strict=True)]
+        pairs = [(int(i), int(j)) for i, j in zip(*np.nonzero(np.triu(wanted)), strict=True)]
     else:
-        pairs = [(int(i), int(j)) for i, j in zip(*np.nonzero(passing), strict=True)]
+        pairs = [(int(i), int(j)) for i, j in zip(*np.nonzero(wanted), strict=True)]
     registered_ok = 0
 
     def consider(i: int, j: int, pose: Any) -> None:
@@ -140,17 +141,22 @@ def build_topological_map(
     return G
 
 
+def teach_pairs(spans: Sequence[Mapping[str, int]]) -> list[tuple[int, int]]:
+    """The consecutive keyframes ``(u, u + 1)`` of each traversal (``first_node..last_node``)."""
+    return [(u, u + 1) for span in spans
+            for u in range(int(span["first_node"]), int(span["last_node"]))]
+
+
 def add_teach_edges(G: nx.DiGraph, spans: Sequence[Mapping[str, int]],
                     embeddings: np.ndarray) -> int:
-    """Join consecutive keyframes of each traversal (``first_node..last_node``) where A3 did
-    not already; returns how many edges were added."""
+    """Join consecutive keyframes of each traversal where A3 did not already; returns how
+    many edges were added."""
     sims = similarity_matrix(embeddings)
     added = 0
-    for span in spans:
-        for u in range(int(span["first_node"]), int(span["last_node"])):
-            if not G.has_edge(u, u + 1):
-                G.add_edge(u, u + 1, kind="teach", similarity=float(sims[u, u + 1]))
-                added += 1
+    for u, v in teach_pairs(spans):
+        if not G.has_edge(u, v):
+            G.add_edge(u, v, kind="teach", similarity=float(sims[u, v]))
+            added += 1
     return added
 
 
