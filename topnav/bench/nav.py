@@ -103,9 +103,10 @@ def random_start(scene: str, seed: int, near: np.ndarray, rng: np.random.Generat
 
 
 def random_suite(flow: Any, out: Path, seed: int, count: int, task_seed: int,
-                 max_path: int) -> dict[str, Any]:
+                 max_path: int, resume: bool = False) -> dict[str, Any]:
     import networkx as nx
 
+    from topnav.files import atomic_write_bytes
     from topnav.scenarios import SCENE_MAPS, teach_scene
     from topnav.tasks import navigate
     from topnav.topomap import TopologicalMap
@@ -113,7 +114,6 @@ def random_suite(flow: Any, out: Path, seed: int, count: int, task_seed: int,
     rng = np.random.default_rng(task_seed)
     scenes = list(SCENE_MAPS)
     rows = []
-    steps_per_m = []
     for k in range(count):
         scene = scenes[k % len(scenes)]
         spec = SCENE_MAPS[scene]
@@ -131,6 +131,16 @@ def random_suite(flow: Any, out: Path, seed: int, count: int, task_seed: int,
         say(f"bench nav random [{k + 1}/{count}] {scene}: near node {node}, start "
             f"({start[0]:.2f}, {start[1]:.2f}, {math.degrees(start[2]):.0f} deg), goal node "
             f"{goal} ({lengths[goal]} edges away)")
+        row_file = out / f"random-{k}-{scene}.json"
+        task = {"task": k, "env": scene, "near_node": node,
+                "start": [round(v, 3) for v in start], "goal": goal,
+                "planned_edges": int(lengths[goal])}
+        if resume and row_file.is_file():
+            row = json.loads(row_file.read_text())
+            if all(row.get(key) == value for key, value in task.items()):
+                rows.append(row)
+                say(f"  -> {'success' if row['success'] else 'failure'} (kept from {row_file})")
+                continue
         t0 = time.monotonic()
         result = navigate(flow.with_params(planner={"eps_nav": spec.eps_nav}), scene,
                           Path(summary["map"]), goal, start, seed=seed,
@@ -138,18 +148,16 @@ def random_suite(flow: Any, out: Path, seed: int, count: int, task_seed: int,
         result.pop("trajectory")
         ok = bool(result["finished"] and result["goal_distance_m"] is not None
                   and result["goal_distance_m"] <= SUCCESS_M)
-        if result["trajectory_m"] > 0:
-            steps_per_m.append(result["steps"] / result["trajectory_m"])
-        rows.append({"task": k, "env": scene, "near_node": node,
-                     "start": [round(v, 3) for v in start], "goal": goal,
-                     "planned_edges": int(lengths[goal]), "success": ok,
-                     "finished": result["finished"],
-                     "goal_distance_m": result["goal_distance_m"],
-                     "trajectory_m": result["trajectory_m"], "steps": result["steps"],
-                     "recoveries": len(result["recoveries"]), "reason": result["reason"],
-                     "wall_s": round(time.monotonic() - t0, 1)})
+        row = {**task, "success": ok, "finished": result["finished"],
+               "goal_distance_m": result["goal_distance_m"],
+               "trajectory_m": result["trajectory_m"], "steps": result["steps"],
+               "recoveries": len(result["recoveries"]), "reason": result["reason"],
+               "wall_s": round(time.monotonic() - t0, 1)}
+        atomic_write_bytes(row_file, json.dumps(row).encode())
+        rows.append(row)
         say(f"  -> {'success' if ok else 'failure'}: goal distance {result['goal_distance_m']}"
             f" m, {result['reason'] or 'finished'}")
+    steps_per_m = [r["steps"] / r["trajectory_m"] for r in rows if r["trajectory_m"] > 0]
     summary = summary_of(rows)
     summary["steps_per_m"] = round(float(np.median(steps_per_m)), 2) if steps_per_m else None
     return {"success_rate": round(sum(r["success"] for r in rows) / max(1, len(rows)), 3),
@@ -165,6 +173,9 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--task-seed", type=int, default=0, help="random suite: task seed")
     parser.add_argument("--max-path", type=int, default=30,
                         help="random suite: most edges between the start's node and the goal")
+    parser.add_argument("--resume", action="store_true",
+                        help="random suite: keep the rows of tasks already run into --out "
+                             "(the same task: scene, start and goal)")
     parser.add_argument("--seed", type=int, default=0, help="scene variant seed (default 0)")
     parser.add_argument("--out", type=Path, default=Path("out/bench-nav"),
                         help="folder for recordings, memories, maps and plots (reused)")
@@ -183,7 +194,7 @@ def main(argv: list[str]) -> int:
         report = paper_suite(flow, args.out, args.seed, only)
     else:
         report = random_suite(flow, args.out, args.seed, args.tasks, args.task_seed,
-                              args.max_path)
+                              args.max_path, args.resume)
     print(json.dumps(report) if args.json else json.dumps(report, indent=2))
     return 0
 
