@@ -39,7 +39,7 @@ operators:
       seed: 0
       # The first frame waits until these are up (their liveliness tokens), at most
       # wait_timeout_s; a run with fewer operators (--only) sets its own list.
-      wait_for: [embedding, registration, policy, watchdog, planner]
+      wait_for: [map, embedding, registration, policy, watchdog, planner]
   embedding:
     machine: local
     params: {model: efficientnet-lite0}
@@ -51,13 +51,16 @@ operators:
     params: {model: models/navigator.npz}
   watchdog:
     machine: local                  # eps_distance defaults to topnav.params.EPS_DISTANCE_M
+  map:
+    machine: local
+    params: {}                      # path: a map or memory folder (`navigate --map` sets it)
   planner:
     machine: local
-    params: {}                      # `topnav navigate --map` or `repeat --memory` sets one
+    params: {}                      # goal: a map's node (`topnav navigate --goal` sets it)
   recorder:
     machine: local
     params: {out: recordings/run.mcap}
-  expert:                           # scripted driver for `topnav teach` (instead of teleop)
+  expert:                           # scripted driver for `topnav teach`, labeller for retrace
     machine: local
     autostart: false
   teleop:

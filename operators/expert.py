@@ -1,42 +1,93 @@
-"""expert: the scripted stand-in for a human driver during teaching.
+"""expert: the scripted stand-in for a human, on the simulator's side of the graph.
 
-Reads each frame's ground-truth pose and sends the next action that follows the
-route's waypoints (topnav.sim.expert_action), then ``finish`` at the route's end.
+Two jobs, by parameter:
+
+- ``route`` (teaching): reads each frame's ground-truth pose and drives the route's
+  waypoints on ``cmd/action`` (topnav.sim.expert_action), then ``finish`` at its end;
+- ``memory`` (path retracing, paper 4.1.3): for each keyframe the planner asks frame
+  ``seq`` to be registered against, publishes the ground-truth label on ``expert/label``
+  (topnav.sim.retrace_action: the frame's pose against the keyframe's), which the planner
+  executes and records, as it does a human's keys from teleop.
+
+Ground truth never leaves this operator except as a label, so the planner needs no
+simulator.
 """
 
 from __future__ import annotations
 
+import logging
 import sys
 
-from topnav.runtime import operator_context
+from topnav.runtime import OperatorContext, operator_context
 
-PARAMS = {"scene": "apartment", "seed": 0, "route": "", "max_steps": 5000}
+log = logging.getLogger("topnav.expert")
+
+PARAMS = {"scene": "apartment", "seed": 0, "route": "", "memory": "", "max_steps": 5000,
+          "frame_timeout_s": 5.0}
+
+
+def drive(ctx: OperatorContext) -> None:
+    """Teaching: follow the route's waypoints from the frames' ground-truth poses."""
+    from topnav.sim import expert_action, make_env
+
+    p = ctx.params
+    env = make_env(p["scene"], seed=p["seed"])
+    routes = env.routes
+    env.close()
+    if p["route"] not in routes:
+        raise SystemExit(f"expert: route {p['route']!r} not in scene {p['scene']!r}; "
+                         f"one of {sorted(routes)}")
+    waypoints = routes[p["route"]].waypoints
+    frames = ctx.inbox("camera/rgbd", "topnav.RGBD", keep=2)
+    ctx.ready()
+    index = 0
+    for frame in ctx.each(frames):
+        seq = frame["seq"]
+        if index >= len(waypoints) or seq >= p["max_steps"]:
+            action = "finish"
+        else:
+            action, index = expert_action(frame["pose_gt"], waypoints, index)
+        ctx.publish("cmd/action", "topnav.Command", seq=seq, action=action, source="expert")
+        if action == "finish":
+            break
+
+
+def label(ctx: OperatorContext) -> None:
+    """Retracing: the ground-truth label of each frame against the keyframe it is asked for."""
+    from topnav.memory import VisualMemory
+    from topnav.sim import retrace_action
+
+    p = ctx.params
+    memory = VisualMemory.load(p["memory"])
+    if memory.poses_gt is None:
+        raise SystemExit(f"expert: memory {p['memory']} has no ground-truth poses (poses_gt): "
+                         "it was not taught in the simulator")
+    frames = ctx.inbox("camera/rgbd", "topnav.RGBD", keep=8)
+    requests = ctx.inbox("planner/keyframe", "topnav.Keyframe", keep=8)
+    ctx.ready()
+    for req in ctx.each(requests):
+        if req["candidates"]:
+            continue  # a localization: nothing to label
+        seq, kid = req["seq"], req["keyframe"]
+        if kid >= len(memory):
+            log.warning("frame %d: keyframe %d is not in memory %s (0..%d)", seq, kid,
+                            p["memory"], len(memory) - 1)
+            continue
+        frame = frames.wait_for(seq, timeout=p["frame_timeout_s"], stop=ctx.stop)
+        if frame is None or frame.get("pose_gt") is None:
+            log.warning("frame %d: no frame with a ground-truth pose within %.1f s", seq,
+                            p["frame_timeout_s"])
+            continue
+        ctx.publish("expert/label", "topnav.Label", seq=seq, source="expert",
+                    action=retrace_action(frame["pose_gt"], memory.poses_gt[kid]))
 
 
 def main(argv: list[str] | None = None) -> int:
-    from topnav.sim import expert_action, make_env
-
     with operator_context("expert", PARAMS, argv) as ctx:
-        p = ctx.params
-        env = make_env(p["scene"], seed=p["seed"])
-        routes = env.routes
-        env.close()
-        if p["route"] not in routes:
-            raise SystemExit(f"expert: route {p['route']!r} not in scene {p['scene']!r}; "
-                             f"one of {sorted(routes)}")
-        waypoints = routes[p["route"]].waypoints
-        frames = ctx.inbox("camera/rgbd", "topnav.RGBD", keep=2)
-        ctx.ready()
-        index = 0
-        for frame in ctx.each(frames):
-            seq = frame["seq"]
-            if index >= len(waypoints) or seq >= p["max_steps"]:
-                action = "finish"
-            else:
-                action, index = expert_action(frame["pose_gt"], waypoints, index)
-            ctx.publish("cmd/action", "topnav.Command", seq=seq, action=action, source="expert")
-            if action == "finish":
-                break
+        if bool(ctx.params["route"]) == bool(ctx.params["memory"]):
+            raise SystemExit("expert: give exactly one of the parameters 'route' (teaching) "
+                             "and 'memory' (path retracing)")
+        (drive if ctx.params["route"] else label)(ctx)
     return 0
 
 

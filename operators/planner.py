@@ -7,28 +7,27 @@ publishes ``planner/keyframe`` for the next frame, then ``cmd/action`` and ``pla
 An input that misses its deadline stops the robot (no motion) with the reason in a
 ``stopped`` event.
 
-It navigates a topological map (``map``, to node ``goal``) or follows one visual memory
-(``memory``, to its last keyframe), and serves the keyframes on
-``map/<name>/keyframe/<id>``.
+The map comes over the bus from the map operator (``map/<name>/graph``: embeddings and
+edges; ``map``, default: the one map served). A map is navigated to node ``goal``; a visual
+memory is followed to its last keyframe.
 
-With ``driver: expert`` it is the paper's manual path retracing (4.1.3) done by a
-ground-truth expert: the expert's label is executed and each step's
-registration + label is written to ``dataset`` as a navigator training row.
-With ``driver: teleop`` a human labels instead: the teleop operator's command
-for frame ``seq`` is the label (the camera executes it), and a ``guide`` event
-per frame tells the human where the active keyframe is (``ahead_m``,
-``right_m``, and ``yaw_deg``: the robot's heading minus the keyframe's).
+With ``driver: expert`` or ``driver: teleop`` it is the paper's manual path retracing
+(4.1.3) of a memory: each frame's label comes over the bus (the sim-side expert's on
+``expert/label``, which the planner executes; a human's on ``cmd/action``, which the camera
+already executed) and each step's registration + label is written to ``dataset`` as a
+navigator training row. For the human, a ``guide`` event per frame says where the active
+keyframe is (``ahead_m``, ``right_m``, and ``yaw_deg``: the robot's heading minus the
+keyframe's).
 """
 
 from __future__ import annotations
 
 import logging
-import re
 import sys
-from pathlib import Path
+import time
 from typing import Any
 
-from topnav.bus import encode, gather
+from topnav.bus import MessageError, decode, fetch, gather
 from topnav.localize import LOCALIZE_ACCEPT_COST, LOCALIZE_TOP_K
 from topnav.params import EPS_NAV
 from topnav.runtime import OperatorContext, operator_context
@@ -36,9 +35,8 @@ from topnav.runtime import OperatorContext, operator_context
 log = logging.getLogger("topnav.planner")
 
 PARAMS = {
-    "memory": "",
-    "map": "",  # a topological map folder: navigate to node `goal` (instead of `memory`)
-    "goal": -1,
+    "map": "",  # name of the map on the bus (map/<name>/graph); "": the one that is served
+    "goal": -1,  # a map's goal node; a memory's goal is its last keyframe
     "top_k": LOCALIZE_TOP_K,  # keyframes registered per localization; 0: all (paper A4)
     "max_relocalizations": 5,
     # A dearer localization is taken only after looking around (topnav.mission).
@@ -63,27 +61,9 @@ PARAMS = {
     "seed": 0,
 }
 
-
-def memory_name(path: str) -> str:
-    """A key-expression-safe name for a memory directory."""
-    return re.sub(r"[^A-Za-z0-9_.-]", "_", Path(path).resolve().name) or "memory"
-
-
-def serve_keyframes(ctx: OperatorContext, memory: Any, name: str) -> Any:
-    """Declare the ``map/<name>/keyframe/*`` queryable."""
-
-    def on_query(query: Any) -> None:
-        kid_text = str(query.key_expr).rsplit("/", 1)[-1]
-        if not kid_text.isdigit() or int(kid_text) >= len(memory):
-            query.reply_err(f"no keyframe {kid_text!r} in memory {name!r} "
-                            f"(0..{len(memory) - 1})".encode())
-            return
-        kid = int(kid_text)
-        query.reply(query.key_expr, encode(
-            "topnav.KeyframeData", seq=kid, keyframe=kid, rgb=memory.rgb[kid],
-            depth=memory.depth[kid], K=memory.K_cam))
-
-    return ctx.session.declare_queryable(ctx.key(f"map/{name}/keyframe/*"), on_query)
+# Where a retrace's labels come from, per driver: key and schema.
+LABEL_KEYS = {"expert": ("expert/label", "topnav.Label"),
+              "teleop": ("cmd/action", "topnav.Command")}
 
 
 def relative_pose_from(msg: dict[str, Any]) -> Any:
@@ -102,32 +82,62 @@ def poses_from(loc: dict[str, Any]) -> dict[int, Any]:
         loc["keyframes"], loc["t"], loc["q"], loc["rmse"], loc["ok"], strict=True)}
 
 
+def fetch_map(ctx: OperatorContext, name: str, timeout_s: float) -> dict[str, Any]:
+    """The ``topnav.MapGraph`` named ``name`` (or the only one served), waiting up to
+    ``timeout_s`` for the map operator; SystemExit saying what is wrong otherwise."""
+    deadline = time.monotonic() + timeout_s
+    while not ctx.stop.is_set():
+        if name:
+            try:
+                return fetch(ctx.session, ctx.key(f"map/{name}/graph"), "topnav.MapGraph",
+                             timeout=2.0)
+            except MessageError as exc:
+                problem = str(exc)
+        else:
+            graphs = {}
+            for reply in ctx.session.get(ctx.key("map/*/graph"), timeout=2.0):
+                if reply.ok is not None:
+                    try:
+                        msg = decode(reply.ok.payload.to_bytes(), "topnav.MapGraph")
+                    except MessageError as exc:
+                        log.warning("%s: %s", reply.ok.key_expr, exc)
+                        continue
+                    graphs[msg["name"]] = msg
+            if len(graphs) == 1:
+                return next(iter(graphs.values()))
+            if len(graphs) > 1:
+                raise SystemExit(f"planner: {len(graphs)} maps are served ({sorted(graphs)}); "
+                                 "name one with the parameter 'map'")
+            problem = "no map operator answered map/*/graph"
+        if time.monotonic() > deadline:
+            raise SystemExit(f"planner: no map within startup_timeout_s ({timeout_s:.0f} s): "
+                             f"{problem}")
+        time.sleep(0.2)
+    raise SystemExit("planner: shut down while waiting for the map")
+
+
 def main(argv: list[str] | None = None) -> int:
-    from topnav.memory import VisualMemory
-    from topnav.topomap import TopologicalMap
+    from topnav.routing import graph_from_edges
 
     with operator_context("planner", PARAMS, argv) as ctx:
         p = ctx.params
-        if bool(p["map"]) == bool(p["memory"]):
-            raise SystemExit("planner: give exactly one of the parameters 'map' (a map folder) "
-                             "and 'memory' (a memory folder)")
-        if p["driver"] not in ("navigator", "expert", "teleop"):
+        if p["driver"] not in ("navigator", *LABEL_KEYS):
             raise SystemExit(f"planner: driver {p['driver']!r}, expected navigator, expert "
                              "or teleop")
-        if p["map"] and p["driver"] != "navigator":
-            raise SystemExit("planner: path retracing (driver expert or teleop) follows a "
-                             "'memory', not a map")
+        served = fetch_map(ctx, p["map"], p["startup_timeout_s"])
+        name, embeddings = served["name"], served["embeddings"]
         graph = None
-        if p["map"]:
-            topo = TopologicalMap.load(p["map"])
-            keyframes, graph = topo.keyframes, topo.graph
-            if not 0 <= p["goal"] < len(keyframes):
-                raise SystemExit(f"planner: goal {p['goal']} is not a node of {p['map']} "
-                                 f"(0..{len(keyframes) - 1})")
-        else:
-            keyframes = VisualMemory.load(p["memory"])
-        name = memory_name(p["map"] or p["memory"])
-        queryable = serve_keyframes(ctx, keyframes, name)
+        if served["layout"] == "graph":
+            try:
+                graph = graph_from_edges(len(embeddings), served["edges"])
+            except ValueError as exc:
+                raise SystemExit(f"planner: map {name!r}: {exc}") from None
+            if p["driver"] != "navigator":
+                raise SystemExit("planner: path retracing (driver expert or teleop) follows a "
+                                 f"memory, and {name!r} is a map")
+            if not 0 <= p["goal"] < len(embeddings):
+                raise SystemExit(f"planner: goal {p['goal']} is not a node of map {name!r} "
+                                 f"(0..{len(embeddings) - 1})")
         box = {k: ctx.inbox(key, kind) for k, key, kind in (
             ("frame", "camera/rgbd", "topnav.RGBD"),
             ("embedding", "perception/embedding", "topnav.Embedding"),
@@ -136,8 +146,8 @@ def main(argv: list[str] | None = None) -> int:
             ("obstacle", "watchdog/obstacle", "topnav.Obstacle"),
             ("localization", "perception/localization", "topnav.Localization"),
         )}
-        if p["driver"] == "teleop":
-            box["label"] = ctx.inbox("cmd/action", "topnav.Command")
+        if p["driver"] in LABEL_KEYS:
+            box["label"] = ctx.inbox(*LABEL_KEYS[p["driver"]])
         ctx.ready()
 
         def event(seq: int, what: str, **detail: Any) -> None:
@@ -152,19 +162,16 @@ def main(argv: list[str] | None = None) -> int:
                         memory=name, candidates=candidates)
 
         frame = box["frame"].wait_next(-1, timeout=p["startup_timeout_s"], stop=ctx.stop)
-        try:
-            if frame is None:
-                event(0, "stopped", reason="no camera frame within startup_timeout_s")
-                return 0
-            event(frame["seq"], "started", memory=name, keyframes=len(keyframes),
-                  driver=p["driver"], **({"goal": p["goal"]} if graph is not None else {}))
-            if p["driver"] == "navigator":
-                navigate(ctx, box, keyframes, graph, frame["seq"], event, ask)
-            else:
-                retrace(ctx, box, keyframes, frame["seq"], event, ask)
+        if frame is None:
+            event(0, "stopped", reason="no camera frame within startup_timeout_s")
             return 0
-        finally:
-            queryable.undeclare()
+        event(frame["seq"], "started", memory=name, keyframes=len(embeddings),
+              driver=p["driver"], **({"goal": p["goal"]} if graph is not None else {}))
+        if p["driver"] == "navigator":
+            navigate(ctx, box, embeddings, graph, frame["seq"], event, ask)
+        else:
+            retrace(ctx, box, len(embeddings), frame["seq"], event, ask)
+        return 0
 
 
 def command(ctx: OperatorContext, seq: int, action: str) -> None:
@@ -196,17 +203,17 @@ def next_frame(ctx: OperatorContext, box: dict[str, Any], seq: int, event: Any) 
     return True
 
 
-def navigate(ctx: OperatorContext, box: dict[str, Any], keyframes: Any, graph: Any, seq: int,
-             event: Any, ask: Any) -> None:
+def navigate(ctx: OperatorContext, box: dict[str, Any], embeddings: Any, graph: Any,
+             seq: int, event: Any, ask: Any) -> None:
     """The autonomous loop (A4 + A5) until the mission finishes or stops."""
     from topnav.embedding import cosine_similarity
     from topnav.mission import Mission
     from topnav.navigator import FrameInputs
 
     p = ctx.params
-    goal = p["goal"] if graph is not None else len(keyframes) - 1
-    mission = Mission(keyframes.embeddings, goal, graph=graph,
-                      route=None if graph is not None else range(len(keyframes)),
+    goal = p["goal"] if graph is not None else len(embeddings) - 1
+    mission = Mission(embeddings, goal, graph=graph,
+                      route=None if graph is not None else range(len(embeddings)),
                       eps_nav=p["eps_nav"], top_k=p["top_k"],
                       max_relocalizations=p["max_relocalizations"],
                       accept_cost=p["accept_cost"], localize=p["localize"],
@@ -238,7 +245,7 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], keyframes: Any, graph: A
                 seq=seq, registration=relative_pose_from(got["registration"]),
                 action=got["policy"]["action"], probs=got["policy"]["probs"],
                 similarity=float(cosine_similarity(got["embedding"]["vector"],
-                                                   keyframes.embeddings[active])),
+                                                   embeddings[active])),
                 obstacle=got["obstacle"]["blocked"], bumped=got["frame"]["blocked"]))
         for what, detail in decision.events:
             event(seq, what, **detail)
@@ -258,35 +265,33 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], keyframes: Any, graph: A
     event(seq, "stopped", reason=f"max_steps {p['max_steps']} reached")
 
 
-def retrace(ctx: OperatorContext, box: dict[str, Any], memory: Any, seq: int, event: Any,
+def retrace(ctx: OperatorContext, box: dict[str, Any], keyframes: int, seq: int, event: Any,
             ask: Any) -> None:
-    """Manual path retracing (4.1.3): labels from the expert or a human become training rows."""
+    """Manual path retracing (4.1.3): each frame's label (the expert's or a human's, over the
+    bus) is executed and becomes a training row with the frame's registration."""
     from topnav.policy import write_dataset
     from topnav.retrace import PathRetrace, guide
-    from topnav.sim import retrace_action
 
     p = ctx.params
     human = p["driver"] == "teleop"
-    retracer = PathRetrace(len(memory), explore=0.0 if human else p["explore"], seed=p["seed"])
+    retracer = PathRetrace(keyframes, explore=0.0 if human else p["explore"], seed=p["seed"])
+    label_timeout = p["label_timeout_s"] if human else p["deadline_s"]
     event(seq, "localized", keyframe=0)
     try:
         for _ in range(p["max_steps"]):
             ask(seq, retracer.active)
-            got = frame_inputs(ctx, box, ("registration", "frame"), seq, event)
+            got = frame_inputs(ctx, box, ("registration",), seq, event)
             if got is None:
                 return
             pose = relative_pose_from(got["registration"])
             if human:
                 event(seq, "guide", keyframe=retracer.active, **guide(pose))
-                label = box["label"].wait_for(seq, p["label_timeout_s"], ctx.stop)
-                if label is None:
-                    event(seq, "stopped", reason=f"no label for frame {seq} within "
-                                                 f"{p['label_timeout_s']} s")
-                    return
-                label = label["action"]
-            else:
-                label = retrace_action(got["frame"]["pose_gt"], memory.poses_gt[retracer.active])
-            out = retracer.step(pose, label)
+            label = box["label"].wait_for(seq, label_timeout, ctx.stop)
+            if label is None:
+                event(seq, "stopped", reason=f"no label for frame {seq} within "
+                                             f"{label_timeout} s")
+                return
+            out = retracer.step(pose, label["action"])
             if out.advanced:
                 event(seq, "keyframe", keyframe=out.keyframe)
             if out.done:

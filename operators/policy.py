@@ -12,11 +12,11 @@ PARAMS = {"model": "models/navigator.npz"}
 
 
 def main(argv: list[str] | None = None) -> int:
-    from topnav.policy import NavigatorModel
+    from topnav.policy import PolicyMLP
     from topnav.registration import RelativePose
 
     with operator_context("policy", PARAMS, argv) as ctx:
-        model = NavigatorModel.load(ctx.params["model"])
+        model = PolicyMLP.load(ctx.params["model"])
         regs = ctx.inbox("perception/registration", "topnav.Registration", keep=2)
         ctx.ready()
         for reg in ctx.each(regs):

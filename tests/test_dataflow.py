@@ -120,7 +120,7 @@ def _camera_only(flow):
     flow["operators"] = {"camera": {"module": str(TICKER), "params": {"label": "c"}}}
 
 
-def _registration_without_planner(flow):
+def _registration_without_map(flow):
     flow["operators"] = {
         "registration": {"module": str(TICKER), "params": {"label": "r"}},
         "camera": {"module": str(TICKER), "params": {"label": "c"}},
@@ -173,8 +173,8 @@ ERRORS = {
                                         "operator in the file publishes it (published by "),
     "custom input": (lambda f: f["operators"]["ticker"].update(inputs=["test/nobody"]),
                      "subscribes to 'test/nobody' but no operator"),
-    "not served": (_registration_without_planner, "queries 'map/**' but no operator in the "
-                                                  "file serves it (served by planner)"),
+    "not served": (_registration_without_map, "queries 'map/**' but no operator in the "
+                                                  "file serves it (served by map)"),
     "table keys": (lambda f: f["operators"].update(watchdog={"inputs": ["x"]}),
                    "the keys of operator 'watchdog' come from topnav.dataflow.OPERATORS"),
     "bad key": (lambda f: f["operators"]["ticker"].update(outputs=["a//b"]),

@@ -78,3 +78,23 @@ def test_min_ahead() -> None:
 def test_bad_steps() -> None:
     with pytest.raises(ValueError, match="positive"):
         localize([seen((1.0, 0.0, 0.0))], d_step_m=0.0)
+
+
+def test_the_unicycle_limit_leaves_out_a_keyframe_beside_the_robot() -> None:
+    # Robot heading -107 deg, keyframe 0.58 m away to its left looking at -130 deg (the random
+    # suite's room task that finished 0.58 m short): frontal for A4, not drivable.
+    robot = (2.11, 2.41, math.radians(-107.0))
+    beside = seen((2.63, 2.15, math.radians(-130.0)), robot)
+    ahead = seen((2.11 + 1.0 * math.cos(robot[2]), 2.41 + 1.0 * math.sin(robot[2]),
+                  robot[2] + math.radians(20.0)), robot)
+    on_it = seen((2.16, 2.40, math.radians(100.0)), robot)  # 5 cm off, facing back
+    # 0.15 m beside and 0.17 m ahead: within a step sideways, turning towards it reaches it.
+    step_aside = seen((2.11 + 0.17 * math.cos(robot[2]) - 0.15 * math.sin(robot[2]),
+                       2.41 + 0.17 * math.sin(robot[2]) + 0.15 * math.cos(robot[2]),
+                       robot[2]), robot)
+    assert beside.ahead > 0 and beside.lateral > 5 * beside.ahead
+    poses = [beside, ahead, on_it, step_aside]
+    assert set(localization_costs(poses)) == {0, 1, 2, 3}
+    assert set(localization_costs(poses, max_lateral_ratio=0.5)) == {1, 2, 3}
+    assert localize([beside, ahead], max_lateral_ratio=0.5) == 1
+    assert localize([beside, ahead]) == 0  # A4 alone takes the nearer one

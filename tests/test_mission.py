@@ -158,7 +158,7 @@ def test_follows_the_path_to_the_goal(graph: nx.DiGraph) -> None:
     drive.localized({0: NEAR})
     assert drive.step("forward").command == "forward"
     assert [drive.step("update").keyframe for _ in range(3)] == [1, 2, 3]
-    d = drive.step("update")
+    d = drive.step("update", registration=NEAR)
     assert d.command == "finish" and d.done and drive.mission.steps == 5
     assert drive.mission.removed_edges == [] and drive.mission.relocalizations == 0
 
@@ -361,7 +361,8 @@ def test_memory_mode_localizes_on_the_route() -> None:
     assert m.navigator.graph is None
     d = drive.step("forward", obstacle=True)  # no map: hold, never relocalize
     assert d.command == NO_MOTION and names(d) == ["recovery"] and not m.localizing
-    assert [drive.step("update").command for _ in range(3)] == ["update", "update", "finish"]
+    assert [drive.step("update", registration=NEAR).command
+            for _ in range(3)] == ["update", "update", "finish"]
 
 
 def test_memory_mode_route_is_not_required_to_start_at_zero() -> None:

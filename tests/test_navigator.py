@@ -11,8 +11,8 @@ from conftest import cam_world
 
 from topnav import geometry
 from topnav.navigator import NO_MOTION, Decision, FrameInputs, Navigator
-from topnav.planner import shortest_path
 from topnav.registration import RelativePose
+from topnav.routing import shortest_path
 
 
 def seen(key: tuple, obs: tuple = (0.0, 0.0, 0.0)) -> RelativePose:
@@ -22,6 +22,7 @@ def seen(key: tuple, obs: tuple = (0.0, 0.0, 0.0)) -> RelativePose:
 
 
 AHEAD = seen((1.0, 0.0, 0.0))
+ON_IT = seen((0.1, 0.0, 0.0))  # within finish_radius_m: a finish the pose agrees with
 TO_RIGHT = seen((0.5, -0.5, -math.pi / 2))  # right-front of the robot, looking further right
 TO_LEFT = seen((0.5, 0.5, math.pi / 2))
 FAILED = RelativePose.failed(4, 0, "too few matches")
@@ -64,7 +65,7 @@ def test_follows_proposals_and_finishes() -> None:
     assert d.events == [("keyframe", {"keyframe": 8, "index": 1})]
     assert run.nav.previous_keyframe == 7
     run("update")
-    d = run("update")  # on the last keyframe: finish
+    d = run("update", registration=ON_IT)  # on the last keyframe: finish
     assert d.command == "finish" and d.done and d.keyframe == 9 and "last keyframe" in d.reason
     assert d.events == []
     again = run("forward")
@@ -87,7 +88,20 @@ def test_finish_proposal_before_the_end_only_advances() -> None:
     run = Run(Navigator([0, 1]))
     d = run("finish")
     assert d.command == "update" and d.keyframe == 1 and not d.done
-    assert run("finish").command == "finish"
+    assert run("finish", registration=ON_IT).command == "finish"
+
+
+def test_a_finish_the_pose_contradicts_is_a_failed_registration() -> None:
+    # The MLP says update on the goal keyframe while the pose puts it 1 m away: one of the
+    # two is wrong and finishing cannot be undone, so the robot searches instead.
+    run = Run(Navigator([0, 1], finish_radius_m=0.5))
+    run("update")
+    d = run("update", registration=TO_LEFT)
+    assert d.command == "left" and not d.done
+    (name, detail), = d.events
+    assert name == "recovery" and detail["cause"] == "registration_failed"
+    assert "0.71 m away (over finish_radius_m 0.5)" in detail["reason"]
+    assert run("update", registration=ON_IT).command == "finish"
 
 
 # --------------------------------------------------------------------------- obstacles
@@ -140,7 +154,7 @@ def test_obstacle_with_map_removes_edge_and_replans(graph: nx.DiGraph) -> None:
     assert run("forward").keyframe == 4
     run("update")
     run("update")
-    assert run("update").command == "finish"
+    assert run("update", registration=ON_IT).command == "finish"
 
 
 def test_obstacle_with_map_and_no_alternative_stops(graph: nx.DiGraph) -> None:

@@ -3,17 +3,26 @@ counted, and the operator keeps answering good input."""
 
 from __future__ import annotations
 
+import ast
 import queue
+import subprocess
+import sys
 from pathlib import Path
 
 import msgpack
+import networkx as nx
 import numpy as np
 import pytest
 from conftest import stop, wait_until
 
-from topnav.bus import Inbox, encode
-from topnav.policy import NavigatorModel
+from topnav.bus import Inbox, MessageError, encode, fetch, map_name
+from topnav.memory import VisualMemory
+from topnav.policy import PolicyMLP
+from topnav.routing import graph_from_edges
 from topnav.sim import make_env
+from topnav.topomap import TopologicalMap
+
+ROOT = Path(__file__).resolve().parents[1]
 
 PREFIX = "topnav/optest"
 
@@ -90,7 +99,7 @@ def test_frame_operators_drop_malformed_frames(hub, frame, name, params, output,
 
 def test_policy_drops_malformed_registrations(hub, tmp_path: Path):
     rng = np.random.default_rng(0)
-    model = NavigatorModel(
+    model = PolicyMLP(
         mean=np.zeros(8), scale=np.ones(8),
         weights=[rng.normal(size=(8, 5)), rng.normal(size=(5, 4))],
         biases=[np.zeros(5), np.zeros(4)], activation="tanh", out_activation="softmax",
@@ -161,3 +170,99 @@ def test_registration_serves_keyframe_requests_and_drops_malformed(hub, frame):
         stop(proc)
         inbox.close()
         queryable.undeclare()
+
+
+def tiny_map(tmp_path: Path, n: int = 5) -> TopologicalMap:
+    """A saved map of ``n`` small keyframes with edges in a deliberate, unsorted order."""
+    rng = np.random.default_rng(3)
+    emb = rng.normal(size=(n, 16)).astype(np.float32)
+    keyframes = VisualMemory(
+        rgb=rng.integers(0, 255, size=(n, 8, 8, 3), dtype=np.uint8),
+        depth=np.ones((n, 8, 8), np.float32), K_cam=np.eye(3),
+        embeddings=emb / np.linalg.norm(emb, axis=1, keepdims=True),
+        frame_indices=np.arange(n), poses_gt=np.array([[0.5 * i, 0.0, 0.0] for i in range(n)]))
+    G = nx.DiGraph()
+    G.add_nodes_from(range(n), memory=0)
+    for u, v in ((0, 3), (0, 1), (1, 2), (3, 4), (2, 4)):
+        G.add_edge(u, v, kind="teach", similarity=0.9)
+    topo = TopologicalMap(G, keyframes)
+    topo.save(tmp_path / "tiny map")
+    return topo
+
+
+def test_map_operator_serves_the_graph_and_each_keyframe(hub, tmp_path: Path):
+    topo = tiny_map(tmp_path)
+    name = map_name(str(tmp_path / "tiny map"))
+    assert name == "tiny_map"
+    proc = hub.start_operator("map", PREFIX, {"path": str(tmp_path / "tiny map")})
+    try:
+        graph = None
+
+        def served() -> bool:
+            nonlocal graph
+            try:
+                graph = fetch(hub.session, f"{PREFIX}/map/{name}/graph", "topnav.MapGraph",
+                              timeout=1.0)
+            except MessageError:
+                return False
+            return True
+
+        assert wait_until(served, timeout=30, interval=0.2)
+        assert graph["layout"] == "graph" and graph["name"] == name
+        np.testing.assert_array_equal(graph["embeddings"], topo.keyframes.embeddings)
+        # Rebuilt in the map's edge order, Dijkstra breaks its ties as on the map itself.
+        G = graph_from_edges(len(graph["embeddings"]), graph["edges"])
+        assert [list(G.adj[u]) for u in G] == [list(topo.graph.adj[u]) for u in topo.graph]
+        key = fetch(hub.session, f"{PREFIX}/map/{name}/keyframe/2", "topnav.KeyframeData")
+        np.testing.assert_array_equal(key["rgb"], topo.keyframes.rgb[2])
+        with pytest.raises(MessageError, match="no keyframe '9' in map 'tiny_map'"):
+            fetch(hub.session, f"{PREFIX}/map/{name}/keyframe/9", "topnav.KeyframeData")
+        assert "poses_gt" not in graph  # ground truth stays with the files
+    finally:
+        stop(proc)
+
+
+def test_graph_from_edges_refuses_an_edge_outside_the_nodes():
+    with pytest.raises(ValueError, match="edge 1 -> 7: expected two different node ids in 0..2"):
+        graph_from_edges(3, np.array([[0, 1], [1, 7]]))
+
+
+def test_expert_labels_each_frame_against_the_keyframe_the_planner_asks_for(hub, frame,
+                                                                            tmp_path: Path):
+    from topnav.sim import retrace_action
+
+    topo = tiny_map(tmp_path)
+    proc = hub.start_operator("expert", PREFIX, {"memory": str(tmp_path / "tiny map")})
+    try:
+        got: queue.Queue = queue.Queue()
+        inbox = Inbox(hub.session, f"{PREFIX}/expert/label", "topnav.Label",
+                      on_message=got.put)
+        try:
+            hub.session.put(f"{PREFIX}/camera/rgbd", rgbd(frame, 4))
+            expect(hub, "expert/label", "topnav.Label",
+                   put(hub, "planner/keyframe", encode("topnav.Keyframe", seq=4, keyframe=3,
+                                                       memory="tiny_map")), seq=4)
+            label = [m for m in list(got.queue) if m["seq"] == 4][0]
+        finally:
+            inbox.close()
+        assert label["source"] == "expert"
+        assert label["action"] == retrace_action(frame["pose_gt"], topo.keyframes.poses_gt[3])
+    finally:
+        stop(proc)
+
+
+def test_the_planner_needs_no_simulator():
+    # The planner decides; ground truth reaches it only as the expert's labels. Neither its
+    # module (function-level imports included) nor what it loads to decide imports the sim.
+    tree = ast.parse((ROOT / "operators" / "planner.py").read_text())
+    imported = {alias.name for node in ast.walk(tree) if isinstance(node, ast.Import)
+                for alias in node.names}
+    imported |= {node.module for node in ast.walk(tree)
+                 if isinstance(node, ast.ImportFrom) and node.module}
+    assert not {m for m in imported if m.startswith(("topnav.sim", "pybullet", "sim"))}
+    code = ("import sys, topnav.operators.planner as p, topnav.mission, topnav.registration, "
+            "topnav.retrace, topnav.policy, topnav.routing\n"
+            "print(sorted(m for m in sys.modules if m.startswith(('topnav.sim', 'pybullet'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, timeout=120)
+    assert out.stdout.strip() == "[]"

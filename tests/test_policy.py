@@ -21,11 +21,11 @@ from topnav.policy import (
     COLUMNS,
     DatasetError,
     ModelFileError,
-    NavigatorModel,
+    PolicyMLP,
     dataset_row,
     load_dataset,
     plot_confusion,
-    train_navigator,
+    train_policy,
     write_dataset,
 )
 from topnav.registration import RelativePose
@@ -71,7 +71,7 @@ def trained() -> tuple:
     rows = synthetic_rows(600, seed=1)
     X = np.array([[r[c] for c in COLUMNS[:8]] for r in rows])
     y = np.array([r["action"] for r in rows])
-    return (X, y, *train_navigator(X, y, seed=0, **SMALL))
+    return (X, y, *train_policy(X, y, seed=0, **SMALL))
 
 
 # --------------------------------------------------------------------------- dataset
@@ -169,7 +169,7 @@ def test_training_report(trained: tuple) -> None:
 
 def test_training_is_seeded(trained: tuple) -> None:
     X, y, model, report = trained
-    model2, report2 = train_navigator(X, y, seed=0, activations=("tanh",), solvers=("adam",),
+    model2, report2 = train_policy(X, y, seed=0, activations=("tanh",), solvers=("adam",),
                                       **SMALL)
     first = report["grid"][0]
     assert report2["grid"][0]["weighted_f1"] == first["weighted_f1"]
@@ -179,13 +179,13 @@ def test_training_is_seeded(trained: tuple) -> None:
 def test_training_rejects_bad_input() -> None:
     X = np.zeros((10, 8))
     with pytest.raises(ValueError, match="labels"):
-        train_navigator(X, np.array(["jump"] * 10))
+        train_policy(X, np.array(["jump"] * 10))
     with pytest.raises(ValueError, match="shape"):
-        train_navigator(np.zeros((10, 7)), np.array(["left"] * 10))
+        train_policy(np.zeros((10, 7)), np.array(["left"] * 10))
     with pytest.raises(ValueError, match="at least two actions"):
-        train_navigator(X, np.array(["left"] * 10))
+        train_policy(X, np.array(["left"] * 10))
     with pytest.raises(ValueError, match="too few"):
-        train_navigator(X, np.array(["left"] * 9 + ["right"]))
+        train_policy(X, np.array(["left"] * 9 + ["right"]))
 
 
 def test_scaler_fitted_on_training_split_only(trained: tuple) -> None:
@@ -209,7 +209,7 @@ def _fit(X: np.ndarray, y: np.ndarray, activation: str) -> tuple:
 def test_numpy_inference_matches_sklearn(trained: tuple, activation: str) -> None:
     X, y, _, _ = trained
     scaler, mlp = _fit(X, y, activation)
-    model = NavigatorModel.from_sklearn(scaler, mlp)
+    model = PolicyMLP.from_sklearn(scaler, mlp)
     want = mlp.predict_proba(scaler.transform(X))
     got = model.predict_proba(X)
     assert np.max(np.abs(got - want)) < 1e-6
@@ -223,7 +223,7 @@ def test_binary_model_matches_sklearn(trained: tuple) -> None:
     X, y, _, _ = trained
     keep = np.isin(y, ["left", "right"])
     scaler, mlp = _fit(X[keep], y[keep], "tanh")
-    model = NavigatorModel.from_sklearn(scaler, mlp)
+    model = PolicyMLP.from_sklearn(scaler, mlp)
     assert model.out_activation == "logistic" and model.classes == ("left", "right")
     want = mlp.predict_proba(scaler.transform(X[keep]))
     assert np.max(np.abs(model.predict_proba(X[keep]) - want)) < 1e-6
@@ -247,7 +247,7 @@ def test_save_load_round_trip(trained: tuple, tmp_path: Path) -> None:
     path = tmp_path / "m" / "navigator.npz"
     model.save(path)
     assert not list(path.parent.glob("*.tmp"))
-    loaded = NavigatorModel.load(path)
+    loaded = PolicyMLP.load(path)
     assert loaded.classes == model.classes and loaded.activation == model.activation
     assert loaded.meta == json.loads(json.dumps(model.meta))
     assert np.array_equal(loaded.predict_proba(X), model.predict_proba(X))
@@ -284,22 +284,22 @@ def test_bad_model_file_names_it(trained: tuple, tmp_path: Path, changes: dict,
     model.save(good)
     _rewrite(good, bad, **changes)
     with pytest.raises(ModelFileError) as err:
-        NavigatorModel.load(bad)
+        PolicyMLP.load(bad)
     for word in [str(bad), *words]:
         assert word in str(err.value)
 
 
 def test_unreadable_model_files(tmp_path: Path) -> None:
     with pytest.raises(ModelFileError, match="not found"):
-        NavigatorModel.load(tmp_path / "none.npz")
+        PolicyMLP.load(tmp_path / "none.npz")
     junk = tmp_path / "junk.npz"
     junk.write_bytes(b"not a zip at all")
     with pytest.raises(ModelFileError, match="junk.npz"):
-        NavigatorModel.load(junk)
+        PolicyMLP.load(junk)
     pickled = tmp_path / "pickled.npz"
     np.savez(pickled, mean=np.array([{"a": 1}], dtype=object))
     with pytest.raises(ModelFileError, match="pickled.npz"):
-        NavigatorModel.load(pickled)
+        PolicyMLP.load(pickled)
 
 
 def test_plot_confusion(trained: tuple, tmp_path: Path) -> None:
@@ -331,7 +331,7 @@ def test_cli_train_reproduces_from_report(tmp_path: Path) -> None:
     assert [d["path"] for d in report["data"]] == [str(a), str(b)]
     assert all(len(d["sha256"]) == 64 for d in report["data"])
     assert png.read_bytes()[:4] == b"\x89PNG"
-    model = NavigatorModel.load(out)
+    model = PolicyMLP.load(out)
 
     words = shlex.split(report["command"])
     assert words[:2] == ["topnav", "train"]
@@ -343,7 +343,7 @@ def test_cli_train_reproduces_from_report(tmp_path: Path) -> None:
     proc = subprocess.run([sys.executable, "-m", "topnav", *words[1:]], capture_output=True,
                           text=True, check=False, timeout=300)
     assert proc.returncode == 0, proc.stderr
-    again = NavigatorModel.load(out2)
+    again = PolicyMLP.load(out2)
     assert all(np.array_equal(w1, w2) for w1, w2 in zip(model.weights, again.weights,
                                                           strict=True))
     assert json.loads(rep2.read_text())["grid"][0]["weighted_f1"] == report["grid"][0][

@@ -13,8 +13,8 @@ from conftest import cam_world
 
 from topnav import geometry
 from topnav.memory import JSON_NAME, NPZ_NAME, VisualMemory
-from topnav.planner import NoPathError, remove_edge, replan, shortest_path
 from topnav.registration import RelativePose
+from topnav.routing import NoPathError, remove_edge, replan, shortest_path
 from topnav.topomap import (
     GRAPH_FILE,
     MapFileError,

@@ -18,10 +18,12 @@ from __future__ import annotations
 import json
 import logging
 import math
+import re
 import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import msgpack
@@ -100,6 +102,11 @@ def prefix_for(robot: str = DEFAULT_ROBOT) -> str:
     if not robot or any(c in robot for c in "/*$?#"):
         raise ValueError(f"robot name {robot!r}: expected a non-empty name without / * $ ? #")
     return f"topnav/{robot}"
+
+
+def map_name(path: str) -> str:
+    """The key-expression-safe name a map or memory folder is served under (``map/<name>/**``)."""
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", Path(path).resolve().name) or "map"
 
 
 # --------------------------------------------------------------------------- schemas
@@ -195,6 +202,19 @@ SCHEMAS: dict[str, Schema] = {
         Schema("topnav.Command", "cmd/action", {
             "action": Field(str, choices=(*ALL_ACTIONS, "reset")),
             "pose": Field(Array("float64", (3,), finite=True), optional=True),
+            "source": Field(str),
+        }),
+        Schema("topnav.MapGraph", "map/graph", {
+            # What the planner decides on: node i's embedding is row i; a memory (layout
+            # "route") has no edges and is followed in order.
+            "name": Field(str),
+            "layout": Field(str, choices=("graph", "route")),
+            "embeddings": Field(Array("float32", (None, None), finite=True)),
+            "edges": Field(Array("int64", (None, 2))),
+        }),
+        Schema("topnav.Label", "expert/label", {
+            # A retrace's ground-truth label for frame ``seq`` (executed by the planner).
+            "action": Field(str, choices=ALL_ACTIONS),
             "source": Field(str),
         }),
         Schema("topnav.KeyframeData", "map/keyframe", {
@@ -429,10 +449,12 @@ def fetch(session: Any, key: str, kind: str, timeout: float = 5.0) -> dict[str, 
     for reply in session.get(key, timeout=timeout):
         sample = reply.ok
         if sample is None:
-            problems.append(f"error reply: {reply.err.payload.to_bytes()[:200]!r}")
+            text = reply.err.payload.to_bytes()[:200].decode("utf-8", "replace")
+            problems.append(f"error reply: {text}")
             continue
         try:
             return decode(sample.payload.to_bytes(), kind)
         except MessageError as exc:
             problems.append(str(exc))
-    raise MessageError(f"query {key!r}: no valid {kind} reply within {timeout} s {problems}")
+    why = f": {'; '.join(problems)}" if problems else ""
+    raise MessageError(f"query {key!r}: no valid {kind} reply within {timeout} s{why}")

@@ -108,6 +108,8 @@ class OperatorSpec:
     outputs: tuple[str, ...] = ()
     queries: tuple[str, ...] = ()
     serves: tuple[str, ...] = ()
+    # Inputs only some modes read (a retrace's labels): a file may have no publisher of them.
+    optional_inputs: tuple[str, ...] = ()
     terminal: bool = False  # reads keys from the launcher's terminal
     summary: str = ""
 
@@ -134,13 +136,16 @@ OPERATORS: dict[str, OperatorSpec] = {
     "planner": OperatorSpec(
         inputs=("camera/rgbd", "perception/embedding", "perception/registration",
                 "perception/localization", "policy/action", "watchdog/obstacle",
-                "cmd/action"),  # cmd/action: a human's labels (driver teleop)
+                "cmd/action", "expert/label"),  # a retrace's labels (human, expert)
         outputs=("cmd/action", "planner/event", "planner/keyframe"),
+        queries=("map/**",), optional_inputs=("expert/label",),
+        summary="decides: localization, Dijkstra, the A5 navigator, relocalization"),
+    "map": OperatorSpec(
         serves=("map/**",),
-        summary="navigation state machine; serves the memory's keyframes"),
+        summary="serves a map's (or memory's) graph, embeddings and keyframe images"),
     "expert": OperatorSpec(
-        inputs=("camera/rgbd",), outputs=("cmd/action",),
-        summary="scripted driver that follows a route from the ground-truth pose"),
+        inputs=("camera/rgbd", "planner/keyframe"), outputs=("cmd/action", "expert/label"),
+        summary="scripted driver (teaching) or labeller (retracing) from the ground truth"),
     "recorder": OperatorSpec(inputs=("**",), summary="writes every sample to MCAP"),
     "teleop": OperatorSpec(outputs=("cmd/action",), terminal=True,
                            summary="keyboard driving in a terminal"),
@@ -260,7 +265,7 @@ class Dataflow:
     def with_params(self, **by_operator: Mapping[str, Any]) -> Dataflow:
         """A copy with parameters set per operator.
 
-        ``df.with_params(camera={"scene": "castle"}, planner={"memory": "memories/x"})``
+        ``df.with_params(camera={"scene": "castle"}, map={"path": "memories/x"})``
         """
         return self.with_overrides({
             f"{op}.{name}": value
@@ -800,8 +805,9 @@ def validate(dataflow: Dataflow) -> None:
         return zenoh.KeyExpr(dataflow.key(a)).intersects(zenoh.KeyExpr(dataflow.key(b)))
 
     for op in ops.values():
+        optional = OPERATORS[op.name].optional_inputs if op.name in OPERATORS else ()
         for key in op.inputs:
-            if _has_wildcard(key):
+            if _has_wildcard(key) or key in optional:
                 continue  # a wildcard subscriber (the recorder) takes whatever there is
             if not any(intersects(key, out) for other in ops.values() for out in other.outputs):
                 would = sorted(n for n, s in OPERATORS.items() if key in s.outputs)

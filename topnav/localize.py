@@ -12,6 +12,14 @@ topnav.geometry), the robot is placed at the closest *frontal* keyframe:
   its ``ahead``, since a robot standing on a keyframe sees it at ``ahead`` ~ 0 with a sign left
   to registration noise, and must still localize to it (a repeat starts on the first
   keyframe); ``on_keyframe_m=0`` is A4's literal test;
+- beyond A4, a ``max_lateral_ratio`` (the mission passes A3's ``eps_lateral``) also asks
+  the unicycle's limit of the map's edges, with one step of slack:
+  ``lateral <= max_lateral_ratio * ahead + d_step``. A keyframe beside the robot is not one
+  it can drive to while keeping its view (the robot must turn towards it, away from what the
+  keyframe saw), and the navigator's MLP never learned such poses: from a kidnapped start it
+  turned towards a keyframe 0.57 m to its left (0.10 m ahead) until registration failed,
+  then finished on a wrong pose 0.58 m from the goal. Within a step sideways, turning
+  towards the keyframe reaches it (0.15 m beside, 0.17 m ahead: followed to the goal);
 - cost ``C = |t| / d_step + |yaw| / theta_step`` with ``|t|`` the translation's norm (the same
   for ``t`` and ``-R.T @ t``) and yaw and theta_step both in degrees;
 - minimal cost wins; ties (within 1e-9) go to the lowest keyframe index.
@@ -35,7 +43,7 @@ from topnav.params import D_STEP_M, THETA_STEP_DEG
 TIE = 1e-9  # costs this close are a tie (A4: the lowest index wins)
 ON_KEYFRAME_M = D_STEP_M / 2
 # Keyframes registered per localization in the default mode: `topnav bench localize` picks it.
-LOCALIZE_TOP_K = 12
+LOCALIZE_TOP_K = 6
 # A localization this cheap (cost C below: about 1 m and 40 deg) is taken at once; a dearer
 # one only after looking around (topnav.mission): from a kidnapped start the cheapest
 # frontal keyframe at the first heading is often metres away, and one near the robot
@@ -83,6 +91,7 @@ def localization_costs(
     theta_step_deg: float = THETA_STEP_DEG,
     min_ahead_m: float = 0.0,
     on_keyframe_m: float = ON_KEYFRAME_M,
+    max_lateral_ratio: float | None = None,
 ) -> dict[int, float]:
     """Cost C per frontal keyframe with an ok registration, keyed by keyframe index.
 
@@ -97,7 +106,10 @@ def localization_costs(
         if pose is None or not pose.ok:
             continue
         norm = float(np.linalg.norm(np.asarray(pose.t, dtype=np.float64)))
-        if not (pose.ahead > min_ahead_m or norm <= on_keyframe_m):
+        if norm > on_keyframe_m and not (
+                pose.ahead > min_ahead_m
+                and (max_lateral_ratio is None
+                     or pose.lateral <= max_lateral_ratio * pose.ahead + d_step_m)):
             continue
         yaw_deg = abs(math.degrees(pose.yaw))
         cost = norm / d_step_m + yaw_deg / theta_step_deg
@@ -112,9 +124,11 @@ def localize(
     theta_step_deg: float = THETA_STEP_DEG,
     min_ahead_m: float = 0.0,
     on_keyframe_m: float = ON_KEYFRAME_M,
+    max_lateral_ratio: float | None = None,
 ) -> int | None:
     """Index of the keyframe with minimal cost (ties: lowest index); None if none is frontal."""
-    costs = localization_costs(poses, d_step_m, theta_step_deg, min_ahead_m, on_keyframe_m)
+    costs = localization_costs(poses, d_step_m, theta_step_deg, min_ahead_m, on_keyframe_m,
+                               max_lateral_ratio)
     if not costs:
         return None
     best = min(costs.values())

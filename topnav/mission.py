@@ -27,7 +27,9 @@ mission localizes again (the ``top_k`` keyframes most similar to the view, the o
 failed on excluded) and replans on the edited graph from there, at most
 ``max_relocalizations`` times. Among the frontal
 keyframes of least cost (A4) it takes the cheapest one from which the goal is still
-reachable. The robot never moves forward without a registration to follow.
+reachable; frontal also asks A3's unicycle limit, ``lateral <= max_lateral_ratio * ahead``
+(``eps_lateral``; None: A4's test alone, see topnav.localize). The robot never moves
+forward without a registration to follow.
 """
 
 from __future__ import annotations
@@ -48,8 +50,8 @@ from topnav.localize import (
     localization_costs,
 )
 from topnav.navigator import FULL_TURN, NO_MOTION, Decision, FrameInputs, Navigator
-from topnav.params import EPS_NAV
-from topnav.planner import replan
+from topnav.params import EPS_LATERAL, EPS_NAV
+from topnav.routing import replan
 
 SEARCH_TURN = "left"
 # A keyframe this close to the straight line ahead (m, either side) is reached through the
@@ -94,6 +96,7 @@ class Mission:
         max_relocalizations: int = 5,
         search_turns: int = FULL_TURN,
         accept_cost: float = LOCALIZE_ACCEPT_COST,
+        max_lateral_ratio: float | None = EPS_LATERAL,
         localize: bool = True,
         navigator_options: Mapping[str, Any] | None = None,
     ) -> None:
@@ -115,6 +118,7 @@ class Mission:
         self.max_relocalizations = max_relocalizations
         self.search_turns = search_turns
         self.accept_cost = float(accept_cost)
+        self.max_lateral_ratio = max_lateral_ratio
         self.navigator_options = dict(navigator_options or {})
         self.navigator: Navigator | None = None
         self.localizing = True
@@ -166,7 +170,7 @@ class Mission:
         blocked; a keyframe straight ahead beyond it cannot be driven to, so it does not count
         (without this, relocalizing after an obstacle picks the keyframes behind it again).
         """
-        costs = localization_costs(poses)
+        costs = localization_costs(poses, max_lateral_ratio=self.max_lateral_ratio)
         if blocked_at_m is not None:
             costs = {k: c for k, c in costs.items()
                      if not behind_obstacle(poses[k], blocked_at_m)}

@@ -29,7 +29,10 @@ Rules, in the order they are applied to a frame:
    last ok registration against it (the point ``search_depth_m`` in front of the keyframe;
    ``left`` when unknown), keeping the same direction for the whole streak so that a streak of
    36 turns covers a full circle. After ``max_registration_failures`` in a row: recovery with a
-   map, stop without.
+   map, stop without. A finish that the pose contradicts counts as a failed registration too:
+   ``update`` on the last keyframe while the registered pose puts it more than
+   ``finish_radius_m`` away (finishing cannot be undone; measured: 10 inliers gave a pose
+   2.1 m off, the MLP said update, and the robot stopped 0.58 m from the goal).
 4. **Proposal**: ``forward``/``left``/``right`` are executed. ``update`` (or ``finish``) moves
    to the next keyframe of the path (command ``update``); on the last keyframe it is
    ``finish`` and the navigation is done. A missing proposal with an ok registration stops.
@@ -65,8 +68,8 @@ import networkx as nx
 import numpy as np
 
 from topnav import geometry
-from topnav.params import ALL_ACTIONS, EPS_NAV, THETA_STEP_DEG
-from topnav.planner import remove_edge, replan
+from topnav.params import ALL_ACTIONS, D_STEP_M, EPS_NAV, THETA_STEP_DEG
+from topnav.routing import remove_edge, replan
 
 # The camera executes update/finish without moving and returns a fresh frame: the one
 # no-motion step of the command set.
@@ -119,6 +122,7 @@ class Navigator:
         low_similarity_frames: int = 1,
         max_steps: int | None = None,
         search_depth_m: float = 2.0,
+        finish_radius_m: float = 2 * D_STEP_M,
     ) -> None:
         path = [int(n) for n in path]
         if not path:
@@ -150,6 +154,7 @@ class Navigator:
         self.low_similarity_frames = low_similarity_frames
         self.max_steps = max_steps
         self.search_depth_m = search_depth_m
+        self.finish_radius_m = finish_radius_m
         self._path = path
         self._index = 0
         self._done = False
@@ -219,6 +224,12 @@ class Navigator:
         reg = inp.registration
         reg_ok = reg is not None and bool(reg.ok)
         proposal = inp.action if reg_ok else None
+        reason = "" if reg is None else str(getattr(reg, "reason", ""))
+        if (proposal in ("update", "finish") and self._index == len(self._path) - 1
+                and (far := float(np.linalg.norm(reg.t))) > self.finish_radius_m):
+            reg_ok, proposal = False, None
+            reason = (f"the policy said update, but the pose puts the goal keyframe {far:.2f} m "
+                      f"away (over finish_radius_m {self.finish_radius_m:g})")
         events: list[Event] = []
         if proposal in UNDO and self._last_command == UNDO[proposal]:
             # A turn that undoes the previous one: the keyframe lies between the two
@@ -268,7 +279,6 @@ class Navigator:
         # 3. failed registration: turn in place towards where the keyframe looked.
         if not reg_ok:
             self._failures += 1
-            reason = "" if reg is None else str(getattr(reg, "reason", ""))
             if self._failures >= self.max_registration_failures:
                 if self.graph is not None:
                     return self._recover("registration_failed", inp.seq, events=events)

@@ -9,7 +9,7 @@
   only, MLPClassifier (100, 50) with max_iter 1500 over activation {tanh, relu} x solver
   {adam, sgd}; the grid point with the best weighted F1 on the test split is chosen (ties: the
   first in grid order).
-- Export: :class:`NavigatorModel` holds plain arrays (scaler mean/scale, weights, biases) in an
+- Export: :class:`PolicyMLP` holds plain arrays (scaler mean/scale, weights, biases) in an
   ``.npz`` that loads with ``allow_pickle=False``; inference is numpy only (scikit-learn is
   imported only for training).
 """
@@ -215,7 +215,7 @@ _HIDDEN: dict[str, Callable[[np.ndarray], np.ndarray]] = {
 
 
 @dataclass(frozen=True)
-class NavigatorModel:
+class PolicyMLP:
     """The exported navigator: StandardScaler + MLP as plain float64 arrays, numpy inference.
 
     ``weights[i]`` has shape (fan_in, fan_out) and ``biases[i]`` (fan_out,), as in sklearn's
@@ -237,7 +237,7 @@ class NavigatorModel:
 
     @classmethod
     def from_sklearn(cls, scaler: Any, mlp: Any, meta: Mapping[str, Any] | None = None
-                     ) -> NavigatorModel:
+                     ) -> PolicyMLP:
         """Copy the arrays out of a fitted StandardScaler and MLPClassifier."""
         return cls(
             mean=np.array(scaler.mean_, dtype=np.float64),
@@ -313,7 +313,7 @@ class NavigatorModel:
         atomic_write_bytes(path, buf.getvalue())
 
     @classmethod
-    def load(cls, path: PathLike) -> NavigatorModel:
+    def load(cls, path: PathLike) -> PolicyMLP:
         """Load a model written by :meth:`save` (``allow_pickle=False``), validating every array."""
         name = str(path)
         try:
@@ -366,7 +366,7 @@ class NavigatorModel:
             raise ModelFileError(f"{name}: {exc}") from None
 
 
-def _validate_model(m: NavigatorModel) -> None:
+def _validate_model(m: PolicyMLP) -> None:
     def bad(text: str) -> ModelFileError:
         return ModelFileError(f"navigator model: {text}")
 
@@ -409,7 +409,7 @@ def _validate_model(m: NavigatorModel) -> None:
 ProgressFn = Callable[[int, int, dict[str, Any]], None]
 
 
-def train_navigator(
+def train_policy(
     X: np.ndarray,
     y: np.ndarray,
     seed: int = 0,
@@ -421,7 +421,7 @@ def train_navigator(
     progress: ProgressFn | None = None,
     sources: Sequence[PathLike] = (),
     command: str | None = None,
-) -> tuple[NavigatorModel, dict[str, Any]]:
+) -> tuple[PolicyMLP, dict[str, Any]]:
     """The paper's protocol (5.2.1): split, scale, grid-train, pick the best test weighted F1.
 
     ``progress(done, total, entry)`` is called after each grid point. ``sources`` (the CSV
@@ -534,7 +534,7 @@ def train_navigator(
         "data": report["data"],
         "command": command,
     }
-    return NavigatorModel.from_sklearn(scaler, mlp, meta), report
+    return PolicyMLP.from_sklearn(scaler, mlp, meta), report
 
 
 def plot_confusion(report: Mapping[str, Any], png_path: PathLike) -> None:

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from topnav.bus import Inbox, decode, open_session
+from topnav.bus import Inbox, decode, map_name, open_session
 from topnav.dataflow import Dataflow, Supervisor
 from topnav.features import DEFAULT_BACKEND
 from topnav.params import (
@@ -260,14 +260,22 @@ def _events(session: Any, flow: Dataflow) -> tuple[queue.Queue, Inbox]:
 
 def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
                  start: tuple[float, float, float], recording: Path | None,
-                 log_dir: Path, timeout_s: float, progress: Progress,
+                 log_dir: Path, timeout_s: float, progress: Progress, map_path: Path,
                  planner: dict[str, Any], what: str,
                  edits: dict[str, list[list[float]]] | None = None,
+                 expert: dict[str, Any] | None = None,
                  ) -> tuple[list[dict[str, Any]], Trajectory]:
+    """Run ``operators`` (the map operator serving ``map_path`` besides) until the planner
+    finishes or stops; the planner's events of this run and the trajectory."""
     run = uuid.uuid4().hex[:12]
+    name = map_name(str(map_path))
+    operators = ["map", *operators]
     camera = {"scene": scene, "seed": seed, "start": list(start),
               "wait_for": [*operators, OBSERVER], **(edits or {})}
-    params = {"camera": camera, "planner": {"run": run, **planner}}
+    params = {"camera": camera, "map": {"path": str(map_path), "name": name},
+              "planner": {"run": run, "map": name, **planner}}
+    if expert is not None:
+        params["expert"] = expert
     if recording is not None:
         params["recorder"] = {"out": str(recording)}
         operators = [*operators, "recorder"]
@@ -335,12 +343,15 @@ def retrace(flow: Dataflow, scene: str, memory: Path, out: Path, seed: int = 0,
     if jitter:
         start = jittered_start(start, np.random.default_rng([explore_seed, 1]))
     out.parent.mkdir(parents=True, exist_ok=True)
+    labeller = "teleop" if teleop else "expert"
     events, traj = _run_planner(
-        flow, ["registration", "planner", *(["teleop"] if teleop else [])], scene, seed,
-        start, None, out.parent / "logs", timeout_s, progress,
-        {"memory": str(memory), "map": "", "driver": "teleop" if teleop else "expert",
-         "dataset": str(out), "localize": False, "explore": explore, "seed": explore_seed},
-        f"retrace {scene}")
+        flow, ["registration", "planner", labeller], scene, seed, start, None,
+        out.parent / "logs", timeout_s, progress, memory,
+        {"driver": labeller, "dataset": str(out), "localize": False, "explore": explore,
+         "seed": explore_seed},
+        f"retrace {scene}",
+        expert=None if teleop else {"scene": scene, "seed": seed, "route": "",
+                                    "memory": str(memory)})
     end = events[-1] if events else {"event": "none", "detail": {}}
     return {"dataset": str(out), "finished": end["event"] == "finished",
             "steps": len(traj.poses), "start": [round(float(v), 4) for v in start],
@@ -360,13 +371,13 @@ def repeat(flow: Dataflow, scene: str, memory: Path, seed: int = 0,
     # A bounded run: three times the taught traversal's frames is far more than a
     # successful repeat needs (the paper's took fewer steps than the teaching).
     taught = int(mem.meta.get("source_frames", len(mem)))
-    planner: dict[str, Any] = {"memory": str(memory), "map": "", "driver": "navigator",
-                               "max_steps": max(200, 3 * taught)}
+    planner: dict[str, Any] = {"driver": "navigator", "max_steps": max(200, 3 * taught)}
     if model is not None:
         flow = flow.with_params(policy={"model": model})
     log_dir = (recording.parent if recording is not None else Path(memory)) / "logs"
     events, traj = _run_planner(flow, NAVIGATION_OPERATORS, scene, seed, start, recording,
-                                log_dir, timeout_s, progress, planner, f"repeat {scene}", edits)
+                                log_dir, timeout_s, progress, memory, planner,
+                                f"repeat {scene}", edits)
     end = events[-1] if events else {"event": "none", "detail": {}}
     poses = traj.ordered()
     goal = mem.poses_gt[-1]
@@ -396,11 +407,10 @@ def navigate(flow: Dataflow, scene: str, map_dir: Path, goal: int,
         raise TaskError(f"goal node {goal} is not in the map {map_dir} (0..{len(topo) - 1})")
     if model is not None:
         flow = flow.with_params(policy={"model": model})
-    planner = {"map": str(map_dir), "memory": "", "goal": int(goal), "driver": "navigator",
-               "max_steps": max_steps}
+    planner = {"goal": int(goal), "driver": "navigator", "max_steps": max_steps}
     log_dir = (recording.parent if recording is not None else Path(map_dir)) / "logs"
     events, traj = _run_planner(flow, NAVIGATION_OPERATORS, scene, seed, start, recording,
-                                log_dir, timeout_s, progress, planner,
+                                log_dir, timeout_s, progress, map_dir, planner,
                                 f"navigate {scene}", edits)
     end = events[-1] if events else {"event": "none", "detail": {}}
     poses = traj.ordered()

@@ -79,7 +79,7 @@ def reproduce_command(args: argparse.Namespace) -> str:
 def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
     from topnav.files import atomic_write_bytes, sha256_file
-    from topnav.policy import DatasetError, load_dataset, plot_confusion, train_navigator
+    from topnav.policy import DatasetError, load_dataset, plot_confusion, train_policy
 
     try:
         X, y = load_dataset(args.data)
@@ -94,7 +94,7 @@ def main(argv: list[str]) -> int:
               f"{entry['n_iter']} iter  {entry['train_s']:.1f} s", file=sys.stderr, flush=True)
 
     try:
-        model, report = train_navigator(
+        model, report = train_policy(
             X, y, seed=args.seed, hidden=args.hidden, max_iter=args.max_iter,
             activations=args.activations, solvers=args.solvers,
             test_fraction=args.test_fraction, progress=progress, sources=args.data,

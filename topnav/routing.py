@@ -1,4 +1,4 @@
-"""Path planning on the topological map (paper sections 4.3.2 and 4.3.3).
+"""Routing on the topological map: Dijkstra and edge removal (paper sections 4.3.2 and 4.3.3).
 
 The map is an unweighted directed graph, so the shortest path is the one with the fewest
 nodes; Dijkstra runs with every edge costing 1. The recovery mechanism disconnects the edge
@@ -12,10 +12,26 @@ from __future__ import annotations
 from collections.abc import Hashable
 
 import networkx as nx
+import numpy as np
 
 
 class NoPathError(ValueError):
     """No path joins the two nodes (or one of them is not in the map)."""
+
+
+def graph_from_edges(nodes: int, edges: np.ndarray) -> nx.DiGraph:
+    """The directed graph on nodes ``0..nodes-1`` with ``edges`` (an (E, 2) array of node
+    ids, in the map's order: Dijkstra breaks ties by it); ValueError names a bad edge."""
+    edges = np.asarray(edges).reshape(-1, 2)
+    bad = [(int(u), int(v)) for u, v in edges if not (0 <= u < nodes and 0 <= v < nodes
+                                                      and u != v)]
+    if bad:
+        raise ValueError(f"edge {bad[0][0]} -> {bad[0][1]}: expected two different node ids "
+                         f"in 0..{nodes - 1} ({len(bad)} such edges)")
+    G = nx.DiGraph()
+    G.add_nodes_from(range(nodes))
+    G.add_edges_from((int(u), int(v)) for u, v in edges)
+    return G
 
 
 def _unit(_u: Hashable, _v: Hashable, _data: dict) -> int:

@@ -1,0 +1,82 @@
+"""map: serves one topological map (or one visual memory) to the graph over ``map/**``.
+
+``path`` is a map folder (``topnav map build``) or a memory folder (``topnav memory
+build``). Two queryables, under the map's ``name`` (default: the folder's name):
+
+- ``map/<name>/graph``: ``topnav.MapGraph``, the nodes' embeddings and the directed edges
+  (none for a memory, which is followed in order): what the planner decides on;
+- ``map/<name>/keyframe/<id>``: ``topnav.KeyframeData``, one keyframe's RGB-D image: what
+  registration registers against (it fetches each once).
+
+Ground truth (``poses_gt``) stays on disk: nothing that decides ever sees it.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from topnav.bus import encode, map_name
+from topnav.runtime import operator_context
+
+log = logging.getLogger("topnav.map")
+
+PARAMS = {"path": "", "name": ""}
+
+
+def load_keyframes(path: str) -> tuple[Any, Any]:
+    """(keyframes, graph) of a map folder, or (memory, None) of a memory folder."""
+    from topnav.memory import VisualMemory
+    from topnav.topomap import GRAPH_FILE, TopologicalMap
+
+    if (Path(path) / GRAPH_FILE).is_file():
+        topo = TopologicalMap.load(path)
+        return topo.keyframes, topo.graph
+    return VisualMemory.load(path), None
+
+
+def main(argv: list[str] | None = None) -> int:
+    with operator_context("map", PARAMS, argv) as ctx:
+        p = ctx.params
+        if not p["path"]:
+            raise SystemExit("map: parameter 'path' (a map or memory folder) is not set")
+        keyframes, graph = load_keyframes(p["path"])
+        name = p["name"] or map_name(p["path"])
+        edges = np.array(list(graph.edges) if graph is not None else [], np.int64).reshape(-1, 2)
+        graph_payload = encode("topnav.MapGraph", seq=0, name=name,
+                               layout="graph" if graph is not None else "route",
+                               embeddings=keyframes.embeddings, edges=edges)
+
+        def on_graph(query: Any) -> None:
+            query.reply(query.key_expr, graph_payload)
+
+        def on_keyframe(query: Any) -> None:
+            kid_text = str(query.key_expr).rsplit("/", 1)[-1]
+            if not kid_text.isdigit() or int(kid_text) >= len(keyframes):
+                query.reply_err(f"no keyframe {kid_text!r} in map {name!r} "
+                                f"(0..{len(keyframes) - 1})".encode())
+                return
+            kid = int(kid_text)
+            query.reply(query.key_expr, encode(
+                "topnav.KeyframeData", seq=kid, keyframe=kid, rgb=keyframes.rgb[kid],
+                depth=keyframes.depth[kid], K=keyframes.K_cam))
+
+        served = [ctx.session.declare_queryable(ctx.key(f"map/{name}/graph"), on_graph),
+                  ctx.session.declare_queryable(ctx.key(f"map/{name}/keyframe/*"), on_keyframe)]
+        log.info("serving %s %r: %d keyframes, %d edges", "map" if graph is not None else
+                 "memory", name, len(keyframes), len(edges))
+        ctx.ready()
+        try:
+            ctx.stop.wait()
+        finally:
+            for queryable in served:
+                queryable.undeclare()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
