@@ -1,7 +1,9 @@
 """map: serves one topological map (or one visual memory) to the graph over ``map/**``.
 
 ``path`` is a map folder (``topnav map build``) or a memory folder (``topnav memory
-build``). Two queryables, under the map's ``name`` (default: the folder's name):
+build``); with ``route`` a map folder's keyframes are served as one route in node order
+(the paper's path retracing over a map of one traversal). Two queryables, under the map's
+``name`` (default: the folder's name):
 
 - ``map/<name>/graph``: ``topnav.MapGraph``, the nodes' embeddings and the directed edges
   (none for a memory, which is followed in order): what the planner decides on;
@@ -25,15 +27,16 @@ from topnav.runtime import operator_context
 
 log = logging.getLogger("topnav.map")
 
-PARAMS = {"path": "", "name": ""}
+PARAMS = {"path": "", "name": "", "route": False}
 
 
-def load_keyframes(path: str) -> tuple[Any, Any]:
-    """(keyframes, graph) of a map folder, or (memory, None) of a memory folder."""
+def load_keyframes(path: str, route: bool = False) -> tuple[Any, Any]:
+    """(keyframes, graph) of a map folder, or (memory, None) of a memory folder (or of a map
+    folder served as a route: its keyframes files are a memory's)."""
     from topnav.memory import VisualMemory
     from topnav.topomap import GRAPH_FILE, TopologicalMap
 
-    if (Path(path) / GRAPH_FILE).is_file():
+    if not route and (Path(path) / GRAPH_FILE).is_file():
         topo = TopologicalMap.load(path)
         return topo.keyframes, topo.graph
     return VisualMemory.load(path), None
@@ -44,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
         p = ctx.params
         if not p["path"]:
             raise SystemExit("map: parameter 'path' (a map or memory folder) is not set")
-        keyframes, graph = load_keyframes(p["path"])
+        keyframes, graph = load_keyframes(p["path"], p["route"])
         name = p["name"] or map_name(p["path"])
         edges = np.array(list(graph.edges) if graph is not None else [], np.int64).reshape(-1, 2)
         graph_payload = encode("topnav.MapGraph", seq=0, name=name,

@@ -220,6 +220,15 @@ def test_map_operator_serves_the_graph_and_each_keyframe(hub, tmp_path: Path):
         assert "poses_gt" not in graph  # ground truth stays with the files
     finally:
         stop(proc)
+    # A map folder served as one route (a repeat over a map of one traversal): no edges.
+    proc = hub.start_operator("map", PREFIX, {"path": str(tmp_path / "tiny map"),
+                                              "name": "as_route", "route": True})
+    try:
+        graph = fetch(hub.session, f"{PREFIX}/map/as_route/graph", "topnav.MapGraph",
+                      timeout=10.0)
+        assert graph["layout"] == "route" and graph["edges"].shape == (0, 2)
+    finally:
+        stop(proc)
 
 
 def test_graph_from_edges_refuses_an_edge_outside_the_nodes():

@@ -263,16 +263,17 @@ def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
                  log_dir: Path, timeout_s: float, progress: Progress, map_path: Path,
                  planner: dict[str, Any], what: str,
                  edits: dict[str, list[list[float]]] | None = None,
-                 expert: dict[str, Any] | None = None,
+                 expert: dict[str, Any] | None = None, route: bool = False,
                  ) -> tuple[list[dict[str, Any]], Trajectory]:
-    """Run ``operators`` (the map operator serving ``map_path`` besides) until the planner
-    finishes or stops; the planner's events of this run and the trajectory."""
+    """Run ``operators`` (the map operator serving ``map_path`` besides, as one route with
+    ``route``) until the planner finishes or stops; the planner's events of this run and the
+    trajectory."""
     run = uuid.uuid4().hex[:12]
     name = map_name(str(map_path))
     operators = ["map", *operators]
     camera = {"scene": scene, "seed": seed, "start": list(start),
               "wait_for": [*operators, OBSERVER], **(edits or {})}
-    params = {"camera": camera, "map": {"path": str(map_path), "name": name},
+    params = {"camera": camera, "map": {"path": str(map_path), "name": name, "route": route},
               "planner": {"run": run, "map": name, **planner}}
     if expert is not None:
         params["expert"] = expert
@@ -349,7 +350,7 @@ def retrace(flow: Dataflow, scene: str, memory: Path, out: Path, seed: int = 0,
         out.parent / "logs", timeout_s, progress, memory,
         {"driver": labeller, "dataset": str(out), "localize": False, "explore": explore,
          "seed": explore_seed},
-        f"retrace {scene}",
+        f"retrace {scene}", route=True,
         expert=None if teleop else {"scene": scene, "seed": seed, "route": "",
                                     "memory": str(memory)})
     end = events[-1] if events else {"event": "none", "detail": {}}
@@ -377,7 +378,7 @@ def repeat(flow: Dataflow, scene: str, memory: Path, seed: int = 0,
     log_dir = (recording.parent if recording is not None else Path(memory)) / "logs"
     events, traj = _run_planner(flow, NAVIGATION_OPERATORS, scene, seed, start, recording,
                                 log_dir, timeout_s, progress, memory, planner,
-                                f"repeat {scene}", edits)
+                                f"repeat {scene}", edits, route=True)
     end = events[-1] if events else {"event": "none", "detail": {}}
     poses = traj.ordered()
     goal = mem.poses_gt[-1]
