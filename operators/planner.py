@@ -5,7 +5,9 @@ registration, policy proposal and obstacle report, asks the mission state machin
 (topnav.mission: localization, Dijkstra, the A5 navigator, relocalization) what to do, and
 publishes ``planner/keyframe`` for the next frame, then ``cmd/action`` and ``planner/event``.
 An input that misses its deadline stops the robot (no motion) with the reason in a
-``stopped`` event.
+``stopped`` event. The planner exits 0 once its task finished, ``STOPPED_EXIT`` after a
+stop (the supervisor restarts it then, as any operator that did not finish its job;
+Ctrl-C / SIGTERM exit 0).
 
 The map comes over the bus from the map operator (``map/<name>/graph``: embeddings and
 edges; ``map``, default: the one map served). A map is navigated to node ``goal``; a visual
@@ -33,6 +35,8 @@ from topnav.params import EPS_NAV
 from topnav.runtime import OperatorContext, operator_context
 
 log = logging.getLogger("topnav.planner")
+
+STOPPED_EXIT = 3  # the task stopped short (the reason is on planner/event)
 
 PARAMS = {
     "map": "",  # name of the map on the bus (map/<name>/graph); "": the one that is served
@@ -150,7 +154,10 @@ def main(argv: list[str] | None = None) -> int:
             box["label"] = ctx.inbox(*LABEL_KEYS[p["driver"]])
         ctx.ready()
 
+        outcome = {"finished": False}
+
         def event(seq: int, what: str, **detail: Any) -> None:
+            outcome["finished"] |= what == "finished"
             if what == "stopped" and ctx.stop.is_set():
                 detail = {"reason": "the planner was shut down"}
             detail["run"] = p["run"]
@@ -164,14 +171,14 @@ def main(argv: list[str] | None = None) -> int:
         frame = box["frame"].wait_next(-1, timeout=p["startup_timeout_s"], stop=ctx.stop)
         if frame is None:
             event(0, "stopped", reason="no camera frame within startup_timeout_s")
-            return 0
+            return 0 if ctx.stop.is_set() else STOPPED_EXIT
         event(frame["seq"], "started", memory=name, keyframes=len(embeddings),
               driver=p["driver"], **({"goal": p["goal"]} if graph is not None else {}))
         if p["driver"] == "navigator":
             navigate(ctx, box, embeddings, graph, frame["seq"], event, ask)
         else:
             retrace(ctx, box, len(embeddings), frame["seq"], event, ask)
-        return 0
+        return 0 if outcome["finished"] or ctx.stop.is_set() else STOPPED_EXIT
 
 
 def command(ctx: OperatorContext, seq: int, action: str) -> None:

@@ -45,6 +45,9 @@ def main(argv: list[str] | None = None) -> int:
             path, chunk_bytes=ctx.params["chunk_bytes"], flush_s=ctx.params["flush_s"],
             compression=ctx.params["compression"], metadata={"prefix": ctx.prefix},
         )
+        if recorder.kept_segment is not None:
+            log.warning("a killed recorder left %s: kept as %s", recorder.part_path,
+                        recorder.kept_segment)
         try:
             sub = ctx.session.declare_subscriber(
                 f"{ctx.prefix}/**",

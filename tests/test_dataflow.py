@@ -435,6 +435,55 @@ def test_topnav_run_prints_table_and_stops_children_on_sigint(tmp_path):
     assert all(gone(pid) for pid in pids)
 
 
+def test_a_sigkilled_topnav_run_leaves_no_operator_alive(tmp_path):
+    # Each operator is in its own session, so nothing but the parent-death signal
+    # (runtime.end_with_supervisor) ends it with its launcher.
+    port = free_port()
+    marker = tmp_path / "marker"
+    flow = ticker_flow(port, marker)
+    flow["operators"]["second"] = copy.deepcopy(flow["operators"]["ticker"])
+    flow["operators"]["second"]["params"]["label"] = "s"
+    path = write(tmp_path, flow)
+    proc = subprocess.Popen([sys.executable, "-m", "topnav", "run", str(path)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp_path)
+    try:
+        wait_until(lambda: len([e for e in marker_lines(marker) if e[0] == "start"]) == 2,
+                   30.0, "both operators to start")
+        proc.kill()
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    pids = {pid for e, pid, _ in marker_lines(marker) if e == "start"}
+    wait_until(lambda: all(gone(pid) for pid in pids), 2.0, "the orphaned operators to end")
+
+
+def test_a_second_run_on_a_busy_endpoint_says_so_in_one_line(tmp_path):
+    port = free_port()
+    flow = ticker_flow(port, tmp_path / "m")
+    path = write(tmp_path, flow)
+    first = subprocess.Popen([sys.executable, "-m", "topnav", "run", str(path)],
+                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                             cwd=tmp_path)
+    try:
+        wait_until(lambda: bool(marker_lines(tmp_path / "m")), 30.0, "the first run")
+        out = subprocess.run([sys.executable, "-m", "topnav", "run", str(path)],
+                             capture_output=True, text=True, timeout=60)
+        assert out.returncode == 2
+        assert len(out.stderr.strip().splitlines()) == 1, out.stderr
+        assert f"tcp/127.0.0.1:{port} is in use" in out.stderr and "--endpoint" in out.stderr
+        other = free_port()
+        out = subprocess.run([sys.executable, "-m", "topnav", "run", str(path), "--endpoint",
+                              f"tcp/127.0.0.1:{other}", "--duration", "1", "--only", "ticker",
+                              "--set", "ticker.marker="], capture_output=True, text=True,
+                             timeout=60)
+        assert out.returncode == 0, out.stderr
+        assert f"tcp/127.0.0.1:{other}" in out.stdout + out.stderr
+    finally:
+        first.send_signal(signal.SIGINT)
+        first.wait(timeout=20)
+
+
 def test_topnav_run_bad_file_and_only(tmp_path):
     flow = ticker_flow(free_port(), tmp_path / "m")
     path = write(tmp_path, flow)

@@ -275,3 +275,33 @@ def test_the_planner_needs_no_simulator():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, timeout=120)
     assert out.stdout.strip() == "[]"
+
+
+def test_a_far_off_seq_and_a_flood_of_bad_payloads_wedge_nothing(hub, frame):
+    # One valid frame with seq 10**12 used to make every later frame look old to the
+    # watchdog (alive, answering nothing); 300 bad payloads used to write 300 log lines.
+    proc = hub.start_operator("watchdog", PREFIX, {})
+    try:
+        expect(hub, "watchdog/obstacle", "topnav.Obstacle",
+               put(hub, "camera/rgbd", rgbd(frame, 10**12)), seq=10**12)
+        pub = hub.session.declare_publisher(f"{PREFIX}/camera/rgbd")
+        for k in range(300):
+            pub.put(MALFORMED[k % len(MALFORMED)])
+        expect(hub, "watchdog/obstacle", "topnav.Obstacle",
+               put(hub, "camera/rgbd", rgbd(frame, 6)), seq=6)
+        assert hub.stats(PREFIX, "watchdog")[f"{PREFIX}/camera/rgbd"]["dropped"] == 300
+    finally:
+        out = stop(proc)
+    assert out.count("dropped message") == 1, out
+
+
+def test_a_planner_that_stops_short_exits_non_zero(hub, tmp_path: Path):
+    # Exit 0 would tell the supervisor the job is done; a stop is not.
+    tiny_map(tmp_path)
+    served = hub.start_operator("map", PREFIX, {"path": str(tmp_path / "tiny map")})
+    try:
+        planner = hub.start_operator("planner", PREFIX, {"goal": 4, "startup_timeout_s": 2.0})
+        planner.wait(timeout=60)
+        assert planner.returncode == 3, planner.communicate()[0][-2000:]
+    finally:
+        stop(served)

@@ -20,7 +20,7 @@ from conftest import free_endpoint, wait_until
 from mcap.exceptions import EndOfFile
 from mcap.reader import NonSeekingReader, make_reader
 
-from topnav.bus import encode, open_session
+from topnav.bus import decode, encode, open_session
 from topnav.cli import info as info_cli
 from topnav.recording import (
     McapRecorder,
@@ -360,6 +360,41 @@ def test_killed_recorder_leaves_a_file_readable_to_its_last_chunk(hub, tmp_path)
             for _, _, m in NonSeekingReader(f).iter_messages(log_time_order=False):
                 seen.append(m.data)
     assert seen[:10] == early
+
+
+def test_a_restarted_recorder_keeps_what_the_killed_one_wrote(hub, tmp_path, capsys) -> None:
+    # The supervisor restarts a crashed recorder with the same `out`: it used to reopen
+    # PATH.part for writing (143 recorded messages became 7).
+    endpoint, _ = hub
+    out = tmp_path / "restarted.mcap"
+    key = f"{PREFIX}/camera/rgbd"
+    sender = open_session(connect=[endpoint])
+    try:
+        proc = start_recorder(endpoint, out, "--set", "flush_s=0.2")
+        pub = publishers(sender, [key], proc)[key]
+        for i in range(10):
+            pub.put(frame(i))
+        part = Path(str(out) + ".part")
+        assert wait_until(lambda: part.exists() and summarize(part)["message_count"] == 10)
+        proc.kill()
+        proc.communicate(timeout=10)
+        proc = start_recorder(endpoint, out, "--set", "flush_s=0.2")
+        pub = publishers(sender, [key], proc)[key]
+        for i in range(10, 15):
+            pub.put(frame(i))
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        log = proc.communicate(timeout=20)[0]
+    finally:
+        sender.close()
+    kept = tmp_path / "restarted.seg1.mcap"
+    assert "kept as" in log and str(kept) in log
+    assert [decode(p)["seq"] for _, p, _ in iter_messages(kept)] == list(range(10))
+    assert summarize(out)["finalized"] and summarize(out)["message_count"] >= 5
+    assert info_cli.main([str(out), "--json"]) == 0
+    both = json.loads(capsys.readouterr().out)
+    assert [s["path"] for s in both["segments"]] == [str(kept), str(out)]
+    assert both["message_count"] == 10 + summarize(out)["message_count"]
 
 
 def test_recorder_class_direct(tmp_path) -> None:

@@ -38,6 +38,8 @@ DEFAULT_ROBOT = "robot"
 SCHEMA_VERSION = 1
 # Largest payload a decoder accepts: a 1024x1024 RGB-D frame is ~7 MB.
 MAX_PAYLOAD_BYTES = 64 * 1024 * 1024
+# An inbox logs dropped (malformed) messages at most once per this many seconds.
+DROP_LOG_INTERVAL_S = 10.0
 
 
 # --------------------------------------------------------------------------- sessions
@@ -362,9 +364,10 @@ def decode(payload: bytes, kind: str | None = None) -> dict[str, Any]:
 class Inbox:
     """Subscribe to one key, decode every sample, keep the newest good one per ``seq``.
 
-    Malformed payloads are logged with their key, counted in ``dropped`` and
-    dropped. ``on_message`` (optional) is called from Zenoh's thread with each
-    decoded message; otherwise use :meth:`wait_for`.
+    Malformed payloads are counted in ``dropped`` and dropped, and logged with their key at
+    most once per ``DROP_LOG_INTERVAL_S`` (with the count since the last line: a flood of bad
+    payloads must not flood the log). ``on_message`` (optional) is called from Zenoh's thread
+    with each decoded message; otherwise use :meth:`wait_for`.
     """
 
     def __init__(
@@ -379,6 +382,7 @@ class Inbox:
         self._on_message, self._keep = on_message, keep
         self._by_seq: dict[int, dict[str, Any]] = {}
         self._latest: dict[str, Any] | None = None
+        self._logged_drops, self._drop_logged_at = 0, -math.inf
         self._cond = threading.Condition()
         self._sub = session.declare_subscriber(key, self._handle)
 
@@ -386,9 +390,16 @@ class Inbox:
         try:
             msg = decode(sample.payload.to_bytes(), self.kind)
         except MessageError as exc:
+            now = time.monotonic()
             with self._cond:
                 self.dropped += 1
-            log.warning("dropped message on %s: %s", sample.key_expr, exc)
+                due = now - self._drop_logged_at >= DROP_LOG_INTERVAL_S
+                if due:
+                    unseen = self.dropped - self._logged_drops - 1
+                    self._logged_drops, self._drop_logged_at = self.dropped, now
+            if due:
+                log.warning("dropped message on %s: %s%s", sample.key_expr, exc,
+                            f" ({unseen} more dropped since the last such line)" if unseen else "")
             return
         with self._cond:
             self.received += 1
@@ -410,6 +421,15 @@ class Inbox:
         """The message with this ``seq``, waiting up to ``timeout`` seconds (or until
         ``stop`` is set); ``None`` if it did not come."""
         return self._wait(lambda: self._by_seq.get(seq), timeout, stop)
+
+    def wait_new(self, seen_seq: int | None, timeout: float,
+                 stop: threading.Event | None = None) -> dict[str, Any] | None:
+        """The newest message once its ``seq`` differs from ``seen_seq`` (the last one taken),
+        waiting as :meth:`wait_for` does. Not "greater than": one stray message with a huge
+        ``seq`` must not make every later frame look old (a restarted camera counts from 0)."""
+        return self._wait(
+            lambda: self._latest if self._latest is not None and self._latest["seq"] != seen_seq
+            else None, timeout, stop)
 
     def wait_next(self, after_seq: int, timeout: float,
                   stop: threading.Event | None = None) -> dict[str, Any] | None:

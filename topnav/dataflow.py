@@ -87,7 +87,7 @@ from typing import Any
 import yaml
 
 from topnav.bus import DEFAULT_ROBOT, TlsFiles, prefix_for
-from topnav.runtime import ParameterError, coerce_param, parse_set
+from topnav.runtime import SUPERVISOR_PID_ENV, ParameterError, coerce_param, parse_set
 
 log = logging.getLogger("topnav.dataflow")
 
@@ -359,9 +359,12 @@ def load_dataflow(
     """
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise DataflowError(path, [f"cannot read the file: {exc.strerror or exc}"]) from None
+    except UnicodeDecodeError as exc:
+        raise DataflowError(path, [f"not a UTF-8 text file (byte {exc.start}: "
+                                   f"{exc.reason})"]) from None
     try:
         raw = yaml.load(text, Loader=_UniqueKeyLoader)  # a SafeLoader subclass
     except yaml.YAMLError as exc:
@@ -982,7 +985,8 @@ class Supervisor:
         self._children = {op.name: _Child(op, dataflow.command(op.name)) for op in selected}
         self.host_hub = machine == dataflow.hub if host_hub is None else host_hub
         self.log_dir = Path(log_dir) if log_dir is not None else None
-        self._env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
+        self._env = {**os.environ, "PYTHONUNBUFFERED": "1", SUPERVISOR_PID_ENV: str(os.getpid()),
+                     **(env or {})}
         self._logs: dict[str, Any] = {}
         self._hub: Any = None
         self._lock = threading.RLock()
@@ -1049,9 +1053,10 @@ class Supervisor:
                     self._hub = open_session(connect=[], listen=[self.dataflow.endpoint],
                                              tls=self.dataflow.tls_for(self.machine))
                 except Exception as exc:  # zenoh reports a busy port as its own error type
-                    raise SupervisorError(
-                        f"cannot listen on the hub endpoint {self.dataflow.endpoint}: {exc} "
-                        "(is another `topnav run` using it?)") from None
+                    why = ("is in use (another topnav run?); give this run another one "
+                           "with --endpoint tcp/127.0.0.1:PORT" if "in use" in str(exc)
+                           else f"cannot be listened on: {str(exc).splitlines()[0]}")
+                    raise SupervisorError(f"hub endpoint {self.dataflow.endpoint} {why}") from None
             if self.log_dir is not None:
                 self.log_dir.mkdir(parents=True, exist_ok=True)
             for child in self._children.values():

@@ -123,6 +123,9 @@ def _load_one(path: Path) -> tuple[list[list[float]], list[str]]:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise DatasetError(f"{path}: cannot read navigator dataset: {exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise DatasetError(f"{path}: not a UTF-8 CSV navigator dataset (byte {exc.start}: "
+                           f"{exc.reason})") from None
     reader = csv.reader(io.StringIO(text))
     header = next(reader, None)
     if header is None:

@@ -24,7 +24,10 @@ is killed leaves ``PATH.part`` readable up to its last complete chunk: the
 official reader reads it linearly (``mcap.reader.NonSeekingReader``, which
 raises ``EndOfFile`` at the torn tail), and :func:`summarize`,
 :func:`iter_messages` and :func:`play` read it up to there and say so
-(``finalized: False``).
+(``finalized: False``). A recorder that starts where a killed one left ``PATH.part`` (a
+restarted operator) first keeps that part as the segment ``PATH`` with ``.segN`` before
+``.mcap`` (:func:`crashed_segment`), never truncating it; :func:`segments` lists a
+recording's segments and ``topnav info`` reads them all.
 """
 
 from __future__ import annotations
@@ -157,6 +160,39 @@ def _u64(value: Any) -> int | None:
 # --------------------------------------------------------------------------- writing
 
 
+def segment_path(path: str | os.PathLike[str], number: int) -> str:
+    """``run.mcap`` -> ``run.seg1.mcap``: where a killed writer's part of ``path`` is kept."""
+    root, ext = os.path.splitext(os.fspath(path))
+    return f"{root}.seg{number}{ext or '.mcap'}"
+
+
+def crashed_segment(path: str | os.PathLike[str]) -> str | None:
+    """Keep ``path``'s ``.part`` (left by a killed writer) as its next free segment; its path,
+    or None when there was none."""
+    part = os.fspath(path) + PART_SUFFIX
+    if not os.path.exists(part):
+        return None
+    number = 1
+    while os.path.exists(segment_path(path, number)):
+        number += 1
+    os.replace(part, segment_path(path, number))
+    return segment_path(path, number)
+
+
+def segments(path: str | os.PathLike[str]) -> list[str]:
+    """The files of one recording, in order: its kept segments, then ``path`` (or its
+    ``.part`` while a writer is on it), those that exist."""
+    out, number = [], 1
+    while os.path.exists(segment_path(path, number)):
+        out.append(segment_path(path, number))
+        number += 1
+    for last in (os.fspath(path), os.fspath(path) + PART_SUFFIX):
+        if os.path.exists(last):
+            out.append(last)
+            break
+    return out
+
+
 class McapRecorder:
     """Write samples to an MCAP file, chunked, flushed as it goes; thread-safe.
 
@@ -196,6 +232,7 @@ class McapRecorder:
         self._pending_bytes = 0
         self._pending_since: float | None = None
         os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
+        self.kept_segment = crashed_segment(self.path)  # never truncate a killed writer's part
         self._file: IO[bytes] = open(self.part_path, "wb")  # noqa: SIM115 (closed in close())
         # We decide when a chunk ends (size or age), so the writer never cuts one itself.
         self._writer = Writer(self._file, chunk_size=2**62, compression=kinds[compression])

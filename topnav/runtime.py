@@ -16,9 +16,12 @@ Its module declares its parameters and their defaults, then loops::
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import logging
+import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Iterator, Mapping
@@ -29,6 +32,30 @@ from typing import Any
 from topnav.bus import DEFAULT_ENDPOINT, Inbox, TlsFiles, encode, open_session, prefix_for
 
 log = logging.getLogger("topnav.runtime")
+
+
+# The supervisor's pid, set in each operator's environment: an operator ends with it.
+SUPERVISOR_PID_ENV = "TOPNAV_SUPERVISOR_PID"
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def end_with_supervisor() -> None:
+    """Have Linux send this operator SIGTERM when its supervisor dies, however it dies.
+
+    Each operator runs in its own session (so that a terminal's Ctrl-C reaches only the
+    supervisor), so without this a SIGKILLed `topnav run` would leave its operators running,
+    and a second run would have two of each on one prefix.
+    """
+    parent = os.environ.pop(SUPERVISOR_PID_ENV, None)  # not for processes this one starts
+    if not parent or not sys.platform.startswith("linux"):
+        return
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) != 0:
+        log.warning("prctl(PR_SET_PDEATHSIG) failed (errno %d): this operator may outlive "
+                    "its supervisor", ctypes.get_errno())
+        return
+    if os.getppid() != int(parent):  # the supervisor died before the request took effect
+        os.kill(os.getpid(), signal.SIGTERM)
 
 
 class ParameterError(ValueError):
@@ -107,14 +134,16 @@ class OperatorContext:
         return inbox
 
     def each(self, inbox: Inbox, poll_s: float = 0.2) -> Iterator[dict[str, Any]]:
-        """The newest message of ``inbox`` whenever a newer ``seq`` arrives, until stopped.
+        """The newest message of ``inbox`` whenever one with another ``seq`` arrives, until
+        stopped.
 
         Skipping to the newest keeps a slow operator on the live frame instead of a queue
-        of stale ones; repeats of a ``seq`` (heartbeats) are not yielded again.
+        of stale ones; repeats of a ``seq`` (heartbeats) are not yielded again, and a stray
+        far-off ``seq`` is answered once without hiding the frames after it.
         """
-        done = -1
+        done = None
         while not self.stop.is_set():
-            msg = inbox.wait_next(done, timeout=poll_s, stop=self.stop)
+            msg = inbox.wait_new(done, timeout=poll_s, stop=self.stop)
             if msg is not None:
                 done = msg["seq"]
                 yield msg
@@ -209,6 +238,7 @@ def operator_context(
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: ctx.stop.set())
+        end_with_supervisor()
     log.info("operator %s on %s, params %s", name, args.prefix, params)
     try:
         yield ctx

@@ -36,6 +36,22 @@ def _usage() -> str:
     return "\n".join(lines)
 
 
+# Errors that say what is wrong with a file or an argument the user gave: one line, exit 2,
+# whichever command meets them (module, class; looked up only in modules already loaded).
+USER_ERRORS = (
+    ("topnav.dataflow", "DataflowError"), ("topnav.dataflow", "SupervisorError"),
+    ("topnav.runtime", "ParameterError"), ("topnav.memory", "MemoryFileError"),
+    ("topnav.topomap", "MapFileError"), ("topnav.policy", "ModelFileError"),
+    ("topnav.policy", "DatasetError"), ("topnav.recording", "RecordingError"),
+    ("topnav.tasks", "TaskError"), ("topnav.embedding", "EmbedderUnavailable"),
+)
+
+
+def _is_user_error(exc: BaseException) -> bool:
+    return any(isinstance(exc, getattr(sys.modules[module], name))
+               for module, name in USER_ERRORS if module in sys.modules)
+
+
 def _interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
@@ -58,3 +74,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"topnav {name}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:
+        if not _is_user_error(exc):
+            raise
+        print(f"topnav {name}: {exc}", file=sys.stderr)
+        return 2

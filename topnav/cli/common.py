@@ -23,13 +23,17 @@ def add_dataflow_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dataflow", default="dataflow.yaml", help="dataflow file")
     parser.add_argument("--set", action="append", default=[], metavar="OP.KEY=VALUE",
                         help="override an operator parameter (repeatable)")
+    parser.add_argument("--endpoint", default=None, metavar="ENDPOINT",
+                        help="the hub's Zenoh endpoint (default: the dataflow file's, "
+                             "tcp/127.0.0.1:7447): a second run on this host needs its own")
 
 
 def load_flow(args: argparse.Namespace) -> Any:
     from topnav.dataflow import load_dataflow
 
+    overrides = [*args.set, *([f"zenoh.endpoint={args.endpoint}"] if args.endpoint else [])]
     flow = load_dataflow(args.dataflow)
-    return flow.with_overrides(args.set) if args.set else flow
+    return flow.with_overrides(overrides) if overrides else flow
 
 
 def parse_pose(text: str) -> tuple[float, float, float]:

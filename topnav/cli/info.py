@@ -1,4 +1,9 @@
-"""`topnav info FILE.mcap [--json]`: what a recording holds."""
+"""`topnav info FILE.mcap [--json]`: what a recording holds.
+
+A recording a restarted recorder continued has segments (``FILE.seg1.mcap``, ... before
+``FILE.mcap``, topnav.recording.segments): each is summarised, then the total; ``--json``
+then prints ``{"segments": [...], "message_count": n}``.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +13,7 @@ import sys
 import time
 from typing import Any
 
-from topnav.recording import RecordingError, summarize
+from topnav.recording import RecordingError, segments, summarize
 
 
 def _utc(ns: int | None) -> str:
@@ -57,10 +62,19 @@ def main(argv: list[str]) -> int:
     parser.add_argument("file", help="an MCAP recording")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)
+    kept = [p for p in segments(args.file) if p not in (args.file, args.file + ".part")]
     try:
-        info = summarize(args.file)
+        infos = [summarize(path) for path in kept] + [summarize(args.file)]
     except RecordingError as exc:
         print(f"topnav info: {exc}", file=sys.stderr)
         return 2
-    print(json.dumps(info, indent=2) if args.json else format_table(info))
+    if len(infos) == 1:
+        print(json.dumps(infos[0], indent=2) if args.json else format_table(infos[0]))
+        return 0
+    total = sum(info["message_count"] for info in infos)
+    if args.json:
+        print(json.dumps({"segments": infos, "message_count": total}, indent=2))
+    else:
+        print("\n\n".join(format_table(info) for info in infos))
+        print(f"\n{len(infos)} segments, {total} messages in all")
     return 0

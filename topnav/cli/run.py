@@ -1,7 +1,7 @@
 """`topnav run dataflow.yaml`: start and supervise the operators mapped to one machine.
 
     topnav run dataflow.yaml [--machine NAME] [--set op.key=value ...] [--only op1,op2]
-                             [--duration S] [--log-dir DIR] [--check]
+                             [--endpoint E] [--duration S] [--log-dir DIR] [--check]
 
 Prints where each operator runs (machine, pid) and its key expressions, hosts
 the Zenoh hub when this machine is the hub, restarts crashed operators with
@@ -37,6 +37,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--set", action="append", default=[], metavar="OP.KEY=VALUE",
                         help="override a parameter (also robot=, zenoh.endpoint=, "
                              "supervisor.KEY=); repeatable")
+    parser.add_argument("--endpoint", default=None, metavar="ENDPOINT",
+                        help="the hub's Zenoh endpoint (default: the file's zenoh.endpoint, "
+                             "tcp/127.0.0.1:7447): a second run on this host needs its own")
     parser.add_argument("--only", default=None, metavar="OP1,OP2",
                         help="start only these operators (also those with autostart: false)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
@@ -55,7 +58,8 @@ def main(argv: list[str]) -> int:
                         format="%(asctime)s run %(levelname)s %(message)s")
     only = None if args.only is None else [n.strip() for n in args.only.split(",") if n.strip()]
     try:
-        dataflow = load_dataflow(args.file, args.set)
+        overrides = [*args.set, *([f"zenoh.endpoint={args.endpoint}"] if args.endpoint else [])]
+        dataflow = load_dataflow(args.file, overrides)
         if args.check:
             dataflow.select(args.machine, only)
             print(format_table(dataflow, machine=args.machine))
