@@ -264,6 +264,34 @@ def test_topnav_play_republishes_byte_identical(recording, hub, listener) -> Non
     assert by_topic(listener) == by_topic(iter_messages(path))
 
 
+def test_topnav_play_refuses_a_live_prefix_and_replays_under_another(recording, hub,
+                                                                    listener) -> None:
+    endpoint, _ = hub
+    path = recording["path"]
+    live = open_session(connect=[endpoint])
+    token = live.liveliness().declare_token(f"{PREFIX}/alive/planner")  # a live run's operator
+    replayed: list[str] = []
+    sub = live.declare_subscriber("topnav/replay/**", lambda s: replayed.append(str(s.key_expr)))
+    try:
+        play_cmd = [sys.executable, "-m", "topnav", "play", str(path), "--endpoint", endpoint,
+                    "--rate", "inf", "--wait", "5"]
+        done = subprocess.run(play_cmd, capture_output=True, text=True, timeout=60)
+        assert done.returncode == 2
+        assert f"operators are live on {PREFIX} (planner)" in done.stderr
+        assert "--prefix" in done.stderr and "--into-live" in done.stderr
+        done = subprocess.run([*play_cmd, "--prefix", "topnav/replay"], capture_output=True,
+                              text=True, timeout=60)
+        assert done.returncode == 0, done.stderr
+        assert wait_until(lambda: len(replayed) >= len(recording["sent"]), timeout=10.0)
+        assert {k.split("/", 2)[2] for k in replayed} == {
+            k.split("/", 2)[2] for k, _ in recording["sent"]}
+        assert not listener  # nothing reached the live prefix
+    finally:
+        sub.undeclare()
+        token.undeclare()
+        live.close()
+
+
 def test_play_keeps_timing_scaled_by_rate(recording, player, listener) -> None:
     path = recording["path"]
     span = summarize(path)["duration_s"]

@@ -581,8 +581,10 @@ def play(
     max_loops: int | None = None,
     stop: threading.Event | None = None,
     wait_s: float = 0.0,
+    prefix: tuple[str, str] | None = None,
 ) -> dict[str, Any]:
-    """Republish a recording's payloads, unchanged, on their original key expressions.
+    """Republish a recording's payloads, unchanged, on their original key expressions (with
+    ``prefix = (recorded, new)``, under ``new`` instead of ``recorded``).
 
     Timing follows the log times divided by ``rate`` (``float("inf")`` for as
     fast as possible). ``loop`` repeats until ``stop`` is set or ``max_loops``
@@ -607,8 +609,11 @@ def play(
     def publisher(topic: str) -> Any:
         pub = publishers.get(topic)
         if pub is None:
+            key = topic
+            if prefix is not None and (topic + "/").startswith(prefix[0] + "/"):
+                key = prefix[1] + topic[len(prefix[0]):]
             pub = publishers[topic] = session.declare_publisher(
-                topic, congestion_control=zenoh.CongestionControl.BLOCK)
+                key, congestion_control=zenoh.CongestionControl.BLOCK)
         return pub
 
     if wait_s > 0:

@@ -178,6 +178,19 @@ def alive_key(prefix: str, name: str) -> str:
     return f"{prefix}/alive/{name}"
 
 
+def live_operators(session: Any, prefix: str, wait_s: float = 2.0) -> list[str]:
+    """The operators alive on ``prefix`` (liveliness tokens), asked for up to ``wait_s``: a
+    session just opened may not have reached every peer yet."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        alive = sorted({str(reply.ok.key_expr).rsplit("/", 1)[-1]
+                        for reply in session.liveliness().get(alive_key(prefix, "*"), timeout=1.0)
+                        if reply.ok is not None})
+        if alive or time.monotonic() > deadline:
+            return alive
+        time.sleep(0.2)
+
+
 def wait_alive(session: Any, prefix: str, names: list[str], timeout: float) -> list[str]:
     """Wait until operators ``names`` announced :meth:`OperatorContext.ready`; the missing ones."""
     deadline = time.monotonic() + timeout

@@ -1,4 +1,9 @@
-"""`topnav play FILE.mcap`: republish a recording on Zenoh with its original timing."""
+"""`topnav play FILE.mcap`: republish a recording on Zenoh with its original timing.
+
+It refuses to publish into a prefix where operators are alive (their liveliness tokens):
+replayed frames would mix with a live run's. ``--prefix`` replays under another prefix
+(point viewers and operators there); ``--into-live`` publishes anyway.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +15,17 @@ import threading
 
 from topnav.bus import DEFAULT_ENDPOINT, open_session
 from topnav.recording import RecordingError, play, summarize
+from topnav.runtime import live_operators
+
+
+def recorded_prefix(info: dict) -> str | None:
+    """The key prefix a recording was made under (its metadata, else its first topic's)."""
+    prefix = info.get("metadata", {}).get("topnav", {}).get("prefix")
+    if prefix:
+        return prefix
+    topics = [c["topic"] for c in info["channels"]]
+    parts = topics[0].split("/") if topics else []
+    return "/".join(parts[:2]) if len(parts) > 2 else None
 
 
 def main(argv: list[str]) -> int:
@@ -33,6 +49,12 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--max-loops", type=int, default=None, help="stop after N passes")
     parser.add_argument("--wait", type=float, default=2.0,
                         help="seconds to wait for a subscriber before playing (default 2)")
+    parser.add_argument("--prefix", default=None,
+                        help="replay under this key prefix instead of the recorded one "
+                             "(e.g. topnav/replay)")
+    parser.add_argument("--into-live", action="store_true",
+                        help="publish even where live operators are (they would take the "
+                             "replayed messages as their run's)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
     args = parser.parse_args(argv)
 
@@ -50,14 +72,23 @@ def main(argv: list[str]) -> int:
     listen = args.listen or ["tcp/127.0.0.1:0"]
     connect = args.endpoint if args.endpoint is not None else (
         [] if args.listen else [DEFAULT_ENDPOINT])
+    recorded = recorded_prefix(info)
+    target = args.prefix or recorded
     session = open_session(connect=connect, listen=listen)
     try:
+        if target is not None and not args.into_live:
+            alive = live_operators(session, target)
+            if alive:
+                print(f"topnav play: operators are live on {target} ({', '.join(alive)}); "
+                      "replay under another --prefix, or pass --into-live", file=sys.stderr)
+                return 2
         print(f"topnav play: {args.file} ({info['message_count']} messages, "
               f"{info['duration_s']:.2f} s) at rate {args.rate} via {connect or listen}",
               file=sys.stderr, flush=True)
         result = play(session, args.file, rate=args.rate, topics=args.topics,
                       start_s=args.start, end_s=args.end, loop=args.loop,
-                      max_loops=args.max_loops, stop=stop, wait_s=args.wait)
+                      max_loops=args.max_loops, stop=stop, wait_s=args.wait,
+                      prefix=(recorded, args.prefix) if args.prefix and recorded else None)
     except ValueError as exc:
         print(f"topnav play: {exc}", file=sys.stderr)
         return 2
