@@ -390,7 +390,8 @@ def test_busy_hub_endpoint_is_a_clear_error(tmp_path):
     hub = open_session(connect=[], listen=[f"tcp/127.0.0.1:{port}"])
     try:
         sup = Supervisor(load_dataflow(write(tmp_path, ticker_flow(port, tmp_path / "m"))))
-        with pytest.raises(SupervisorError, match=f"cannot listen on the hub endpoint .*{port}"):
+        with pytest.raises(SupervisorError, match=f"hub endpoint tcp/127.0.0.1:{port} is in use "
+                                                  r"\(another topnav run\?\).*--endpoint"):
             sup.start()
         sup.stop()
     finally:

@@ -1161,8 +1161,9 @@ class Supervisor:
             if self._stopping:
                 return
             self._stopping = True
-            log.info("stopping %s", ", ".join(
-                n for n, c in self._children.items() if c.state == "running") or "nothing")
+            running = [n for n, c in self._children.items() if c.state == "running"]
+            if running:
+                log.info("stopping %s", ", ".join(running))
             for child in self._children.values():
                 if child.state in ("backoff", "pending"):
                     child.state = "stopped"
