@@ -15,7 +15,7 @@ import sys
 
 import numpy as np
 
-from topnav.bus import fetch
+from topnav.bus import MessageError, fetch
 from topnav.features import DEFAULT_BACKEND
 from topnav.runtime import operator_context
 
@@ -68,13 +68,15 @@ def main(argv: list[str] | None = None) -> int:
             if frame is None:
                 log.warning("frame %d did not arrive within %.1f s", seq, p["frame_timeout_s"])
                 continue
-            feats = registrar.features(frame["rgb"])
             ids = [int(k) for k in req["candidates"] or []] or [req["keyframe"]]
-            poses = []
-            for kid in ids:
-                key_feats, key_depth = keyframe(req["memory"], kid)
-                poses.append(registrar.register(feats, frame["depth"], key_feats, key_depth,
-                                                frame["K"]))
+            try:
+                keys = [keyframe(req["memory"], kid) for kid in ids]
+            except MessageError as exc:  # a keyframe nobody serves: answer nothing
+                log.warning("frame %d: %s", seq, exc)
+                continue
+            feats = registrar.features(frame["rgb"])
+            poses = [registrar.register(feats, frame["depth"], key_feats, key_depth, frame["K"])
+                     for key_feats, key_depth in keys]
             if req["candidates"]:
                 ctx.publish("perception/localization", "topnav.Localization", seq=seq,
                             keyframes=np.array(ids, np.int64),

@@ -30,7 +30,10 @@ def example_value(name: str, field: bus.Field, rng: np.random.Generator) -> Any:
             return rng.random(shape) > 0.5
         if dtype.kind in "iu":
             return rng.integers(0, 200, size=shape).astype(dtype)
-        return rng.standard_normal(shape).astype(dtype)
+        value = rng.standard_normal(shape).astype(dtype)
+        if kind.unit_rows:
+            value /= np.linalg.norm(value, axis=-1, keepdims=True)
+        return value
     if field.choices is not None:
         return field.choices[-1]
     if kind is bool:
@@ -44,7 +47,7 @@ def example_value(name: str, field: bus.Field, rng: np.random.Generator) -> Any:
     if kind is dict:
         return {"why": "test", "n": 2}
     if kind is list:
-        return ["a", "b"]
+        return [2, 5] if field.items is int else ["a", "b"]
     raise AssertionError(f"no example for {name}: {kind}")
 
 
@@ -285,3 +288,28 @@ def test_outside_client_decodes_with_plain_msgpack(hub: str) -> None:
     finally:
         operator.close()
         outside.close()
+
+
+def test_valid_looking_but_wrong_messages_are_refused():
+    # Each of these once killed an operator downstream (policy, registration, planner).
+    reg = msgpack.unpackb(encode("topnav.Registration", seq=1, keyframe=0, t=np.zeros(3),
+                                 q=np.array([1.0, 0, 0, 0]), rmse=0.01, matches=9, inliers=9,
+                                 ok=True, reason=""))
+    reg["q"]["data"] = np.zeros(4).tobytes()
+    with pytest.raises(MessageError, match="'q': rows must have norm 1"):
+        decode(msgpack.packb(reg), "topnav.Registration")
+    for bad in (["x", None], [-1], [True]):
+        with pytest.raises(MessageError, match="'candidates': every element must be a "
+                                               "non-negative int"):
+            decode(msgpack.packb({**msgpack.unpackb(encode(
+                "topnav.Keyframe", seq=1, keyframe=0, memory="m")), "candidates": bad}))
+    loc = {"keyframes": np.array([3, 4]), "t": np.zeros((2, 3)),
+           "q": np.tile([1.0, 0, 0, 0], (2, 1)), "rmse": np.zeros(2),
+           "ok": np.array([True, True])}
+    assert decode(encode("topnav.Localization", seq=2, **loc))["keyframes"].tolist() == [3, 4]
+    nan_q = loc["q"].copy()
+    nan_q[1, 0] = np.nan
+    with pytest.raises(MessageError, match="'q': contains NaN"):
+        decode(encode("topnav.Localization", seq=2, **{**loc, "q": nan_q}))
+    with pytest.raises(MessageError, match="must have as many rows"):
+        decode(encode("topnav.Localization", seq=2, **{**loc, "rmse": np.zeros(3)}))

@@ -146,6 +146,9 @@ def test_camera_drops_malformed_commands_and_steps(hub):
 
 def test_registration_serves_keyframe_requests_and_drops_malformed(hub, frame):
     def on_query(query):
+        if not str(query.key_expr).endswith("/0"):
+            query.reply_err(b"no such keyframe")
+            return
         query.reply(query.key_expr, encode("topnav.KeyframeData", seq=0, keyframe=0,
                                            rgb=frame["rgb"], depth=frame["depth"],
                                            K=frame["K"]))
@@ -157,6 +160,10 @@ def test_registration_serves_keyframe_requests_and_drops_malformed(hub, frame):
                   on_message=got.put)
     try:
         sent = spam(hub, "planner/keyframe", msgpack.packb({"kind": "topnav.Keyframe"}))
+        # A keyframe that is not served (used to kill the operator), then a good request.
+        hub.session.put(f"{PREFIX}/camera/rgbd", rgbd(frame, 8))
+        hub.session.put(f"{PREFIX}/planner/keyframe", encode(
+            "topnav.Keyframe", seq=8, keyframe=7, memory="test"))
         hub.session.put(f"{PREFIX}/camera/rgbd", rgbd(frame, 9))
         expect(hub, "perception/registration", "topnav.Registration",
                put(hub, "planner/keyframe", encode("topnav.Keyframe", seq=9, keyframe=0,

@@ -38,6 +38,8 @@ DEFAULT_ROBOT = "robot"
 SCHEMA_VERSION = 1
 # Largest payload a decoder accepts: a 1024x1024 RGB-D frame is ~7 MB.
 MAX_PAYLOAD_BYTES = 64 * 1024 * 1024
+# How far from 1 a unit quaternion's norm may be (float32 round trips stay well within).
+UNIT_TOLERANCE = 1e-3
 # An inbox logs dropped (malformed) messages at most once per this many seconds.
 DROP_LOG_INTERVAL_S = 10.0
 
@@ -121,6 +123,7 @@ class Array:
     dtype: str
     shape: tuple[int | None, ...]
     finite: bool = False  # reject NaN / inf (depth may carry NaN = invalid, poses may not)
+    unit_rows: bool = False  # each row along the last axis has norm 1 (quaternions)
 
 
 @dataclass(frozen=True)
@@ -130,6 +133,7 @@ class Field:
     choices: tuple[str, ...] | None = None
     low: float | None = None
     high: float | None = None
+    items: type | None = None  # a list's element type (int: >= 0, ids)
 
 
 @dataclass(frozen=True)
@@ -139,6 +143,7 @@ class Schema:
     name: str
     key: str
     fields: dict[str, Field]
+    same_rows: tuple[str, ...] = ()  # array fields that must have as many rows as each other
 
 
 _ACTION = Field(str, choices=ALL_ACTIONS)
@@ -161,7 +166,7 @@ SCHEMAS: dict[str, Schema] = {
         Schema("topnav.Registration", "perception/registration", {
             "keyframe": Field(int, low=0),
             "t": Field(Array("float64", (3,), finite=True)),
-            "q": Field(Array("float64", (4,), finite=True)),
+            "q": Field(Array("float64", (4,), finite=True, unit_rows=True)),
             "rmse": Field(float, low=0.0),
             "matches": Field(int, low=0),
             "inliers": Field(int, low=0),
@@ -183,15 +188,15 @@ SCHEMAS: dict[str, Schema] = {
             # asks for a localization over those keyframes instead (Algorithm A4).
             "keyframe": Field(int, low=0),
             "memory": Field(str),
-            "candidates": Field(list, optional=True),
+            "candidates": Field(list, optional=True, items=int),
         }),
         Schema("topnav.Localization", "perception/localization", {
             "keyframes": Field(Array("int64", (None,))),
-            "t": Field(Array("float64", (None, 3))),
-            "q": Field(Array("float64", (None, 4))),
-            "rmse": Field(Array("float64", (None,))),
+            "t": Field(Array("float64", (None, 3), finite=True)),
+            "q": Field(Array("float64", (None, 4), finite=True, unit_rows=True)),
+            "rmse": Field(Array("float64", (None,), finite=True)),
             "ok": Field(Array("bool", (None,))),
-        }),
+        }, same_rows=("keyframes", "t", "q", "rmse", "ok")),
         Schema("topnav.Event", "planner/event", {
             "event": Field(str, choices=(
                 "started", "localized", "keyframe", "replanned", "edge_removed",
@@ -269,6 +274,9 @@ def _unpack_array(name: str, value: Any, spec: Array) -> np.ndarray:
     arr = np.frombuffer(data, dtype=dtype).reshape(shape).astype(spec.dtype, copy=False)
     if spec.finite and not np.isfinite(arr).all():
         raise MessageError(f"field {name!r}: contains NaN or inf")
+    if spec.unit_rows and arr.size and not np.allclose(np.linalg.norm(arr, axis=-1), 1.0,
+                                                       atol=UNIT_TOLERANCE):
+        raise MessageError(f"field {name!r}: rows must have norm 1 (unit quaternions)")
     return arr
 
 
@@ -287,6 +295,11 @@ def _check_scalar(name: str, value: Any, field: Field) -> Any:
         raise MessageError(f"field {name!r}: {value} below {field.low}")
     if field.high is not None and value > field.high:
         raise MessageError(f"field {name!r}: {value} above {field.high}")
+    if field.items is not None and not all(
+            isinstance(v, field.items) and not isinstance(v, bool)
+            and not (field.items is int and v < 0) for v in value):
+        raise MessageError(f"field {name!r}: every element must be a "
+                           f"{'non-negative int' if field.items is int else field.items.__name__}")
     return value
 
 
@@ -355,6 +368,8 @@ def decode(payload: bytes, kind: str | None = None) -> dict[str, Any]:
             out[name] = _unpack_array(name, msg[name], field.type)
         else:
             out[name] = _check_scalar(name, msg[name], field)
+    if len({len(out[name]) for name in schema.same_rows}) > 1:
+        raise MessageError(f"{got}: fields {', '.join(schema.same_rows)} must have as many rows")
     return out
 
 
