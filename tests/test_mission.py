@@ -25,6 +25,7 @@ def seen(key: tuple, obs: tuple = (0.0, 0.0, 0.0)) -> RelativePose:
 
 
 NEAR = seen((0.5, 0.0, 0.0))  # A4 cost 0.5 / 0.25 = 2
+ON_IT = seen((0.1, 0.0, 0.0))  # within finish_radius_m
 AHEAD = seen((1.0, 0.0, 0.0))  # cost 4
 TURNED = seen((0.5, 0.0, math.radians(30.0)))  # cost 2 + 3 = 5
 BEHIND = seen((-1.0, 0.0, 0.0))  # not frontal
@@ -149,7 +150,7 @@ def test_localized_on_the_goal_finishes(graph: nx.DiGraph) -> None:
     drive = Drive(Mission(embeddings(), GOAL, graph=graph))
     drive.localized({GOAL: NEAR})
     assert drive.mission.path == [GOAL]
-    d = drive.step("update", registration=NEAR)
+    d = drive.step("update", registration=ON_IT)
     assert d.command == "finish" and d.done
 
 
@@ -158,7 +159,7 @@ def test_follows_the_path_to_the_goal(graph: nx.DiGraph) -> None:
     drive.localized({0: NEAR})
     assert drive.step("forward").command == "forward"
     assert [drive.step("update").keyframe for _ in range(3)] == [1, 2, 3]
-    d = drive.step("update", registration=NEAR)
+    d = drive.step("update", registration=ON_IT)
     assert d.command == "finish" and d.done and drive.mission.steps == 5
     assert drive.mission.removed_edges == [] and drive.mission.relocalizations == 0
 
@@ -361,7 +362,7 @@ def test_memory_mode_localizes_on_the_route() -> None:
     assert m.navigator.graph is None
     d = drive.step("forward", obstacle=True)  # no map: hold, never relocalize
     assert d.command == NO_MOTION and names(d) == ["recovery"] and not m.localizing
-    assert [drive.step("update", registration=NEAR).command
+    assert [drive.step("update", registration=ON_IT).command
             for _ in range(3)] == ["update", "update", "finish"]
 
 
@@ -464,3 +465,19 @@ def test_keyframes_behind_a_reported_obstacle_do_not_localize(graph: nx.DiGraph)
     m = Mission(embeddings(), GOAL, graph=graph, top_k=0)
     d = m.localized(7, {1: ahead}, blocked_at_m=0.5)
     assert d.command == "left" and m.localizing
+
+
+def test_a_keyframe_beside_the_robot_is_taken_only_after_looking_around(graph) -> None:
+    # 0.6 m to the left, 0.1 m ahead: frontal for A4 and cheap (cost 2.4), but beyond the
+    # unicycle limit; it costs accept_cost more, so the robot looks around first, and takes
+    # it after a full turn when nothing drivable showed up.
+    beside = seen((0.1, 0.6, 0.0))
+    drive = Drive(Mission(embeddings(), GOAL, graph=graph, search_turns=4))
+    for _ in range(4):
+        d = drive.localized({0: beside})
+        assert d.command == "left" and drive.mission.localizing
+    d = drive.localized({0: beside})
+    assert not drive.mission.localizing and d.events[0][1]["keyframe"] == 0
+    drive = Drive(Mission(embeddings(), GOAL, graph=graph, search_turns=4))
+    assert drive.localized({0: beside, 1: AHEAD}).command == NO_MOTION  # the drivable one
+    assert drive.mission.initial_node == 1

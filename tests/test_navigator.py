@@ -361,3 +361,19 @@ def test_constructor_checks(graph: nx.DiGraph) -> None:
     with pytest.raises(ValueError, match="max_blocked"):
         Navigator([0], max_blocked=0)
     assert Navigator([0, 1, 2, 3], graph=graph, goal=3).goal == 3
+
+
+def test_no_keyframe_reached_for_too_long_recovers_or_relocalizes(graph) -> None:
+    # Turning in place with an ok registration now and then resets every other counter.
+    run = Run(Navigator([0, 1, 2, 3], graph=graph, max_steps_per_keyframe=5))
+    run("update")  # keyframe 1 active, 0 -> 1 the edge
+    for _ in range(5):
+        assert run("left").command == "left"
+    d = run("left")
+    assert names(d)[:2] == ["recovery", "edge_removed"] and d.events[0][1]["cause"] == (
+        "no_progress")
+    first = Run(Navigator([0, 1], graph=graph, max_steps_per_keyframe=3))
+    for _ in range(3):
+        first("left")
+    d = first("left")
+    assert d.command is None and d.relocalize and "not reached in 3 frames" in d.reason

@@ -170,7 +170,12 @@ class Mission:
         blocked; a keyframe straight ahead beyond it cannot be driven to, so it does not count
         (without this, relocalizing after an obstacle picks the keyframes behind it again).
         """
-        costs = localization_costs(poses, max_lateral_ratio=self.max_lateral_ratio)
+        costs = localization_costs(poses)
+        if self.max_lateral_ratio is not None:
+            # A keyframe beside the robot (beyond the unicycle limit) costs accept_cost more:
+            # never taken at once, taken after looking around only when nothing drivable was.
+            drivable = localization_costs(poses, max_lateral_ratio=self.max_lateral_ratio)
+            costs = {k: c if k in drivable else c + self.accept_cost for k, c in costs.items()}
         if blocked_at_m is not None:
             costs = {k: c for k, c in costs.items()
                      if not behind_obstacle(poses[k], blocked_at_m)}

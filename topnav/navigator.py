@@ -122,7 +122,8 @@ class Navigator:
         low_similarity_frames: int = 1,
         max_steps: int | None = None,
         search_depth_m: float = 2.0,
-        finish_radius_m: float = 2 * D_STEP_M,
+        finish_radius_m: float = 1.5 * D_STEP_M,
+        max_steps_per_keyframe: int = 4 * FULL_TURN,
     ) -> None:
         path = [int(n) for n in path]
         if not path:
@@ -155,6 +156,8 @@ class Navigator:
         self.max_steps = max_steps
         self.search_depth_m = search_depth_m
         self.finish_radius_m = finish_radius_m
+        self.max_steps_per_keyframe = max_steps_per_keyframe
+        self._since_keyframe = 0  # frames since the active keyframe became active
         self._path = path
         self._index = 0
         self._done = False
@@ -221,6 +224,15 @@ class Navigator:
         self.steps += 1
         if self.max_steps is not None and self.steps > self.max_steps:
             return self.stop(f"step limit {self.max_steps} reached", inp.seq)
+        self._since_keyframe += 1
+        if self._since_keyframe > self.max_steps_per_keyframe:
+            # No keyframe reached for this long: the robot cycles (turns whose few ok
+            # registrations reset every other counter). Measured: 1200 steps turning in place.
+            if self.graph is not None and self.previous_keyframe is not None:
+                return self._recover("no_progress", inp.seq)
+            return self.stop(f"keyframe {self.active_keyframe} not reached in "
+                             f"{self.max_steps_per_keyframe} frames", inp.seq,
+                             relocalize=self.graph is not None)
         reg = inp.registration
         reg_ok = reg is not None and bool(reg.ok)
         proposal = inp.action if reg_ok else None
@@ -319,6 +331,7 @@ class Navigator:
 
     def _advance(self) -> None:
         self._index += 1
+        self._since_keyframe = 0
         self._hint = None  # the last registration was against the previous keyframe
         self._lost = 0
 
@@ -360,6 +373,7 @@ class Navigator:
             return self.stop(f"{cause}: no path from keyframe {u} to the goal {self.goal} once "
                              f"edge {u} -> {v} is removed", seq, events, relocalize=True)
         self._path, self._index = new, 1
+        self._since_keyframe = 0
         self._hint, self._search = None, None
         self._failures = self._blocked = self._lost = 0
         events.append(("replanned", {"from": u, "goal": self.goal, "path": list(new),
