@@ -27,9 +27,10 @@ mission localizes again (the ``top_k`` keyframes most similar to the view, the o
 failed on excluded) and replans on the edited graph from there, at most
 ``max_relocalizations`` times. Among the frontal
 keyframes of least cost (A4) it takes the cheapest one from which the goal is still
-reachable; frontal also asks A3's unicycle limit, ``lateral <= max_lateral_ratio * ahead``
-(``eps_lateral``; None: A4's test alone, see topnav.localize). The robot never moves
-forward without a registration to follow.
+reachable. A keyframe beyond A3's unicycle limit, ``lateral > max_lateral_ratio * ahead +
+d_step`` (``eps_lateral``; None: A4's cost alone, see topnav.localize), costs
+``accept_cost`` more: it is taken only after looking around, when nothing drivable showed
+up. The robot never moves forward without a registration to follow.
 """
 
 from __future__ import annotations

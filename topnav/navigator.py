@@ -42,6 +42,11 @@ Rules, in the order they are applied to a frame:
    swing between them forever; where the way ahead is blocked, that forward is an obstacle
    (measured: the demo's robot turned left and right in front of the obstacle for 3000 steps).
 
+**No progress**: no keyframe reached in ``max_steps_per_keyframe`` frames (4 full turns) is a
+recovery on an edge (cause ``no_progress``), a stop for localizing again before the path's
+first keyframe: turns at which a few registrations pass reset every other counter, and such a
+robot turned in place for 1200 frames.
+
 **Recovery** (4.3.3, with a map): the edge ``previous -> active`` (the last keyframe reached ->
 the one being approached) is disconnected, the path is replanned from ``previous`` to the goal
 by Dijkstra and the robot heads to the new path's second node; events ``recovery``,
