@@ -401,12 +401,17 @@ def test_busy_hub_endpoint_is_a_clear_error(tmp_path):
 # --------------------------------------------------------------------------- topnav run
 
 
-def test_topnav_run_prints_table_and_stops_children_on_sigint(tmp_path):
-    port = free_port()
+def two_tickers(tmp_path: Path) -> tuple[dict, Path]:
+    """A ticker flow with a second ticker beside the first; (flow, their shared marker)."""
     marker = tmp_path / "marker"
-    flow = ticker_flow(port, marker)
+    flow = ticker_flow(free_port(), marker)
     flow["operators"]["second"] = copy.deepcopy(flow["operators"]["ticker"])
     flow["operators"]["second"]["params"]["label"] = "s"
+    return flow, marker
+
+
+def test_topnav_run_prints_table_and_stops_children_on_sigint(tmp_path):
+    flow, marker = two_tickers(tmp_path)
     flow["operators"]["idle"] = {**copy.deepcopy(flow["operators"]["ticker"]), "autostart": False}
     path = write(tmp_path, flow)
 
@@ -439,11 +444,7 @@ def test_topnav_run_prints_table_and_stops_children_on_sigint(tmp_path):
 def test_a_sigkilled_topnav_run_leaves_no_operator_alive(tmp_path):
     # Each operator is in its own session, so nothing but the parent-death signal
     # (runtime.end_with_supervisor) ends it with its launcher.
-    port = free_port()
-    marker = tmp_path / "marker"
-    flow = ticker_flow(port, marker)
-    flow["operators"]["second"] = copy.deepcopy(flow["operators"]["ticker"])
-    flow["operators"]["second"]["params"]["label"] = "s"
+    flow, marker = two_tickers(tmp_path)
     path = write(tmp_path, flow)
     proc = subprocess.Popen([sys.executable, "-m", "topnav", "run", str(path)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp_path)

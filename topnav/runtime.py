@@ -183,12 +183,17 @@ def live_operators(session: Any, prefix: str, wait_s: float = 2.0) -> list[str]:
     session just opened may not have reached every peer yet."""
     deadline = time.monotonic() + wait_s
     while True:
-        alive = sorted({str(reply.ok.key_expr).rsplit("/", 1)[-1]
-                        for reply in session.liveliness().get(alive_key(prefix, "*"), timeout=1.0)
-                        if reply.ok is not None})
+        alive = sorted(_alive_names(session, prefix))
         if alive or time.monotonic() > deadline:
             return alive
         time.sleep(0.2)
+
+
+def _alive_names(session: Any, prefix: str) -> set[str]:
+    """The operator names with a liveliness token under ``prefix`` now."""
+    return {str(reply.ok.key_expr).rsplit("/", 1)[-1]
+            for reply in session.liveliness().get(alive_key(prefix, "*"), timeout=1.0)
+            if reply.ok is not None}
 
 
 def wait_alive(session: Any, prefix: str, names: list[str], timeout: float) -> list[str]:
@@ -196,9 +201,7 @@ def wait_alive(session: Any, prefix: str, names: list[str], timeout: float) -> l
     deadline = time.monotonic() + timeout
     missing = list(names)
     while missing:
-        alive = {str(reply.ok.key_expr).rsplit("/", 1)[-1]
-                 for reply in session.liveliness().get(alive_key(prefix, "*"), timeout=1.0)
-                 if reply.ok is not None}
+        alive = _alive_names(session, prefix)
         missing = [n for n in names if n not in alive]
         if not missing or time.monotonic() > deadline:
             break
