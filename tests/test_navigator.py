@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import networkx as nx
@@ -10,7 +11,7 @@ import pytest
 from conftest import cam_world
 
 from topnav import geometry
-from topnav.navigator import NO_MOTION, Decision, FrameInputs, Navigator
+from topnav.navigator import FINISH_MIN_INLIERS, NO_MOTION, Decision, FrameInputs, Navigator
 from topnav.registration import RelativePose
 from topnav.routing import shortest_path
 
@@ -101,6 +102,29 @@ def test_a_finish_the_pose_contradicts_is_a_failed_registration() -> None:
     (name, detail), = d.events
     assert name == "recovery" and detail["cause"] == "registration_failed"
     assert "0.71 m away (over finish_radius_m 0.5)" in detail["reason"]
+    assert run("update", registration=ON_IT).command == "finish"
+
+
+def test_a_turn_within_goal_radius_of_the_goal_finishes() -> None:
+    # Turning in place brings the robot no closer: 0.1 m from the goal keyframe with a strong
+    # registration, a proposed turn is a finish; a forward is left to the policy.
+    run = Run(Navigator([0, 1]))
+    run("update")
+    assert run("forward", registration=ON_IT).command == "forward"
+    d = run("left", registration=ON_IT)
+    assert d.command == "finish" and d.done and "within goal_radius_m" in d.reason
+    run = Run(Navigator([0, 1]))
+    assert run("left", registration=ON_IT).command == "left"  # not the goal keyframe yet
+
+
+def test_a_finish_on_a_weak_registration_is_a_failed_registration() -> None:
+    weak = dataclasses.replace(ON_IT, inliers=FINISH_MIN_INLIERS - 1)
+    run = Run(Navigator([0, 1]))
+    run("update")
+    for action in ("update", "left"):
+        d = run(action, registration=weak)
+        assert not d.done
+    assert "inliers" in run("update", registration=weak).events[0][1]["reason"]
     assert run("update", registration=ON_IT).command == "finish"
 
 

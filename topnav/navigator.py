@@ -32,7 +32,9 @@ Rules, in the order they are applied to a frame:
    map, stop without. A finish that the pose contradicts counts as a failed registration too:
    ``update`` on the last keyframe while the registered pose puts it more than
    ``finish_radius_m`` away (finishing cannot be undone; measured: 10 inliers gave a pose
-   2.1 m off, the MLP said update, and the robot stopped 0.58 m from the goal).
+   2.1 m off, the MLP said update, and the robot stopped 0.58 m from the goal), or on a
+   registration with fewer than ``finish_min_inliers`` inliers (measured: 12 inliers put
+   the goal 0.25 m away where it was 0.41 m).
 4. **Proposal**: ``forward``/``left``/``right`` are executed. ``update`` (or ``finish``) moves
    to the next keyframe of the path (command ``update``); on the last keyframe it is
    ``finish`` and the navigation is done. A missing proposal with an ok registration stops.
@@ -41,6 +43,16 @@ Rules, in the order they are applied to a frame:
    headings, within one turn step, and an MLP boundary off by a few degrees would otherwise
    swing between them forever; where the way ahead is blocked, that forward is an obstacle
    (measured: the demo's robot turned left and right in front of the obstacle for 3000 steps).
+
+**At the goal** (beyond the paper): on the last keyframe, a registration with at least
+``finish_min_inliers`` inliers that puts it within ``goal_radius_m`` finishes where the
+policy proposes a turn (or ``update``): turning in place brings the robot no closer (a
+``forward`` is left to the policy; checked before rule 1, the robot does not move). The MLP
+learned ``update``
+from teach, where keyframes are reached along their own heading; measured on a kidnapped
+start: 0.14 m beside its goal (306 inliers), it turned a full circle, drove off and ended
+1.4 m away. Over 40 random tasks the registered distance to the goal agreed with the true
+one within 0.01 m on every frame with 30 inliers or more.
 
 **No progress**: no keyframe reached in ``max_steps_per_keyframe`` frames (4 full turns) is a
 recovery on an edge (cause ``no_progress``), a stop for localizing again before the path's
@@ -75,6 +87,13 @@ import numpy as np
 from topnav import geometry
 from topnav.params import ALL_ACTIONS, D_STEP_M, EPS_NAV, THETA_STEP_DEG
 from topnav.routing import remove_edge, replan
+
+# On the last keyframe, a registration this close (m) finishes where the policy turns (or
+# updates): a turn in place brings the robot no closer, and a forward step is left to it.
+GOAL_RADIUS_M = 0.6 * D_STEP_M
+TURNS_OR_UPDATE = ("left", "right", "update", "finish")
+# A finish needs this many registration inliers; below it the pose is too weak to stop on.
+FINISH_MIN_INLIERS = 30
 
 # The camera executes update/finish without moving and returns a fresh frame: the one
 # no-motion step of the command set.
@@ -128,6 +147,8 @@ class Navigator:
         max_steps: int | None = None,
         search_depth_m: float = 2.0,
         finish_radius_m: float = 1.5 * D_STEP_M,
+        goal_radius_m: float = GOAL_RADIUS_M,
+        finish_min_inliers: int = FINISH_MIN_INLIERS,
         max_steps_per_keyframe: int = 4 * FULL_TURN,
     ) -> None:
         path = [int(n) for n in path]
@@ -161,6 +182,8 @@ class Navigator:
         self.max_steps = max_steps
         self.search_depth_m = search_depth_m
         self.finish_radius_m = finish_radius_m
+        self.goal_radius_m = goal_radius_m
+        self.finish_min_inliers = finish_min_inliers
         self.max_steps_per_keyframe = max_steps_per_keyframe
         self._since_keyframe = 0  # frames since the active keyframe became active
         self._path = path
@@ -242,11 +265,22 @@ class Navigator:
         reg_ok = reg is not None and bool(reg.ok)
         proposal = inp.action if reg_ok else None
         reason = "" if reg is None else str(getattr(reg, "reason", ""))
-        if (proposal in ("update", "finish") and self._index == len(self._path) - 1
-                and (far := float(np.linalg.norm(reg.t))) > self.finish_radius_m):
-            reg_ok, proposal = False, None
-            reason = (f"the policy said update, but the pose puts the goal keyframe {far:.2f} m "
-                      f"away (over finish_radius_m {self.finish_radius_m:g})")
+        on_goal = self._index == len(self._path) - 1
+        if on_goal and reg_ok:
+            far = float(np.linalg.norm(reg.t))
+            strong = int(reg.inliers) >= self.finish_min_inliers
+            if strong and far <= self.goal_radius_m and proposal in TURNS_OR_UPDATE:
+                self._done = True
+                self._reason = (f"reached the last keyframe {self.goal}: {far:.2f} m away "
+                                f"(within goal_radius_m {self.goal_radius_m:g})")
+                return Decision(inp.seq, "finish", self.active_keyframe, True, self._reason, [])
+            if proposal in ("update", "finish") and (far > self.finish_radius_m or not strong):
+                reg_ok, proposal = False, None
+                reason = (f"the policy said update, but the pose puts the goal keyframe "
+                          f"{far:.2f} m away (over finish_radius_m {self.finish_radius_m:g})"
+                          if strong else
+                          f"the policy said update on a registration with {reg.inliers} "
+                          f"inliers (finish_min_inliers {self.finish_min_inliers})")
         events: list[Event] = []
         if proposal in UNDO and self._last_command == UNDO[proposal]:
             # A turn that undoes the previous one: the keyframe lies between the two
