@@ -481,3 +481,14 @@ def test_a_keyframe_beside_the_robot_is_taken_only_after_looking_around(graph) -
     drive = Drive(Mission(embeddings(), GOAL, graph=graph, search_turns=4))
     assert drive.localized({0: beside, 1: AHEAD}).command == NO_MOTION  # the drivable one
     assert drive.mission.initial_node == 1
+
+
+def test_a_goal_the_robot_has_passed_is_no_localization(graph) -> None:
+    # The goal keyframe 0.3 m ahead, looking back at the robot: frontal for A4, but the robot
+    # stands in front of it along its view and can only drive further from that view.
+    facing = seen((0.3, 0.0, math.pi))
+    drive = Drive(Mission(embeddings(), GOAL, graph=graph, accept_cost=100.0))  # any cost
+    d = drive.localized({GOAL: facing})
+    assert d.command == "left" and drive.mission.localizing
+    d = drive.localized({GOAL: NEAR})
+    assert not drive.mission.localizing and drive.mission.active_keyframe == GOAL

@@ -105,16 +105,36 @@ def test_a_finish_the_pose_contradicts_is_a_failed_registration() -> None:
     assert run("update", registration=ON_IT).command == "finish"
 
 
-def test_a_turn_within_goal_radius_of_the_goal_finishes() -> None:
-    # Turning in place brings the robot no closer: 0.1 m from the goal keyframe with a strong
-    # registration, a proposed turn is a finish; a forward is left to the policy.
-    run = Run(Navigator([0, 1]))
-    run("update")
-    assert run("forward", registration=ON_IT).command == "forward"
-    d = run("left", registration=ON_IT)
-    assert d.command == "finish" and d.done and "within goal_radius_m" in d.reason
+def test_at_the_goal_a_step_that_brings_the_robot_no_closer_is_a_finish() -> None:
+    # A turn in place brings the robot no closer, nor does a forward that would overshoot:
+    # near the goal keyframe on a strong registration, either is a finish.
+    ahead_02, beside_02 = seen((0.2, 0.0, 0.0)), seen((0.0, -0.2, 0.0))
+    for action, pose, command in (("forward", ahead_02, "forward"),  # ends 0.05 m from it
+                                  ("left", ahead_02, "left"),  # may line up first (> 0.15 m)
+                                  ("left", ON_IT, "finish"),  # within goal_radius_m
+                                  ("forward", ON_IT, "finish"),  # would end 0.15 m past it
+                                  ("forward", beside_02, "finish"),  # would end 0.32 m away
+                                  ("update", ahead_02, "finish")):
+        run = Run(Navigator([0, 1]))
+        run("update")
+        d = run(action, registration=pose)
+        assert d.command == command, (action, pose.t)
+        assert d.done == (command == "finish")
+    assert "within goal_radius_m 0.15" in d.reason or "within finish_radius_m" in d.reason
     run = Run(Navigator([0, 1]))
     assert run("left", registration=ON_IT).command == "left"  # not the goal keyframe yet
+
+
+def test_a_goal_passed_stops_for_localizing_again_on_a_map(graph) -> None:
+    past = seen((-0.5, 0.0, 0.0))  # the goal keyframe half a metre behind, same heading
+    run = Run(Navigator([2, 3], graph=graph))
+    run("update")
+    d = run("update", registration=past)
+    assert d.done and d.relocalize and d.command is None and "passed the goal keyframe 3" \
+        in d.reason
+    run = Run(Navigator([2, 3]))  # no map: nothing to relocalize on; searching instead
+    run("update")
+    assert run("update", registration=past).command == "left"
 
 
 def test_a_finish_on_a_weak_registration_is_a_failed_registration() -> None:

@@ -30,7 +30,8 @@ keyframes of least cost (A4) it takes the cheapest one from which the goal is st
 reachable. A keyframe beyond A3's unicycle limit, ``lateral > max_lateral_ratio * ahead +
 d_step`` (``eps_lateral``; None: A4's cost alone, see topnav.localize), costs
 ``accept_cost`` more: it is taken only after looking around, when nothing drivable showed
-up. The robot never moves forward without a registration to follow.
+up. A goal the robot has passed (:func:`topnav.navigator.passed_goal`) is not a localization.
+The robot never moves forward without a registration to follow.
 """
 
 from __future__ import annotations
@@ -50,7 +51,15 @@ from topnav.localize import (
     candidate_keyframes,
     localization_costs,
 )
-from topnav.navigator import FULL_TURN, NO_MOTION, Decision, FrameInputs, Navigator
+from topnav.navigator import (
+    FINISH_RADIUS_M,
+    FULL_TURN,
+    NO_MOTION,
+    Decision,
+    FrameInputs,
+    Navigator,
+    passed_goal,
+)
 from topnav.params import EPS_LATERAL, EPS_NAV
 from topnav.routing import replan
 
@@ -121,6 +130,8 @@ class Mission:
         self.accept_cost = float(accept_cost)
         self.max_lateral_ratio = max_lateral_ratio
         self.navigator_options = dict(navigator_options or {})
+        self._finish_radius_m = float(self.navigator_options.get("finish_radius_m",
+                                                                 FINISH_RADIUS_M))
         self.navigator: Navigator | None = None
         self.localizing = True
         self.relocalizations = 0
@@ -180,6 +191,8 @@ class Mission:
         if blocked_at_m is not None:
             costs = {k: c for k, c in costs.items()
                      if not behind_obstacle(poses[k], blocked_at_m)}
+        if self.goal in costs and passed_goal(poses[self.goal], self._finish_radius_m):
+            del costs[self.goal]  # forward driving cannot come back to a goal passed
         choice = next(((node, path) for node in by_cost(costs)
                        if (path := self._plan(node)) is not None), None)
         if choice is not None:

@@ -54,6 +54,11 @@ start: 0.14 m beside its goal (306 inliers), it turned a full circle, drove off 
 1.4 m away. Over 40 random tasks the registered distance to the goal agreed with the true
 one within 0.01 m on every frame with 30 inliers or more.
 
+With a map, a strong registration that puts the robot past the goal keyframe
+(:func:`passed_goal`) stops for localizing again: the MLP says ``update`` there (a keyframe
+passed), which cannot finish, and searching for it drove robots further away (measured: 0.47
+m past the goal, then 1.4 m). The mission then never localizes onto a goal it has passed.
+
 **No progress**: no keyframe reached in ``max_steps_per_keyframe`` frames (4 full turns) is a
 recovery on an edge (cause ``no_progress``), a stop for localizing again before the path's
 first keyframe: turns at which a few registrations pass reset every other counter, and such a
@@ -88,12 +93,29 @@ from topnav import geometry
 from topnav.params import ALL_ACTIONS, D_STEP_M, EPS_NAV, THETA_STEP_DEG
 from topnav.routing import remove_edge, replan
 
-# On the last keyframe, a registration this close (m) finishes where the policy turns (or
-# updates): a turn in place brings the robot no closer, and a forward step is left to it.
+# On the last keyframe, a registration this close (m) finishes where the policy turns: a turn
+# in place brings the robot no closer (within FINISH_RADIUS_M it may turn to line up first).
 GOAL_RADIUS_M = 0.6 * D_STEP_M
-TURNS_OR_UPDATE = ("left", "right", "update", "finish")
+TURNS = ("left", "right")
 # A finish needs this many registration inliers; below it the pose is too weak to stop on.
 FINISH_MIN_INLIERS = 30
+# A finish (update on the goal) further than this (m) is refused: the suites' success bar.
+FINISH_RADIUS_M = D_STEP_M
+
+
+def forward_brings_closer(pose: Any, d_step_m: float = D_STEP_M) -> bool:
+    """Whether one forward step brings the robot nearer the keyframe of ``pose`` (T_key_obs),
+    in the ground plane (camera x and z)."""
+    offset = geometry.keyframe_offset(np.asarray(pose.R), pose.t)
+    return bool(math.hypot(offset[0], offset[2] - d_step_m) < math.hypot(offset[0], offset[2]))
+
+
+def passed_goal(pose: Any, finish_radius_m: float = FINISH_RADIUS_M) -> bool:
+    """Whether ``pose`` (T_key_obs) puts the robot past the goal keyframe, out of finishing
+    reach: in front of it along its view (``t_z > 0``) and over ``finish_radius_m`` away. A
+    robot that only drives forward cannot come back to it while keeping its view."""
+    t = np.asarray(pose.t, dtype=np.float64)
+    return bool(t[2] > 0 and float(np.linalg.norm(t)) > finish_radius_m)
 
 # The camera executes update/finish without moving and returns a fresh frame: the one
 # no-motion step of the command set.
@@ -146,7 +168,7 @@ class Navigator:
         low_similarity_frames: int = 1,
         max_steps: int | None = None,
         search_depth_m: float = 2.0,
-        finish_radius_m: float = 1.5 * D_STEP_M,
+        finish_radius_m: float = FINISH_RADIUS_M,
         goal_radius_m: float = GOAL_RADIUS_M,
         finish_min_inliers: int = FINISH_MIN_INLIERS,
         max_steps_per_keyframe: int = 4 * FULL_TURN,
@@ -265,22 +287,12 @@ class Navigator:
         reg_ok = reg is not None and bool(reg.ok)
         proposal = inp.action if reg_ok else None
         reason = "" if reg is None else str(getattr(reg, "reason", ""))
-        on_goal = self._index == len(self._path) - 1
-        if on_goal and reg_ok:
-            far = float(np.linalg.norm(reg.t))
-            strong = int(reg.inliers) >= self.finish_min_inliers
-            if strong and far <= self.goal_radius_m and proposal in TURNS_OR_UPDATE:
-                self._done = True
-                self._reason = (f"reached the last keyframe {self.goal}: {far:.2f} m away "
-                                f"(within goal_radius_m {self.goal_radius_m:g})")
-                return Decision(inp.seq, "finish", self.active_keyframe, True, self._reason, [])
-            if proposal in ("update", "finish") and (far > self.finish_radius_m or not strong):
-                reg_ok, proposal = False, None
-                reason = (f"the policy said update, but the pose puts the goal keyframe "
-                          f"{far:.2f} m away (over finish_radius_m {self.finish_radius_m:g})"
-                          if strong else
-                          f"the policy said update on a registration with {reg.inliers} "
-                          f"inliers (finish_min_inliers {self.finish_min_inliers})")
+        if self._index == len(self._path) - 1 and reg_ok:
+            verdict = self._at_goal(reg, proposal)
+            if isinstance(verdict, Decision):
+                return verdict
+            if verdict:
+                reg_ok, proposal, reason = False, None, verdict
         events: list[Event] = []
         if proposal in UNDO and self._last_command == UNDO[proposal]:
             # A turn that undoes the previous one: the keyframe lies between the two
@@ -361,6 +373,33 @@ class Navigator:
         return self._decide(inp.seq, proposal, events)
 
     # ------------------------------------------------------------------ helpers
+
+    def _at_goal(self, reg: Any, proposal: str | None) -> Decision | str:
+        """The goal keyframe's rules (module text, "At the goal"): a finish or a stop as a
+        Decision, the reason a proposed finish is refused, or "" to go on."""
+        seq = self._last_seq if self._last_seq is not None else -1
+        far = float(np.linalg.norm(reg.t))
+        if int(reg.inliers) < self.finish_min_inliers:
+            return (f"the policy said update on a registration with {reg.inliers} inliers "
+                    f"(finish_min_inliers {self.finish_min_inliers})"
+                    if proposal in ("update", "finish") else "")
+        within = ("goal_radius_m", self.goal_radius_m) if far <= self.goal_radius_m else (
+            ("finish_radius_m", self.finish_radius_m) if far <= self.finish_radius_m else None)
+        closer = proposal == "forward" and forward_brings_closer(reg)
+        if within and (proposal in ("update", "finish")
+                       or (within[0] == "goal_radius_m" and proposal in TURNS)
+                       or (proposal == "forward" and not closer)):
+            self._done = True
+            self._reason = (f"reached the last keyframe {self.goal}: {far:.2f} m away "
+                            f"(within {within[0]} {within[1]:g})")
+            return Decision(seq, "finish", self.active_keyframe, True, self._reason, [])
+        if self.graph is not None and passed_goal(reg, self.finish_radius_m):
+            return self.stop(f"passed the goal keyframe {self.goal}: {reg.t[2]:.2f} m in "
+                             "front of it; localize again", seq, relocalize=True)
+        if proposal in ("update", "finish") and far > self.finish_radius_m:
+            return (f"the policy said update, but the pose puts the goal keyframe {far:.2f} m "
+                    f"away (over finish_radius_m {self.finish_radius_m:g})")
+        return ""
 
     def _decide(self, seq: int, command: str, events: list[Event]) -> Decision:
         # A search turn counts too: the policy's turn back after it becomes forward, which
