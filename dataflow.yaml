@@ -66,3 +66,6 @@ operators:
   teleop:
     machine: local
     autostart: false                # started only by name: --only camera,teleop,recorder
+  recorded_camera:                  # `topnav replay`: a recording's frames in the camera's place
+    machine: local
+    autostart: false

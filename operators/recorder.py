@@ -12,6 +12,7 @@ recorder leaves ``PATH.part`` readable up to its last chunk (topnav/recording.py
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import sys
 import time
@@ -26,6 +27,7 @@ PARAMS: dict = {
     "chunk_bytes": DEFAULT_CHUNK_BYTES,
     "flush_s": DEFAULT_FLUSH_S,
     "compression": "zstd",
+    "dataflow": {},  # the run's operators and parameters (the launcher sets it): metadata
 }
 
 
@@ -43,7 +45,9 @@ def main(argv: list[str] | None = None) -> int:
         path = time.strftime(ctx.params["out"])
         recorder = McapRecorder(
             path, chunk_bytes=ctx.params["chunk_bytes"], flush_s=ctx.params["flush_s"],
-            compression=ctx.params["compression"], metadata={"prefix": ctx.prefix},
+            compression=ctx.params["compression"],
+            metadata={"prefix": ctx.prefix, **({"dataflow": json.dumps(ctx.params["dataflow"])}
+                                               if ctx.params["dataflow"] else {})},
         )
         if recorder.kept_segment is not None:
             log.warning("a killed recorder left %s: kept as %s", recorder.part_path,

@@ -34,6 +34,8 @@ CASES = {
                           "0,0,0", "--goal", "1"], "{empty}"),
     "info, junk": (["info", "{root}/junk.mcap"], "junk.mcap"),
     "play, junk": (["play", "{root}/junk.mcap"], "junk.mcap"),
+    "replay, junk": (["replay", "{root}/junk.mcap"], "junk.mcap"),
+    "replay, none": (["replay", "{root}/none.mcap"], "none.mcap"),
     "run, not UTF-8": (["run", "{root}/latin1.yaml"], "latin1.yaml"),
     "train, junk": (["train", "{root}/junk.csv", "--out", "{root}/x.npz", "--report",
                      "{root}/x.json"], "junk.csv"),

@@ -15,7 +15,8 @@ from conftest import free_endpoint
 from topnav.bench.loop import stage_latencies
 from topnav.dataflow import load_dataflow
 from topnav.memory import VisualMemory
-from topnav.recording import summarize
+from topnav.recording import recorded_dataflow, summarize
+from topnav.replay import recorded_decisions, replay
 from topnav.tasks import (
     JITTER_ALONG_M,
     JITTER_LATERAL_M,
@@ -115,9 +116,15 @@ def test_retrace_by_a_human_at_the_teleop_keyboard(flow, taught, tmp_path):
         retrace(flow, "room", memory, out, teleop=True, explore=0.3)
 
 
-def test_repeat_reaches_the_goal_with_the_shipped_navigator(flow, taught):
+@pytest.fixture(scope="module")
+def repeated(flow, taught) -> dict:
     recording = taught["dir"] / "repeat.mcap"
     result = repeat(flow, "room", Path(taught["memory"]["memory"]), recording=recording)
+    return {"recording": recording, "result": result}
+
+
+def test_repeat_reaches_the_goal_with_the_shipped_navigator(repeated):
+    result, recording = repeated["result"], repeated["recording"]
     assert result["finished"], json.dumps({k: v for k, v in result.items()
                                            if k != "trajectory"})
     assert result["goal_distance_m"] <= 0.15
@@ -127,6 +134,32 @@ def test_repeat_reaches_the_goal_with_the_shipped_navigator(flow, taught):
     for stage in ("embedding", "registration", "policy", "watchdog", "planner", "transport",
                   "step_period"):
         assert stages[stage]["n"] >= 1 and stages[stage]["median_ms"] >= 0.0, stage
+
+
+def test_the_recording_keeps_the_run_it_was_made_by(repeated):
+    described = recorded_dataflow(repeated["recording"])
+    ops = described["operators"]
+    assert ops["registration"]["params"]["backend"] == "sift"
+    assert ops["map"]["params"]["route"] is True
+    assert ops["planner"]["params"]["driver"] == "navigator"
+
+
+def test_replay_with_the_same_code_differs_nowhere_and_a_changed_threshold_shows(
+        flow, repeated):
+    recording = repeated["recording"]
+    same = replay(flow, recording)
+    assert same["differences"] == [], same["differences"][:5]
+    assert same["replayed_end"] == "finished"
+    assert same["replayed_decisions"] == same["recorded_decisions"] >= 10
+    # A step limit the recorded run went past: the replayed planner stops there, so the
+    # frame it stops on and every later one differ, each listed with both decisions.
+    changed = replay(flow, recording, overrides=["planner.max_steps=5"])
+    diffs = changed["differences"]
+    assert changed["replayed_end"] == "stopped"
+    assert diffs[0]["recorded"] is not None and diffs[0]["replayed"] != diffs[0]["recorded"]
+    assert 4 <= diffs[0]["seq"] <= 6
+    assert [d["seq"] for d in diffs] == sorted(s for s in recorded_decisions(recording)
+                                               if s >= diffs[0]["seq"])
 
 
 def test_bench_repeat_reports_and_plots_every_route(tmp_path, capsys):

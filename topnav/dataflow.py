@@ -147,6 +147,9 @@ OPERATORS: dict[str, OperatorSpec] = {
         inputs=("camera/rgbd", "planner/keyframe"), outputs=("cmd/action", "expert/label"),
         summary="scripted driver (teaching) or labeller (retracing) from the ground truth"),
     "recorder": OperatorSpec(inputs=("**",), summary="writes every sample to MCAP"),
+    "recorded_camera": OperatorSpec(
+        inputs=("cmd/action",), outputs=("camera/rgbd",),
+        summary="a recording's camera frames, lock-step, in the camera's place (topnav replay)"),
     "teleop": OperatorSpec(outputs=("cmd/action",), terminal=True,
                            summary="keyboard driving in a terminal"),
 }
@@ -282,6 +285,12 @@ class Dataflow:
         m = self.machines[machine]
         return TlsFiles(self.tls_root_ca, m.certificate, m.private_key)
 
+    def described(self) -> dict[str, Any]:
+        """The run as data: robot and each operator's module, machine and parameters."""
+        return {"robot": self.robot, "operators": {
+            name: {"module": op.module, "machine": op.machine, "params": op.params}
+            for name, op in self.operators.items()}}
+
     def select(self, machine: str = DEFAULT_MACHINE,
                only: Iterable[str] | None = None) -> list[OperatorConfig]:
         """The operators to start on ``machine``: its autostart ones, or those in ``only``."""
@@ -309,8 +318,12 @@ class Dataflow:
         """The command line that starts operator ``name``."""
         op = self.operators[name]
         cmd = [python, op.module] if op.is_script else [python, "-m", op.module]
+        params = op.params
+        if op.inputs == ("**",):
+            # What records the run keeps how it was made (topnav replay runs it again).
+            params = {**params, "dataflow": self.described()}
         cmd += ["--endpoint", self.endpoint, "--prefix", self.prefix,
-                "--params", json.dumps(op.params, sort_keys=True)]
+                "--params", json.dumps(params, sort_keys=True)]
         for endpoint in self.listen_for(op.machine):
             cmd += ["--listen", endpoint]
         tls = self.tls_for(op.machine)

@@ -567,6 +567,32 @@ def iter_messages(
                 yield item.topic, item.message.data, t
 
 
+def recorded_frames(path: str | os.PathLike[str]) -> Iterator[dict[str, Any]]:
+    """The decoded ``camera/rgbd`` frames of a recording, each ``seq`` once (heartbeats
+    repeat a frame), in recorded order."""
+    seen: set[int] = set()
+    for _topic, payload, _t in iter_messages(path, topics="*/camera/rgbd"):
+        msg = bus.decode(payload, "topnav.RGBD")
+        if msg["seq"] not in seen:
+            seen.add(msg["seq"])
+            yield msg
+
+
+def recorded_dataflow(path: str | os.PathLike[str]) -> dict[str, Any] | None:
+    """The run a recording was made by (robot, operators with their modules and parameters),
+    as its recorder kept it; None for a recording without it (made by hand, or older)."""
+    meta = summarize(path)["metadata"].get("topnav", {})
+    if not meta.get("dataflow"):
+        return None
+    try:
+        described = json.loads(meta["dataflow"])
+    except json.JSONDecodeError as exc:
+        raise RecordingError(f"{path}: its dataflow metadata is not JSON ({exc})") from None
+    if not isinstance(described, dict) or not isinstance(described.get("operators"), dict):
+        raise RecordingError(f"{path}: its dataflow metadata has no operators")
+    return described
+
+
 # --------------------------------------------------------------------------- playback
 
 

@@ -109,7 +109,7 @@ def teach_scene(flow: Dataflow, spec: SceneMap, out: Path, seed: int = 0,
                      "records")
             frames += teach(flow, spec.scene, route, rec, seed=seed, progress=progress)["frames"]
         else:
-            from topnav.tasks import recorded_frames
+            from topnav.recording import recorded_frames
 
             frames += sum(1 for _ in recorded_frames(rec))
         recordings.append(rec)

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from topnav.bus import Inbox, decode, map_name, open_session
+from topnav.bus import Inbox, map_name, open_session
 from topnav.dataflow import Dataflow, Supervisor
 from topnav.features import DEFAULT_BACKEND
 from topnav.params import (
@@ -33,6 +33,7 @@ from topnav.params import (
     EPS_Z_M,
     THETA_STEP_RAD,
 )
+from topnav.recording import recorded_frames
 from topnav.runtime import alive_key
 
 log = logging.getLogger("topnav.tasks")
@@ -133,18 +134,6 @@ def teach(flow: Dataflow, scene: str, route: str, out: Path, seed: int = 0,
         traj.close()
     return {"recording": str(out), "frames": len(traj.poses), "blocked": traj.blocked,
             "trajectory_m": round(traj.length_m(), 3)}
-
-
-def recorded_frames(recording: Path) -> Iterator[dict[str, Any]]:
-    """The decoded ``camera/rgbd`` frames of a recording, each ``seq`` once, in order."""
-    from topnav.recording import iter_messages
-
-    seen: set[int] = set()
-    for _topic, payload, _t in iter_messages(str(recording), topics="*/camera/rgbd"):
-        msg = decode(payload, "topnav.RGBD")
-        if msg["seq"] not in seen:
-            seen.add(msg["seq"])
-            yield msg
 
 
 def memory_from_recording(recording: Path, eps_select: float = EPS_SELECT,

@@ -17,6 +17,7 @@ COMMANDS: dict[str, str] = {
     "run": "start the operators of a dataflow file",
     "info": "summarise an MCAP recording",
     "play": "republish an MCAP recording on Zenoh",
+    "replay": "run a recorded navigation again through today's code; list what differs",
     "teach": "drive a route through the dataflow and record it",
     "memory": "build a visual memory from a recording",
     "retrace": "label a retraced path for navigator training",
