@@ -2,8 +2,10 @@
 
 Publishes ``camera/rgbd`` (one frame per executed command, lock-step by ``seq``)
 and executes ``cmd/action``. A command answers the frame whose ``seq`` it carries;
-any other command is stale and ignored. Until the first command arrives, the
-current frame is re-sent every ``heartbeat_s`` so late subscribers get it.
+any other command is stale and ignored. While no command answers the current
+frame, it is re-sent every ``heartbeat_s`` (late subscribers, a restarted planner get it),
+for at most ``resend_for_s``: a run whose planner has ended is left silent, and its
+recording stops growing.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 import logging
 import queue
 import sys
+import time
 
 from topnav.runtime import operator_context, wait_alive
 
@@ -25,6 +28,7 @@ PARAMS = {
     "obstacles": [],  # [[x, y] or [x, y, size], ...]: boxes on the path (navigation runs)
     "changes": [],  # [[x, y] or [x, y, size], ...]: bold panels beside it that alter the view
     "heartbeat_s": 0.5,
+    "resend_for_s": 60.0,
     "wait_for": [],  # operators that must be up (ready) before the first frame
     "wait_timeout_s": 120.0,
 }
@@ -58,13 +62,15 @@ def main(argv: list[str] | None = None) -> int:
             log.warning("starting without %s (not up within %.0f s)", missing, p["wait_timeout_s"])
         seq, obs, last = 0, env.reset(start), "reset"
         publish(seq, obs, last)
+        since = time.monotonic()  # when the current frame was first published
         log.info("scene %s seed %d, start %s", p["scene"], p["seed"], start)
         try:
             while not ctx.stop.is_set():
                 try:
                     cmd = commands.get(timeout=p["heartbeat_s"])
                 except queue.Empty:
-                    publish(seq, obs, last)
+                    if time.monotonic() - since < p["resend_for_s"]:
+                        publish(seq, obs, last)
                     continue
                 if cmd["seq"] != seq:
                     continue
@@ -74,6 +80,7 @@ def main(argv: list[str] | None = None) -> int:
                     obs = env.step(cmd["action"])
                 seq, last = seq + 1, cmd["action"]
                 publish(seq, obs, last)
+                since = time.monotonic()
                 if obs.blocked:
                     log.warning("frame %d: %s blocked at %s", seq, last, obs.pose.round(3).tolist())
         finally:

@@ -6,7 +6,9 @@
 ``--out PATH`` is short for ``--set out=PATH``; ``out`` may hold ``time.strftime``
 fields (the default names the file by its start time). The file is written as
 ``PATH.part`` and renamed to ``PATH`` when SIGINT/SIGTERM finalises it; a killed
-recorder leaves ``PATH.part`` readable up to its last chunk (topnav/recording.py).
+recorder leaves ``PATH.part`` readable up to its last chunk (topnav/recording.py). Zenoh's
+callback only queues a sample; a writer thread compresses and writes
+(topnav.recording.QueuedRecorder), and what a full queue drops is counted into the file.
 """
 
 from __future__ import annotations
@@ -17,7 +19,12 @@ import logging
 import sys
 import time
 
-from topnav.recording import DEFAULT_CHUNK_BYTES, DEFAULT_FLUSH_S, McapRecorder
+from topnav.recording import (
+    DEFAULT_CHUNK_BYTES,
+    DEFAULT_FLUSH_S,
+    McapRecorder,
+    QueuedRecorder,
+)
 from topnav.runtime import operator_context
 
 log = logging.getLogger("topnav.operators.recorder")
@@ -27,6 +34,7 @@ PARAMS: dict = {
     "chunk_bytes": DEFAULT_CHUNK_BYTES,
     "flush_s": DEFAULT_FLUSH_S,
     "compression": "zstd",
+    "max_samples": 4096,  # queued for the writer thread; beyond it samples are dropped, counted
     "dataflow": {},  # the run's operators and parameters (the launcher sets it): metadata
 }
 
@@ -52,21 +60,23 @@ def main(argv: list[str] | None = None) -> int:
         if recorder.kept_segment is not None:
             log.warning("a killed recorder left %s: kept as %s", recorder.part_path,
                         recorder.kept_segment)
+        queued = QueuedRecorder(recorder, ctx.params["max_samples"])
         try:
             sub = ctx.session.declare_subscriber(
                 f"{ctx.prefix}/**",
-                lambda sample: recorder.write(str(sample.key_expr), sample.payload.to_bytes()),
+                lambda sample: queued.put(str(sample.key_expr), sample.payload.to_bytes()),
             )
             ctx.ready()  # others (the camera's wait_for) start once this is announced
             print(f"recorder: recording {ctx.prefix}/** to {recorder.part_path} "
                   f"(renamed to {path} when stopped)", flush=True)
-            while not ctx.stop.wait(min(0.25, recorder.flush_s / 2)):
-                recorder.flush_if_due()
+            ctx.stop.wait()
             sub.undeclare()
         finally:
-            recorder.close()
+            queued.close()
+        dropped = sum(queued.dropped.values())
         print(f"recorder: {recorder.message_count} messages on {len(recorder.counts)} "
-              f"channels written to {path}", flush=True)
+              f"channels written to {path}" + (f"; {dropped} dropped (queue full)"
+                                               if dropped else ""), flush=True)
     return 0
 
 

@@ -7,6 +7,7 @@ import ast
 import queue
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import msgpack
@@ -139,6 +140,24 @@ def test_camera_drops_malformed_commands_and_steps(hub):
         latest = inbox.latest
         moved = np.hypot(*(latest["pose_gt"][:2] - first["pose_gt"][:2]))
         assert latest["seq"] == 1 and abs(moved - 0.25) < 1e-6
+    finally:
+        stop(proc)
+        inbox.close()
+
+
+def test_a_camera_nobody_answers_stops_resending_its_frame(hub):
+    # A run whose planner has ended: the frame is re-sent for resend_for_s, then the bus (and
+    # the recording) stays quiet.
+    frames: queue.Queue = queue.Queue()
+    inbox = Inbox(hub.session, f"{PREFIX}/camera/rgbd", "topnav.RGBD", on_message=frames.put)
+    proc = hub.start_operator("camera", PREFIX, {"scene": "room", "heartbeat_s": 0.1,
+                                                 "resend_for_s": 1.0})
+    try:
+        frames.get(timeout=30)
+        time.sleep(1.5)
+        resent = frames.qsize()
+        time.sleep(1.5)
+        assert 3 <= resent <= 11 and frames.qsize() == resent  # then nothing more
     finally:
         stop(proc)
         inbox.close()

@@ -24,6 +24,7 @@ from topnav.bus import decode, encode, open_session
 from topnav.cli import info as info_cli
 from topnav.recording import (
     McapRecorder,
+    QueuedRecorder,
     RecordingError,
     iter_messages,
     play,
@@ -202,6 +203,9 @@ def test_info_numbers_are_right(recording, capsys) -> None:
     assert info_cli.main([str(path)]) == 0
     table = capsys.readouterr().out
     assert "finalized" in table and f"{PREFIX}/camera/rgbd" in table and "topnav.RGBD" in table
+    # The recorder's writer thread kept up: it says so in the file, and info shows it.
+    assert json.loads(s["metadata"]["topnav.end"]["dropped"]) == {}
+    assert "dropped   0 (none" in table
 
 
 def test_info_refuses_bad_files(tmp_path, capsys) -> None:
@@ -443,3 +447,30 @@ def test_recorder_class_direct(tmp_path) -> None:
     assert times == sorted(times)  # log times never go back
     with pytest.raises(ValueError, match="chunk_bytes"):
         McapRecorder(tmp_path / "x.mcap", chunk_bytes=0)
+
+
+def test_a_full_writer_queue_drops_counts_and_says_so_in_the_file(tmp_path, capsys) -> None:
+    # The writer thread is held on its first sample (a slow disk): a queue of 3 takes three
+    # more, the callback never blocks, and the rest are counted per key into the file.
+    path = tmp_path / "queued.mcap"
+    recorder = McapRecorder(path)
+    gate, write = threading.Event(), recorder.write
+    recorder.write = lambda *args: (gate.wait(), write(*args))[1]
+    queued = QueuedRecorder(recorder, max_samples=3)
+    key = f"{PREFIX}/watchdog/obstacle"
+    t0 = time.monotonic()
+    for i in range(10):
+        queued.put(key, encode("topnav.Obstacle", seq=i, blocked=False, nearest_m=1.0))
+    assert time.monotonic() - t0 < 1.0  # put never waited for the writer
+    dropped = queued.dropped[key]
+    assert 6 <= dropped <= 7
+    gate.set()
+    queued.close()
+    s = summarize(path)
+    assert s["finalized"] and s["message_count"] == 10 - dropped
+    assert json.loads(s["metadata"]["topnav.end"]["dropped"]) == {key: dropped}
+    assert info_cli.main([str(path)]) == 0
+    assert f"dropped   {dropped} ({key}: {dropped})" in capsys.readouterr().out
+    with McapRecorder(tmp_path / "y.mcap") as other, pytest.raises(ValueError,
+                                                                   match="max_samples"):
+        QueuedRecorder(other, max_samples=0)

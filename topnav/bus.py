@@ -101,6 +101,15 @@ def open_session(
     return zenoh.open(zenoh_config(connect=connect, listen=listen, mode=mode, tls=tls))
 
 
+def declare_publisher(session: Any, key: str) -> Any:
+    """A publisher that blocks rather than drops when the link is congested: the loop is
+    lock-step, so a sample lost on the way (to an operator, or the recorder) would stall it or
+    leave a hole in the recording."""
+    import zenoh
+
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
 def prefix_for(robot: str = DEFAULT_ROBOT) -> str:
     """The key-expression prefix of one robot's traffic."""
     if not robot or any(c in robot for c in "/*$?#"):

@@ -35,7 +35,10 @@ from __future__ import annotations
 import contextlib
 import fnmatch
 import json
+import logging
+import math
 import os
+import queue
 import threading
 import time
 from collections.abc import Iterable, Iterator
@@ -49,6 +52,8 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from topnav import bus
+
+log = logging.getLogger("topnav.recording")
 
 MESSAGE_ENCODING = "msgpack"
 SCHEMA_ENCODING = "jsonschema"
@@ -315,19 +320,74 @@ class McapRecorder:
             if not self.closed:
                 self._maybe_flush()
 
-    def close(self) -> None:
-        """Write the summary and index, fsync, and rename ``PATH.part`` to ``PATH``."""
+    def close(self, metadata: dict[str, str] | None = None) -> None:
+        """Write ``metadata`` (a ``topnav.end`` record: what is only known at the end),
+        the summary and index, fsync, and rename ``PATH.part`` to ``PATH``."""
         with self._lock:
             if self.closed:
                 return
             self.closed = True
             try:
+                if metadata:
+                    self._writer.add_metadata("topnav.end", {str(k): str(v)
+                                                             for k, v in metadata.items()})
                 self._writer.finish()
                 self._file.flush()
                 os.fsync(self._file.fileno())
             finally:
                 self._file.close()
             os.replace(self.part_path, self.path)
+
+
+class QueuedRecorder:
+    """Samples handed over from Zenoh's callback thread, written by a thread of their own.
+
+    :meth:`put` never blocks the callback (compression and disk writes happen on the
+    writer thread): a sample that finds the bounded queue (``max_samples``) full is dropped
+    and counted per key, logged at most once per ``DROP_LOG_INTERVAL_S``; :meth:`close`
+    writes the rest, then the counts (``topnav.end`` metadata: ``dropped`` as JSON, which
+    ``topnav info`` shows) and finalises the file.
+    """
+
+    def __init__(self, recorder: McapRecorder, max_samples: int = 4096) -> None:
+        if max_samples < 1:
+            raise ValueError(f"max_samples {max_samples}: expected >= 1")
+        self.recorder = recorder
+        self.dropped: dict[str, int] = {}
+        self._queue: queue.Queue = queue.Queue(maxsize=max_samples)
+        self._logged_at = -math.inf
+        self._thread = threading.Thread(target=self._drain, name="recorder-writer", daemon=True)
+        self._thread.start()
+
+    def put(self, key: str, payload: bytes) -> None:
+        """Queue one sample received now on ``key`` (from any thread; never blocks)."""
+        try:
+            self._queue.put_nowait((key, bytes(payload), time.time_ns()))
+        except queue.Full:
+            self.dropped[key] = self.dropped.get(key, 0) + 1
+            now = time.monotonic()
+            if now - self._logged_at >= bus.DROP_LOG_INTERVAL_S:
+                self._logged_at = now
+                log.warning("recorder queue full (%d samples): dropped %d samples so far",
+                            self._queue.maxsize, sum(self.dropped.values()))
+
+    def _drain(self) -> None:
+        idle_s = min(0.25, self.recorder.flush_s / 2)
+        while True:
+            try:
+                item = self._queue.get(timeout=idle_s)
+            except queue.Empty:
+                self.recorder.flush_if_due()
+                continue
+            if item is None:
+                return
+            self.recorder.write(*item)
+
+    def close(self) -> None:
+        """Write what is queued, then the drop counts, and finalise the file."""
+        self._queue.put(None)  # after every sample already queued
+        self._thread.join()
+        self.recorder.close({"dropped": json.dumps(self.dropped, sort_keys=True)})
 
 
 # --------------------------------------------------------------------------- reading
@@ -620,7 +680,6 @@ def play(
     ``loops`` (complete passes), ``topics`` (count per topic), ``elapsed_s`` and
     ``stopped`` (whether ``stop`` ended it).
     """
-    import zenoh
 
     if not rate > 0:
         raise ValueError(f"rate {rate}: expected > 0")
@@ -638,8 +697,7 @@ def play(
             key = topic
             if prefix is not None and (topic + "/").startswith(prefix[0] + "/"):
                 key = prefix[1] + topic[len(prefix[0]):]
-            pub = publishers[topic] = session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK)
+            pub = publishers[topic] = bus.declare_publisher(session, key)
         return pub
 
     if wait_s > 0:

@@ -29,7 +29,15 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
-from topnav.bus import DEFAULT_ENDPOINT, Inbox, TlsFiles, encode, open_session, prefix_for
+from topnav.bus import (
+    DEFAULT_ENDPOINT,
+    Inbox,
+    TlsFiles,
+    declare_publisher,
+    encode,
+    open_session,
+    prefix_for,
+)
 
 log = logging.getLogger("topnav.runtime")
 
@@ -168,7 +176,7 @@ class OperatorContext:
         """Encode and publish one message on ``prefix/name``; returns the payload."""
         pub = self._publishers.get(name)
         if pub is None:
-            pub = self._publishers[name] = self.session.declare_publisher(self.key(name))
+            pub = self._publishers[name] = declare_publisher(self.session, self.key(name))
         payload = encode(kind, seq=seq, **fields)
         pub.put(payload)
         return payload

@@ -30,6 +30,21 @@ def _size(n: int) -> str:
     return f"{n} B"
 
 
+def _dropped(info: dict[str, Any]) -> list[str]:
+    """The line on what the recorder dropped (its queue full), when the file says."""
+    text = info.get("metadata", {}).get("topnav.end", {}).get("dropped")
+    if text is None:
+        return []
+    try:
+        dropped = {str(k): int(n) for k, n in json.loads(text).items()}
+    except (ValueError, TypeError, AttributeError):
+        return ["dropped   unknown (the file's count is unreadable)"]
+    total = sum(dropped.values())
+    return [f"dropped   {total}" + (" (" + ", ".join(f"{k}: {n}" for k, n in
+                                                    sorted(dropped.items())) + ")" if total
+                                    else " (none: every sample received was written)")]
+
+
 def format_table(info: dict[str, Any]) -> str:
     """The human-readable summary of :func:`topnav.recording.summarize`'s result."""
     if info["finalized"]:
@@ -41,6 +56,7 @@ def format_table(info: dict[str, Any]) -> str:
         f"status    {status}",
         *([f"tail      {info['error']}"] if info["truncated"] else []),
         f"messages  {info['message_count']} on {info['channel_count']} channels",
+        *_dropped(info),
         f"duration  {info['duration_s']:.3f} s",
         f"first     {_utc(info['first_stamp_ns'])} UTC ({info['first_stamp_ns']} ns)",
         f"last      {_utc(info['last_stamp_ns'])} UTC ({info['last_stamp_ns']} ns)",
