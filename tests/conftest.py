@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 import time
@@ -12,7 +11,7 @@ from typing import Any
 
 import pytest
 
-from topnav.bus import open_session
+from topnav.bus import free_loopback_endpoint, open_session
 from topnav.runtime import wait_alive
 
 
@@ -24,13 +23,11 @@ def cam_world(x: float, y: float, yaw: float):
 
 
 def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return int(free_endpoint().rsplit(":", 1)[1])
 
 
 def free_endpoint() -> str:
-    return f"tcp/127.0.0.1:{free_port()}"
+    return free_loopback_endpoint()
 
 
 def wait_until(cond: Callable[[], Any], timeout: float = 10.0, interval: float = 0.01) -> bool:

@@ -19,6 +19,7 @@ import json
 import logging
 import math
 import re
+import socket
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -99,6 +100,13 @@ def open_session(
     import zenoh
 
     return zenoh.open(zenoh_config(connect=connect, listen=listen, mode=mode, tls=tls))
+
+
+def free_loopback_endpoint() -> str:
+    """A TCP endpoint on a port of 127.0.0.1 that is free now (for a bus of one's own)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
 def declare_publisher(session: Any, key: str) -> Any:

@@ -91,11 +91,11 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--eps-select", type=float, default=EPS_SELECT)
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--keep", type=Path, default=None, help="keep the runs in this folder")
-    add_dataflow_args(parser)
+    add_dataflow_args(parser, private=True)
     args = parser.parse_args(argv)
     from topnav.tasks import teach_and_repeat
 
-    flow = load_flow(args).with_params(registration={"backend": args.backend})
+    flow = load_flow(args, private=True).with_params(registration={"backend": args.backend})
     with tempfile.TemporaryDirectory(prefix="topnav-bench-loop-") as tmp:
         work = args.keep or Path(tmp)
         result = teach_and_repeat(flow, args.env, args.route, work, seed=args.seed,

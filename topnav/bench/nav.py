@@ -180,7 +180,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--out", type=Path, default=Path("out/bench-nav"),
                         help="folder for recordings, memories, maps and plots (reused)")
     parser.add_argument("--json", action="store_true")
-    add_dataflow_args(parser)
+    add_dataflow_args(parser, private=True)
     args = parser.parse_args(argv)
     try:
         only = [int(t) for t in args.only.split(",") if t.strip()]
@@ -188,7 +188,7 @@ def main(argv: list[str]) -> int:
         print(f"topnav bench nav: --only {args.only!r}: expected task numbers like 3,5",
               file=sys.stderr)
         return 2
-    flow = load_flow(args)
+    flow = load_flow(args, private=True)
     args.out.mkdir(parents=True, exist_ok=True)
     if args.suite == "paper":
         report = paper_suite(flow, args.out, args.seed, only)

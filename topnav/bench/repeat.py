@@ -56,12 +56,12 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--out", type=Path, default=Path("out/bench-repeat"),
                         help="folder for recordings, memories and plots")
     parser.add_argument("--json", action="store_true")
-    add_dataflow_args(parser)
+    add_dataflow_args(parser, private=True)
     args = parser.parse_args(argv)
     from topnav.plots import plot_goal_distances
     from topnav.tasks import teach_and_repeat
 
-    flow = load_flow(args)
+    flow = load_flow(args, private=True)
     rows = []
     for k, (scene, route) in enumerate(args.routes, start=1):
         say(f"bench repeat [{k}/{len(args.routes)}] {scene}/{route}")

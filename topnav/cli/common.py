@@ -6,6 +6,7 @@ import argparse
 import math
 import sys
 import time
+import uuid
 from typing import Any
 
 
@@ -19,19 +20,29 @@ def add_scene_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="scene variant seed (default 0)")
 
 
-def add_dataflow_args(parser: argparse.ArgumentParser) -> None:
+def add_dataflow_args(parser: argparse.ArgumentParser, private: bool = False) -> None:
+    """``--dataflow``, ``--set``, ``--endpoint``; ``private``: see :func:`load_flow`."""
     parser.add_argument("--dataflow", default="dataflow.yaml", help="dataflow file")
     parser.add_argument("--set", action="append", default=[], metavar="OP.KEY=VALUE",
                         help="override an operator parameter (repeatable)")
-    parser.add_argument("--endpoint", default=None, metavar="ENDPOINT",
-                        help="the hub's Zenoh endpoint (default: the dataflow file's, "
-                             "tcp/127.0.0.1:7447): a second run on this host needs its own")
+    parser.add_argument("--endpoint", default=None, metavar="ENDPOINT", help=(
+        "the hub's Zenoh endpoint (default: a free loopback port and a robot name of its "
+        "own, so that a run beside it is not disturbed)" if private else
+        "the hub's Zenoh endpoint (default: the dataflow file's, tcp/127.0.0.1:7447): a "
+        "second run on this host needs its own"))
 
 
-def load_flow(args: argparse.Namespace) -> Any:
+def load_flow(args: argparse.Namespace, private: bool = False) -> Any:
+    """The dataflow file with ``--set`` and ``--endpoint`` applied. ``private`` (benches,
+    replays): without ``--endpoint`` a free loopback port, and a robot name of its own, so
+    that nothing is shared with a user's run on this host."""
+    from topnav.bus import free_loopback_endpoint
     from topnav.dataflow import load_dataflow
 
-    overrides = [*args.set, *([f"zenoh.endpoint={args.endpoint}"] if args.endpoint else [])]
+    endpoint = args.endpoint or (free_loopback_endpoint() if private else None)
+    robot = [f"robot=private-{uuid.uuid4().hex[:8]}"] if private and not any(
+        s.startswith("robot=") for s in args.set) else []
+    overrides = [*robot, *args.set, *([f"zenoh.endpoint={endpoint}"] if endpoint else [])]
     flow = load_dataflow(args.dataflow)
     return flow.with_overrides(overrides) if overrides else flow
 

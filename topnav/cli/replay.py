@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from topnav.cli.common import add_dataflow_args, fail, say
+from topnav.cli.common import add_dataflow_args, fail, load_flow, say
 
 
 def describe(decision: dict[str, Any] | None) -> str:
@@ -49,18 +49,17 @@ def main(argv: list[str]) -> int:
     parser.add_argument("file", type=Path, help="an MCAP recording of a navigation run")
     parser.add_argument("--timeout", type=float, default=3600.0, help="seconds (default 3600)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
-    add_dataflow_args(parser)
+    add_dataflow_args(parser, private=True)
     args = parser.parse_args(argv)
-    from topnav.dataflow import load_dataflow
     from topnav.replay import replay
 
     if not args.file.is_file():
         return fail("topnav replay", f"{args.file}: no such recording")
-    flow = load_dataflow(args.dataflow)
-    if args.endpoint:
-        flow = flow.with_overrides([f"zenoh.endpoint={args.endpoint}"])
-    # The recorded run's parameters first, then the user's --set on top of them.
-    result = replay(flow, args.file, overrides=args.set, timeout_s=args.timeout, progress=say)
+    # A bus of its own (a live run on this host sees nothing); the recorded run's
+    # parameters first, then the user's --set on top of them.
+    sets, args.set = args.set, []
+    flow = load_flow(args, private=True)
+    result = replay(flow, args.file, overrides=sets, timeout_s=args.timeout, progress=say)
     print(json.dumps(result) if args.json else format_result(result))
     return 0
 
