@@ -26,7 +26,7 @@ def main(argv: list[str] | None = None) -> int:
         for frame in ctx.each(frames):
             seq = frame["seq"]
             vector = embedder.embed(frame["rgb"])[0]
-            ctx.publish("perception/embedding", "topnav.Embedding", seq=seq,
+            ctx.publish("perception/embedding", "topnav.Embedding", seq=seq, answers=frame,
                         vector=vector, model=embedder.name)
     return 0
 

@@ -57,7 +57,6 @@ PARAMS = {
     "startup_timeout_s": 120.0,
     "max_steps": 3000,
     "localize": True,  # False: start at keyframe 0
-    "run": "",  # copied into every event, so a task knows its own run's events
     # Expert driver only: the chance that a turn is executed instead of the expert's
     # label (which is still what the row records), so that the training data also
     # holds the states a navigator reaches when it errs and must correct.
@@ -160,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
             outcome["finished"] |= what == "finished"
             if what == "stopped" and ctx.stop.is_set():
                 detail = {"reason": "the planner was shut down"}
-            detail["run"] = p["run"]
+            detail["run"] = ctx.run  # a task knows its own run's events
             log.info("frame %d: %s %s", seq, what, detail)
             ctx.publish("planner/event", "topnav.Event", seq=seq, event=what, detail=detail)
 

@@ -25,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
                 action, probs = model.predict(RelativePose.from_tq(reg["t"], reg["q"], reg["rmse"]))
             else:  # a failed registration's pose is no input for the MLP
                 action, probs = None, np.zeros(len(model.classes))
-            ctx.publish("policy/action", "topnav.PolicyAction", seq=seq, action=action,
+            ctx.publish("policy/action", "topnav.PolicyAction", seq=seq, answers=reg, action=action,
                         probs=np.asarray(probs, np.float32), classes=list(model.classes))
     return 0
 

@@ -79,6 +79,7 @@ def main(argv: list[str] | None = None) -> int:
                      for key_feats, key_depth in keys]
             if req["candidates"]:
                 ctx.publish("perception/localization", "topnav.Localization", seq=seq,
+                            answers=frame,
                             keyframes=np.array(ids, np.int64),
                             t=np.array([r.t for r in poses]), q=np.array([r.q for r in poses]),
                             rmse=np.array([finite_rmse(r) for r in poses]),
@@ -86,6 +87,7 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             pose = poses[0]
             ctx.publish("perception/registration", "topnav.Registration", seq=seq,
+                        answers=frame,
                         keyframe=ids[0], t=pose.t, q=pose.q, rmse=finite_rmse(pose),
                         matches=pose.matches, inliers=pose.inliers, ok=pose.ok,
                         reason=pose.reason)

@@ -20,7 +20,7 @@ def main(argv: list[str] | None = None) -> int:
             seq = frame["seq"]
             blocked, nearest = frontal_obstacle(
                 frame["depth"], frame["K"], eps_distance=ctx.params["eps_distance"])
-            ctx.publish("watchdog/obstacle", "topnav.Obstacle", seq=seq,
+            ctx.publish("watchdog/obstacle", "topnav.Obstacle", seq=seq, answers=frame,
                         blocked=blocked, nearest_m=nearest)
     return 0
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -12,7 +13,7 @@ from typing import Any
 import pytest
 
 from topnav.bus import free_loopback_endpoint, open_session
-from topnav.runtime import wait_alive
+from topnav.runtime import RUN_ENV, wait_alive
 
 
 def cam_world(x: float, y: float, yaw: float):
@@ -47,12 +48,15 @@ class Hub:
         self.session = open_session(connect=[], listen=[self.endpoint])
 
     def start_operator(self, name: str, prefix: str, params: dict[str, Any],
-                       wait: float = 60.0) -> subprocess.Popen:
-        """``python -m topnav.operators.NAME`` on this hub, returned once it is ready."""
+                       wait: float = 60.0, run: str | None = None) -> subprocess.Popen:
+        """``python -m topnav.operators.NAME`` on this hub, returned once it is ready;
+        ``run``: the run id a launcher would give it (none: it takes any run)."""
+        env = {k: v for k, v in os.environ.items() if k != RUN_ENV}
         proc = subprocess.Popen(
             [sys.executable, "-m", f"topnav.operators.{name}", "--endpoint", self.endpoint,
              "--prefix", prefix, "--params", json.dumps(params), "--log-level", "WARNING"],
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            env={**env, **({RUN_ENV: run} if run else {})})
         missing = wait_alive(self.session, prefix, [name], wait)
         if missing:
             proc.kill()

@@ -321,6 +321,40 @@ def test_a_far_off_seq_and_a_flood_of_bad_payloads_wedge_nothing(hub, frame):
     assert out.count("dropped message") == 1, out
 
 
+def test_an_operator_takes_only_its_runs_frames_and_one_elsewhere_answers_any(hub, frame):
+    # Under a launcher (run id "ours"): frames of another run, or of none (a recording
+    # played into the bus, a second camera), are counted as foreign and never answered.
+    # Started without one (another machine's operators): it answers each frame in its run.
+    replies: queue.Queue = queue.Queue()
+    inbox = Inbox(hub.session, f"{PREFIX}/watchdog/obstacle", "topnav.Obstacle",
+                  on_message=replies.put)
+    ours = hub.start_operator("watchdog", PREFIX, {}, run="ours")
+    try:
+        pub = hub.session.declare_publisher(f"{PREFIX}/camera/rgbd")
+        for seq in range(3):
+            pub.put(encode("topnav.RGBD", seq=seq, run="theirs", blocked=False, **frame))
+        pub.put(encode("topnav.RGBD", seq=3, blocked=False, **frame))
+        expect(hub, "watchdog/obstacle", "topnav.Obstacle",
+               put(hub, "camera/rgbd", encode("topnav.RGBD", seq=4, run="ours", blocked=False,
+                                              **frame)), seq=4)
+        key = f"{PREFIX}/camera/rgbd"
+        assert wait_until(lambda: hub.stats(PREFIX, "watchdog")[key]["foreign"] == 4, 10.0)
+        assert hub.stats(PREFIX, "watchdog")[key]["dropped"] == 0
+        answered = list(replies.queue)
+        assert {m["seq"] for m in answered} == {4} and {m["run"] for m in answered} == {"ours"}
+    finally:
+        stop(ours)
+    anyone = hub.start_operator("watchdog", PREFIX, {})
+    try:
+        expect(hub, "watchdog/obstacle", "topnav.Obstacle",
+               put(hub, "camera/rgbd", encode("topnav.RGBD", seq=7, run="theirs",
+                                              blocked=False, **frame)), seq=7)
+        assert {m["run"] for m in list(replies.queue) if m["seq"] == 7} == {"theirs"}
+    finally:
+        stop(anyone)
+        inbox.close()
+
+
 def test_a_planner_that_stops_short_exits_non_zero(hub, tmp_path: Path):
     # Exit 0 would tell the supervisor the job is done; a stop is not.
     tiny_map(tmp_path)

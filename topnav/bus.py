@@ -320,8 +320,22 @@ def _check_scalar(name: str, value: Any, field: Field) -> Any:
     return value
 
 
-def encode(kind: str, seq: int, stamp_ns: int | None = None, **fields: Any) -> bytes:
-    """Encode one message of schema ``kind`` (e.g. ``"topnav.RGBD"``) to msgpack bytes."""
+# Every message may say which run it belongs to (the envelope's ``run``, beside ``seq``):
+# a launcher's id, shared by the operators it starts.
+MAX_RUN_CHARS = 64
+
+
+def _check_run(run: Any) -> str:
+    if not isinstance(run, str) or not 0 < len(run) <= MAX_RUN_CHARS:
+        raise MessageError(f"run {str(run)[:80]!r}: expected a string of 1 to {MAX_RUN_CHARS} "
+                           "characters")
+    return run
+
+
+def encode(kind: str, seq: int, stamp_ns: int | None = None, run: str | None = None,
+           **fields: Any) -> bytes:
+    """Encode one message of schema ``kind`` (e.g. ``"topnav.RGBD"``) to msgpack bytes;
+    ``run``: the run it belongs to (see :class:`Inbox`), none when not given."""
     schema = SCHEMAS[kind]
     msg: dict[str, Any] = {
         "kind": kind,
@@ -329,6 +343,8 @@ def encode(kind: str, seq: int, stamp_ns: int | None = None, **fields: Any) -> b
         "seq": int(seq),
         "stamp_ns": int(time.time_ns() if stamp_ns is None else stamp_ns),
     }
+    if run:
+        msg["run"] = _check_run(run)
     unknown = set(fields) - set(schema.fields)
     if unknown:
         raise MessageError(f"{kind}: unknown fields {sorted(unknown)}")
@@ -373,8 +389,12 @@ def decode(payload: bytes, kind: str | None = None) -> dict[str, Any]:
         raise MessageError(f"{got}: schema version {msg.get('v')!r}, expected {SCHEMA_VERSION}")
     for name in ("seq", "stamp_ns"):
         _check_scalar(name, msg.get(name), Field(int, low=0))
+    run = msg.get("run")
+    if run is not None:
+        _check_run(run)
     schema = SCHEMAS[got]
-    out: dict[str, Any] = {"kind": got, "seq": msg["seq"], "stamp_ns": msg["stamp_ns"]}
+    out: dict[str, Any] = {"kind": got, "seq": msg["seq"], "stamp_ns": msg["stamp_ns"],
+                           "run": run}
     for name, field in schema.fields.items():
         if name not in msg or msg[name] is None:
             if not field.optional:
@@ -398,8 +418,10 @@ class Inbox:
 
     Malformed payloads are counted in ``dropped`` and dropped, and logged with their key at
     most once per ``DROP_LOG_INTERVAL_S`` (with the count since the last line: a flood of bad
-    payloads must not flood the log). ``on_message`` (optional) is called from Zenoh's thread
-    with each decoded message; otherwise use :meth:`wait_for`.
+    payloads must not flood the log). With ``run``, a message of another run (or of none) is
+    counted in ``foreign`` and dropped the same way: a recording played into the bus, or a
+    second launcher's camera, is never taken for this run's. ``on_message`` (optional) is
+    called from Zenoh's thread with each decoded message; otherwise use :meth:`wait_for`.
     """
 
     def __init__(
@@ -409,8 +431,10 @@ class Inbox:
         kind: str,
         on_message: Callable[[dict[str, Any]], None] | None = None,
         keep: int = 64,
+        run: str | None = None,
     ) -> None:
         self.key, self.kind, self.dropped, self.received = key, kind, 0, 0
+        self.run, self.foreign = run or None, 0
         self._on_message, self._keep = on_message, keep
         self._by_seq: dict[int, dict[str, Any]] = {}
         self._latest: dict[str, Any] | None = None
@@ -422,16 +446,11 @@ class Inbox:
         try:
             msg = decode(sample.payload.to_bytes(), self.kind)
         except MessageError as exc:
-            now = time.monotonic()
-            with self._cond:
-                self.dropped += 1
-                due = now - self._drop_logged_at >= DROP_LOG_INTERVAL_S
-                if due:
-                    unseen = self.dropped - self._logged_drops - 1
-                    self._logged_drops, self._drop_logged_at = self.dropped, now
-            if due:
-                log.warning("dropped message on %s: %s%s", sample.key_expr, exc,
-                            f" ({unseen} more dropped since the last such line)" if unseen else "")
+            self._drop(sample.key_expr, str(exc))
+            return
+        if self.run is not None and msg["run"] != self.run:
+            self._drop(sample.key_expr, f"run {msg['run'] or 'none'}, not this run's "
+                                        f"{self.run}", foreign=True)
             return
         with self._cond:
             self.received += 1
@@ -442,6 +461,22 @@ class Inbox:
             self._cond.notify_all()
         if self._on_message is not None:
             self._on_message(msg)
+
+    def _drop(self, key: Any, why: str, foreign: bool = False) -> None:
+        now = time.monotonic()
+        with self._cond:
+            if foreign:
+                self.foreign += 1
+            else:
+                self.dropped += 1
+            total = self.dropped + self.foreign
+            due = now - self._drop_logged_at >= DROP_LOG_INTERVAL_S
+            if due:
+                unseen = total - self._logged_drops - 1
+                self._logged_drops, self._drop_logged_at = total, now
+        if due:
+            log.warning("dropped message on %s: %s%s", key, why,
+                        f" ({unseen} more dropped since the last such line)" if unseen else "")
 
     @property
     def latest(self) -> dict[str, Any] | None:

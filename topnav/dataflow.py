@@ -78,6 +78,7 @@ import subprocess
 import sys
 import threading
 import time
+import uuid
 from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, fields, replace
@@ -87,7 +88,13 @@ from typing import Any
 import yaml
 
 from topnav.bus import DEFAULT_ROBOT, TlsFiles, prefix_for
-from topnav.runtime import SUPERVISOR_PID_ENV, ParameterError, coerce_param, parse_set
+from topnav.runtime import (
+    RUN_ENV,
+    SUPERVISOR_PID_ENV,
+    ParameterError,
+    coerce_param,
+    parse_set,
+)
 
 log = logging.getLogger("topnav.dataflow")
 
@@ -990,6 +997,7 @@ class Supervisor:
         log_dir: str | Path | None = None,
         env: Mapping[str, str] | None = None,
         host_hub: bool | None = None,
+        run_id: str | None = None,
     ) -> None:
         self.dataflow = dataflow
         self.machine = machine
@@ -997,9 +1005,14 @@ class Supervisor:
         selected = dataflow.select(machine, only)
         self._children = {op.name: _Child(op, dataflow.command(op.name)) for op in selected}
         self.host_hub = machine == dataflow.hub if host_hub is None else host_hub
+        # The hub's launcher gives its operators a fresh run id (they take only that run's
+        # messages); another machine's operators answer whichever run asks them.
+        self.run_id = run_id or (uuid.uuid4().hex[:12] if self.host_hub else None)
         self.log_dir = Path(log_dir) if log_dir is not None else None
         self._env = {**os.environ, "PYTHONUNBUFFERED": "1", SUPERVISOR_PID_ENV: str(os.getpid()),
-                     **(env or {})}
+                     **({RUN_ENV: self.run_id} if self.run_id else {}), **(env or {})}
+        if not self.run_id:
+            self._env.pop(RUN_ENV, None)  # not a run id this launcher inherited
         self._logs: dict[str, Any] = {}
         self._hub: Any = None
         self._lock = threading.RLock()
@@ -1038,8 +1051,10 @@ class Supervisor:
         return any(c.state in ("running", "backoff", "pending") for c in self._children.values())
 
     def table(self) -> str:
+        run = (f"run {self.run_id}: its operators take only this run's messages" if self.run_id
+               else "no run id: these operators answer whichever run asks them")
         return format_table(self.dataflow, {n: self.pid(n) for n in self._children},
-                            machine=self.machine)
+                            machine=self.machine) + "\n" + run
 
     def _event(self, name: str, event: str, **detail: Any) -> None:
         self.events.append(SupervisorEvent(time.monotonic(), name, event, detail))

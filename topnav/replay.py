@@ -68,7 +68,7 @@ def differences(recorded: dict[int, dict[str, Any]],
 
 
 def replay_flow(flow: Dataflow, recording: Path, described: dict[str, Any],
-                overrides: Iterable[str], run: str) -> Dataflow:
+                overrides: Iterable[str]) -> Dataflow:
     """``flow`` with the recorded run's parameters, then ``overrides``, and the
     recorded camera in the camera's place."""
     recorded = described["operators"]
@@ -89,7 +89,6 @@ def replay_flow(flow: Dataflow, recording: Path, described: dict[str, Any],
     from topnav.tasks import OBSERVER
 
     return flow.with_params(
-        planner={"run": run},
         recorded_camera={"recording": str(recording), "wait_for": [*REPLAYED, OBSERVER]})
 
 
@@ -108,12 +107,12 @@ def replay(flow: Dataflow, recording: Path, overrides: Iterable[str] = (),
     recorded = recorded_decisions(recording)
     run = uuid.uuid4().hex[:12]
     try:
-        flow = replay_flow(flow, recording, described, overrides, run)
+        flow = replay_flow(flow, recording, described, overrides)
     except ValueError as exc:
         raise TaskError(str(exc)) from None
     replayed: dict[int, dict[str, Any]] = {}
     ended: list[dict[str, Any]] = []
-    with running(flow, [*REPLAYED, "recorded_camera"], recording.parent / "logs") as (
+    with running(flow, [*REPLAYED, "recorded_camera"], recording.parent / "logs", run) as (
             sup, session):
         inboxes = [Inbox(session, flow.key(key), kind, on_message=lambda m, key=key:
                          add_decision(replayed, key, m))

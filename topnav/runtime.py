@@ -44,6 +44,9 @@ log = logging.getLogger("topnav.runtime")
 
 # The supervisor's pid, set in each operator's environment: an operator ends with it.
 SUPERVISOR_PID_ENV = "TOPNAV_SUPERVISOR_PID"
+# The run id the hub's supervisor gives the operators it starts: they stamp what they publish
+# with it and take only messages of that run (topnav.bus.Inbox).
+RUN_ENV = "TOPNAV_RUN"
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
@@ -128,6 +131,7 @@ class OperatorContext:
     session: Any
     prefix: str
     params: dict[str, Any]
+    run: str = ""  # the launcher's run id ("" when started by hand: any run is taken)
     stop: threading.Event = field(default_factory=threading.Event)
     _publishers: dict[str, Any] = field(default_factory=dict)
     _inboxes: list[Inbox] = field(default_factory=list)
@@ -136,8 +140,9 @@ class OperatorContext:
         return f"{self.prefix}/{name}"
 
     def inbox(self, name: str, kind: str, **options: Any) -> Inbox:
-        """Subscribe to ``prefix/name`` (see :class:`topnav.bus.Inbox`); counted in stats."""
-        inbox = Inbox(self.session, self.key(name), kind, **options)
+        """Subscribe to ``prefix/name`` (see :class:`topnav.bus.Inbox`), this run's messages
+        only; counted in stats."""
+        inbox = Inbox(self.session, self.key(name), kind, run=self.run or None, **options)
         self._inboxes.append(inbox)
         return inbox
 
@@ -157,8 +162,9 @@ class OperatorContext:
                 yield msg
 
     def stats(self) -> dict[str, dict[str, int]]:
-        """Messages received and dropped (malformed) per subscribed key."""
-        return {i.key: {"received": i.received, "dropped": i.dropped} for i in self._inboxes}
+        """Messages received, dropped (malformed) and foreign (another run's) per key."""
+        return {i.key: {"received": i.received, "dropped": i.dropped, "foreign": i.foreign}
+                for i in self._inboxes}
 
     def ready(self) -> None:
         """Announce that the subscriptions are declared (a liveliness token) and serve
@@ -172,12 +178,16 @@ class OperatorContext:
         self._publishers["@stats"] = self.session.declare_queryable(
             self.key(f"stats/{self.name}"), on_query)
 
-    def publish(self, name: str, kind: str, seq: int, **fields: Any) -> bytes:
-        """Encode and publish one message on ``prefix/name``; returns the payload."""
+    def publish(self, name: str, kind: str, seq: int, answers: dict[str, Any] | None = None,
+                **fields: Any) -> bytes:
+        """Encode and publish one message on ``prefix/name``; returns the payload. It carries
+        this run's id, or, ``answers`` given (the message it responds to), that message's:
+        an operator on another machine answers the run it is asked by."""
         pub = self._publishers.get(name)
         if pub is None:
             pub = self._publishers[name] = declare_publisher(self.session, self.key(name))
-        payload = encode(kind, seq=seq, **fields)
+        run = answers.get("run") if answers is not None and not self.run else self.run
+        payload = encode(kind, seq=seq, run=run or None, **fields)
         pub.put(payload)
         return payload
 
@@ -258,7 +268,8 @@ def operator_context(
         tls=None if args.tls_root_ca is None else TlsFiles(
             args.tls_root_ca, args.tls_certificate, args.tls_private_key),
     )
-    ctx = OperatorContext(name=name, session=session, prefix=args.prefix, params=params)
+    ctx = OperatorContext(name=name, session=session, prefix=args.prefix, params=params,
+                          run=os.environ.get(RUN_ENV, ""))
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: ctx.stop.set())

@@ -46,9 +46,11 @@ class TaskError(RuntimeError):
 
 
 @contextmanager
-def running(flow: Dataflow, operators: list[str], log_dir: Path) -> Iterator[tuple[Any, Any]]:
-    """Start ``operators`` of ``flow`` and open an observer session on its hub."""
-    with Supervisor(flow, only=operators, log_dir=log_dir) as sup:
+def running(flow: Dataflow, operators: list[str], log_dir: Path,
+            run: str | None = None) -> Iterator[tuple[Any, Any]]:
+    """Start ``operators`` of ``flow`` (as run ``run``; default a fresh id) and open an
+    observer session on its hub."""
+    with Supervisor(flow, only=operators, log_dir=log_dir, run_id=run) as sup:
         session = open_session(connect=[flow.endpoint], tls=flow.tls_for(sup.machine))
         try:
             yield sup, session
@@ -69,12 +71,12 @@ def observer_ready(session: Any, flow: Dataflow) -> Any:
 class Trajectory:
     """Ground-truth poses of the camera frames, by ``seq`` (sim only, for scoring)."""
 
-    def __init__(self, session: Any, flow: Dataflow) -> None:
+    def __init__(self, session: Any, flow: Dataflow, run: str | None = None) -> None:
         self.poses: dict[int, np.ndarray] = {}
         self.actions: dict[int, str] = {}
         self.blocked = 0
         self._inbox = Inbox(session, flow.key("camera/rgbd"), "topnav.RGBD",
-                            on_message=self._add, keep=2)
+                            on_message=self._add, keep=2, run=run)
 
     def _add(self, msg: dict[str, Any]) -> None:
         if msg["seq"] not in self.poses:
@@ -263,7 +265,7 @@ def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
     camera = {"scene": scene, "seed": seed, "start": list(start),
               "wait_for": [*operators, OBSERVER], **(edits or {})}
     params = {"camera": camera, "map": {"path": str(map_path), "name": name, "route": route},
-              "planner": {"run": run, "map": name, **planner}}
+              "planner": {"map": name, **planner}}
     if expert is not None:
         params["expert"] = expert
     if recording is not None:
@@ -271,9 +273,9 @@ def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
         operators = [*operators, "recorder"]
         camera["wait_for"] = [*operators, OBSERVER]
     flow = flow.with_params(**params)
-    with running(flow, [*operators, "camera"], log_dir) as (sup, session):
+    with running(flow, [*operators, "camera"], log_dir, run) as (sup, session):
         events, inbox = _events(session, flow)
-        traj = Trajectory(session, flow)
+        traj = Trajectory(session, flow, run)
         ready = observer_ready(session, flow)
         seen: list[dict[str, Any]] = []
 
