@@ -4,10 +4,15 @@ Per frame it gathers (under one ``deadline_s`` for them all) the frame's embeddi
 registration, policy proposal and obstacle report, asks the mission state machine
 (topnav.mission: localization, Dijkstra, the A5 navigator, relocalization) what to do, and
 publishes ``planner/keyframe`` for the next frame, then ``cmd/action`` and ``planner/event``.
-An input that misses its deadline stops the robot (no motion) with the reason in a
-``stopped`` event. The planner exits 0 once its task finished, ``STOPPED_EXIT`` after a
-stop (the supervisor restarts it then, as any operator that did not finish its job;
-Ctrl-C / SIGTERM exit 0).
+
+**Stale inputs.** An input (or the next frame) that misses the deadline makes the loop
+stale: a ``stale`` event names what is late, no command at all is sent (the robot stays
+where it is), and the request is sent again every ``deadline_s`` (a restarted registration
+needs it; the camera re-sends its frame by itself), until the inputs arrive (a ``resumed``
+event, and the loop goes on where it was) or ``stale_timeout_s`` has passed (``stopped``).
+
+The planner exits 0 once its task finished, ``STOPPED_EXIT`` after a stop (the supervisor
+restarts it then, as any operator that did not finish its job; Ctrl-C / SIGTERM exit 0).
 
 The map comes over the bus from the map operator (``map/<name>/graph``: embeddings and
 edges; ``map``, default: the one map served). A map is navigated to node ``goal``; a visual
@@ -24,6 +29,7 @@ keyframe's).
 
 from __future__ import annotations
 
+import functools
 import logging
 import sys
 import time
@@ -52,7 +58,8 @@ PARAMS = {
     "driver": "navigator",  # "expert" / "teleop": path retracing (ground truth / human)
     "dataset": "",
     "eps_nav": EPS_NAV,
-    "deadline_s": 10.0,
+    "deadline_s": 0.5,  # per frame, for all its inputs (the step period is about 0.2 s)
+    "stale_timeout_s": 60.0,  # stale this long: stop
     "label_timeout_s": 600.0,  # teleop driver: the most a human may take over one label
     "startup_timeout_s": 120.0,
     "max_steps": 3000,
@@ -149,6 +156,7 @@ def main(argv: list[str] | None = None) -> int:
             ("obstacle", "watchdog/obstacle", "topnav.Obstacle"),
             ("localization", "perception/localization", "topnav.Localization"),
         )}
+        box["next"] = box["frame"]  # the frame after a command (next_frame)
         if p["driver"] in LABEL_KEYS:
             box["label"] = ctx.inbox(*LABEL_KEYS[p["driver"]])
         ctx.ready()
@@ -189,24 +197,36 @@ NAVIGATION_INPUTS = ("registration", "embedding", "policy", "obstacle", "frame")
 
 
 def frame_inputs(ctx: OperatorContext, box: dict[str, Any], names: tuple[str, ...], seq: int,
-                 event: Any) -> dict[str, Any] | None:
-    """Frame ``seq``'s messages from ``names`` under one deadline; None (and a ``stopped``
-    event naming the late ones) when any missed it."""
-    got = gather({k: box[k] for k in names}, seq, ctx.params["deadline_s"], ctx.stop)
+                 event: Any, again: Any) -> dict[str, Any] | None:
+    """Frame ``seq``'s messages from ``names`` under one deadline. Any late: stale (see the
+    module text), calling ``again()`` (the request, sent once more) every ``deadline_s``;
+    None (after a ``stopped`` event) once stale for ``stale_timeout_s``."""
+    p = ctx.params
+    got = gather({k: box[k] for k in names}, seq, p["deadline_s"], ctx.stop)
     late = [k for k, v in got.items() if v is None]
-    if late:
-        event(seq, "stopped", reason=f"{', '.join(late)} of frame {seq} missed the "
-                                     f"{ctx.params['deadline_s']} s deadline")
-        return None
-    return got
+    if not late:
+        return got
+    since = time.monotonic()
+    event(seq, "stale", inputs=late, deadline_s=p["deadline_s"])
+    while not ctx.stop.is_set() and time.monotonic() - since < p["stale_timeout_s"]:
+        again()
+        more = gather({k: box[k] for k in late}, seq, p["deadline_s"], ctx.stop)
+        got.update({k: v for k, v in more.items() if v is not None})
+        late = [k for k in late if got[k] is None]
+        if not late:
+            event(seq, "resumed", after_s=round(time.monotonic() - since, 3))
+            return got
+    event(seq, "stopped", reason=f"{', '.join(late)} of frame {seq} stale for "
+                                 f"{p['stale_timeout_s']:g} s")
+    return None
 
 
-def next_frame(ctx: OperatorContext, box: dict[str, Any], seq: int, event: Any) -> bool:
-    """Wait for frame ``seq + 1`` (the answer to the command just sent)."""
-    if box["frame"].wait_for(seq + 1, timeout=ctx.params["deadline_s"], stop=ctx.stop) is None:
-        event(seq, "stopped", reason=f"frame {seq + 1} missed the deadline")
-        return False
-    return True
+def next_frame(ctx: OperatorContext, box: dict[str, Any], seq: int, event: Any,
+               action: str) -> bool:
+    """Wait for frame ``seq + 1``, the camera's answer to ``action`` (sent again while
+    stale: the camera takes a command for its current frame only, so a repeat is harmless)."""
+    return frame_inputs(ctx, box, ("next",), seq + 1, event,
+                        functools.partial(command, ctx, seq, action)) is not None
 
 
 def navigate(ctx: OperatorContext, box: dict[str, Any], embeddings: Any, graph: Any,
@@ -226,7 +246,7 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], embeddings: Any, graph: 
                       navigator_options={"low_similarity_frames": p["low_similarity_frames"]})
     for _ in range(p["max_steps"]):
         if mission.localizing:
-            got = frame_inputs(ctx, box, ("embedding", "obstacle"), seq, event)
+            got = frame_inputs(ctx, box, ("embedding", "obstacle"), seq, event, lambda: None)
             if got is None:
                 return
             candidates = mission.candidates(got["embedding"]["vector"])
@@ -242,11 +262,12 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], embeddings: Any, graph: 
             blocked = got["obstacle"]["nearest_m"] if got["obstacle"]["blocked"] else None
             decision = mission.localized(seq, poses_from(loc), blocked_at_m=blocked)
         else:
-            ask(seq, mission.active_keyframe)
-            got = frame_inputs(ctx, box, NAVIGATION_INPUTS, seq, event)
+            active = mission.active_keyframe
+            ask(seq, active)
+            got = frame_inputs(ctx, box, NAVIGATION_INPUTS, seq, event,
+                               functools.partial(ask, seq, active))
             if got is None:
                 return
-            active = mission.active_keyframe
             decision = mission.step(FrameInputs(
                 seq=seq, registration=relative_pose_from(got["registration"]),
                 action=got["policy"]["action"], probs=got["policy"]["probs"],
@@ -265,7 +286,7 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], embeddings: Any, graph: 
                   path_final=mission.path, removed_edges=mission.removed_edges)
             return
         command(ctx, seq, decision.command)
-        if not next_frame(ctx, box, seq, event):
+        if not next_frame(ctx, box, seq, event, decision.command):
             return
         seq += 1
     event(seq, "stopped", reason=f"max_steps {p['max_steps']} reached")
@@ -281,22 +302,27 @@ def retrace(ctx: OperatorContext, box: dict[str, Any], keyframes: int, seq: int,
     p = ctx.params
     human = p["driver"] == "teleop"
     retracer = PathRetrace(keyframes, explore=0.0 if human else p["explore"], seed=p["seed"])
-    label_timeout = p["label_timeout_s"] if human else p["deadline_s"]
     event(seq, "localized", keyframe=0)
     try:
         for _ in range(p["max_steps"]):
-            ask(seq, retracer.active)
-            got = frame_inputs(ctx, box, ("registration",), seq, event)
+            active = retracer.active
+            ask(seq, active)
+            # The expert labels each frame at once (its label is an input like the others);
+            # a human takes up to label_timeout_s.
+            got = frame_inputs(ctx, box, ("registration",) if human else
+                               ("registration", "label"), seq, event,
+                               functools.partial(ask, seq, active))
             if got is None:
                 return
             pose = relative_pose_from(got["registration"])
             if human:
                 event(seq, "guide", keyframe=retracer.active, **guide(pose))
-            label = box["label"].wait_for(seq, label_timeout, ctx.stop)
-            if label is None:
-                event(seq, "stopped", reason=f"no label for frame {seq} within "
-                                             f"{label_timeout} s")
-                return
+                got["label"] = box["label"].wait_for(seq, p["label_timeout_s"], ctx.stop)
+                if got["label"] is None:
+                    event(seq, "stopped", reason=f"no label for frame {seq} within "
+                                                 f"{p['label_timeout_s']:g} s")
+                    return
+            label = got["label"]
             out = retracer.step(pose, label["action"])
             if out.advanced:
                 event(seq, "keyframe", keyframe=out.keyframe)
@@ -307,8 +333,10 @@ def retrace(ctx: OperatorContext, box: dict[str, Any], keyframes: int, seq: int,
                 return
             if not human:
                 command(ctx, seq, out.command)
-            if not next_frame(ctx, box, seq, event):
-                return
+                if not next_frame(ctx, box, seq, event, out.command):
+                    return
+            elif not frame_inputs(ctx, box, ("next",), seq + 1, event, lambda: None):
+                return  # the human's command went to the camera directly
             seq += 1
         event(seq, "stopped", reason=f"max_steps {p['max_steps']} reached")
     finally:

@@ -365,3 +365,48 @@ def test_a_planner_that_stops_short_exits_non_zero(hub, tmp_path: Path):
         assert planner.returncode == 3, planner.communicate()[0][-2000:]
     finally:
         stop(served)
+
+
+def test_a_late_input_holds_the_planner_still_until_it_comes(hub, frame, tmp_path: Path):
+    # The watchdog's report of frame 0 is late: the planner says so (stale), sends neither a
+    # request nor a command, asks again, and goes on by itself once the report comes.
+    topo = tiny_map(tmp_path)
+    events: queue.Queue = queue.Queue()
+    said: queue.Queue = queue.Queue()
+    inboxes = [Inbox(hub.session, f"{PREFIX}/planner/event", "topnav.Event",
+                     on_message=events.put),
+               Inbox(hub.session, f"{PREFIX}/planner/keyframe", "topnav.Keyframe",
+                     on_message=lambda m: said.put(("keyframe", m))),
+               Inbox(hub.session, f"{PREFIX}/cmd/action", "topnav.Command",
+                     on_message=lambda m: said.put(("command", m)))]
+    served = hub.start_operator("map", PREFIX, {"path": str(tmp_path / "tiny map")})
+    planner = hub.start_operator("planner", PREFIX, {"goal": 4, "deadline_s": 0.2,
+                                                    "stale_timeout_s": 30.0})
+    try:
+        hub.session.put(f"{PREFIX}/camera/rgbd", rgbd(frame, 0))
+        hub.session.put(f"{PREFIX}/perception/embedding", encode(
+            "topnav.Embedding", seq=0, vector=topo.keyframes.embeddings[0], model="test"))
+
+        def seen(what: str) -> dict | None:
+            while not events.empty():
+                ev = events.get()
+                if ev["event"] == what:
+                    return ev
+            return None
+
+        stale: list[dict] = []
+        assert wait_until(lambda: stale.append(seen("stale")) or stale[-1] is not None, 30.0)
+        assert stale[-1]["detail"]["inputs"] == ["obstacle"]
+        time.sleep(1.0)  # five deadlines: still nothing asked, nothing driven
+        assert said.empty() and planner.poll() is None
+        hub.session.put(f"{PREFIX}/watchdog/obstacle", encode(
+            "topnav.Obstacle", seq=0, blocked=False, nearest_m=2.0))
+        assert wait_until(lambda: seen("resumed") is not None, 30.0)
+        assert wait_until(lambda: not said.empty(), 30.0)
+        what, msg = said.get()
+        assert what == "keyframe" and msg["seq"] == 0 and msg["candidates"]  # localizing
+    finally:
+        stop(planner)
+        stop(served)
+        for inbox in inboxes:
+            inbox.close()

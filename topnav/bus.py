@@ -218,9 +218,11 @@ SCHEMAS: dict[str, Schema] = {
             "event": Field(str, choices=(
                 "started", "localized", "keyframe", "replanned", "edge_removed",
                 "recovery", "guide", "stopped", "finished", "relocalizing", "relocalize",
+                "stale", "resumed",
             )),  # guide: where the active keyframe is, for a human labelling a retrace;
             # relocalizing: a search turn while no keyframe is frontal; relocalize: A4 again
-            # after the navigator gave up on the map
+            # after the navigator gave up on the map; stale: an input missed its deadline
+            # (no motion until it comes: resumed)
             "detail": Field(dict),
         }),
         Schema("topnav.Command", "cmd/action", {

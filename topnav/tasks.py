@@ -473,6 +473,11 @@ def describe_event(ev: dict[str, Any]) -> str:
         return f"step {seq}  finished at keyframe {d['keyframe']}"
     if what == "stopped":
         return f"step {seq}  stopped: {d['reason']}"
+    if what == "stale":
+        return (f"step {seq}  waiting (no motion): {', '.join(d['inputs'])} late over the "
+                f"{d['deadline_s']:g} s deadline")
+    if what == "resumed":
+        return f"step {seq}  inputs back after {d['after_s']:.1f} s: going on"
     if what == "started":
         return f"step {seq}  started ({d['keyframes']} keyframes, driver {d['driver']})"
     if what == "guide":
