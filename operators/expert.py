@@ -40,10 +40,14 @@ def drive(ctx: OperatorContext) -> None:
     waypoints = routes[p["route"]].waypoints
     frames = ctx.inbox("camera/rgbd", "topnav.RGBD", keep=2)
     ctx.ready()
-    index = 0
+    index = steps = 0
     for frame in ctx.each(frames):
         seq = frame["seq"]
-        if index >= len(waypoints) or seq >= p["max_steps"]:
+        if frame["pose_gt"] is None:
+            ctx.complain("pose", f"frame {seq} has no ground-truth pose: nothing to drive by")
+            continue
+        steps += 1  # its own count: a frame's seq is the camera's word, not a step count
+        if index >= len(waypoints) or steps > p["max_steps"]:
             action = "finish"
         else:
             action, index = expert_action(frame["pose_gt"], waypoints, index)
@@ -70,13 +74,13 @@ def label(ctx: OperatorContext) -> None:
             continue  # a localization: nothing to label
         seq, kid = req["seq"], req["keyframe"]
         if kid >= len(memory):
-            log.warning("frame %d: keyframe %d is not in memory %s (0..%d)", seq, kid,
-                            p["memory"], len(memory) - 1)
+            ctx.complain("keyframe", f"frame {seq}: keyframe {kid} is not in memory "
+                                     f"{p['memory']} (0..{len(memory) - 1})")
             continue
         frame = frames.wait_for(seq, timeout=p["frame_timeout_s"], stop=ctx.stop)
         if frame is None or frame.get("pose_gt") is None:
-            log.warning("frame %d: no frame with a ground-truth pose within %.1f s", seq,
-                            p["frame_timeout_s"])
+            ctx.complain("frame", f"frame {seq}: no frame with a ground-truth pose within "
+                                  f"{p['frame_timeout_s']:g} s")
             continue
         ctx.publish("expert/label", "topnav.Label", seq=seq, source="expert",
                     action=retrace_action(frame["pose_gt"], memory.poses_gt[kid]))

@@ -92,6 +92,25 @@ def poses_from(loc: dict[str, Any]) -> dict[int, Any]:
         loc["keyframes"], loc["t"], loc["q"], loc["rmse"], loc["ok"], strict=True)}
 
 
+def map_checks(nodes: int, dim: int) -> dict[str, Any]:
+    """Per input, what a well-formed message must also be for this map (topnav.bus.Inbox's
+    ``check``): an embedding of the map's length, keyframe ids among its nodes."""
+
+    def embedding(msg: dict[str, Any]) -> str | None:
+        n = len(msg["vector"])
+        return None if n == dim else f"an embedding of {n} values; the map's have {dim}"
+
+    def keyframe(msg: dict[str, Any]) -> str | None:
+        k = msg["keyframe"]
+        return None if k < nodes else f"keyframe {k}; the map has nodes 0..{nodes - 1}"
+
+    def localization(msg: dict[str, Any]) -> str | None:
+        bad = [int(k) for k in msg["keyframes"] if not 0 <= k < nodes]
+        return f"keyframes {bad[:5]} are not nodes of the map" if bad else None
+
+    return {"embedding": embedding, "registration": keyframe, "localization": localization}
+
+
 def fetch_map(ctx: OperatorContext, name: str, timeout_s: float) -> dict[str, Any]:
     """The ``topnav.MapGraph`` named ``name`` (or the only one served), waiting up to
     ``timeout_s`` for the map operator; SystemExit saying what is wrong otherwise."""
@@ -148,7 +167,8 @@ def main(argv: list[str] | None = None) -> int:
             if not 0 <= p["goal"] < len(embeddings):
                 raise SystemExit(f"planner: goal {p['goal']} is not a node of map {name!r} "
                                  f"(0..{len(embeddings) - 1})")
-        box = {k: ctx.inbox(key, kind) for k, key, kind in (
+        checks = map_checks(len(embeddings), embeddings.shape[1])
+        box = {k: ctx.inbox(key, kind, check=checks.get(k)) for k, key, kind in (
             ("frame", "camera/rgbd", "topnav.RGBD"),
             ("embedding", "perception/embedding", "topnav.Embedding"),
             ("registration", "perception/registration", "topnav.Registration"),

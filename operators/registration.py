@@ -10,8 +10,9 @@ step costs one extraction and one match.
 from __future__ import annotations
 
 import logging
-import queue
 import sys
+import threading
+from collections import deque
 
 import numpy as np
 
@@ -25,7 +26,7 @@ log = logging.getLogger("topnav.registration")
 # (one thread) is done long before it. Measured on 2 cores, `topnav bench loop --env room`:
 # DISK + LightGlue registration median 267 ms with one thread, 200 ms with two.
 PARAMS = {"backend": DEFAULT_BACKEND, "mode": "robust", "seed": 0, "frame_timeout_s": 5.0,
-          "threads": 2}
+          "threads": 2, "max_pending": 8}
 
 
 def finite_rmse(pose) -> float:
@@ -53,26 +54,40 @@ def main(argv: list[str] | None = None) -> int:
             return keyframes[memory, kid]
 
         # Requests are served in arrival order, each once: a localization and the first
-        # registration both ask about the same frame.
-        requests: queue.Queue = queue.Queue()
-        ctx.inbox("planner/keyframe", "topnav.Keyframe", on_message=requests.put)
+        # registration both ask about the same frame. The planner asks once per frame, so a
+        # backlog is a flood (or a stray sender): only the newest max_pending are kept, and
+        # a missing frame is waited for only while nothing newer is asked.
+        requests: deque = deque(maxlen=p["max_pending"])
+        arrived = threading.Event()
+
+        def on_request(req: dict) -> None:
+            if len(requests) == requests.maxlen:
+                ctx.complain("backlog", f"more than {requests.maxlen} requests pending: "
+                                        "the oldest dropped")
+            requests.append(req)
+            arrived.set()
+
+        ctx.inbox("planner/keyframe", "topnav.Keyframe", on_message=on_request)
         frames = ctx.inbox("camera/rgbd", "topnav.RGBD", keep=8)
         ctx.ready()
         while not ctx.stop.is_set():
-            try:
-                req = requests.get(timeout=0.2)
-            except queue.Empty:
+            if not requests:
+                arrived.wait(0.2)
+                arrived.clear()
                 continue
+            req = requests.popleft()
             seq = req["seq"]
-            frame = frames.wait_for(seq, timeout=p["frame_timeout_s"])
+            frame = frames.wait_for(seq, timeout=0.0 if requests else p["frame_timeout_s"],
+                                    stop=ctx.stop)
             if frame is None:
-                log.warning("frame %d did not arrive within %.1f s", seq, p["frame_timeout_s"])
+                ctx.complain("frame", f"frame {seq} is not here (waited "
+                                      f"{0.0 if requests else p['frame_timeout_s']:g} s)")
                 continue
             ids = [int(k) for k in req["candidates"] or []] or [req["keyframe"]]
             try:
                 keys = [keyframe(req["memory"], kid) for kid in ids]
             except MessageError as exc:  # a keyframe nobody serves: answer nothing
-                log.warning("frame %d: %s", seq, exc)
+                ctx.complain("keyframe", f"frame {seq}: {exc}")
                 continue
             feats = registrar.features(frame["rgb"])
             poses = [registrar.register(feats, frame["depth"], key_feats, key_depth, frame["K"])

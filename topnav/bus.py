@@ -125,9 +125,12 @@ def prefix_for(robot: str = DEFAULT_ROBOT) -> str:
     return f"topnav/{robot}"
 
 
+MAP_NAME = r"[A-Za-z0-9_.-]{1,128}"  # one key-expression chunk, no wildcard
+
+
 def map_name(path: str) -> str:
     """The key-expression-safe name a map or memory folder is served under (``map/<name>/**``)."""
-    return re.sub(r"[^A-Za-z0-9_.-]", "_", Path(path).resolve().name) or "map"
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", Path(path).resolve().name)[:128] or "map"
 
 
 # --------------------------------------------------------------------------- schemas
@@ -151,6 +154,7 @@ class Field:
     low: float | None = None
     high: float | None = None
     items: type | None = None  # a list's element type (int: >= 0, ids)
+    pattern: str | None = None  # a string's whole value must match (re.fullmatch)
 
 
 @dataclass(frozen=True)
@@ -204,7 +208,7 @@ SCHEMAS: dict[str, Schema] = {
             # The keyframe to register frame ``seq`` against; ``candidates`` (optional)
             # asks for a localization over those keyframes instead (Algorithm A4).
             "keyframe": Field(int, low=0),
-            "memory": Field(str),
+            "memory": Field(str, pattern=MAP_NAME),  # goes into a key expression
             "candidates": Field(list, optional=True, items=int),
         }),
         Schema("topnav.Localization", "perception/localization", {
@@ -233,7 +237,7 @@ SCHEMAS: dict[str, Schema] = {
         Schema("topnav.MapGraph", "map/graph", {
             # What the planner decides on: node i's embedding is row i; a memory (layout
             # "route") has no edges and is followed in order.
-            "name": Field(str),
+            "name": Field(str, pattern=MAP_NAME),
             "layout": Field(str, choices=("graph", "route")),
             "embeddings": Field(Array("float32", (None, None), finite=True)),
             "edges": Field(Array("int64", (None, 2))),
@@ -308,6 +312,8 @@ def _check_scalar(name: str, value: Any, field: Field) -> Any:
         raise MessageError(f"field {name!r}: {type(value).__name__}, expected {kind.__name__}")
     if kind is float and not math.isfinite(value):
         raise MessageError(f"field {name!r}: {value} is not finite")
+    if field.pattern is not None and not re.fullmatch(field.pattern, value):
+        raise MessageError(f"field {name!r}: {value[:80]!r} does not match {field.pattern}")
     if field.choices is not None and value not in field.choices:
         raise MessageError(f"field {name!r}: {value!r}, expected one of {field.choices}")
     if field.low is not None and value < field.low:
@@ -420,7 +426,9 @@ class Inbox:
 
     Malformed payloads are counted in ``dropped`` and dropped, and logged with their key at
     most once per ``DROP_LOG_INTERVAL_S`` (with the count since the last line: a flood of bad
-    payloads must not flood the log). With ``run``, a message of another run (or of none) is
+    payloads must not flood the log). ``check`` (optional) is the receiver's own test of a
+    well-formed message (e.g. an embedding as long as the map's): a reason it gives drops
+    the message the same way. With ``run``, a message of another run (or of none) is
     counted in ``foreign`` and dropped the same way: a recording played into the bus, or a
     second launcher's camera, is never taken for this run's. ``on_message`` (optional) is
     called from Zenoh's thread with each decoded message; otherwise use :meth:`wait_for`.
@@ -434,9 +442,11 @@ class Inbox:
         on_message: Callable[[dict[str, Any]], None] | None = None,
         keep: int = 64,
         run: str | None = None,
+        check: Callable[[dict[str, Any]], str | None] | None = None,
     ) -> None:
         self.key, self.kind, self.dropped, self.received = key, kind, 0, 0
         self.run, self.foreign = run or None, 0
+        self._check = check
         self._on_message, self._keep = on_message, keep
         self._by_seq: dict[int, dict[str, Any]] = {}
         self._latest: dict[str, Any] | None = None
@@ -453,6 +463,10 @@ class Inbox:
         if self.run is not None and msg["run"] != self.run:
             self._drop(sample.key_expr, f"run {msg['run'] or 'none'}, not this run's "
                                         f"{self.run}", foreign=True)
+            return
+        problem = self._check(msg) if self._check is not None else None
+        if problem:
+            self._drop(sample.key_expr, problem)
             return
         with self._cond:
             self.received += 1
@@ -534,8 +548,14 @@ def gather(inboxes: dict[str, Inbox], seq: int, timeout: float,
 
 def fetch(session: Any, key: str, kind: str, timeout: float = 5.0) -> dict[str, Any]:
     """Query ``key`` and decode the first good reply; :class:`MessageError` if none came."""
+    import zenoh
+
     problems = []
-    for reply in session.get(key, timeout=timeout):
+    try:
+        replies = session.get(key, timeout=timeout)
+    except zenoh.ZError as exc:  # not a key expression (a name no schema check caught)
+        raise MessageError(f"query {key!r}: {str(exc).split(' at ')[0]}") from None
+    for reply in replies:
         sample = reply.ok
         if sample is None:
             text = reply.err.payload.to_bytes()[:200].decode("utf-8", "replace")

@@ -19,6 +19,7 @@ import argparse
 import ctypes
 import json
 import logging
+import math
 import os
 import signal
 import sys
@@ -31,6 +32,7 @@ from typing import Any
 
 from topnav.bus import (
     DEFAULT_ENDPOINT,
+    DROP_LOG_INTERVAL_S,
     Inbox,
     TlsFiles,
     declare_publisher,
@@ -135,6 +137,7 @@ class OperatorContext:
     stop: threading.Event = field(default_factory=threading.Event)
     _publishers: dict[str, Any] = field(default_factory=dict)
     _inboxes: list[Inbox] = field(default_factory=list)
+    _complaints: dict[str, list[float]] = field(default_factory=dict)  # kind: [count, logged at]
 
     def key(self, name: str) -> str:
         return f"{self.prefix}/{name}"
@@ -160,6 +163,18 @@ class OperatorContext:
             if msg is not None:
                 done = msg["seq"]
                 yield msg
+
+    def complain(self, kind: str, text: str) -> None:
+        """Log a warning about a request that cannot be served, at most once per
+        ``DROP_LOG_INTERVAL_S`` per ``kind`` (with how many came since): a flood of such
+        requests must not flood the log, nor block on a full pipe."""
+        entry = self._complaints.setdefault(kind, [0, -math.inf])
+        entry[0] += 1
+        now = time.monotonic()
+        if now - entry[1] >= DROP_LOG_INTERVAL_S:
+            more = f" ({int(entry[0]) - 1} more since the last such line)" if entry[0] > 1 else ""
+            log.warning("%s%s", text, more)
+            entry[:] = [0, now]
 
     def stats(self) -> dict[str, dict[str, int]]:
         """Messages received, dropped (malformed) and foreign (another run's) per key."""
