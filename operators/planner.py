@@ -63,6 +63,7 @@ PARAMS = {
     "label_timeout_s": 600.0,  # teleop driver: the most a human may take over one label
     "startup_timeout_s": 120.0,
     "max_steps": 3000,
+    "max_fault_frames": 150,  # a faulty camera this many frames in a row: stop
     "localize": True,  # False: start at keyframe 0
     # Expert driver only: the chance that a turn is executed instead of the expert's
     # label (which is still what the row records), so that the training data also
@@ -249,12 +250,35 @@ def next_frame(ctx: OperatorContext, box: dict[str, Any], seq: int, event: Any,
                         functools.partial(command, ctx, seq, action)) is not None
 
 
+def held_for_fault(ctx: OperatorContext, box: dict[str, Any], watch: Any, frame: dict[str, Any],
+                   seq: int, event: Any) -> str:
+    """``go`` for a good camera frame (after faulty ones, with a ``resumed`` event); ``held``
+    for a faulty one (topnav.sensors: no motion, and the next frame came); ``end`` once the
+    fault has lasted ``watch.max_frames`` or the next frame did not come (``stopped``)."""
+    from topnav.navigator import NO_MOTION
+
+    before = watch.faulty
+    fault = watch.check(frame)
+    if fault is None:
+        if before:
+            event(seq, "resumed", after_frames=before)
+        return "go"
+    if watch.faulty == 1 or watch.faulty % 50 == 0:
+        event(seq, "sensor_fault", fault=fault, frames=watch.faulty)
+    if watch.exhausted:
+        event(seq, "stopped", reason=f"{fault} for {watch.faulty} frames")
+        return "end"
+    command(ctx, seq, NO_MOTION)
+    return "held" if next_frame(ctx, box, seq, event, NO_MOTION) else "end"
+
+
 def navigate(ctx: OperatorContext, box: dict[str, Any], embeddings: Any, graph: Any,
              seq: int, event: Any, ask: Any) -> None:
     """The autonomous loop (A4 + A5) until the mission finishes or stops."""
     from topnav.embedding import cosine_similarity
     from topnav.mission import Mission
     from topnav.navigator import FrameInputs
+    from topnav.sensors import SensorWatch
 
     p = ctx.params
     goal = p["goal"] if graph is not None else len(embeddings) - 1
@@ -264,11 +288,19 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], embeddings: Any, graph: 
                       max_relocalizations=p["max_relocalizations"],
                       accept_cost=p["accept_cost"], localize=p["localize"],
                       navigator_options={"low_similarity_frames": p["low_similarity_frames"]})
+    watch = SensorWatch(p["max_fault_frames"])
     for _ in range(p["max_steps"]):
         if mission.localizing:
-            got = frame_inputs(ctx, box, ("embedding", "obstacle"), seq, event, lambda: None)
+            got = frame_inputs(ctx, box, ("embedding", "obstacle", "frame"), seq, event,
+                               lambda: None)
             if got is None:
                 return
+            state = held_for_fault(ctx, box, watch, got["frame"], seq, event)
+            if state == "end":
+                return
+            if state == "held":
+                seq += 1
+                continue
             candidates = mission.candidates(got["embedding"]["vector"])
             if not candidates:
                 event(seq, "stopped", reason="no keyframe left to localize against")
@@ -288,6 +320,12 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], embeddings: Any, graph: 
                                functools.partial(ask, seq, active))
             if got is None:
                 return
+            state = held_for_fault(ctx, box, watch, got["frame"], seq, event)
+            if state == "end":
+                return
+            if state == "held":
+                seq += 1
+                continue
             decision = mission.step(FrameInputs(
                 seq=seq, registration=relative_pose_from(got["registration"]),
                 action=got["policy"]["action"], probs=got["policy"]["probs"],

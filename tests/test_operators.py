@@ -410,3 +410,45 @@ def test_a_late_input_holds_the_planner_still_until_it_comes(hub, frame, tmp_pat
         stop(served)
         for inbox in inboxes:
             inbox.close()
+
+
+def test_a_black_frame_holds_the_planner_still_and_a_good_one_goes_on(hub, frame,
+                                                                       tmp_path: Path):
+    topo = tiny_map(tmp_path)
+    events: queue.Queue = queue.Queue()
+    said: queue.Queue = queue.Queue()
+    inboxes = [Inbox(hub.session, f"{PREFIX}/planner/event", "topnav.Event",
+                     on_message=events.put),
+               Inbox(hub.session, f"{PREFIX}/planner/keyframe", "topnav.Keyframe",
+                     on_message=lambda m: said.put(("keyframe", m))),
+               Inbox(hub.session, f"{PREFIX}/cmd/action", "topnav.Command",
+                     on_message=lambda m: said.put(("command", m)))]
+    served = hub.start_operator("map", PREFIX, {"path": str(tmp_path / "tiny map")})
+    planner = hub.start_operator("planner", PREFIX, {"goal": 4})
+    vector = topo.keyframes.embeddings[0]
+
+    def send(seq: int, rgb: np.ndarray, action: str) -> None:
+        hub.session.put(f"{PREFIX}/camera/rgbd", encode(
+            "topnav.RGBD", seq=seq, blocked=False, action=action, **{**frame, "rgb": rgb}))
+        hub.session.put(f"{PREFIX}/perception/embedding", encode(
+            "topnav.Embedding", seq=seq, vector=vector, model="test"))
+        hub.session.put(f"{PREFIX}/watchdog/obstacle", encode(
+            "topnav.Obstacle", seq=seq, blocked=False, nearest_m=2.0))
+
+    try:
+        send(0, np.zeros_like(frame["rgb"]), "reset")
+        assert wait_until(lambda: not said.empty(), 30.0)
+        what, msg = said.get()
+        assert (what, msg["seq"], msg["action"]) == ("command", 0, "update")  # no motion
+        names = [e["event"] for e in list(events.queue)]
+        assert "sensor_fault" in names
+        send(1, frame["rgb"], "update")
+        assert wait_until(lambda: not said.empty(), 30.0)
+        what, msg = said.get()
+        assert what == "keyframe" and msg["seq"] == 1 and msg["candidates"]  # localizing
+        assert wait_until(lambda: "resumed" in [e["event"] for e in list(events.queue)], 10.0)
+    finally:
+        stop(planner)
+        stop(served)
+        for inbox in inboxes:
+            inbox.close()

@@ -222,11 +222,11 @@ SCHEMAS: dict[str, Schema] = {
             "event": Field(str, choices=(
                 "started", "localized", "keyframe", "replanned", "edge_removed",
                 "recovery", "guide", "stopped", "finished", "relocalizing", "relocalize",
-                "stale", "resumed",
+                "stale", "resumed", "sensor_fault",
             )),  # guide: where the active keyframe is, for a human labelling a retrace;
             # relocalizing: a search turn while no keyframe is frontal; relocalize: A4 again
             # after the navigator gave up on the map; stale: an input missed its deadline
-            # (no motion until it comes: resumed)
+            # (no motion until it comes: resumed); sensor_fault: a frame not to drive on
             "detail": Field(dict),
         }),
         Schema("topnav.Command", "cmd/action", {

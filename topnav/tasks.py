@@ -477,7 +477,10 @@ def describe_event(ev: dict[str, Any]) -> str:
         return (f"step {seq}  waiting (no motion): {', '.join(d['inputs'])} late over the "
                 f"{d['deadline_s']:g} s deadline")
     if what == "resumed":
-        return f"step {seq}  inputs back after {d['after_s']:.1f} s: going on"
+        return (f"step {seq}  inputs back after {d['after_s']:.1f} s: going on" if "after_s" in d
+                else f"step {seq}  the camera is good again after {d['after_frames']} frames")
+    if what == "sensor_fault":
+        return f"step {seq}  holding still: {d['fault']} ({d['frames']} frames)"
     if what == "started":
         return f"step {seq}  started ({d['keyframes']} keyframes, driver {d['driver']})"
     if what == "guide":
