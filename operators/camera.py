@@ -5,16 +5,21 @@ and executes ``cmd/action``. A command answers the frame whose ``seq`` it carrie
 any other command is stale and ignored. While no command answers the current
 frame, it is re-sent every ``heartbeat_s`` (late subscribers, a restarted planner get it),
 for at most ``resend_for_s``: a run whose planner has ended is left silent, and its
-recording stops growing.
+recording stops growing. With ``state``, a camera restarted in the same run resumes at its
+last frame and pose.
 """
 
 from __future__ import annotations
 
+import json
 import logging
+import os
 import queue
 import sys
 import time
+from pathlib import Path
 
+from topnav.files import atomic_write_bytes
 from topnav.runtime import operator_context, wait_alive
 
 log = logging.getLogger("topnav.camera")
@@ -29,9 +34,28 @@ PARAMS = {
     "changes": [],  # [[x, y] or [x, y, size], ...]: bold panels beside it that alter the view
     "heartbeat_s": 0.5,
     "resend_for_s": 60.0,
+    # A JSON file where the camera keeps its frame number and pose; a camera restarted in the
+    # same run resumes from it (the robot does not jump back to its start when its driver
+    # restarts). "": none.
+    "state": "",
     "wait_for": [],  # operators that must be up (ready) before the first frame
     "wait_timeout_s": 120.0,
 }
+
+
+def resumed(path: str, run: str) -> tuple[int, tuple[float, ...], str] | None:
+    """(seq, pose, action) a camera of this run left in ``path``; None for another run's
+    file, an unreadable one, or none."""
+    if not path or not run or not os.path.isfile(path):
+        return None
+    try:
+        state = json.loads(Path(path).read_text(encoding="utf-8"))
+        if state.get("run") != run:
+            return None
+        return int(state["seq"]), tuple(float(v) for v in state["pose"]), str(state["action"])
+    except (ValueError, KeyError, TypeError) as exc:
+        log.warning("%s: not a camera state (%s): starting afresh", path, exc)
+        return None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -55,12 +79,19 @@ def main(argv: list[str] | None = None) -> int:
         def publish(seq: int, obs, action: str) -> None:
             ctx.publish("camera/rgbd", "topnav.RGBD", seq=seq, rgb=obs.rgb, depth=obs.depth,
                         K=env.intrinsics, pose_gt=obs.pose, blocked=obs.blocked, action=action)
+            if p["state"] and ctx.run:
+                atomic_write_bytes(p["state"], json.dumps({
+                    "run": ctx.run, "seq": seq, "pose": [float(v) for v in obs.pose],
+                    "action": action}).encode())
 
         ctx.ready()
         missing = wait_alive(ctx.session, ctx.prefix, list(p["wait_for"]), p["wait_timeout_s"])
         if missing:
             log.warning("starting without %s (not up within %.0f s)", missing, p["wait_timeout_s"])
-        seq, obs, last = 0, env.reset(start), "reset"
+        seq, pose, last = resumed(p["state"], ctx.run) or (0, start, "reset")
+        if seq:
+            log.warning("resuming run %s at frame %d, pose %s", ctx.run, seq, pose)
+        obs = env.reset(pose)
         publish(seq, obs, last)
         since = time.monotonic()  # when the current frame was first published
         log.info("scene %s seed %d, start %s", p["scene"], p["seed"], start)

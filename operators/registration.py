@@ -58,35 +58,60 @@ def main(argv: list[str] | None = None) -> int:
         # backlog is a flood (or a stray sender): only the newest max_pending are kept, and
         # a missing frame is waited for only while nothing newer is asked.
         requests: deque = deque(maxlen=p["max_pending"])
-        arrived = threading.Event()
+        arrived = threading.Condition()
+        # Answered, or being answered: a stale planner asks again, and once is enough.
+        served: deque = deque(maxlen=64)
+
+        def identity(req: dict) -> tuple:
+            return req["seq"], req["memory"], req["keyframe"], tuple(req["candidates"] or ())
 
         def on_request(req: dict) -> None:
-            if len(requests) == requests.maxlen:
-                ctx.complain("backlog", f"more than {requests.maxlen} requests pending: "
-                                        "the oldest dropped")
-            requests.append(req)
-            arrived.set()
+            with arrived:
+                if identity(req) in served or any(identity(r) == identity(req)
+                                                  for r in requests):
+                    return
+                if len(requests) == requests.maxlen:
+                    ctx.complain("backlog", f"more than {requests.maxlen} requests pending: "
+                                            "the oldest dropped")
+                requests.append(req)
+                arrived.notify()
+
+        def next_request() -> tuple[dict | None, bool]:
+            """The oldest pending request (marked as being served) and whether more wait."""
+            with arrived:
+                if not requests:
+                    arrived.wait(0.2)
+                if not requests:
+                    return None, False
+                req = requests.popleft()
+                served.append(identity(req))
+                return req, bool(requests)
+
+        def unserved(req: dict) -> None:
+            """Not answered after all (its frame or keyframe is missing): it may be asked again."""
+            with arrived:
+                if identity(req) in served:
+                    served.remove(identity(req))
 
         ctx.inbox("planner/keyframe", "topnav.Keyframe", on_message=on_request)
         frames = ctx.inbox("camera/rgbd", "topnav.RGBD", keep=8)
         ctx.ready()
         while not ctx.stop.is_set():
-            if not requests:
-                arrived.wait(0.2)
-                arrived.clear()
+            req, more = next_request()
+            if req is None:
                 continue
-            req = requests.popleft()
             seq = req["seq"]
-            frame = frames.wait_for(seq, timeout=0.0 if requests else p["frame_timeout_s"],
-                                    stop=ctx.stop)
+            wait_s = 0.0 if more else p["frame_timeout_s"]
+            frame = frames.wait_for(seq, timeout=wait_s, stop=ctx.stop)
             if frame is None:
-                ctx.complain("frame", f"frame {seq} is not here (waited "
-                                      f"{0.0 if requests else p['frame_timeout_s']:g} s)")
+                unserved(req)
+                ctx.complain("frame", f"frame {seq} is not here (waited {wait_s:g} s)")
                 continue
             ids = [int(k) for k in req["candidates"] or []] or [req["keyframe"]]
             try:
                 keys = [keyframe(req["memory"], kid) for kid in ids]
             except MessageError as exc:  # a keyframe nobody serves: answer nothing
+                unserved(req)
                 ctx.complain("keyframe", f"frame {seq}: {exc}")
                 continue
             feats = registrar.features(frame["rgb"])

@@ -53,8 +53,11 @@ def example_value(name: str, field: bus.Field, rng: np.random.Generator) -> Any:
 
 def example_fields(kind: str, seed: int = 0, optional: bool = True) -> dict[str, Any]:
     rng = np.random.default_rng(seed)
-    return {name: example_value(name, f, rng) for name, f in SCHEMAS[kind].fields.items()
-            if optional or not f.optional}
+    fields = {name: example_value(name, f, rng) for name, f in SCHEMAS[kind].fields.items()
+              if optional or not f.optional}
+    if "K" in fields:  # the frame's check across fields wants a camera matrix
+        fields["K"] = np.diag([100.0, 100.0, 1.0])
+    return fields
 
 
 @pytest.mark.parametrize("kind", sorted(SCHEMAS))
@@ -313,3 +316,14 @@ def test_valid_looking_but_wrong_messages_are_refused():
         decode(encode("topnav.Localization", seq=2, **{**loc, "q": nan_q}))
     with pytest.raises(MessageError, match="must have as many rows"):
         decode(encode("topnav.Localization", seq=2, **{**loc, "rmse": np.zeros(3)}))
+
+
+def test_a_frame_whose_parts_do_not_fit_together_is_rejected() -> None:
+    fields = example_fields("topnav.RGBD")
+    for change, why in (({"depth": np.ones((5, 4), np.float32)}, "differ in size"),
+                        ({"rgb": np.zeros((0, 0, 3), np.uint8),
+                          "depth": np.zeros((0, 0), np.float32)}, "empty image"),
+                        ({"K": np.diag([0.0, 100.0, 1.0])}, "focal length")):
+        payload = encode("topnav.RGBD", seq=1, **{**fields, **change})
+        with pytest.raises(MessageError, match=why):
+            decode(payload)

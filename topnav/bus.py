@@ -165,9 +165,22 @@ class Schema:
     key: str
     fields: dict[str, Field]
     same_rows: tuple[str, ...] = ()  # array fields that must have as many rows as each other
+    check: Callable[[dict[str, Any]], str | None] | None = None  # across fields: a problem
 
 
 _ACTION = Field(str, choices=ALL_ACTIONS)
+MIN_IMAGE_SIDE = 1  # an empty image is nothing to embed, register or test
+
+
+def _rgbd_problem(msg: dict[str, Any]) -> str | None:
+    """A frame every consumer can use: colour and depth of one size, a real camera matrix."""
+    if msg["rgb"].shape[:2] != msg["depth"].shape:
+        return f"rgb {msg['rgb'].shape[:2]} and depth {msg['depth'].shape} differ in size"
+    if min(msg["depth"].shape) < MIN_IMAGE_SIDE:
+        return f"an empty image ({msg['depth'].shape})"
+    if not (msg["K"][0, 0] > 0 and msg["K"][1, 1] > 0):
+        return "K has a focal length that is not positive"
+    return None
 
 SCHEMAS: dict[str, Schema] = {
     s.name: s
@@ -179,7 +192,7 @@ SCHEMAS: dict[str, Schema] = {
             "pose_gt": Field(Array("float64", (3,), finite=True), optional=True),
             "blocked": Field(bool),
             "action": Field(str, optional=True, choices=(*ALL_ACTIONS, "reset")),
-        }),
+        }, check=_rgbd_problem),
         Schema("topnav.Embedding", "perception/embedding", {
             "vector": Field(Array("float32", (None,), finite=True)),
             "model": Field(str),
@@ -415,6 +428,9 @@ def decode(payload: bytes, kind: str | None = None) -> dict[str, Any]:
             out[name] = _check_scalar(name, msg[name], field)
     if len({len(out[name]) for name in schema.same_rows}) > 1:
         raise MessageError(f"{got}: fields {', '.join(schema.same_rows)} must have as many rows")
+    problem = schema.check(out) if schema.check is not None else None
+    if problem:
+        raise MessageError(f"{got}: {problem}")
     return out
 
 

@@ -255,15 +255,18 @@ def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
                  planner: dict[str, Any], what: str,
                  edits: dict[str, list[list[float]]] | None = None,
                  expert: dict[str, Any] | None = None, route: bool = False,
+                 during: Callable[[Any, Any, list[dict[str, Any]]], None] | None = None,
                  ) -> tuple[list[dict[str, Any]], Trajectory]:
     """Run ``operators`` (the map operator serving ``map_path`` besides, as one route with
     ``route``) until the planner finishes or stops; the planner's events of this run and the
-    trajectory."""
+    trajectory. ``during(supervisor, session, events)`` is called while it runs (a fault
+    bench's hand)."""
     run = uuid.uuid4().hex[:12]
     name = map_name(str(map_path))
     operators = ["map", *operators]
     camera = {"scene": scene, "seed": seed, "start": list(start),
-              "wait_for": [*operators, OBSERVER], **(edits or {})}
+              "wait_for": [*operators, OBSERVER], "state": str(log_dir / "camera-state.json"),
+              **(edits or {})}
     params = {"camera": camera, "map": {"path": str(map_path), "name": name, "route": route},
               "planner": {"map": name, **planner}}
     if expert is not None:
@@ -288,6 +291,8 @@ def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
                 line = describe_event(ev)
                 if line:
                     progress(f"{what}: {line}")
+            if during is not None:
+                during(sup, session, seen)
             return any(e["event"] in ("finished", "stopped") for e in seen)
 
         _wait(sup, ended, timeout_s, what)
@@ -389,9 +394,11 @@ def navigate(flow: Dataflow, scene: str, map_dir: Path, goal: int,
              start: tuple[float, float, float], seed: int = 0, recording: Path | None = None,
              model: str | None = None, max_steps: int = 3000, timeout_s: float = 3600.0,
              progress: Progress = log.info,
-             edits: dict[str, list[list[float]]] | None = None) -> dict[str, Any]:
+             edits: dict[str, list[list[float]]] | None = None,
+             during: Callable[[Any, Any, list[dict[str, Any]]], None] | None = None,
+             ) -> dict[str, Any]:
     """Navigate the topological map to node ``goal`` from ``start`` (A4 + A5) and score it
-    against the goal keyframe's ground-truth pose."""
+    against the goal keyframe's ground-truth pose (``during``: see :func:`_run_planner`)."""
     from topnav.topomap import TopologicalMap
 
     topo = TopologicalMap.load(map_dir)
@@ -403,7 +410,7 @@ def navigate(flow: Dataflow, scene: str, map_dir: Path, goal: int,
     log_dir = (recording.parent if recording is not None else Path(map_dir)) / "logs"
     events, traj = _run_planner(flow, NAVIGATION_OPERATORS, scene, seed, start, recording,
                                 log_dir, timeout_s, progress, map_dir, planner,
-                                f"navigate {scene}", edits)
+                                f"navigate {scene}", edits, during=during)
     end = events[-1] if events else {"event": "none", "detail": {}}
     poses = traj.ordered()
     result: dict[str, Any] = {

@@ -14,6 +14,7 @@ BENCHES: dict[str, str] = {
     "repeat": "teach-and-repeat goal distance over routes of every scene",
     "nav": "topological navigation: the paper's Table 2 suite, or kidnapped random starts",
     "localize": "localization (A4) time and agreement, top-k candidates vs every keyframe",
+    "faults": "a navigation task per fault (an operator killed, perception paused) mid-task",
 }
 
 

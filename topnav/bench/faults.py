@@ -1,0 +1,193 @@
+"""`topnav bench faults --json`: one navigation task per fault, the fault injected mid-task.
+
+The task is the demo's (the room map of two teach routes, the start of the first route to the
+end of the second) without its obstacle. After ``--at-step`` frames the bench SIGKILLs one
+operator (the supervisor restarts it), or, for ``perception-pause``, stops the embedding and
+registration processes for 2 s (SIGSTOP / SIGCONT: what a cut link to a perception host looks
+like to the robot; this bench does not cut a real link between network namespaces). A row::
+
+    {"fault": "kill registration", "finished": true, "goal_distance_m": 0.03,
+     "forward_cmds_while_stale": 0, "recovered_after_s": 6.2,
+     "messages_lost_in_recording": 0, "stale_events": 1, "steps": 80}
+
+``forward_cmds_while_stale``: forward commands published between a ``stale`` event and the
+``resumed`` that ends it; ``recovered_after_s``: from the fault to the first command of a
+later frame; ``messages_lost_in_recording``: samples this bench's own subscriber saw on the
+bus that the recording (all its segments) does not hold.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from topnav.cli.common import add_dataflow_args, load_flow, say
+
+FAULTS = ("none", "kill camera", "kill embedding", "kill registration", "kill policy",
+          "kill watchdog", "kill planner", "kill recorder", "perception-pause")
+PAUSE_S = 2.0
+
+
+class Injector:
+    """The ``during`` hook of a navigation: injects ``fault`` once, watches the bus."""
+
+    def __init__(self, fault: str, at_step: int) -> None:
+        self.fault, self.at_step = fault, at_step
+        self.t_fault: float | None = None
+        self.seq_fault: int | None = None
+        self.resumed_pause = False
+        self.commands: list[tuple[float, int, str]] = []
+        self.events: list[tuple[float, str]] = []
+        self.observed: dict[str, int] = {}
+        self._lock = threading.Lock()
+        self._subs: list[Any] = []
+
+    def watch(self, session: Any, prefix: str) -> None:
+        from topnav.bus import decode
+
+        def on_sample(sample: Any) -> None:
+            key = str(sample.key_expr)
+            now = time.monotonic()
+            with self._lock:
+                self.observed[key] = self.observed.get(key, 0) + 1
+            if key.endswith("/cmd/action") or key.endswith("/planner/event"):
+                try:
+                    msg = decode(sample.payload.to_bytes())
+                except ValueError:
+                    return
+                with self._lock:
+                    if "action" in msg and key.endswith("/cmd/action"):
+                        self.commands.append((now, msg["seq"], msg["action"]))
+                    elif key.endswith("/planner/event"):
+                        self.events.append((now, msg["event"]))
+
+        self._subs.append(session.declare_subscriber(f"{prefix}/**", on_sample))
+
+    def __call__(self, sup: Any, session: Any, seen: list[dict[str, Any]]) -> None:
+        if not self._subs:
+            self.watch(session, sup.dataflow.prefix)
+        with self._lock:
+            last = self.commands[-1][1] if self.commands else -1
+        if self.t_fault is None and self.fault != "none" and last >= self.at_step:
+            self.t_fault, self.seq_fault = time.monotonic(), last
+            if self.fault.startswith("kill "):
+                name = self.fault.split()[1]
+                pid = sup.pid(name)
+                if pid is not None:
+                    os.kill(pid, signal.SIGKILL)
+                say(f"bench faults: SIGKILL {name} (pid {pid}) after frame {last}")
+            else:
+                self._signal(sup, signal.SIGSTOP)
+                say(f"bench faults: perception stopped for {PAUSE_S:g} s after frame {last}")
+        if (self.fault == "perception-pause" and self.t_fault is not None
+                and not self.resumed_pause and time.monotonic() - self.t_fault >= PAUSE_S):
+            self._signal(sup, signal.SIGCONT)
+            self.resumed_pause = True
+
+    @staticmethod
+    def _signal(sup: Any, sig: int) -> None:
+        for name in ("embedding", "registration"):
+            pid = sup.pid(name)
+            if pid is not None:
+                os.kill(pid, sig)
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+
+    def forward_while_stale(self) -> int:
+        """Forward commands published inside a stale interval (stale .. resumed)."""
+        intervals, opened = [], None
+        for t, what in self.events:
+            if what == "stale" and opened is None:
+                opened = t
+            elif what in ("resumed", "stopped", "finished") and opened is not None:
+                intervals.append((opened, t))
+                opened = None
+        if opened is not None:
+            intervals.append((opened, float("inf")))
+        return sum(1 for t, _, action in self.commands if action == "forward"
+                   and any(a < t < b for a, b in intervals))
+
+    def recovered_after_s(self) -> float | None:
+        if self.t_fault is None:
+            return None
+        later = [t for t, seq, _ in self.commands if seq > self.seq_fault]
+        return round(min(later) - self.t_fault, 2) if later else None
+
+
+def recorded_counts(path: Path) -> dict[str, int]:
+    from topnav.recording import segments, summarize
+
+    counts: dict[str, int] = {}
+    for part in segments(path):
+        for channel in summarize(part)["channels"]:
+            counts[channel["topic"]] = counts.get(channel["topic"], 0) + channel["message_count"]
+    return counts
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="topnav bench faults", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--faults", default=",".join(FAULTS),
+                        help=f"comma-separated, of: {', '.join(FAULTS)}")
+    parser.add_argument("--at-step", type=int, default=15, help="inject after this frame")
+    parser.add_argument("--out", type=Path, default=Path("out/bench-faults"))
+    parser.add_argument("--json", action="store_true")
+    add_dataflow_args(parser, private=True)
+    args = parser.parse_args(argv)
+    chosen = [f.strip() for f in args.faults.split(",") if f.strip()]
+    unknown = [f for f in chosen if f not in FAULTS]
+    if unknown:
+        print(f"topnav bench faults: --faults {', '.join(unknown)}: expected some of "
+              f"{', '.join(FAULTS)}", file=sys.stderr)
+        return 2
+    from topnav.scenarios import DEMO_MAP, DEMO_TASK, node_of, start_pose, teach_scene
+    from topnav.tasks import navigate
+    from topnav.topomap import TopologicalMap
+
+    flow = load_flow(args, private=True)
+    summary = teach_scene(flow, DEMO_MAP, args.out / DEMO_MAP.scene, progress=say)
+    topo = TopologicalMap.load(summary["map"])
+    goal = node_of(topo, DEMO_MAP.routes, DEMO_TASK.goal)
+    start = start_pose(topo, DEMO_MAP.routes, DEMO_TASK, 0)
+    rows = []
+    for k, fault in enumerate(chosen, start=1):
+        say(f"bench faults [{k}/{len(chosen)}] {fault}")
+        injector = Injector(fault, args.at_step)
+        recording = args.out / f"faults-{fault.replace(' ', '-')}.mcap"
+        for old in [recording, *recording.parent.glob(recording.stem + ".seg*.mcap")]:
+            old.unlink(missing_ok=True)
+        try:
+            result = navigate(flow.with_params(planner={"eps_nav": DEMO_MAP.eps_nav}),
+                              DEMO_MAP.scene, Path(summary["map"]), goal, start,
+                              recording=recording, progress=say, during=injector,
+                              timeout_s=900.0)
+        finally:
+            injector.close()
+        recorded = recorded_counts(recording)
+        lost = sum(max(0, n - recorded.get(key, 0)) for key, n in injector.observed.items())
+        rows.append({"fault": fault, "finished": result["finished"],
+                     "goal_distance_m": result["goal_distance_m"],
+                     "forward_cmds_while_stale": injector.forward_while_stale(),
+                     "recovered_after_s": injector.recovered_after_s(),
+                     "messages_lost_in_recording": lost,
+                     "stale_events": sum(1 for _, e in injector.events if e == "stale"),
+                     "steps": result["steps"], "reason": result["reason"]})
+        say(f"  -> {'finished' if result['finished'] else 'NOT finished'}, goal distance "
+            f"{result['goal_distance_m']} m, recovered after {rows[-1]['recovered_after_s']} s, "
+            f"{lost} messages missing from the recording")
+    report = {"faults": rows}
+    print(json.dumps(report) if args.json else json.dumps(report, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
