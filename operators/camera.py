@@ -19,6 +19,7 @@ import sys
 import time
 from pathlib import Path
 
+from topnav.bus import COMMAND_KEY, FRAME_KEY
 from topnav.files import atomic_write_bytes
 from topnav.runtime import operator_context, wait_alive
 
@@ -74,10 +75,10 @@ def main(argv: list[str] | None = None) -> int:
         else:
             start = next(iter(env.routes.values())).start
         commands: queue.Queue = queue.Queue()
-        ctx.inbox("cmd/action", "topnav.Command", on_message=commands.put)
+        ctx.inbox(COMMAND_KEY, "topnav.Command", on_message=commands.put)
 
         def publish(seq: int, obs, action: str) -> None:
-            ctx.publish("camera/rgbd", "topnav.RGBD", seq=seq, rgb=obs.rgb, depth=obs.depth,
+            ctx.publish(FRAME_KEY, "topnav.RGBD", seq=seq, rgb=obs.rgb, depth=obs.depth,
                         K=env.intrinsics, pose_gt=obs.pose, blocked=obs.blocked, action=action)
             if p["state"] and ctx.run:
                 atomic_write_bytes(p["state"], json.dumps({

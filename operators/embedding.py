@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 
+from topnav.bus import EMBEDDING_KEY, FRAME_KEY
 from topnav.runtime import operator_context
 
 # One torch thread: the registration operator shares the cores (2 here) with two threads,
@@ -21,12 +22,12 @@ def main(argv: list[str] | None = None) -> int:
         if ctx.params["threads"]:
             torch.set_num_threads(ctx.params["threads"])
         embedder = make_embedder(ctx.params["model"], device=ctx.params["device"])
-        frames = ctx.inbox("camera/rgbd", "topnav.RGBD", keep=2)
+        frames = ctx.inbox(FRAME_KEY, "topnav.RGBD", keep=2)
         ctx.ready()
         for frame in ctx.each(frames):
             seq = frame["seq"]
             vector = embedder.embed(frame["rgb"])[0]
-            ctx.publish("perception/embedding", "topnav.Embedding", seq=seq, answers=frame,
+            ctx.publish(EMBEDDING_KEY, "topnav.Embedding", seq=seq, answers=frame,
                         vector=vector, model=embedder.name)
     return 0
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 import logging
 import sys
 
+from topnav.bus import COMMAND_KEY, FRAME_KEY, KEYFRAME_KEY, LABEL_KEY
 from topnav.runtime import OperatorContext, operator_context
 
 log = logging.getLogger("topnav.expert")
@@ -38,7 +39,7 @@ def drive(ctx: OperatorContext) -> None:
         raise SystemExit(f"expert: route {p['route']!r} not in scene {p['scene']!r}; "
                          f"one of {sorted(routes)}")
     waypoints = routes[p["route"]].waypoints
-    frames = ctx.inbox("camera/rgbd", "topnav.RGBD", keep=2)
+    frames = ctx.inbox(FRAME_KEY, "topnav.RGBD", keep=2)
     ctx.ready()
     index = steps = 0
     for frame in ctx.each(frames):
@@ -51,7 +52,7 @@ def drive(ctx: OperatorContext) -> None:
             action = "finish"
         else:
             action, index = expert_action(frame["pose_gt"], waypoints, index)
-        ctx.publish("cmd/action", "topnav.Command", seq=seq, action=action, source="expert")
+        ctx.publish(COMMAND_KEY, "topnav.Command", seq=seq, action=action, source="expert")
         if action == "finish":
             break
 
@@ -66,8 +67,8 @@ def label(ctx: OperatorContext) -> None:
     if memory.poses_gt is None:
         raise SystemExit(f"expert: memory {p['memory']} has no ground-truth poses (poses_gt): "
                          "it was not taught in the simulator")
-    frames = ctx.inbox("camera/rgbd", "topnav.RGBD", keep=8)
-    requests = ctx.inbox("planner/keyframe", "topnav.Keyframe", keep=8)
+    frames = ctx.inbox(FRAME_KEY, "topnav.RGBD", keep=8)
+    requests = ctx.inbox(KEYFRAME_KEY, "topnav.Keyframe", keep=8)
     ctx.ready()
     for req in ctx.each(requests):
         if req["candidates"]:
@@ -82,7 +83,7 @@ def label(ctx: OperatorContext) -> None:
             ctx.complain("frame", f"frame {seq}: no frame with a ground-truth pose within "
                                   f"{p['frame_timeout_s']:g} s")
             continue
-        ctx.publish("expert/label", "topnav.Label", seq=seq, source="expert",
+        ctx.publish(LABEL_KEY, "topnav.Label", seq=seq, source="expert",
                     action=retrace_action(frame["pose_gt"], memory.poses_gt[kid]))
 
 

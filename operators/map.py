@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from topnav.bus import encode, map_name
+from topnav.bus import encode, map_graph_key, map_keyframe_key, map_name
 from topnav.runtime import operator_context
 
 log = logging.getLogger("topnav.map")
@@ -68,8 +68,8 @@ def main(argv: list[str] | None = None) -> int:
                 "topnav.KeyframeData", seq=kid, keyframe=kid, rgb=keyframes.rgb[kid],
                 depth=keyframes.depth[kid], K=keyframes.K_cam))
 
-        served = [ctx.session.declare_queryable(ctx.key(f"map/{name}/graph"), on_graph),
-                  ctx.session.declare_queryable(ctx.key(f"map/{name}/keyframe/*"), on_keyframe)]
+        served = [ctx.session.declare_queryable(ctx.key(map_graph_key(name)), on_graph),
+                  ctx.session.declare_queryable(ctx.key(map_keyframe_key(name, "*")), on_keyframe)]
         log.info("serving %s %r: %d keyframes, %d edges", "map" if graph is not None else
                  "memory", name, len(keyframes), len(edges))
         ctx.ready()

@@ -35,7 +35,23 @@ import sys
 import time
 from typing import Any
 
-from topnav.bus import MessageError, decode, fetch, gather
+from topnav.bus import (
+    COMMAND_KEY,
+    EMBEDDING_KEY,
+    EVENT_KEY,
+    FRAME_KEY,
+    KEYFRAME_KEY,
+    LABEL_KEY,
+    LOCALIZATION_KEY,
+    OBSTACLE_KEY,
+    POLICY_KEY,
+    REGISTRATION_KEY,
+    MessageError,
+    decode,
+    fetch,
+    gather,
+    map_graph_key,
+)
 from topnav.localize import LOCALIZE_ACCEPT_COST, LOCALIZE_TOP_K
 from topnav.params import EPS_NAV
 from topnav.runtime import OperatorContext, operator_context
@@ -73,8 +89,8 @@ PARAMS = {
 }
 
 # Where a retrace's labels come from, per driver: key and schema.
-LABEL_KEYS = {"expert": ("expert/label", "topnav.Label"),
-              "teleop": ("cmd/action", "topnav.Command")}
+LABEL_KEYS = {"expert": (LABEL_KEY, "topnav.Label"),
+              "teleop": (COMMAND_KEY, "topnav.Command")}
 
 
 def relative_pose_from(msg: dict[str, Any]) -> Any:
@@ -119,13 +135,13 @@ def fetch_map(ctx: OperatorContext, name: str, timeout_s: float) -> dict[str, An
     while not ctx.stop.is_set():
         if name:
             try:
-                return fetch(ctx.session, ctx.key(f"map/{name}/graph"), "topnav.MapGraph",
+                return fetch(ctx.session, ctx.key(map_graph_key(name)), "topnav.MapGraph",
                              timeout=2.0)
             except MessageError as exc:
                 problem = str(exc)
         else:
             graphs = {}
-            for reply in ctx.session.get(ctx.key("map/*/graph"), timeout=2.0):
+            for reply in ctx.session.get(ctx.key(map_graph_key("*")), timeout=2.0):
                 if reply.ok is not None:
                     try:
                         msg = decode(reply.ok.payload.to_bytes(), "topnav.MapGraph")
@@ -170,12 +186,12 @@ def main(argv: list[str] | None = None) -> int:
                                  f"(0..{len(embeddings) - 1})")
         checks = map_checks(len(embeddings), embeddings.shape[1])
         box = {k: ctx.inbox(key, kind, check=checks.get(k)) for k, key, kind in (
-            ("frame", "camera/rgbd", "topnav.RGBD"),
-            ("embedding", "perception/embedding", "topnav.Embedding"),
-            ("registration", "perception/registration", "topnav.Registration"),
-            ("policy", "policy/action", "topnav.PolicyAction"),
-            ("obstacle", "watchdog/obstacle", "topnav.Obstacle"),
-            ("localization", "perception/localization", "topnav.Localization"),
+            ("frame", FRAME_KEY, "topnav.RGBD"),
+            ("embedding", EMBEDDING_KEY, "topnav.Embedding"),
+            ("registration", REGISTRATION_KEY, "topnav.Registration"),
+            ("policy", POLICY_KEY, "topnav.PolicyAction"),
+            ("obstacle", OBSTACLE_KEY, "topnav.Obstacle"),
+            ("localization", LOCALIZATION_KEY, "topnav.Localization"),
         )}
         box["next"] = box["frame"]  # the frame after a command (next_frame)
         if p["driver"] in LABEL_KEYS:
@@ -190,10 +206,10 @@ def main(argv: list[str] | None = None) -> int:
                 detail = {"reason": "the planner was shut down"}
             detail["run"] = ctx.run  # a task knows its own run's events
             log.info("frame %d: %s %s", seq, what, detail)
-            ctx.publish("planner/event", "topnav.Event", seq=seq, event=what, detail=detail)
+            ctx.publish(EVENT_KEY, "topnav.Event", seq=seq, event=what, detail=detail)
 
         def ask(seq: int, keyframe: int, candidates: list[int] | None = None) -> None:
-            ctx.publish("planner/keyframe", "topnav.Keyframe", seq=seq, keyframe=keyframe,
+            ctx.publish(KEYFRAME_KEY, "topnav.Keyframe", seq=seq, keyframe=keyframe,
                         memory=name, candidates=candidates)
 
         frame = box["frame"].wait_next(-1, timeout=p["startup_timeout_s"], stop=ctx.stop)
@@ -210,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def command(ctx: OperatorContext, seq: int, action: str) -> None:
-    ctx.publish("cmd/action", "topnav.Command", seq=seq, action=action,
+    ctx.publish(COMMAND_KEY, "topnav.Command", seq=seq, action=action,
                 source=ctx.params["driver"])
 
 

@@ -6,6 +6,7 @@ import sys
 
 import numpy as np
 
+from topnav.bus import POLICY_KEY, REGISTRATION_KEY
 from topnav.runtime import operator_context
 
 PARAMS = {"model": "models/navigator.npz"}
@@ -17,7 +18,7 @@ def main(argv: list[str] | None = None) -> int:
 
     with operator_context("policy", PARAMS, argv) as ctx:
         model = PolicyMLP.load(ctx.params["model"])
-        regs = ctx.inbox("perception/registration", "topnav.Registration", keep=2)
+        regs = ctx.inbox(REGISTRATION_KEY, "topnav.Registration", keep=2)
         ctx.ready()
         for reg in ctx.each(regs):
             seq = reg["seq"]
@@ -25,7 +26,7 @@ def main(argv: list[str] | None = None) -> int:
                 action, probs = model.predict(RelativePose.from_tq(reg["t"], reg["q"], reg["rmse"]))
             else:  # a failed registration's pose is no input for the MLP
                 action, probs = None, np.zeros(len(model.classes))
-            ctx.publish("policy/action", "topnav.PolicyAction", seq=seq, answers=reg, action=action,
+            ctx.publish(POLICY_KEY, "topnav.PolicyAction", seq=seq, answers=reg, action=action,
                         probs=np.asarray(probs, np.float32), classes=list(model.classes))
     return 0
 

@@ -13,6 +13,7 @@ import logging
 import queue
 import sys
 
+from topnav.bus import COMMAND_KEY, FRAME_KEY
 from topnav.runtime import operator_context, wait_alive
 
 log = logging.getLogger("topnav.recorded_camera")
@@ -38,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
             log.error("recording %r holds no camera frames", p["recording"])
             return 2
         commands: queue.Queue = queue.Queue()
-        ctx.inbox("cmd/action", "topnav.Command", on_message=commands.put)
+        ctx.inbox(COMMAND_KEY, "topnav.Command", on_message=commands.put)
         ctx.ready()
         missing = wait_alive(ctx.session, ctx.prefix, list(p["wait_for"]), p["wait_timeout_s"])
         if missing:
@@ -47,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
         index = 0
 
         def publish() -> None:
-            ctx.publish("camera/rgbd", "topnav.RGBD", **frames[index])
+            ctx.publish(FRAME_KEY, "topnav.RGBD", **frames[index])
 
         publish()
         while not ctx.stop.is_set():

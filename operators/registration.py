@@ -16,7 +16,15 @@ from collections import deque
 
 import numpy as np
 
-from topnav.bus import MessageError, fetch
+from topnav.bus import (
+    FRAME_KEY,
+    KEYFRAME_KEY,
+    LOCALIZATION_KEY,
+    REGISTRATION_KEY,
+    MessageError,
+    fetch,
+    map_keyframe_key,
+)
 from topnav.features import DEFAULT_BACKEND
 from topnav.runtime import operator_context
 
@@ -48,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
 
         def keyframe(memory: str, kid: int) -> tuple:
             if (memory, kid) not in keyframes:
-                data = fetch(ctx.session, ctx.key(f"map/{memory}/keyframe/{kid}"),
+                data = fetch(ctx.session, ctx.key(map_keyframe_key(memory, kid)),
                              "topnav.KeyframeData")
                 keyframes[memory, kid] = (registrar.features(data["rgb"]), data["depth"])
             return keyframes[memory, kid]
@@ -93,8 +101,8 @@ def main(argv: list[str] | None = None) -> int:
                 if identity(req) in served:
                     served.remove(identity(req))
 
-        ctx.inbox("planner/keyframe", "topnav.Keyframe", on_message=on_request)
-        frames = ctx.inbox("camera/rgbd", "topnav.RGBD", keep=8)
+        ctx.inbox(KEYFRAME_KEY, "topnav.Keyframe", on_message=on_request)
+        frames = ctx.inbox(FRAME_KEY, "topnav.RGBD", keep=8)
         ctx.ready()
         while not ctx.stop.is_set():
             req, more = next_request()
@@ -118,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
             poses = [registrar.register(feats, frame["depth"], key_feats, key_depth, frame["K"])
                      for key_feats, key_depth in keys]
             if req["candidates"]:
-                ctx.publish("perception/localization", "topnav.Localization", seq=seq,
+                ctx.publish(LOCALIZATION_KEY, "topnav.Localization", seq=seq,
                             answers=frame,
                             keyframes=np.array(ids, np.int64),
                             t=np.array([r.t for r in poses]), q=np.array([r.q for r in poses]),
@@ -126,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
                             ok=np.array([r.ok for r in poses]))
                 continue
             pose = poses[0]
-            ctx.publish("perception/registration", "topnav.Registration", seq=seq,
+            ctx.publish(REGISTRATION_KEY, "topnav.Registration", seq=seq,
                         answers=frame,
                         keyframe=ids[0], t=pose.t, q=pose.q, rmse=finite_rmse(pose),
                         matches=pose.matches, inliers=pose.inliers, ok=pose.ok,

@@ -15,6 +15,7 @@ import os
 import select
 import sys
 
+from topnav.bus import COMMAND_KEY
 from topnav.runtime import OperatorContext, operator_context
 
 PARAMS = {"quit_on_finish": True}
@@ -127,7 +128,7 @@ def _drive(ctx: OperatorContext, fd: int) -> int:
             if action == "quit":
                 show("teleop: quit")
                 return 0
-            ctx.publish("cmd/action", "topnav.Command", seq=seq, action=action, source="teleop")
+            ctx.publish(COMMAND_KEY, "topnav.Command", seq=seq, action=action, source="teleop")
             show(f"#{seq} {action}")
             seq += 1
             if action == "finish" and ctx.params["quit_on_finish"]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 
+from topnav.bus import FRAME_KEY, OBSTACLE_KEY
 from topnav.params import EPS_DISTANCE_M
 from topnav.runtime import operator_context
 
@@ -14,13 +15,13 @@ def main(argv: list[str] | None = None) -> int:
     from topnav.obstacle import frontal_obstacle
 
     with operator_context("watchdog", PARAMS, argv) as ctx:
-        frames = ctx.inbox("camera/rgbd", "topnav.RGBD", keep=2)
+        frames = ctx.inbox(FRAME_KEY, "topnav.RGBD", keep=2)
         ctx.ready()
         for frame in ctx.each(frames):
             seq = frame["seq"]
             blocked, nearest = frontal_obstacle(
                 frame["depth"], frame["K"], eps_distance=ctx.params["eps_distance"])
-            ctx.publish("watchdog/obstacle", "topnav.Obstacle", seq=seq, answers=frame,
+            ctx.publish(OBSTACLE_KEY, "topnav.Obstacle", seq=seq, answers=frame,
                         blocked=blocked, nearest_m=nearest)
     return 0
 

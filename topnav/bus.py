@@ -133,6 +133,33 @@ def map_name(path: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]", "_", Path(path).resolve().name)[:128] or "map"
 
 
+# --------------------------------------------------------------------------- key expressions
+
+# Every key under a robot's prefix, named once: the schemas, the operator table
+# (topnav.dataflow.OPERATORS), the operators and the tasks use these names.
+FRAME_KEY = "camera/rgbd"
+EMBEDDING_KEY = "perception/embedding"
+REGISTRATION_KEY = "perception/registration"
+LOCALIZATION_KEY = "perception/localization"
+POLICY_KEY = "policy/action"
+OBSTACLE_KEY = "watchdog/obstacle"
+KEYFRAME_KEY = "planner/keyframe"
+EVENT_KEY = "planner/event"
+COMMAND_KEY = "cmd/action"
+LABEL_KEY = "expert/label"
+MAP_KEYS = "map/**"  # served by the map operator:
+
+
+def map_graph_key(name: str) -> str:
+    """The graph of the map served as ``name`` (``*``: every map's)."""
+    return f"map/{name}/graph"
+
+
+def map_keyframe_key(name: str, keyframe: int | str) -> str:
+    """One keyframe's images of the map served as ``name`` (``*``: any keyframe)."""
+    return f"map/{name}/keyframe/{keyframe}"
+
+
 # --------------------------------------------------------------------------- schemas
 
 
@@ -185,7 +212,7 @@ def _rgbd_problem(msg: dict[str, Any]) -> str | None:
 SCHEMAS: dict[str, Schema] = {
     s.name: s
     for s in (
-        Schema("topnav.RGBD", "camera/rgbd", {
+        Schema("topnav.RGBD", FRAME_KEY, {
             "rgb": Field(Array("uint8", (None, None, 3))),
             "depth": Field(Array("float32", (None, None))),
             "K": Field(Array("float64", (3, 3), finite=True)),
@@ -193,11 +220,11 @@ SCHEMAS: dict[str, Schema] = {
             "blocked": Field(bool),
             "action": Field(str, optional=True, choices=(*ALL_ACTIONS, "reset")),
         }, check=_rgbd_problem),
-        Schema("topnav.Embedding", "perception/embedding", {
+        Schema("topnav.Embedding", EMBEDDING_KEY, {
             "vector": Field(Array("float32", (None,), finite=True)),
             "model": Field(str),
         }),
-        Schema("topnav.Registration", "perception/registration", {
+        Schema("topnav.Registration", REGISTRATION_KEY, {
             "keyframe": Field(int, low=0),
             "t": Field(Array("float64", (3,), finite=True)),
             "q": Field(Array("float64", (4,), finite=True, unit_rows=True)),
@@ -207,31 +234,31 @@ SCHEMAS: dict[str, Schema] = {
             "ok": Field(bool),
             "reason": Field(str),
         }),
-        Schema("topnav.PolicyAction", "policy/action", {
+        Schema("topnav.PolicyAction", POLICY_KEY, {
             # No proposal (None) when the registration it answers failed.
             "action": Field(str, optional=True, choices=ALL_ACTIONS),
             "probs": Field(Array("float32", (None,), finite=True)),
             "classes": Field(list),
         }),
-        Schema("topnav.Obstacle", "watchdog/obstacle", {
+        Schema("topnav.Obstacle", OBSTACLE_KEY, {
             "blocked": Field(bool),
             "nearest_m": Field(float, low=0.0),
         }),
-        Schema("topnav.Keyframe", "planner/keyframe", {
+        Schema("topnav.Keyframe", KEYFRAME_KEY, {
             # The keyframe to register frame ``seq`` against; ``candidates`` (optional)
             # asks for a localization over those keyframes instead (Algorithm A4).
             "keyframe": Field(int, low=0),
             "memory": Field(str, pattern=MAP_NAME),  # goes into a key expression
             "candidates": Field(list, optional=True, items=int),
         }),
-        Schema("topnav.Localization", "perception/localization", {
+        Schema("topnav.Localization", LOCALIZATION_KEY, {
             "keyframes": Field(Array("int64", (None,))),
             "t": Field(Array("float64", (None, 3), finite=True)),
             "q": Field(Array("float64", (None, 4), finite=True, unit_rows=True)),
             "rmse": Field(Array("float64", (None,), finite=True)),
             "ok": Field(Array("bool", (None,))),
         }, same_rows=("keyframes", "t", "q", "rmse", "ok")),
-        Schema("topnav.Event", "planner/event", {
+        Schema("topnav.Event", EVENT_KEY, {
             "event": Field(str, choices=(
                 "started", "localized", "keyframe", "replanned", "edge_removed",
                 "recovery", "guide", "stopped", "finished", "relocalizing", "relocalize",
@@ -242,7 +269,7 @@ SCHEMAS: dict[str, Schema] = {
             # (no motion until it comes: resumed); sensor_fault: a frame not to drive on
             "detail": Field(dict),
         }),
-        Schema("topnav.Command", "cmd/action", {
+        Schema("topnav.Command", COMMAND_KEY, {
             "action": Field(str, choices=(*ALL_ACTIONS, "reset")),
             "pose": Field(Array("float64", (3,), finite=True), optional=True),
             "source": Field(str),
@@ -255,7 +282,7 @@ SCHEMAS: dict[str, Schema] = {
             "embeddings": Field(Array("float32", (None, None), finite=True)),
             "edges": Field(Array("int64", (None, 2))),
         }),
-        Schema("topnav.Label", "expert/label", {
+        Schema("topnav.Label", LABEL_KEY, {
             # A retrace's ground-truth label for frame ``seq`` (executed by the planner).
             "action": Field(str, choices=ALL_ACTIONS),
             "source": Field(str),

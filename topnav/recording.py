@@ -631,7 +631,7 @@ def recorded_frames(path: str | os.PathLike[str]) -> Iterator[dict[str, Any]]:
     """The decoded ``camera/rgbd`` frames of a recording, each ``seq`` once (heartbeats
     repeat a frame), in recorded order."""
     seen: set[int] = set()
-    for _topic, payload, _t in iter_messages(path, topics="*/camera/rgbd"):
+    for _topic, payload, _t in iter_messages(path, topics=f"*/{bus.FRAME_KEY}"):
         msg = bus.decode(payload, "topnav.RGBD")
         if msg["seq"] not in seen:
             seen.add(msg["seq"])

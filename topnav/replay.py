@@ -22,7 +22,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from topnav.bus import Inbox, decode
+from topnav.bus import COMMAND_KEY, EVENT_KEY, KEYFRAME_KEY, Inbox, decode
 from topnav.dataflow import Dataflow, DataflowError
 from topnav.recording import iter_messages, recorded_dataflow, recorded_frames
 
@@ -31,12 +31,12 @@ log = logging.getLogger("topnav.replay")
 # What the replay runs again: the recorded run's deciding operators (the camera's frames
 # come from the recording, nothing else is needed to decide).
 REPLAYED = ("map", "embedding", "registration", "policy", "watchdog", "planner")
-DECISION_KEYS = ("cmd/action", "planner/keyframe")
+DECISION_KEYS = (COMMAND_KEY, KEYFRAME_KEY)
 
 
 def decision_of(key: str, msg: dict[str, Any]) -> dict[str, Any]:
     """The part of a ``cmd/action`` or ``planner/keyframe`` message that is a decision."""
-    if key == "cmd/action":
+    if key == COMMAND_KEY:
         return {"action": msg["action"]}
     if msg.get("candidates"):
         return {"localize": sorted(int(k) for k in msg["candidates"])}
@@ -116,14 +116,14 @@ def replay(flow: Dataflow, recording: Path, overrides: Iterable[str] = (),
             sup, session):
         inboxes = [Inbox(session, flow.key(key), kind, on_message=lambda m, key=key:
                          add_decision(replayed, key, m))
-                   for key, kind in (("cmd/action", "topnav.Command"),
-                                     ("planner/keyframe", "topnav.Keyframe"))]
+                   for key, kind in ((COMMAND_KEY, "topnav.Command"),
+                                     (KEYFRAME_KEY, "topnav.Keyframe"))]
 
         def on_event(ev: dict[str, Any]) -> None:
             if ev["detail"].get("run") == run and ev["event"] in ("finished", "stopped"):
                 ended.append(ev)
 
-        inboxes.append(Inbox(session, flow.key("planner/event"), "topnav.Event",
+        inboxes.append(Inbox(session, flow.key(EVENT_KEY), "topnav.Event",
                              on_message=on_event))
         ready = observer_ready(session, flow)
         shown = [0]

@@ -8,7 +8,7 @@ Its module declares its parameters and their defaults, then loops::
 
     def main(argv=None):
         with operator_context("watchdog", PARAMS, argv) as ctx:
-            frames = Inbox(ctx.session, ctx.key("camera/rgbd"), "topnav.RGBD")
+            frames = Inbox(ctx.session, ctx.key(FRAME_KEY), "topnav.RGBD")
             ...
             while not ctx.stop.is_set(): ...
 """

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from topnav.bus import Inbox, map_name, open_session
+from topnav.bus import EVENT_KEY, FRAME_KEY, Inbox, map_name, open_session
 from topnav.dataflow import Dataflow, Supervisor
 from topnav.features import DEFAULT_BACKEND
 from topnav.params import (
@@ -75,7 +75,7 @@ class Trajectory:
         self.poses: dict[int, np.ndarray] = {}
         self.actions: dict[int, str] = {}
         self.blocked = 0
-        self._inbox = Inbox(session, flow.key("camera/rgbd"), "topnav.RGBD",
+        self._inbox = Inbox(session, flow.key(FRAME_KEY), "topnav.RGBD",
                             on_message=self._add, keep=2, run=run)
 
     def _add(self, msg: dict[str, Any]) -> None:
@@ -246,7 +246,7 @@ def build_map(sources: list[Path], out: Path, eps_select: float = EPS_SELECT,
 
 def _events(session: Any, flow: Dataflow) -> tuple[queue.Queue, Inbox]:
     events: queue.Queue = queue.Queue()
-    return events, Inbox(session, flow.key("planner/event"), "topnav.Event", on_message=events.put)
+    return events, Inbox(session, flow.key(EVENT_KEY), "topnav.Event", on_message=events.put)
 
 
 def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,

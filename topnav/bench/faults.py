@@ -50,22 +50,22 @@ class Injector:
         self._subs: list[Any] = []
 
     def watch(self, session: Any, prefix: str) -> None:
-        from topnav.bus import decode
+        from topnav.bus import COMMAND_KEY, EVENT_KEY, decode
 
         def on_sample(sample: Any) -> None:
             key = str(sample.key_expr)
             now = time.monotonic()
             with self._lock:
                 self.observed[key] = self.observed.get(key, 0) + 1
-            if key.endswith("/cmd/action") or key.endswith("/planner/event"):
+            if key.endswith("/" + COMMAND_KEY) or key.endswith("/" + EVENT_KEY):
                 try:
                     msg = decode(sample.payload.to_bytes())
                 except ValueError:
                     return
                 with self._lock:
-                    if "action" in msg and key.endswith("/cmd/action"):
+                    if "action" in msg and key.endswith("/" + COMMAND_KEY):
                         self.commands.append((now, msg["seq"], msg["action"]))
-                    elif key.endswith("/planner/event"):
+                    elif key.endswith("/" + EVENT_KEY):
                         self.events.append((now, msg["event"]))
 
         self._subs.append(session.declare_subscriber(f"{prefix}/**", on_sample))

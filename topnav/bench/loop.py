@@ -27,17 +27,25 @@ from typing import Any
 
 import numpy as np
 
+from topnav.bus import (
+    COMMAND_KEY,
+    EMBEDDING_KEY,
+    FRAME_KEY,
+    OBSTACLE_KEY,
+    POLICY_KEY,
+    REGISTRATION_KEY,
+)
 from topnav.cli.common import add_dataflow_args, add_scene_args, load_flow, say
 from topnav.features import DEFAULT_BACKEND
 from topnav.params import EPS_SELECT
 
 STAGES = {
-    "camera/rgbd": "frame",
-    "perception/embedding": "embedding",
-    "perception/registration": "registration",
-    "policy/action": "policy",
-    "watchdog/obstacle": "watchdog",
-    "cmd/action": "command",
+    FRAME_KEY: "frame",
+    EMBEDDING_KEY: "embedding",
+    REGISTRATION_KEY: "registration",
+    POLICY_KEY: "policy",
+    OBSTACLE_KEY: "watchdog",
+    COMMAND_KEY: "command",
 }
 
 

@@ -4,6 +4,20 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from topnav.bus import (
+    COMMAND_KEY,
+    EMBEDDING_KEY,
+    EVENT_KEY,
+    FRAME_KEY,
+    KEYFRAME_KEY,
+    LABEL_KEY,
+    LOCALIZATION_KEY,
+    MAP_KEYS,
+    OBSTACLE_KEY,
+    POLICY_KEY,
+    REGISTRATION_KEY,
+)
+
 OPERATOR_PACKAGE = "topnav.operators"
 
 
@@ -25,39 +39,39 @@ class OperatorSpec:
 # The one publish/subscribe table of the system (docs/architecture.md, "Key expressions").
 OPERATORS: dict[str, OperatorSpec] = {
     "camera": OperatorSpec(
-        inputs=("cmd/action",), outputs=("camera/rgbd",),
+        inputs=(COMMAND_KEY,), outputs=(FRAME_KEY,),
         summary="pybullet scene and agent: renders RGB-D frames, executes commands"),
     "embedding": OperatorSpec(
-        inputs=("camera/rgbd",), outputs=("perception/embedding",),
+        inputs=(FRAME_KEY,), outputs=(EMBEDDING_KEY,),
         summary="global CNN embedding of each frame"),
     "registration": OperatorSpec(
-        inputs=("camera/rgbd", "planner/keyframe"),
-        outputs=("perception/registration", "perception/localization"),
-        queries=("map/**",),
+        inputs=(FRAME_KEY, KEYFRAME_KEY),
+        outputs=(REGISTRATION_KEY, LOCALIZATION_KEY),
+        queries=(MAP_KEYS,),
         summary="relative pose of each frame to the active keyframe (or to candidates)"),
     "policy": OperatorSpec(
-        inputs=("perception/registration",), outputs=("policy/action",),
+        inputs=(REGISTRATION_KEY,), outputs=(POLICY_KEY,),
         summary="the MLP navigator"),
     "watchdog": OperatorSpec(
-        inputs=("camera/rgbd",), outputs=("watchdog/obstacle",),
+        inputs=(FRAME_KEY,), outputs=(OBSTACLE_KEY,),
         summary="frontal obstacle test on depth"),
     "planner": OperatorSpec(
-        inputs=("camera/rgbd", "perception/embedding", "perception/registration",
-                "perception/localization", "policy/action", "watchdog/obstacle",
-                "cmd/action", "expert/label"),  # a retrace's labels (human, expert)
-        outputs=("cmd/action", "planner/event", "planner/keyframe"),
-        queries=("map/**",), optional_inputs=("expert/label",),
+        inputs=(FRAME_KEY, EMBEDDING_KEY, REGISTRATION_KEY,
+                LOCALIZATION_KEY, POLICY_KEY, OBSTACLE_KEY,
+                COMMAND_KEY, LABEL_KEY),  # a retrace's labels (human, expert)
+        outputs=(COMMAND_KEY, EVENT_KEY, KEYFRAME_KEY),
+        queries=(MAP_KEYS,), optional_inputs=(LABEL_KEY,),
         summary="decides: localization, Dijkstra, the A5 navigator, relocalization"),
     "map": OperatorSpec(
-        serves=("map/**",),
+        serves=(MAP_KEYS,),
         summary="serves a map's (or memory's) graph, embeddings and keyframe images"),
     "expert": OperatorSpec(
-        inputs=("camera/rgbd", "planner/keyframe"), outputs=("cmd/action", "expert/label"),
+        inputs=(FRAME_KEY, KEYFRAME_KEY), outputs=(COMMAND_KEY, LABEL_KEY),
         summary="scripted driver (teaching) or labeller (retracing) from the ground truth"),
     "recorder": OperatorSpec(inputs=("**",), summary="writes every sample to MCAP"),
     "recorded_camera": OperatorSpec(
-        inputs=("cmd/action",), outputs=("camera/rgbd",),
+        inputs=(COMMAND_KEY,), outputs=(FRAME_KEY,),
         summary="a recording's camera frames, lock-step, in the camera's place (topnav replay)"),
-    "teleop": OperatorSpec(outputs=("cmd/action",), terminal=True,
+    "teleop": OperatorSpec(outputs=(COMMAND_KEY,), terminal=True,
                            summary="keyboard driving in a terminal"),
 }
