@@ -19,7 +19,7 @@ import logging
 import sys
 
 from topnav.bus import COMMAND_KEY, FRAME_KEY, KEYFRAME_KEY, LABEL_KEY
-from topnav.runtime import OperatorContext, operator_context
+from topnav.runtime import OperatorContext, SetupError, operator_context
 
 log = logging.getLogger("topnav.expert")
 
@@ -36,7 +36,7 @@ def drive(ctx: OperatorContext) -> None:
     routes = env.routes
     env.close()
     if p["route"] not in routes:
-        raise SystemExit(f"expert: route {p['route']!r} not in scene {p['scene']!r}; "
+        raise SetupError(f"expert: route {p['route']!r} not in scene {p['scene']!r}; "
                          f"one of {sorted(routes)}")
     waypoints = routes[p["route"]].waypoints
     frames = ctx.inbox(FRAME_KEY, "topnav.RGBD", keep=2)
@@ -65,7 +65,7 @@ def label(ctx: OperatorContext) -> None:
     p = ctx.params
     memory = VisualMemory.load(p["memory"])
     if memory.poses_gt is None:
-        raise SystemExit(f"expert: memory {p['memory']} has no ground-truth poses (poses_gt): "
+        raise SetupError(f"expert: memory {p['memory']} has no ground-truth poses (poses_gt): "
                          "it was not taught in the simulator")
     frames = ctx.inbox(FRAME_KEY, "topnav.RGBD", keep=8)
     requests = ctx.inbox(KEYFRAME_KEY, "topnav.Keyframe", keep=8)
@@ -90,7 +90,7 @@ def label(ctx: OperatorContext) -> None:
 def main(argv: list[str] | None = None) -> int:
     with operator_context("expert", PARAMS, argv) as ctx:
         if bool(ctx.params["route"]) == bool(ctx.params["memory"]):
-            raise SystemExit("expert: give exactly one of the parameters 'route' (teaching) "
+            raise SetupError("expert: give exactly one of the parameters 'route' (teaching) "
                              "and 'memory' (path retracing)")
         (drive if ctx.params["route"] else label)(ctx)
     return 0

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from topnav.bus import encode, map_graph_key, map_keyframe_key, map_name
-from topnav.runtime import operator_context
+from topnav.runtime import SetupError, operator_context
 
 log = logging.getLogger("topnav.map")
 
@@ -46,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     with operator_context("map", PARAMS, argv) as ctx:
         p = ctx.params
         if not p["path"]:
-            raise SystemExit("map: parameter 'path' (a map or memory folder) is not set")
+            raise SetupError("map: parameter 'path' (a map or memory folder) is not set")
         keyframes, graph = load_keyframes(p["path"], p["route"])
         name = p["name"] or map_name(p["path"])
         edges = np.array(list(graph.edges) if graph is not None else [], np.int64).reshape(-1, 2)

@@ -54,7 +54,7 @@ from topnav.bus import (
 )
 from topnav.localize import LOCALIZE_ACCEPT_COST, LOCALIZE_TOP_K
 from topnav.params import EPS_NAV
-from topnav.runtime import OperatorContext, operator_context
+from topnav.runtime import OperatorContext, SetupError, operator_context
 
 log = logging.getLogger("topnav.planner")
 
@@ -152,7 +152,7 @@ def fetch_map(ctx: OperatorContext, name: str, timeout_s: float) -> dict[str, An
             if len(graphs) == 1:
                 return next(iter(graphs.values()))
             if len(graphs) > 1:
-                raise SystemExit(f"planner: {len(graphs)} maps are served ({sorted(graphs)}); "
+                raise SetupError(f"planner: {len(graphs)} maps are served ({sorted(graphs)}); "
                                  "name one with the parameter 'map'")
             problem = "no map operator answered map/*/graph"
         if time.monotonic() > deadline:
@@ -168,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     with operator_context("planner", PARAMS, argv) as ctx:
         p = ctx.params
         if p["driver"] not in ("navigator", *LABEL_KEYS):
-            raise SystemExit(f"planner: driver {p['driver']!r}, expected navigator, expert "
+            raise SetupError(f"planner: driver {p['driver']!r}, expected navigator, expert "
                              "or teleop")
         served = fetch_map(ctx, p["map"], p["startup_timeout_s"])
         name, embeddings = served["name"], served["embeddings"]
@@ -177,12 +177,12 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 graph = graph_from_edges(len(embeddings), served["edges"])
             except ValueError as exc:
-                raise SystemExit(f"planner: map {name!r}: {exc}") from None
+                raise SetupError(f"planner: map {name!r}: {exc}") from None
             if p["driver"] != "navigator":
-                raise SystemExit("planner: path retracing (driver expert or teleop) follows a "
+                raise SetupError("planner: path retracing (driver expert or teleop) follows a "
                                  f"memory, and {name!r} is a map")
             if not 0 <= p["goal"] < len(embeddings):
-                raise SystemExit(f"planner: goal {p['goal']} is not a node of map {name!r} "
+                raise SetupError(f"planner: goal {p['goal']} is not a node of map {name!r} "
                                  f"(0..{len(embeddings) - 1})")
         checks = map_checks(len(embeddings), embeddings.shape[1])
         box = {k: ctx.inbox(key, kind, check=checks.get(k)) for k, key, kind in (

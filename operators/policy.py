@@ -7,17 +7,20 @@ import sys
 import numpy as np
 
 from topnav.bus import POLICY_KEY, REGISTRATION_KEY
-from topnav.runtime import operator_context
+from topnav.runtime import SetupError, operator_context
 
 PARAMS = {"model": "models/navigator.npz"}
 
 
 def main(argv: list[str] | None = None) -> int:
-    from topnav.policy import PolicyMLP
+    from topnav.policy import ModelFileError, PolicyMLP
     from topnav.registration import RelativePose
 
     with operator_context("policy", PARAMS, argv) as ctx:
-        model = PolicyMLP.load(ctx.params["model"])
+        try:
+            model = PolicyMLP.load(ctx.params["model"])
+        except (ModelFileError, OSError) as exc:
+            raise SetupError(f"policy: {exc}") from None
         regs = ctx.inbox(REGISTRATION_KEY, "topnav.Registration", keep=2)
         ctx.ready()
         for reg in ctx.each(regs):

@@ -26,7 +26,7 @@ from topnav.bus import (
     map_keyframe_key,
 )
 from topnav.features import DEFAULT_BACKEND
-from topnav.runtime import operator_context
+from topnav.runtime import SetupError, operator_context
 
 log = logging.getLogger("topnav.registration")
 
@@ -34,7 +34,8 @@ log = logging.getLogger("topnav.registration")
 # (one thread) is done long before it. Measured on 2 cores, `topnav bench loop --env room`:
 # DISK + LightGlue registration median 267 ms with one thread, 200 ms with two.
 PARAMS = {"backend": DEFAULT_BACKEND, "mode": "robust", "seed": 0, "frame_timeout_s": 5.0,
-          "threads": 2, "max_pending": 8}
+          "threads": 2, "max_pending": 8,
+          "device": "cpu"}  # cuda: DISK + LightGlue on a GPU (the OpenCV backends are CPU)
 
 
 def finite_rmse(pose) -> float:
@@ -51,7 +52,14 @@ def main(argv: list[str] | None = None) -> int:
         p = ctx.params
         if p["threads"]:
             torch.set_num_threads(p["threads"])
-        registrar = Registrar(p["backend"], mode=p["mode"], seed=p["seed"])
+        if p["device"] != "cpu" and p["backend"] != "disk+lightglue":
+            raise SetupError(f"registration: device {p['device']!r}: backend {p['backend']} "
+                             "runs on the CPU only")
+        try:
+            registrar = Registrar(p["backend"], mode=p["mode"], seed=p["seed"], backend_config=(
+                {"device": p["device"]} if p["backend"] == "disk+lightglue" else None))
+        except (ValueError, OSError, RuntimeError) as exc:
+            raise SetupError(f"registration: {exc}") from None
         keyframes: dict[tuple[str, int], tuple] = {}
 
         def keyframe(memory: str, kid: int) -> tuple:

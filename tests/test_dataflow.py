@@ -337,6 +337,21 @@ def test_restart_with_backoff_then_give_up(tmp_path):
     assert "ticker" in (tmp_path / "logs" / "ticker.log").read_text()
 
 
+def test_a_model_that_does_not_load_fails_the_run_at_once_with_its_line(tmp_path):
+    # The real policy operator on a junk model file: one line naming the file, exit
+    # SETUP_EXIT, and the supervisor gives up at once instead of restarting five times.
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"not a model")
+    df = load_dataflow(ROOT / "dataflow.yaml").with_overrides({
+        "zenoh.endpoint": f"tcp/127.0.0.1:{free_port()}", "policy.model": str(junk)})
+    sup = Supervisor(df, only=["policy"], log_dir=tmp_path / "logs")
+    assert sup.run(duration=60.0) == 1
+    assert sup.failed == ["policy"] and sup.starts("policy") == 1
+    reason = sup.gave_up_on()["policy"]
+    assert reason.startswith("policy: ") and str(junk) in reason
+    assert "Traceback" not in (tmp_path / "logs" / "policy.log").read_text()
+
+
 def test_finished_operator_is_not_restarted(tmp_path):
     marker = tmp_path / "marker"
     flow = ticker_flow(free_port(), marker, crash_after_s=0.1, exit_code=0)
@@ -497,3 +512,20 @@ def test_topnav_run_bad_file_and_only(tmp_path):
     out = subprocess.run([*run, "--check"], capture_output=True, text=True)
     assert out.returncode == 0 and out.stdout.splitlines()[1].split()[0] == "OPERATOR"
     assert not os.path.exists(tmp_path / "m")  # --check starts nothing
+
+
+@pytest.mark.skipif(__import__("shutil").which("openssl") is None, reason="needs openssl")
+def test_the_two_machine_example_splits_perception_from_the_robot(tmp_path):
+    # Its certificates made as its header says (the test CA of tests/test_remote.py).
+    from test_remote import _certificates
+
+    (tmp_path / "certs").mkdir()
+    _certificates(tmp_path / "certs", {"robot": "192.168.1.10", "perception": "192.168.1.20"})
+    path = tmp_path / "two-machines.yaml"
+    path.write_text((ROOT / "examples" / "two-machines.yaml").read_text())
+    df = load_dataflow(path)
+    assert {op.name for op in df.select("perception")} == {"embedding", "registration"}
+    robot = {op.name for op in df.select("robot")}
+    assert {"camera", "map", "policy", "planner", "watchdog", "recorder"} <= robot
+    assert df.endpoint.startswith("tls/") and df.hub == "robot"
+    assert df.operators["registration"].params["device"] == "cuda"

@@ -147,7 +147,7 @@ KEYFRAME_KEY = "planner/keyframe"
 EVENT_KEY = "planner/event"
 COMMAND_KEY = "cmd/action"
 LABEL_KEY = "expert/label"
-MAP_KEYS = "map/**"  # served by the map operator:
+MAP_KEYS = "map/**"  # the map operator serves these queryables
 
 
 def map_graph_key(name: str) -> str:

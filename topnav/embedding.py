@@ -68,8 +68,11 @@ class Embedder:
     ) -> None:
         import torch
 
+        from topnav.features import torch_device
+
         if batch_size < 1:
             raise ValueError(f"embedder batch_size must be >= 1, got {batch_size}")
+        torch_device(device)  # a device this machine has, or ValueError saying why
         self.name = name
         self.dim = int(dim)
         self.device = device

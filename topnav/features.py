@@ -49,8 +49,26 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "disk_weights": None,  # explicit path to disk-depth-save.pth
         "lightglue_weights": None,  # explicit path to disk_lightglue.pth
         "threads": None,  # torch.set_num_threads when set
+        "device": "cpu",  # or "cuda" (a GPU host: `registration.device`)
     },
 }
+
+
+def torch_device(device: str) -> Any:
+    """The torch device named ``device`` ("cpu", "cuda", "cuda:1"); ValueError saying why
+    when this machine has no such device."""
+    import torch
+
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as exc:
+        raise ValueError(f"device {device!r}: {exc}") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {device!r}: this machine has no CUDA device "
+                         "(torch.cuda.is_available() is False)")
+    if dev.type not in ("cpu", "cuda"):
+        raise ValueError(f"device {device!r}: expected cpu or cuda")
+    return dev
 
 
 @dataclass
@@ -315,7 +333,7 @@ def find_lightglue_weights(config: dict[str, Any] | None = None) -> tuple[Path, 
 
 
 class DiskLightGlueBackend:
-    """kornia DISK (depth weights) + LightGlue for DISK, CPU, inference mode."""
+    """kornia DISK (depth weights) + LightGlue for DISK, inference mode, on ``device``."""
 
     name = "disk+lightglue"
 
@@ -326,7 +344,11 @@ class DiskLightGlueBackend:
         self.config = {**DEFAULTS[self.name], **(config or {})}
         if self.config["threads"]:
             torch.set_num_threads(int(self.config["threads"]))
-        self.precision = _resolve_precision(str(self.config["precision"]))
+        self._device = torch_device(str(self.config["device"]))
+        # bfloat16 is a CPU choice (native on AMX / AVX512-BF16); a GPU runs float32.
+        self.precision = ("float32" if self._device.type == "cuda" and
+                          self.config["precision"] == "auto" else
+                          _resolve_precision(str(self.config["precision"])))
         self._dtype = torch.bfloat16 if self.precision == "bfloat16" else torch.float32
         disk_path, lg_path = find_lightglue_weights(self.config)
         self.weights = (disk_path, lg_path)
@@ -336,7 +358,7 @@ class DiskLightGlueBackend:
         state = torch.load(disk_path, map_location="cpu", weights_only=True)
         state = state.get("extractor", state)
         self._disk.load_state_dict(state, strict=True)
-        self._disk.eval().to(self._dtype)
+        self._disk.eval().to(self._device, self._dtype)
 
         self._lightglue = LightGlue(
             features=None,
@@ -362,23 +384,23 @@ class DiskLightGlueBackend:
                 f"{lg_path} does not fit kornia's LightGlue for DISK: missing {missing}, "
                 f"unexpected {result.unexpected_keys}"
             )
-        self._lightglue.eval().to(self._dtype)
+        self._lightglue.eval().to(self._device, self._dtype)
 
     def extract(self, rgb: np.ndarray) -> Features:
         torch = self._torch
         rgb = _check_rgb(rgb)
         # np.array copies: frames decoded from the bus are read-only buffers.
         image = torch.from_numpy(np.array(rgb)).permute(2, 0, 1)[None].float() / 255.0
-        image = image.to(self._dtype)
+        image = image.to(self._device, self._dtype)
         with torch.inference_mode():
             f = self._disk(
                 image, n=int(self.config["max_keypoints"]), pad_if_not_divisible=True
             )[0]
         # Stored as float32 whatever the precision: bfloat16 -> float32 is exact.
         return Features(
-            f.keypoints.float().numpy(),
-            f.descriptors.float().numpy(),
-            f.detection_scores.float().numpy(),
+            f.keypoints.float().cpu().numpy(),
+            f.descriptors.float().cpu().numpy(),
+            f.detection_scores.float().cpu().numpy(),
             self.name,
             (rgb.shape[1], rgb.shape[0]),
         )
@@ -391,16 +413,18 @@ class DiskLightGlueBackend:
 
         def side(f: Features) -> dict[str, Any]:
             return {
-                "keypoints": torch.from_numpy(f.keypoints)[None],
+                "keypoints": torch.from_numpy(f.keypoints)[None].to(self._device),
                 "descriptors": torch.from_numpy(
-                    f.descriptors.astype(np.float32, copy=False))[None].to(self._dtype),
-                "image_size": torch.tensor([f.image_size], dtype=torch.float32),
+                    f.descriptors.astype(np.float32, copy=False))[None].to(self._device,
+                                                                          self._dtype),
+                "image_size": torch.tensor([f.image_size], dtype=torch.float32,
+                                           device=self._device),
             }
 
         with torch.inference_mode():
             out = self._lightglue({"image0": side(a), "image1": side(b)})
-        pairs = out["matches"][0].numpy()
-        return Matches(pairs[:, 0], pairs[:, 1], out["scores"][0].float().numpy())
+        pairs = out["matches"][0].cpu().numpy()
+        return Matches(pairs[:, 0], pairs[:, 1], out["scores"][0].float().cpu().numpy())
 
 
 def _resolve_precision(precision: str) -> str:

@@ -46,6 +46,16 @@ log = logging.getLogger("topnav.runtime")
 
 # The supervisor's pid, set in each operator's environment: an operator ends with it.
 SUPERVISOR_PID_ENV = "TOPNAV_SUPERVISOR_PID"
+# An operator that cannot start as configured (a model that does not load, a parameter that
+# names nothing) exits with this status after one line on stderr: the supervisor does not
+# restart it, since a restart would meet the same problem (sysexits' EX_CONFIG).
+SETUP_EXIT = 78
+
+
+class SetupError(RuntimeError):
+    """Raised inside an operator's context: one line on stderr, exit :data:`SETUP_EXIT`."""
+
+
 # The run id the hub's supervisor gives the operators it starts: they stamp what they publish
 # with it and take only messages of that run (topnav.bus.Inbox).
 RUN_ENV = "TOPNAV_RUN"
@@ -292,6 +302,9 @@ def operator_context(
     log.info("operator %s on %s, params %s", name, args.prefix, params)
     try:
         yield ctx
+    except SetupError as exc:
+        print(str(exc), file=sys.stderr, flush=True)
+        raise SystemExit(SETUP_EXIT) from None
     finally:
         # Let samples still queued leave before the links close.
         time.sleep(0.2)

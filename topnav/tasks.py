@@ -100,8 +100,9 @@ def _wait(sup: Any, done: Callable[[], bool], timeout_s: float, what: str) -> No
     while not done():
         sup.poll()
         if sup.failed:
-            raise TaskError(f"{what}: operator(s) {sup.failed} crashed and were given up on "
-                            f"(logs in the task's log folder)")
+            why = "; ".join(f"{name}: {reason}" for name, reason in sup.gave_up_on().items())
+            raise TaskError(f"{what}: gave up on {', '.join(sup.failed)} ({why}; logs in "
+                            f"{sup.log_dir})")
         if time.monotonic() > deadline:
             raise TaskError(f"{what}: not done within {timeout_s:.0f} s")
         time.sleep(0.05)

@@ -81,5 +81,6 @@ def main(argv: list[str]) -> int:
     print(supervisor.table(), flush=True)
     code = supervisor.run(duration=args.duration, stop=stop)
     if supervisor.failed:
-        print(f"topnav run: gave up on {', '.join(supervisor.failed)}", file=sys.stderr)
+        for name, why in supervisor.gave_up_on().items():
+            print(f"topnav run: gave up on {name}: {why}", file=sys.stderr)
     return code

@@ -19,6 +19,7 @@ from typing import Any
 from topnav.dataflow.config import DEFAULT_MACHINE, Dataflow, OperatorConfig, SupervisorError
 from topnav.runtime import (
     RUN_ENV,
+    SETUP_EXIT,
     SUPERVISOR_PID_ENV,
 )
 
@@ -229,6 +230,20 @@ class Supervisor:
                     child.restarts.append(now)
                     self._spawn(child)
 
+    def _last_line(self, name: str) -> str:
+        """The last line ``name`` wrote to its log ("" without a log folder)."""
+        if self.log_dir is None or not (self.log_dir / f"{name}.log").is_file():
+            return ""
+        with open(self.log_dir / f"{name}.log", "rb") as f:
+            f.seek(max(0, f.seek(0, os.SEEK_END) - 4096))
+            lines = f.read().decode("utf-8", "replace").strip().splitlines()
+        return lines[-1] if lines else ""
+
+    def gave_up_on(self) -> dict[str, str]:
+        """Why each operator the supervisor gave up on was given up on."""
+        return {e.operator: str(e.detail.get("reason", "")) for e in self.events
+                if e.event == "gave_up"}
+
     def _exited(self, name: str, child: _Child, now: float) -> None:
         code = child.popen.returncode
         child.last_exit = code
@@ -237,6 +252,12 @@ class Supervisor:
             child.state = "finished"
             log.info("%s finished", name)
             self._event(name, "finished")
+            return
+        if code == SETUP_EXIT:
+            child.state = "failed"
+            why = self._last_line(name) or "it cannot start as configured"
+            log.error("%s cannot start: %s", name, why)
+            self._event(name, "gave_up", reason=why)
             return
         if not child.config.restart:
             child.state = "failed"
