@@ -78,6 +78,9 @@ PARAMS = {
     "stale_timeout_s": 60.0,  # stale this long: stop
     "label_timeout_s": 600.0,  # teleop driver: the most a human may take over one label
     "startup_timeout_s": 120.0,
+    # A localization registers up to every keyframe of a route (146 took over 120 s on two
+    # busy cores); the robot stays still meanwhile.
+    "localize_timeout_s": 600.0,
     "max_steps": 3000,
     "max_fault_frames": 150,  # a faulty camera this many frames in a row: stop
     "localize": True,  # False: start at keyframe 0
@@ -322,10 +325,10 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], embeddings: Any, graph: 
                 event(seq, "stopped", reason="no keyframe left to localize against")
                 return
             ask(seq, candidates[0], candidates=candidates)
-            loc = box["localization"].wait_for(seq, p["startup_timeout_s"], ctx.stop)
+            loc = box["localization"].wait_for(seq, p["localize_timeout_s"], ctx.stop)
             if loc is None:
                 event(seq, "stopped", reason=f"no localization of frame {seq} within "
-                                             "startup_timeout_s")
+                                             f"localize_timeout_s ({p['localize_timeout_s']:g} s)")
                 return
             blocked = got["obstacle"]["nearest_m"] if got["obstacle"]["blocked"] else None
             decision = mission.localized(seq, poses_from(loc), blocked_at_m=blocked)
