@@ -53,6 +53,7 @@ from topnav.bus import (
     map_graph_key,
 )
 from topnav.localize import LOCALIZE_ACCEPT_COST, LOCALIZE_TOP_K
+from topnav.navigator import NO_MOTION
 from topnav.params import EPS_NAV
 from topnav.runtime import OperatorContext, SetupError, operator_context
 
@@ -219,12 +220,20 @@ def main(argv: list[str] | None = None) -> int:
         if frame is None:
             event(0, "stopped", reason="no camera frame within startup_timeout_s")
             return 0 if ctx.stop.is_set() else STOPPED_EXIT
-        event(frame["seq"], "started", memory=name, keyframes=len(embeddings),
-              driver=p["driver"], **({"goal": p["goal"]} if graph is not None else {}))
+        seq = frame["seq"]
+        event(seq, "started", memory=name, keyframes=len(embeddings), driver=p["driver"],
+              **({"goal": p["goal"]} if graph is not None else {}))
+        if seq > 0 and p["driver"] != "teleop":
+            # A run already going (this planner was restarted): the operators answered this
+            # frame before, so ask for a fresh one (no motion), which every operator answers.
+            command(ctx, seq, NO_MOTION)
+            if not next_frame(ctx, box, seq, event, NO_MOTION):
+                return 0 if ctx.stop.is_set() else STOPPED_EXIT
+            seq += 1
         if p["driver"] == "navigator":
-            navigate(ctx, box, embeddings, graph, frame["seq"], event, ask)
+            navigate(ctx, box, embeddings, graph, seq, event, ask)
         else:
-            retrace(ctx, box, len(embeddings), frame["seq"], event, ask)
+            retrace(ctx, box, len(embeddings), seq, event, ask)
         return 0 if outcome["finished"] or ctx.stop.is_set() else STOPPED_EXIT
 
 
@@ -274,8 +283,6 @@ def held_for_fault(ctx: OperatorContext, box: dict[str, Any], watch: Any, frame:
     """``go`` for a good camera frame (after faulty ones, with a ``resumed`` event); ``held``
     for a faulty one (topnav.sensors: no motion, and the next frame came); ``end`` once the
     fault has lasted ``watch.max_frames`` or the next frame did not come (``stopped``)."""
-    from topnav.navigator import NO_MOTION
-
     before = watch.faulty
     fault = watch.check(frame)
     if fault is None:

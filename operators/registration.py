@@ -12,7 +12,7 @@ from __future__ import annotations
 import logging
 import sys
 import threading
-from collections import deque
+from collections import OrderedDict, deque
 
 import numpy as np
 
@@ -75,16 +75,18 @@ def main(argv: list[str] | None = None) -> int:
         # a missing frame is waited for only while nothing newer is asked.
         requests: deque = deque(maxlen=p["max_pending"])
         arrived = threading.Condition()
-        # Answered, or being answered: a stale planner asks again, and once is enough.
-        served: deque = deque(maxlen=64)
+        # A stale planner asks again: a request being answered is not queued twice, and one
+        # answered already gets its answer again (a restarted policy missed it).
+        answered: OrderedDict[tuple, tuple[str, bytes]] = OrderedDict()
+        busy: list[tuple | None] = [None]
 
         def identity(req: dict) -> tuple:
             return req["seq"], req["memory"], req["keyframe"], tuple(req["candidates"] or ())
 
         def on_request(req: dict) -> None:
             with arrived:
-                if identity(req) in served or any(identity(r) == identity(req)
-                                                  for r in requests):
+                if identity(req) == busy[0] or any(identity(r) == identity(req)
+                                                   for r in requests):
                     return
                 if len(requests) == requests.maxlen:
                     ctx.complain("backlog", f"more than {requests.maxlen} requests pending: "
@@ -93,21 +95,21 @@ def main(argv: list[str] | None = None) -> int:
                 arrived.notify()
 
         def next_request() -> tuple[dict | None, bool]:
-            """The oldest pending request (marked as being served) and whether more wait."""
+            """The oldest pending request (marked busy) and whether more wait."""
             with arrived:
+                busy[0] = None
                 if not requests:
                     arrived.wait(0.2)
                 if not requests:
                     return None, False
                 req = requests.popleft()
-                served.append(identity(req))
+                busy[0] = identity(req)
                 return req, bool(requests)
 
-        def unserved(req: dict) -> None:
-            """Not answered after all (its frame or keyframe is missing): it may be asked again."""
-            with arrived:
-                if identity(req) in served:
-                    served.remove(identity(req))
+        def remember(req: dict, key: str, payload: bytes) -> None:
+            answered[identity(req)] = (key, payload)
+            while len(answered) > 64:
+                answered.popitem(last=False)
 
         ctx.inbox(KEYFRAME_KEY, "topnav.Keyframe", on_message=on_request)
         frames = ctx.inbox(FRAME_KEY, "topnav.RGBD", keep=8)
@@ -116,37 +118,39 @@ def main(argv: list[str] | None = None) -> int:
             req, more = next_request()
             if req is None:
                 continue
+            if identity(req) in answered:
+                ctx.publish_payload(*answered[identity(req)])
+                continue
             seq = req["seq"]
             wait_s = 0.0 if more else p["frame_timeout_s"]
             frame = frames.wait_for(seq, timeout=wait_s, stop=ctx.stop)
             if frame is None:
-                unserved(req)
                 ctx.complain("frame", f"frame {seq} is not here (waited {wait_s:g} s)")
                 continue
             ids = [int(k) for k in req["candidates"] or []] or [req["keyframe"]]
             try:
                 keys = [keyframe(req["memory"], kid) for kid in ids]
             except MessageError as exc:  # a keyframe nobody serves: answer nothing
-                unserved(req)
                 ctx.complain("keyframe", f"frame {seq}: {exc}")
                 continue
             feats = registrar.features(frame["rgb"])
             poses = [registrar.register(feats, frame["depth"], key_feats, key_depth, frame["K"])
                      for key_feats, key_depth in keys]
             if req["candidates"]:
-                ctx.publish(LOCALIZATION_KEY, "topnav.Localization", seq=seq,
-                            answers=frame,
-                            keyframes=np.array(ids, np.int64),
-                            t=np.array([r.t for r in poses]), q=np.array([r.q for r in poses]),
-                            rmse=np.array([finite_rmse(r) for r in poses]),
-                            ok=np.array([r.ok for r in poses]))
+                payload = ctx.publish(
+                    LOCALIZATION_KEY, "topnav.Localization", seq=seq, answers=frame,
+                    keyframes=np.array(ids, np.int64), t=np.array([r.t for r in poses]),
+                    q=np.array([r.q for r in poses]),
+                    rmse=np.array([finite_rmse(r) for r in poses]),
+                    ok=np.array([r.ok for r in poses]))
+                remember(req, LOCALIZATION_KEY, payload)
                 continue
             pose = poses[0]
-            ctx.publish(REGISTRATION_KEY, "topnav.Registration", seq=seq,
-                        answers=frame,
-                        keyframe=ids[0], t=pose.t, q=pose.q, rmse=finite_rmse(pose),
-                        matches=pose.matches, inliers=pose.inliers, ok=pose.ok,
-                        reason=pose.reason)
+            payload = ctx.publish(
+                REGISTRATION_KEY, "topnav.Registration", seq=seq, answers=frame,
+                keyframe=ids[0], t=pose.t, q=pose.q, rmse=finite_rmse(pose),
+                matches=pose.matches, inliers=pose.inliers, ok=pose.ok, reason=pose.reason)
+            remember(req, REGISTRATION_KEY, payload)
     return 0
 
 

@@ -159,6 +159,10 @@ def test_registration_survives_fuzzed_frames_and_requests(hub, tmp_path: Path):
 
         answered(hub, "perception/registration", "topnav.Registration", ask, seq=777,
                  timeout=120.0)
+        # Asked again (a stale planner, a restarted policy that missed it): answered again.
+        answered(hub, "perception/registration", "topnav.Registration", lambda: hub.session.put(
+            f"{PREFIX}/planner/keyframe", encode("topnav.Keyframe", seq=777, keyframe=0,
+                                                 memory="tiny_map")), seq=777, timeout=30.0)
         assert proc.poll() is None and served.poll() is None
     finally:
         out = stop(proc)

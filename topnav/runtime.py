@@ -203,6 +203,13 @@ class OperatorContext:
         self._publishers["@stats"] = self.session.declare_queryable(
             self.key(f"stats/{self.name}"), on_query)
 
+    def publish_payload(self, name: str, payload: bytes) -> None:
+        """Publish an encoded message again on ``prefix/name`` (an answer asked for twice)."""
+        pub = self._publishers.get(name)
+        if pub is None:
+            pub = self._publishers[name] = declare_publisher(self.session, self.key(name))
+        pub.put(payload)
+
     def publish(self, name: str, kind: str, seq: int, answers: dict[str, Any] | None = None,
                 **fields: Any) -> bytes:
         """Encode and publish one message on ``prefix/name``; returns the payload. It carries
