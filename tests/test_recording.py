@@ -410,6 +410,8 @@ def test_a_restarted_recorder_keeps_what_the_killed_one_wrote(hub, tmp_path, cap
         assert wait_until(lambda: part.exists() and summarize(part)["message_count"] == 10)
         proc.kill()
         proc.communicate(timeout=10)
+        # The killed recorder's subscription must be gone, or "matching" below would be its.
+        assert wait_until(lambda: not pub.matching_status.matching, timeout=10.0)
         proc = start_recorder(endpoint, out, "--set", "flush_s=0.2")
         pub = publishers(sender, [key], proc)[key]
         for i in range(10, 15):
