@@ -243,6 +243,7 @@ def command(ctx: OperatorContext, seq: int, action: str) -> None:
 
 
 NAVIGATION_INPUTS = ("registration", "embedding", "policy", "obstacle", "frame")
+LOCALIZING_INPUTS = ("embedding", "obstacle", "frame")
 
 
 def frame_inputs(ctx: OperatorContext, box: dict[str, Any], names: tuple[str, ...], seq: int,
@@ -316,17 +317,22 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], embeddings: Any, graph: 
                       navigator_options={"low_similarity_frames": p["low_similarity_frames"]})
     watch = SensorWatch(p["max_fault_frames"])
     for _ in range(p["max_steps"]):
-        if mission.localizing:
-            got = frame_inputs(ctx, box, ("embedding", "obstacle", "frame"), seq, event,
-                               lambda: None)
-            if got is None:
-                return
-            state = held_for_fault(ctx, box, watch, got["frame"], seq, event)
-            if state == "end":
-                return
-            if state == "held":
-                seq += 1
-                continue
+        localizing = mission.localizing
+        active = mission.active_keyframe
+        if not localizing:
+            ask(seq, active)
+        got = frame_inputs(ctx, box, LOCALIZING_INPUTS if localizing else NAVIGATION_INPUTS,
+                           seq, event, (lambda: None) if localizing else
+                           functools.partial(ask, seq, active))
+        if got is None:
+            return
+        state = held_for_fault(ctx, box, watch, got["frame"], seq, event)
+        if state == "end":
+            return
+        if state == "held":
+            seq += 1
+            continue
+        if localizing:
             candidates = mission.candidates(got["embedding"]["vector"])
             if not candidates:
                 event(seq, "stopped", reason="no keyframe left to localize against")
@@ -340,18 +346,6 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], embeddings: Any, graph: 
             blocked = got["obstacle"]["nearest_m"] if got["obstacle"]["blocked"] else None
             decision = mission.localized(seq, poses_from(loc), blocked_at_m=blocked)
         else:
-            active = mission.active_keyframe
-            ask(seq, active)
-            got = frame_inputs(ctx, box, NAVIGATION_INPUTS, seq, event,
-                               functools.partial(ask, seq, active))
-            if got is None:
-                return
-            state = held_for_fault(ctx, box, watch, got["frame"], seq, event)
-            if state == "end":
-                return
-            if state == "held":
-                seq += 1
-                continue
             decision = mission.step(FrameInputs(
                 seq=seq, registration=relative_pose_from(got["registration"]),
                 action=got["policy"]["action"], probs=got["policy"]["probs"],
