@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from conftest import stop, wait_until
 from fuzzing import payloads
-from test_operators import tiny_map
+from test_operators import expect, tiny_map
 
 from topnav.bus import Inbox, declare_publisher, encode
 from topnav.geometry import quat_from_matrix
@@ -46,20 +46,7 @@ def flood(hub, key: str, kind: str, fields: dict[str, Any], seed: int, seq: int 
 
 
 def answered(hub, key: str, kind: str, send, seq: int, timeout: float = 60.0) -> None:
-    got: queue.Queue = queue.Queue()
-    inbox = Inbox(hub.session, f"{PREFIX}/{key}", kind, on_message=got.put)
-
-    def arrived() -> bool:
-        send()
-        while not got.empty():
-            if got.get()["seq"] == seq:
-                return True
-        return False
-
-    try:
-        assert wait_until(arrived, timeout=timeout, interval=0.5), f"no {kind} for seq {seq}"
-    finally:
-        inbox.close()
+    expect(hub, key, kind, send, seq, timeout=timeout, prefix=PREFIX)
 
 
 def put(hub, key: str, kind: str, seq: int, **fields: Any):

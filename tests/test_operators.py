@@ -52,10 +52,11 @@ def spam(hub, key: str, bad_frame: bytes) -> int:
     return len(MALFORMED) + 1
 
 
-def expect(hub, key: str, kind: str, send, seq: int, timeout: float = 60.0) -> dict:
-    """Call ``send()`` until a ``kind`` message with ``seq`` arrives on ``key``."""
+def expect(hub, key: str, kind: str, send, seq: int, timeout: float = 60.0,
+           prefix: str = PREFIX) -> dict:
+    """Call ``send()`` until a ``kind`` message with ``seq`` arrives on ``prefix/key``."""
     got: queue.Queue = queue.Queue()
-    inbox = Inbox(hub.session, f"{PREFIX}/{key}", kind, on_message=got.put)
+    inbox = Inbox(hub.session, f"{prefix}/{key}", kind, on_message=got.put)
     try:
         def arrived() -> bool:
             send()
@@ -367,10 +368,8 @@ def test_a_planner_that_stops_short_exits_non_zero(hub, tmp_path: Path):
         stop(served)
 
 
-def test_a_late_input_holds_the_planner_still_until_it_comes(hub, frame, tmp_path: Path):
-    # The watchdog's report of frame 0 is late: the planner says so (stale), sends neither a
-    # request nor a command, asks again, and goes on by itself once the report comes.
-    topo = tiny_map(tmp_path)
+def watch_planner(hub) -> tuple[queue.Queue, queue.Queue, list[Inbox]]:
+    """The planner's events, and what it says (("keyframe" | "command", message)) in order."""
     events: queue.Queue = queue.Queue()
     said: queue.Queue = queue.Queue()
     inboxes = [Inbox(hub.session, f"{PREFIX}/planner/event", "topnav.Event",
@@ -379,6 +378,14 @@ def test_a_late_input_holds_the_planner_still_until_it_comes(hub, frame, tmp_pat
                      on_message=lambda m: said.put(("keyframe", m))),
                Inbox(hub.session, f"{PREFIX}/cmd/action", "topnav.Command",
                      on_message=lambda m: said.put(("command", m)))]
+    return events, said, inboxes
+
+
+def test_a_late_input_holds_the_planner_still_until_it_comes(hub, frame, tmp_path: Path):
+    # The watchdog's report of frame 0 is late: the planner says so (stale), sends neither a
+    # request nor a command, asks again, and goes on by itself once the report comes.
+    topo = tiny_map(tmp_path)
+    events, said, inboxes = watch_planner(hub)
     served = hub.start_operator("map", PREFIX, {"path": str(tmp_path / "tiny map")})
     planner = hub.start_operator("planner", PREFIX, {"goal": 4, "deadline_s": 0.2,
                                                     "stale_timeout_s": 30.0})
@@ -415,14 +422,7 @@ def test_a_late_input_holds_the_planner_still_until_it_comes(hub, frame, tmp_pat
 def test_a_black_frame_holds_the_planner_still_and_a_good_one_goes_on(hub, frame,
                                                                        tmp_path: Path):
     topo = tiny_map(tmp_path)
-    events: queue.Queue = queue.Queue()
-    said: queue.Queue = queue.Queue()
-    inboxes = [Inbox(hub.session, f"{PREFIX}/planner/event", "topnav.Event",
-                     on_message=events.put),
-               Inbox(hub.session, f"{PREFIX}/planner/keyframe", "topnav.Keyframe",
-                     on_message=lambda m: said.put(("keyframe", m))),
-               Inbox(hub.session, f"{PREFIX}/cmd/action", "topnav.Command",
-                     on_message=lambda m: said.put(("command", m)))]
+    events, said, inboxes = watch_planner(hub)
     served = hub.start_operator("map", PREFIX, {"path": str(tmp_path / "tiny map")})
     planner = hub.start_operator("planner", PREFIX, {"goal": 4})
     vector = topo.keyframes.embeddings[0]

@@ -95,7 +95,7 @@ def replay_flow(flow: Dataflow, recording: Path, described: dict[str, Any],
 def replay(flow: Dataflow, recording: Path, overrides: Iterable[str] = (),
            timeout_s: float = 3600.0, progress: Any = log.info) -> dict[str, Any]:
     """Run a navigation recording again (see the module text); the decisions that differ."""
-    from topnav.tasks import TaskError, _wait, observer_ready, running
+    from topnav.tasks import TaskError, observer_ready, running, supervise_until
 
     described = recorded_dataflow(recording)
     if described is None:
@@ -135,7 +135,7 @@ def replay(flow: Dataflow, recording: Path, overrides: Iterable[str] = (),
                 progress(f"replay: frame {steps} of {last_seq + 1}")
             return bool(ended) or "action" in replayed.get(last_seq, {})
 
-        _wait(sup, done, timeout_s, f"replay {recording}")
+        supervise_until(sup, done, timeout_s, f"replay {recording}")
         ready.undeclare()
         for inbox in inboxes:
             inbox.close()

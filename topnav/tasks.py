@@ -95,7 +95,9 @@ class Trajectory:
         self._inbox.close()
 
 
-def _wait(sup: Any, done: Callable[[], bool], timeout_s: float, what: str) -> None:
+def supervise_until(sup: Any, done: Callable[[], bool], timeout_s: float, what: str) -> None:
+    """Poll the supervisor until ``done()``; TaskError when it gave up on an operator or
+    ``timeout_s`` passed."""
     deadline = time.monotonic() + timeout_s
     while not done():
         sup.poll()
@@ -131,7 +133,7 @@ def teach(flow: Dataflow, scene: str, route: str, out: Path, seed: int = 0,
                 progress(f"teach {scene}/{route}: {last[0]} frames")
             return "finish" in traj.actions.values()
 
-        _wait(sup, finished, timeout_s, f"teach {scene}/{route}")
+        supervise_until(sup, finished, timeout_s, f"teach {scene}/{route}")
         ready.undeclare()
         time.sleep(0.5)  # let the recorder write the last frame
         traj.close()
@@ -296,7 +298,7 @@ def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
                 during(sup, session, seen)
             return any(e["event"] in ("finished", "stopped") for e in seen)
 
-        _wait(sup, ended, timeout_s, what)
+        supervise_until(sup, ended, timeout_s, what)
         ready.undeclare()
         time.sleep(0.5)
         inbox.close()
