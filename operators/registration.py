@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import logging
 import sys
-import threading
-from collections import OrderedDict, deque
 
 import numpy as np
 
@@ -26,7 +24,7 @@ from topnav.bus import (
     map_keyframe_key,
 )
 from topnav.features import DEFAULT_BACKEND
-from topnav.runtime import SetupError, operator_context
+from topnav.runtime import Requests, SetupError, operator_context
 
 log = logging.getLogger("topnav.registration")
 
@@ -69,57 +67,21 @@ def main(argv: list[str] | None = None) -> int:
                 keyframes[memory, kid] = (registrar.features(data["rgb"]), data["depth"])
             return keyframes[memory, kid]
 
-        # Requests are served in arrival order, each once: a localization and the first
-        # registration both ask about the same frame. The planner asks once per frame, so a
-        # backlog is a flood (or a stray sender): only the newest max_pending are kept, and
-        # a missing frame is waited for only while nothing newer is asked.
-        requests: deque = deque(maxlen=p["max_pending"])
-        arrived = threading.Condition()
-        # A stale planner asks again: a request being answered is not queued twice, and one
-        # answered already gets its answer again (a restarted policy missed it).
-        answered: OrderedDict[tuple, tuple[str, bytes]] = OrderedDict()
-        busy: list[tuple | None] = [None]
+        # Served in arrival order, each once (a localization and the first registration both
+        # ask about one frame); see topnav.runtime.Requests.
+        requests = Requests(p["max_pending"], on_overflow=lambda n: ctx.complain(
+            "backlog", f"more than {n} requests pending: the oldest dropped"))
 
-        def identity(req: dict) -> tuple:
-            return req["seq"], req["memory"], req["keyframe"], tuple(req["candidates"] or ())
-
-        def on_request(req: dict) -> None:
-            with arrived:
-                if identity(req) == busy[0] or any(identity(r) == identity(req)
-                                                   for r in requests):
-                    return
-                if len(requests) == requests.maxlen:
-                    ctx.complain("backlog", f"more than {requests.maxlen} requests pending: "
-                                            "the oldest dropped")
-                requests.append(req)
-                arrived.notify()
-
-        def next_request() -> tuple[dict | None, bool]:
-            """The oldest pending request (marked busy) and whether more wait."""
-            with arrived:
-                busy[0] = None
-                if not requests:
-                    arrived.wait(0.2)
-                if not requests:
-                    return None, False
-                req = requests.popleft()
-                busy[0] = identity(req)
-                return req, bool(requests)
-
-        def remember(req: dict, key: str, payload: bytes) -> None:
-            answered[identity(req)] = (key, payload)
-            while len(answered) > 64:
-                answered.popitem(last=False)
-
-        ctx.inbox(KEYFRAME_KEY, "topnav.Keyframe", on_message=on_request)
+        ctx.inbox(KEYFRAME_KEY, "topnav.Keyframe", on_message=requests.add)
         frames = ctx.inbox(FRAME_KEY, "topnav.RGBD", keep=8)
         ctx.ready()
         while not ctx.stop.is_set():
-            req, more = next_request()
+            req, more = requests.next()
             if req is None:
                 continue
-            if identity(req) in answered:
-                ctx.publish_payload(*answered[identity(req)])
+            again = requests.answer_of(req)
+            if again is not None:
+                ctx.publish_payload(*again)
                 continue
             seq = req["seq"]
             wait_s = 0.0 if more else p["frame_timeout_s"]
@@ -143,14 +105,14 @@ def main(argv: list[str] | None = None) -> int:
                     q=np.array([r.q for r in poses]),
                     rmse=np.array([finite_rmse(r) for r in poses]),
                     ok=np.array([r.ok for r in poses]))
-                remember(req, LOCALIZATION_KEY, payload)
+                requests.answered(req, LOCALIZATION_KEY, payload)
                 continue
             pose = poses[0]
             payload = ctx.publish(
                 REGISTRATION_KEY, "topnav.Registration", seq=seq, answers=frame,
                 keyframe=ids[0], t=pose.t, q=pose.q, rmse=finite_rmse(pose),
                 matches=pose.matches, inliers=pose.inliers, ok=pose.ok, reason=pose.reason)
-            remember(req, REGISTRATION_KEY, payload)
+            requests.answered(req, REGISTRATION_KEY, payload)
     return 0
 
 

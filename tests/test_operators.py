@@ -452,3 +452,23 @@ def test_a_black_frame_holds_the_planner_still_and_a_good_one_goes_on(hub, frame
         stop(served)
         for inbox in inboxes:
             inbox.close()
+
+
+def test_requests_keep_the_newest_and_answer_a_repeat_once_more():
+    from topnav.runtime import Requests
+
+    dropped: list[int] = []
+    reqs = Requests(2, on_overflow=dropped.append)
+    ask = [{"seq": s, "memory": "m", "keyframe": 0, "candidates": None} for s in range(3)]
+    for r in [*ask, ask[2]]:  # the repeat of a pending request is not queued
+        reqs.add(r)
+    assert dropped == [2]
+    first, more = reqs.next(0.0)
+    assert first["seq"] == 1 and more
+    reqs.add(ask[1])  # being answered: not queued again
+    reqs.answered(first, "perception/registration", b"answer")
+    second, more = reqs.next(0.0)
+    assert second["seq"] == 2 and not more and reqs.next(0.0) == (None, False)
+    reqs.add(ask[1])  # answered already: queued, and its answer is kept to send again
+    again, _ = reqs.next(0.0)
+    assert reqs.answer_of(again) == ("perception/registration", b"answer")

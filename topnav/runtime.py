@@ -25,6 +25,7 @@ import signal
 import sys
 import threading
 import time
+from collections import OrderedDict, deque
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -318,3 +319,58 @@ def operator_context(
         for inbox in ctx._inboxes:
             inbox.close()
         session.close()
+
+
+class Requests:
+    """Keyframe requests (``topnav.Keyframe``) to serve, for an operator that answers them.
+
+    The planner asks once per frame, so a backlog is a flood or a stray sender: only the newest
+    ``max_pending`` are kept (``on_overflow(max_pending)`` is called when one is dropped). A
+    stale planner asks again: a request pending or being answered is not queued twice, and
+    one answered already (of the last ``remember``) gets its answer again, since the asker
+    may have missed it (a restarted policy).
+    """
+
+    def __init__(self, max_pending: int, on_overflow: Any = None, remember: int = 64) -> None:
+        self._pending: deque = deque(maxlen=max_pending)
+        self._answers: OrderedDict[tuple, tuple[str, bytes]] = OrderedDict()
+        self._busy: tuple | None = None
+        self._remember = remember
+        self._on_overflow = on_overflow
+        self._cond = threading.Condition()
+
+    @staticmethod
+    def identity(req: dict[str, Any]) -> tuple:
+        return req["seq"], req["memory"], req["keyframe"], tuple(req["candidates"] or ())
+
+    def add(self, req: dict[str, Any]) -> None:
+        """Queue ``req`` (from Zenoh's thread) unless it is pending or being answered."""
+        ident = self.identity(req)
+        with self._cond:
+            if ident == self._busy or any(self.identity(r) == ident for r in self._pending):
+                return
+            if len(self._pending) == self._pending.maxlen and self._on_overflow is not None:
+                self._on_overflow(self._pending.maxlen)
+            self._pending.append(req)
+            self._cond.notify()
+
+    def next(self, wait_s: float = 0.2) -> tuple[dict[str, Any] | None, bool]:
+        """The oldest pending request (now being answered) and whether more wait."""
+        with self._cond:
+            self._busy = None
+            if not self._pending:
+                self._cond.wait(wait_s)
+            if not self._pending:
+                return None, False
+            req = self._pending.popleft()
+            self._busy = self.identity(req)
+            return req, bool(self._pending)
+
+    def answer_of(self, req: dict[str, Any]) -> tuple[str, bytes] | None:
+        """(key, payload) of the answer ``req`` got already, or None."""
+        return self._answers.get(self.identity(req))
+
+    def answered(self, req: dict[str, Any], key: str, payload: bytes) -> None:
+        self._answers[self.identity(req)] = (key, payload)
+        while len(self._answers) > self._remember:
+            self._answers.popitem(last=False)
