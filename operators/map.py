@@ -17,29 +17,17 @@ from __future__ import annotations
 
 import logging
 import sys
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from topnav.bus import encode, map_graph_key, map_keyframe_key, map_name
 from topnav.runtime import SetupError, operator_context
+from topnav.topomap import load_keyframes
 
 log = logging.getLogger("topnav.map")
 
 PARAMS = {"path": "", "name": "", "route": False}
-
-
-def load_keyframes(path: str, route: bool = False) -> tuple[Any, Any]:
-    """(keyframes, graph) of a map folder, or (memory, None) of a memory folder (or of a map
-    folder served as a route: its keyframes files are a memory's)."""
-    from topnav.memory import VisualMemory
-    from topnav.topomap import GRAPH_FILE, TopologicalMap
-
-    if not route and (Path(path) / GRAPH_FILE).is_file():
-        topo = TopologicalMap.load(path)
-        return topo.keyframes, topo.graph
-    return VisualMemory.load(path), None
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -52,6 +52,7 @@ from topnav.bus import (
     gather,
     map_graph_key,
 )
+from topnav.events import describe_event
 from topnav.localize import LOCALIZE_ACCEPT_COST, LOCALIZE_TOP_K
 from topnav.navigator import NO_MOTION
 from topnav.params import EPS_NAV
@@ -209,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
             if what == "stopped" and ctx.stop.is_set():
                 detail = {"reason": "the planner was shut down"}
             detail["run"] = ctx.run  # a task knows its own run's events
-            log.info("frame %d: %s %s", seq, what, detail)
+            log.info("%s", describe_event({"seq": seq, "event": what, "detail": detail}))
             ctx.publish(EVENT_KEY, "topnav.Event", seq=seq, event=what, detail=detail)
 
         def ask(seq: int, keyframe: int, candidates: list[int] | None = None) -> None:

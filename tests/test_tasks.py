@@ -4,7 +4,10 @@ MCAP), on the short `room` routes with SIFT so that it stays quick."""
 from __future__ import annotations
 
 import csv
+import io
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +18,7 @@ from conftest import free_endpoint
 from topnav.bench.loop import stage_latencies
 from topnav.dataflow import load_dataflow
 from topnav.memory import VisualMemory
+from topnav.progress import Progress
 from topnav.recording import recorded_dataflow, summarize
 from topnav.replay import recorded_decisions, replay
 from topnav.tasks import (
@@ -119,8 +123,59 @@ def test_retrace_by_a_human_at_the_teleop_keyboard(flow, taught, tmp_path):
 @pytest.fixture(scope="module")
 def repeated(flow, taught) -> dict:
     recording = taught["dir"] / "repeat.mcap"
-    result = repeat(flow, "room", Path(taught["memory"]["memory"]), recording=recording)
-    return {"recording": recording, "result": result}
+    stderr = io.StringIO()
+    result = repeat(flow, "room", Path(taught["memory"]["memory"]), recording=recording,
+                    progress=Progress(stream=stderr))
+    return {"recording": recording, "result": result, "stderr": stderr.getvalue()}
+
+
+def frame_count(video: Path) -> int:
+    import cv2
+
+    capture = cv2.VideoCapture(str(video))
+    try:
+        assert capture.isOpened(), video
+        return int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
+    finally:
+        capture.release()
+
+
+def test_a_run_video_has_one_frame_per_step(repeated, tmp_path):
+    from topnav.video import write_video
+
+    video = write_video(repeated["recording"], tmp_path / "run.mp4", gif=True)
+    assert video["left_out"] == []
+    assert frame_count(tmp_path / "run.mp4") == video["frames"] == repeated["result"]["steps"]
+    assert Path(video["gif"]).read_bytes()[:6] == b"GIF89a"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.gif", "run.mp4"]  # no temp file
+
+
+def test_a_video_whose_memory_moved_still_shows_every_step(repeated, taught, tmp_path):
+    memory = Path(taught["memory"]["memory"])
+    moved = memory.with_name("memory-moved")
+    memory.rename(moved)
+    try:
+        out = subprocess.run([sys.executable, "-m", "topnav", "video",
+                              str(repeated["recording"]), "--out", str(tmp_path / "v.mp4"),
+                              "--json"], capture_output=True, text=True, timeout=300)
+    finally:
+        moved.rename(memory)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["frames"] == repeated["result"]["steps"]
+    assert frame_count(tmp_path / "v.mp4") == repeated["result"]["steps"]
+    assert "left out keyframe images" in out.stderr and str(memory) in out.stderr
+
+
+def test_task_progress_and_the_repeat_output_read_as_text(repeated):
+    from topnav.cli.repeat import format_result
+
+    lines = repeated["stderr"].splitlines()
+    assert any(line.startswith("repeat room: step 0  started") for line in lines), lines[:3]
+    assert any("finished at keyframe" in line for line in lines)
+    text = format_result({**repeated["result"], "png": "x.png"})
+    for shown in (repeated["stderr"], text):
+        assert "{'" not in shown and "np." not in shown and "[np.float" not in shown
+    assert text.splitlines()[0] == "outcome        finished"
 
 
 def test_repeat_reaches_the_goal_with_the_shipped_navigator(repeated):
@@ -168,9 +223,9 @@ def test_bench_repeat_reports_and_plots_every_route(tmp_path, capsys):
     code = bench_repeat(["--routes", "room/right-top", "--out", str(tmp_path), "--json",
                          "--dataflow", str(ROOT / "dataflow.yaml"),
                          "--set", f"zenoh.endpoint={free_endpoint()}",
-                         "--set", "registration.backend=sift"])
+                         "--set", "registration.backend=sift", "--video"])
     assert code == 0
-    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    report = json.loads(capsys.readouterr().out)  # stdout holds the JSON and nothing else
     assert report["count"] == 1 and report["target_m"] == 0.10
     row = report["routes"][0]
     assert (row["scene"], row["route"]) == ("room", "right-top")
@@ -179,3 +234,4 @@ def test_bench_repeat_reports_and_plots_every_route(tmp_path, capsys):
     for png in (row["png"], report["png"]):
         assert Path(png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (tmp_path / "repeat-room-right-top.mcap").is_file()
+    assert frame_count(Path(row["video"])) == row["steps"]

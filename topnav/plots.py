@@ -115,6 +115,12 @@ def plot_floor_plan(spec: Any, path: str | Path) -> None:
     plt.close(fig)
 
 
+def draw_keyframes(ax: Any, poses: Any, ms: float = 4.0) -> None:
+    """A visual memory's keyframes (ground-truth poses, x y yaw per row) as dots."""
+    ax.plot(poses[:, 0], poses[:, 1], "o", color="tab:orange", ms=ms,
+            label="keyframes (taught)")
+
+
 def plot_run(scene: str, seed: int, memory: str | Path, trajectory: Any, path: str | Path,
              title: str = "") -> None:
     """A repeat run on the floor plan: the taught keyframes, the driven trajectory, the goal."""
@@ -128,7 +134,7 @@ def plot_run(scene: str, seed: int, memory: str | Path, trajectory: Any, path: s
     fig, ax = _figure(spec)
     draw_floor_plan(ax, spec)
     keys = np.asarray(mem.poses_gt)
-    ax.plot(keys[:, 0], keys[:, 1], "o", color="tab:orange", ms=4, label="keyframes (taught)")
+    draw_keyframes(ax, keys)
     traj = np.asarray(trajectory, float).reshape(-1, 3)
     if len(traj):
         ax.plot(traj[:, 0], traj[:, 1], "-", color="tab:blue", lw=1.5, label="repeat trajectory")

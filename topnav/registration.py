@@ -177,6 +177,24 @@ def relative_pose(
     config: dict[str, Any] | None = None,
 ) -> RelativePose:
     """T_key_obs of the observed frame (source) relative to the keyframe (target)."""
+    return relative_pose_and_inliers(obs, obs_depth, key, key_depth, K, backend, mode, seed,
+                                     config)[0]
+
+
+def relative_pose_and_inliers(
+    obs: Features,
+    obs_depth: np.ndarray,
+    key: Features,
+    key_depth: np.ndarray,
+    K: np.ndarray,
+    backend: FeatureBackend,
+    mode: str = "robust",
+    seed: int = 0,
+    config: dict[str, Any] | None = None,
+) -> tuple[RelativePose, np.ndarray, np.ndarray]:
+    """:func:`relative_pose` and the pixels of the matches the fit kept: ``(pose, uv_obs
+    (n, 2), uv_key (n, 2))``; none when the registration failed (``paper`` mode keeps every
+    match with valid depth)."""
     if mode not in MODES:
         raise ValueError(f"registration mode must be one of {MODES}, got {mode!r}")
     c = _merge_config(config)
@@ -189,15 +207,18 @@ def relative_pose(
     P_key, valid_key = geometry.backproject(uv_key, key_depth, K)
     valid = valid_obs & valid_key
     P_obs, P_key = P_obs[valid], P_key[valid]
+    uv_obs, uv_key = uv_obs[valid], uv_key[valid]
+    none = np.zeros((0, 2))
     n = len(P_obs)
     need = max(3, int(c["min_matches"]))
     if n < need:
         return RelativePose.failed(
             len(m), 0, f"too few matches: {n} with valid depth of {len(m)} matched, need {need}"
-        )
+        ), none, none
     if mode == "paper":
         R, t = geometry.kabsch(P_obs, P_key)
-        return RelativePose.from_fit(R, t, geometry.rmse(R, t, P_obs, P_key), len(m), n)
+        return (RelativePose.from_fit(R, t, geometry.rmse(R, t, P_obs, P_key), len(m), n),
+                uv_obs, uv_key)
 
     R, t, inliers = ransac_kabsch(P_obs, P_key, seed=seed, config=c)
     count = int(inliers.sum())
@@ -207,9 +228,10 @@ def relative_pose(
             len(m), count,
             f"too few inliers: {count} of {n} matches within {c['inlier_threshold_m']} m, "
             f"need {need}",
-        )
+        ), none, none
     err = geometry.rmse(R, t, P_obs[inliers], P_key[inliers])
-    return RelativePose.from_fit(R, t, err, len(m), count)
+    return (RelativePose.from_fit(R, t, err, len(m), count), uv_obs[inliers],
+            uv_key[inliers])
 
 
 class Registrar:
@@ -255,3 +277,11 @@ class Registrar:
         """
         obs = obs_rgb if isinstance(obs_rgb, Features) else self.features(obs_rgb)
         return self.register_features(obs, obs_depth, key_features, key_depth, K)
+
+    def register_with_inliers(self, obs_features: Features, obs_depth: np.ndarray,
+                              key_features: Features, key_depth: np.ndarray, K: np.ndarray
+                              ) -> tuple[RelativePose, np.ndarray, np.ndarray]:
+        """:meth:`register_features` and the pixels of the inlier matches (to draw them)."""
+        return relative_pose_and_inliers(obs_features, obs_depth, key_features, key_depth, K,
+                                         self.backend, mode=self.mode, seed=self.seed,
+                                         config=self.config)

@@ -16,7 +16,6 @@ the robot would have gone.
 
 from __future__ import annotations
 
-import logging
 import uuid
 from collections.abc import Iterable
 from pathlib import Path
@@ -24,9 +23,8 @@ from typing import Any
 
 from topnav.bus import COMMAND_KEY, EVENT_KEY, KEYFRAME_KEY, Inbox, decode
 from topnav.dataflow import Dataflow, DataflowError
+from topnav.progress import QUIET, Progress, advance
 from topnav.recording import iter_messages, recorded_dataflow, recorded_frames
-
-log = logging.getLogger("topnav.replay")
 
 # What the replay runs again: the recorded run's deciding operators (the camera's frames
 # come from the recording, nothing else is needed to decide).
@@ -93,7 +91,7 @@ def replay_flow(flow: Dataflow, recording: Path, described: dict[str, Any],
 
 
 def replay(flow: Dataflow, recording: Path, overrides: Iterable[str] = (),
-           timeout_s: float = 3600.0, progress: Any = log.info) -> dict[str, Any]:
+           timeout_s: float = 3600.0, progress: Progress = QUIET) -> dict[str, Any]:
     """Run a navigation recording again (see the module text); the decisions that differ."""
     from topnav.tasks import TaskError, observer_ready, running, supervise_until
 
@@ -126,16 +124,13 @@ def replay(flow: Dataflow, recording: Path, overrides: Iterable[str] = (),
         inboxes.append(Inbox(session, flow.key(EVENT_KEY), "topnav.Event",
                              on_message=on_event))
         ready = observer_ready(session, flow)
-        shown = [0]
+        with progress.bar(f"replay {recording.name}", total=last_seq + 1, unit="frame") as bar:
 
-        def done() -> bool:
-            steps = len(replayed)
-            if steps >= shown[0] + 50:
-                shown[0] = steps
-                progress(f"replay: frame {steps} of {last_seq + 1}")
-            return bool(ended) or "action" in replayed.get(last_seq, {})
+            def done() -> bool:
+                advance(bar, len(replayed))
+                return bool(ended) or "action" in replayed.get(last_seq, {})
 
-        supervise_until(sup, done, timeout_s, f"replay {recording}")
+            supervise_until(sup, done, timeout_s, f"replay {recording}")
         ready.undeclare()
         for inbox in inboxes:
             inbox.close()

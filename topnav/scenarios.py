@@ -15,22 +15,17 @@ so ``eps_visual`` is set per scene from those measurements (see the README's tab
 
 from __future__ import annotations
 
-import logging
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from topnav.dataflow import Dataflow
 from topnav.params import EPS_LATERAL, EPS_Z_M
-
-log = logging.getLogger("topnav.scenarios")
+from topnav.progress import QUIET, Progress
 
 # Low-similarity threshold for EfficientNet-Lite0 (the paper's 0.84 is ResNet50's): views a
 # step or two off a keyframe score 0.78-0.83 here, a scene change in view 0.6-0.7.
 EPS_NAV_LITE0 = 0.75
-
-Progress = Callable[[str], None]
 
 
 @dataclass(frozen=True)
@@ -94,7 +89,7 @@ DEMO_TASK = Task(0, "room", "across both routes, an obstacle on the first one",
 
 
 def teach_scene(flow: Dataflow, spec: SceneMap, out: Path, seed: int = 0,
-                progress: Progress = log.info) -> dict[str, Any]:
+                progress: Progress = QUIET) -> dict[str, Any]:
     """Teach every route of ``spec`` and build its memories and map under ``out`` (reusing
     what a previous call left there); returns the map's summary plus teach frames."""
     from topnav.tasks import build_map, teach
@@ -124,14 +119,11 @@ def teach_scene(flow: Dataflow, spec: SceneMap, out: Path, seed: int = 0,
                 or topo.graph.graph.get("eps_select") != spec.eps_select):
             raise MapFileError(f"{map_dir} was built with other thresholds or routes")
     except MapFileError:
-        from topnav.cli.common import ProgressBar
-
         backend = flow.operators["registration"].params.get("backend")
         summary = build_map(recordings, map_dir, eps_select=spec.eps_select,
                             eps_visual=spec.eps_visual, eps_z=spec.eps_z,
                             eps_lateral=spec.eps_lateral,
-                            **({"backend": backend} if backend else {}), progress=progress,
-                            pairs_progress=ProgressBar(f"map {spec.scene}: registering"))
+                            **({"backend": backend} if backend else {}), progress=progress)
     summary["teach_frames"] = frames
     return summary
 
@@ -159,7 +151,7 @@ def start_pose(topo: Any, routes: tuple[str, ...], task: Task, seed: int
 
 
 def run_task(flow: Dataflow, task: Task, out: Path, seed: int = 0,
-             progress: Progress = log.info) -> dict[str, Any]:
+             progress: Progress = QUIET) -> dict[str, Any]:
     """Teach the scene's map (once), then run ``task`` through the operator graph; returns
     the row of the paper's Table 2 plus the navigation's details, and writes a PNG."""
     from topnav.plots import plot_navigation, plot_run

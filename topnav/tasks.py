@@ -11,7 +11,6 @@ Building a visual memory from a recording is offline work over MCAP
 
 from __future__ import annotations
 
-import logging
 import queue
 import time
 import uuid
@@ -24,6 +23,7 @@ import numpy as np
 
 from topnav.bus import EVENT_KEY, FRAME_KEY, Inbox, map_name, open_session
 from topnav.dataflow import Dataflow, Supervisor
+from topnav.events import describe_event
 from topnav.features import DEFAULT_BACKEND
 from topnav.params import (
     D_STEP_M,
@@ -33,12 +33,9 @@ from topnav.params import (
     EPS_Z_M,
     THETA_STEP_RAD,
 )
+from topnav.progress import QUIET, Progress, advance
 from topnav.recording import recorded_frames
 from topnav.runtime import alive_key
-
-log = logging.getLogger("topnav.tasks")
-
-Progress = Callable[[str], None]
 
 
 class TaskError(RuntimeError):
@@ -112,7 +109,7 @@ def supervise_until(sup: Any, done: Callable[[], bool], timeout_s: float, what: 
 
 def teach(flow: Dataflow, scene: str, route: str, out: Path, seed: int = 0,
           teleop: bool = False, timeout_s: float = 1800.0,
-          progress: Progress = log.info) -> dict[str, Any]:
+          progress: Progress = QUIET) -> dict[str, Any]:
     """Drive ``route`` (scripted expert, or a human with ``teleop``) and record it to ``out``."""
     driver = "teleop" if teleop else "expert"
     flow = flow.with_params(
@@ -125,15 +122,14 @@ def teach(flow: Dataflow, scene: str, route: str, out: Path, seed: int = 0,
     with running(flow, ["recorder", driver, "camera"], out.parent / "logs") as (sup, session):
         traj = Trajectory(session, flow)
         ready = observer_ready(session, flow)
-        last = [0]
+        with progress.bar(f"teach {scene}/{route}", unit="frame") as bar:
 
-        def finished() -> bool:
-            if len(traj.poses) >= last[0] + 50:
-                last[0] = len(traj.poses)
-                progress(f"teach {scene}/{route}: {last[0]} frames")
-            return "finish" in traj.actions.values()
+            def finished() -> bool:
+                if len(traj.poses) != bar.n:
+                    advance(bar, len(traj.poses), m=f"{traj.length_m():.1f}")
+                return "finish" in traj.actions.values()
 
-        supervise_until(sup, finished, timeout_s, f"teach {scene}/{route}")
+            supervise_until(sup, finished, timeout_s, f"teach {scene}/{route}")
         ready.undeclare()
         time.sleep(0.5)  # let the recorder write the last frame
         traj.close()
@@ -144,19 +140,23 @@ def teach(flow: Dataflow, scene: str, route: str, out: Path, seed: int = 0,
 def memory_from_recording(recording: Path, eps_select: float = EPS_SELECT,
                           embedder: str = "efficientnet-lite0",
                           backends: tuple[str, ...] = (DEFAULT_BACKEND,),
-                          progress: Progress = log.info) -> Any:
+                          progress: Progress = QUIET) -> Any:
     """Visual memory (Algorithm A2) of a recorded traversal, with cached keyframe features."""
     from topnav.embedding import make_embedder
     from topnav.features import make_backend
     from topnav.memory import build_visual_memory
 
-    frames = list(recorded_frames(recording))
+    with progress.bar(f"memory: reading {Path(recording).name}", unit="frame") as bar:
+        frames = []
+        for frame in recorded_frames(recording):
+            frames.append(frame)
+            bar.update()
     if not frames:
         raise TaskError(f"{recording}: no camera/rgbd frames in this recording")
     model = make_embedder(embedder)
     rgb = np.stack([f["rgb"] for f in frames])
+    progress(f"memory: embedding {len(frames)} frames of {recording}")
     embeddings = model.embed(rgb)  # batched inside the embedder
-    progress(f"memory: embedded {len(frames)} frames of {recording}")
     memory = build_visual_memory(
         rgb=rgb,
         depth=np.stack([f["depth"] for f in frames]),
@@ -164,16 +164,27 @@ def memory_from_recording(recording: Path, eps_select: float = EPS_SELECT,
         poses_gt=np.stack([f["pose_gt"] for f in frames]),
         meta={"embedder": model.name, "source": str(recording)})
     for name in backends:
-        backend = make_backend(name)
-        memory.set_keyframe_features(name, [backend.extract(im) for im in memory.rgb])
-        progress(f"memory: {name} features of {len(memory)} keyframes")
+        memory.set_keyframe_features(name, keyframe_features(make_backend(name), memory.rgb,
+                                                             f"memory: {name} features",
+                                                             progress))
     return memory
+
+
+def keyframe_features(backend: Any, images: np.ndarray, what: str,
+                      progress: Progress = QUIET) -> list[Any]:
+    """``backend.extract`` of each keyframe image, with a bar."""
+    with progress.bar(what, total=len(images), unit="keyframe") as bar:
+        features = []
+        for image in images:
+            features.append(backend.extract(image))
+            bar.update()
+    return features
 
 
 def build_memory(recording: Path, out: Path, eps_select: float = EPS_SELECT,
                  embedder: str = "efficientnet-lite0",
                  backends: tuple[str, ...] = (DEFAULT_BACKEND,),
-                 progress: Progress = log.info) -> dict[str, Any]:
+                 progress: Progress = QUIET) -> dict[str, Any]:
     """:func:`memory_from_recording`, saved to ``out``; returns a summary."""
     memory = memory_from_recording(recording, eps_select, embedder, backends, progress)
     memory.save(out)
@@ -186,8 +197,7 @@ def build_map(sources: list[Path], out: Path, eps_select: float = EPS_SELECT,
               eps_visual: float = EPS_VISUAL, eps_z: float = EPS_Z_M,
               eps_lateral: float = EPS_LATERAL, backend: str = DEFAULT_BACKEND,
               mode: str = "robust", symmetric: bool = True,
-              progress: Progress = log.info,
-              pairs_progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+              progress: Progress = QUIET) -> dict[str, Any]:
     """Topological map (Algorithm A3) of teach recordings and/or visual memories.
 
     Every source becomes a visual memory (a recording through A2 with ``eps_select``; a
@@ -213,8 +223,9 @@ def build_map(sources: list[Path], out: Path, eps_select: float = EPS_SELECT,
         mem = (VisualMemory.load(src) if Path(src).is_dir()
                else memory_from_recording(Path(src), eps_select, backends=(), progress=progress))
         if backend not in mem.features:
-            progress(f"map: extracting {backend} features of {len(mem)} keyframes of {src}")
-            mem.set_keyframe_features(backend, [registrar.features(im) for im in mem.rgb])
+            mem.set_keyframe_features(backend, keyframe_features(
+                registrar.backend, mem.rgb, f"map: {backend} features of {Path(src).name}",
+                progress))
         memories.append(mem)
     keyframes, spans = merge_memories(memories, [str(s) for s in sources], backend)
     feats = keyframes.keyframe_features(backend)
@@ -232,9 +243,15 @@ def build_map(sources: list[Path], out: Path, eps_select: float = EPS_SELECT,
 
     progress(f"map: {len(keyframes)} keyframes from {len(sources)} memories; registering the "
              f"pairs with cosine similarity above {eps_visual}")
-    G = build_topological_map(keyframes.embeddings, pose, eps_visual, eps_z, eps_lateral,
-                              progress=pairs_progress, nodes=nodes, symmetric=symmetric,
-                              joined=teach_pairs(spans))
+    with progress.bar("map: registering pairs", unit="pair") as bar:
+
+        def registered(done: int, total: int) -> None:
+            bar.total = total
+            advance(bar, done)
+
+        G = build_topological_map(keyframes.embeddings, pose, eps_visual, eps_z, eps_lateral,
+                                  progress=registered, nodes=nodes, symmetric=symmetric,
+                                  joined=teach_pairs(spans))
     teach = add_teach_edges(G, spans, keyframes.embeddings)
     G.graph.update(memories=spans, teach_edges=teach, feature_backend=backend, mode=mode,
                    embedder=keyframes.meta.get("embedder"), eps_select=eps_select,
@@ -259,11 +276,13 @@ def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
                  edits: dict[str, list[list[float]]] | None = None,
                  expert: dict[str, Any] | None = None, route: bool = False,
                  during: Callable[[Any, Any, list[dict[str, Any]]], None] | None = None,
-                 ) -> tuple[list[dict[str, Any]], Trajectory]:
+                 goal_xy: Any = None) -> tuple[list[dict[str, Any]], Trajectory]:
     """Run ``operators`` (the map operator serving ``map_path`` besides, as one route with
     ``route``) until the planner finishes or stops; the planner's events of this run and the
     trajectory. ``during(supervisor, session, events)`` is called while it runs (a fault
-    bench's hand)."""
+    bench's hand). Progress: the events as lines, and a bar of the steps with the active
+    node, the distance to ``goal_xy`` (ground truth, where the sim gives it) and the
+    recoveries so far."""
     run = uuid.uuid4().hex[:12]
     name = map_name(str(map_path))
     operators = ["map", *operators]
@@ -284,26 +303,52 @@ def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
         traj = Trajectory(session, flow, run)
         ready = observer_ready(session, flow)
         seen: list[dict[str, Any]] = []
+        with progress.bar(what, unit="step") as bar:
 
-        def ended() -> bool:
-            while not events.empty():
-                ev = events.get()
-                if ev["detail"].get("run") != run:
-                    continue  # another run's planner on the same hub
-                seen.append(ev)
-                line = describe_event(ev)
-                if line:
-                    progress(f"{what}: {line}")
-            if during is not None:
-                during(sup, session, seen)
-            return any(e["event"] in ("finished", "stopped") for e in seen)
+            def ended() -> bool:
+                while not events.empty():
+                    ev = events.get()
+                    if ev["detail"].get("run") != run:
+                        continue  # another run's planner on the same hub
+                    seen.append(ev)
+                    # A bar shows the active keyframe; without one, its line does.
+                    if ev["event"] != "keyframe" or not progress.bars:
+                        progress(f"{what}: {describe_event(ev)}")
+                steps = max(len(traj.poses) - 1, 0)
+                if steps != bar.n:
+                    advance(bar, steps, **run_status(seen, traj, goal_xy))
+                if during is not None:
+                    during(sup, session, seen)
+                return any(e["event"] in ("finished", "stopped") for e in seen)
 
-        supervise_until(sup, ended, timeout_s, what)
+            supervise_until(sup, ended, timeout_s, what)
         ready.undeclare()
         time.sleep(0.5)
         inbox.close()
         traj.close()
     return seen, traj
+
+
+def run_status(events: list[dict[str, Any]], traj: Trajectory, goal_xy: Any = None
+               ) -> dict[str, Any]:
+    """A running task at a glance: the active node and its position on the path, the
+    ground-truth distance to the goal (None without ``goal_xy`` or poses), the recoveries."""
+    node = position = length = None
+    for ev in reversed(events):
+        d = ev["detail"]
+        if node is None and ev["event"] in ("keyframe", "localized", "replanned"):
+            node = d["keyframe"]
+            position = d.get("index", 0 if ev["event"] == "localized" else 1)
+        if ev["event"] in ("localized", "replanned"):
+            length = len(d.get("path") or [])
+            break
+    distance = None
+    if goal_xy is not None and traj.poses:
+        last = traj.poses[max(traj.poses)]
+        distance = f"{float(np.hypot(*(np.asarray(last[:2]) - goal_xy[:2]))):.2f} m"
+    return {"node": node,
+            "path": None if position is None or length is None else f"{position}/{length}",
+            "goal": distance, "recoveries": sum(e["event"] == "recovery" for e in events)}
 
 
 # Start jitter for retraces (``jitter=True``): the repeat starts exactly where the teacher did,
@@ -327,7 +372,7 @@ def jittered_start(pose: Any, rng: np.random.Generator) -> tuple[float, float, f
 def retrace(flow: Dataflow, scene: str, memory: Path, out: Path, seed: int = 0,
             start: tuple[float, float, float] | None = None, explore: float = 0.0,
             explore_seed: int = 0, jitter: bool = False, teleop: bool = False,
-            timeout_s: float = 3600.0, progress: Progress = log.info) -> dict[str, Any]:
+            timeout_s: float = 3600.0, progress: Progress = QUIET) -> dict[str, Any]:
     """Manual path retracing (paper 4.1.3): a training CSV, labelled by the ground-truth
     expert, or by a human at the keyboard with ``teleop``.
 
@@ -349,7 +394,7 @@ def retrace(flow: Dataflow, scene: str, memory: Path, out: Path, seed: int = 0,
         out.parent / "logs", timeout_s, progress, memory,
         {"driver": labeller, "dataset": str(out), "localize": False, "explore": explore,
          "seed": explore_seed},
-        f"retrace {scene}", route=True,
+        f"retrace {scene}", route=True, goal_xy=mem.poses_gt[-1],
         expert=None if teleop else {"scene": scene, "seed": seed, "route": "",
                                     "memory": str(memory)})
     end = events[-1] if events else {"event": "none", "detail": {}}
@@ -361,7 +406,7 @@ def retrace(flow: Dataflow, scene: str, memory: Path, out: Path, seed: int = 0,
 def repeat(flow: Dataflow, scene: str, memory: Path, seed: int = 0,
            start: tuple[float, float, float] | None = None, recording: Path | None = None,
            model: str | None = None, timeout_s: float = 3600.0,
-           progress: Progress = log.info,
+           progress: Progress = QUIET,
            edits: dict[str, list[list[float]]] | None = None) -> dict[str, Any]:
     """Follow a visual memory autonomously (paper tasks 1 and 2) and score it."""
     from topnav.memory import VisualMemory
@@ -377,7 +422,7 @@ def repeat(flow: Dataflow, scene: str, memory: Path, seed: int = 0,
     log_dir = (recording.parent if recording is not None else Path(memory)) / "logs"
     events, traj = _run_planner(flow, NAVIGATION_OPERATORS, scene, seed, start, recording,
                                 log_dir, timeout_s, progress, memory, planner,
-                                f"repeat {scene}", edits, route=True)
+                                f"repeat {scene}", edits, route=True, goal_xy=mem.poses_gt[-1])
     end = events[-1] if events else {"event": "none", "detail": {}}
     poses = traj.ordered()
     goal = mem.poses_gt[-1]
@@ -396,7 +441,7 @@ def repeat(flow: Dataflow, scene: str, memory: Path, seed: int = 0,
 def navigate(flow: Dataflow, scene: str, map_dir: Path, goal: int,
              start: tuple[float, float, float], seed: int = 0, recording: Path | None = None,
              model: str | None = None, max_steps: int = 3000, timeout_s: float = 3600.0,
-             progress: Progress = log.info,
+             progress: Progress = QUIET,
              edits: dict[str, list[list[float]]] | None = None,
              during: Callable[[Any, Any, list[dict[str, Any]]], None] | None = None,
              ) -> dict[str, Any]:
@@ -410,10 +455,12 @@ def navigate(flow: Dataflow, scene: str, map_dir: Path, goal: int,
     if model is not None:
         flow = flow.with_params(policy={"model": model})
     planner = {"goal": int(goal), "driver": "navigator", "max_steps": max_steps}
+    poses_gt = topo.keyframes.poses_gt
     log_dir = (recording.parent if recording is not None else Path(map_dir)) / "logs"
     events, traj = _run_planner(flow, NAVIGATION_OPERATORS, scene, seed, start, recording,
                                 log_dir, timeout_s, progress, map_dir, planner,
-                                f"navigate {scene}", edits, during=during)
+                                f"navigate {scene}", edits, during=during,
+                                goal_xy=None if poses_gt is None else poses_gt[goal])
     end = events[-1] if events else {"event": "none", "detail": {}}
     poses = traj.ordered()
     result: dict[str, Any] = {
@@ -457,56 +504,12 @@ def recoveries(events: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-def describe_event(ev: dict[str, Any]) -> str:
-    """One planner event as a short line for people; '' for the ones not worth a line."""
-    d, seq, what = ev["detail"], ev["seq"], ev["event"]
-    if what == "keyframe":
-        where = f" (path position {d['index']})" if "index" in d else ""
-        return f"step {seq}  keyframe {d['keyframe']} is next{where}"
-    if what == "localized":
-        path = d.get("path") or []
-        return (f"step {seq}  localized at node {d['keyframe']} (cost {d.get('cost')}); "
-                f"path of {len(path)} nodes to {path[-1] if path else '?'}")
-    if what == "relocalizing":
-        return f"step {seq}  {d['reason']}: turning {d['action']} ({d['turn']})"
-    if what == "relocalize":
-        return f"step {seq}  relocalizing (attempt {d['attempt']}): {d['reason']}"
-    if what == "recovery":
-        extra = f" {d['similarity']:.2f}" if "similarity" in d else ""
-        return (f"step {seq}  {d['cause'].replace('_', ' ')}{extra} at node {d['keyframe']} "
-                f"-> {d['action']}")
-    if what == "edge_removed":
-        return f"step {seq}  edge {d['from']} -> {d['to']} removed ({d['cause']})"
-    if what == "replanned":
-        return f"step {seq}  replanned from node {d['from']}: {len(d['path'])} nodes to go"
-    if what == "finished":
-        return f"step {seq}  finished at keyframe {d['keyframe']}"
-    if what == "stopped":
-        return f"step {seq}  stopped: {d['reason']}"
-    if what == "stale":
-        return (f"step {seq}  waiting (no motion): {', '.join(d['inputs'])} late over the "
-                f"{d['deadline_s']:g} s deadline")
-    if what == "resumed":
-        return (f"step {seq}  inputs back after {d['after_s']:.1f} s: going on" if "after_s" in d
-                else f"step {seq}  the camera is good again after {d['after_frames']} frames")
-    if what == "sensor_fault":
-        return f"step {seq}  holding still: {d['fault']} ({d['frames']} frames)"
-    if what == "started":
-        return f"step {seq}  started ({d['keyframes']} keyframes, driver {d['driver']})"
-    if what == "guide":
-        if not d.get("ok"):
-            return f"step {seq}  keyframe {d['keyframe']}: not registered, turn to find it"
-        return (f"step {seq}  keyframe {d['keyframe']}: {d['ahead_m']:.2f} m ahead, "
-                f"{d['right_m']:.2f} m right, you are turned {d['yaw_deg']:.0f} deg from it")
-    return f"step {seq}  {what}"
-
-
 NAVIGATION_OPERATORS = ["embedding", "registration", "policy", "watchdog", "planner"]
 
 
 def teach_and_repeat(flow: Dataflow, scene: str, route: str, out: Path, seed: int = 0,
                      eps_select: float = EPS_SELECT, plot: bool = True,
-                     progress: Progress = log.info) -> dict[str, Any]:
+                     progress: Progress = QUIET) -> dict[str, Any]:
     """The paper's tasks 1 and 2 end to end: teach ``route``, build its memory (A2) with the
     flow's registration backend's features, repeat it from the route's start.
 

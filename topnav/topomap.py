@@ -307,3 +307,12 @@ def merge_memories(memories: Sequence[VisualMemory], sources: Sequence[str],
         merged.set_keyframe_features(
             backend, [f for m in memories for f in m.keyframe_features(backend)])
     return merged, spans
+
+
+def load_keyframes(path: PathLike, route: bool = False) -> tuple[VisualMemory, nx.DiGraph | None]:
+    """(keyframes, graph) of a map folder, or (memory, None) of a memory folder (or of a map
+    folder served as a route: its keyframes files are a memory's)."""
+    if not route and (Path(path) / GRAPH_FILE).is_file():
+        topo = TopologicalMap.load(path)
+        return topo.keyframes, topo.graph
+    return VisualMemory.load(path), None

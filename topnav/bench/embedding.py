@@ -25,19 +25,22 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import time
 from typing import Any
 
 import numpy as np
 
 from topnav.params import D_STEP_M, THETA_STEP_RAD
+from topnav.progress import Progress
 
 EPS_SELECT_GRID = (0.90, 0.92, 0.95)
 
 
+PROGRESS = Progress()  # this bench's lines on stderr
+
+
 def log(msg: str) -> None:
-    print(f"[bench embedding] {msg}", file=sys.stderr, flush=True)
+    PROGRESS(f"[bench embedding] {msg}")
 
 
 def pose_cost(pose: np.ndarray, poses: np.ndarray) -> np.ndarray:

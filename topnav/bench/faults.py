@@ -28,7 +28,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from topnav.cli.common import add_dataflow_args, load_flow, say
+from topnav.cli.common import add_dataflow_args, add_progress_args, load_flow, progress_of
+from topnav.progress import Progress
 
 FAULTS = ("none", "kill camera", "kill embedding", "kill registration", "kill policy",
           "kill watchdog", "kill planner", "kill recorder", "perception-pause")
@@ -38,8 +39,8 @@ PAUSE_S = 2.0
 class Injector:
     """The ``during`` hook of a navigation: injects ``fault`` once, watches the bus."""
 
-    def __init__(self, fault: str, at_step: int) -> None:
-        self.fault, self.at_step = fault, at_step
+    def __init__(self, fault: str, at_step: int, progress: Progress) -> None:
+        self.fault, self.at_step, self.progress = fault, at_step, progress
         self.t_fault: float | None = None
         self.seq_fault: int | None = None
         self.resumed_pause = False
@@ -82,10 +83,11 @@ class Injector:
                 pid = sup.pid(name)
                 if pid is not None:
                     os.kill(pid, signal.SIGKILL)
-                say(f"bench faults: SIGKILL {name} (pid {pid}) after frame {last}")
+                self.progress(f"bench faults: SIGKILL {name} (pid {pid}) after frame {last}")
             else:
                 self._signal(sup, signal.SIGSTOP)
-                say(f"bench faults: perception stopped for {PAUSE_S:g} s after frame {last}")
+                self.progress(f"bench faults: perception stopped for {PAUSE_S:g} s after "
+                              f"frame {last}")
         if (self.fault == "perception-pause" and self.t_fault is not None
                 and not self.resumed_pause and time.monotonic() - self.t_fault >= PAUSE_S):
             self._signal(sup, signal.SIGCONT)
@@ -142,6 +144,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--out", type=Path, default=Path("out/bench-faults"))
     parser.add_argument("--json", action="store_true")
     add_dataflow_args(parser, private=True)
+    add_progress_args(parser)
     args = parser.parse_args(argv)
     chosen = [f.strip() for f in args.faults.split(",") if f.strip()]
     unknown = [f for f in chosen if f not in FAULTS]
@@ -154,21 +157,23 @@ def main(argv: list[str]) -> int:
     from topnav.topomap import TopologicalMap
 
     flow = load_flow(args, private=True)
-    summary = teach_scene(flow, DEMO_MAP, args.out / DEMO_MAP.scene, progress=say)
+    progress = progress_of(args)
+    summary = teach_scene(flow, DEMO_MAP, args.out / DEMO_MAP.scene, progress=progress)
     topo = TopologicalMap.load(summary["map"])
     goal = node_of(topo, DEMO_MAP.routes, DEMO_TASK.goal)
     start = start_pose(topo, DEMO_MAP.routes, DEMO_TASK, 0)
     rows = []
+    bar = progress.bar("bench faults", total=len(chosen), unit="task", leave=True)
     for k, fault in enumerate(chosen, start=1):
-        say(f"bench faults [{k}/{len(chosen)}] {fault}")
-        injector = Injector(fault, args.at_step)
+        progress(f"bench faults [{k}/{len(chosen)}] {fault}")
+        injector = Injector(fault, args.at_step, progress)
         recording = args.out / f"faults-{fault.replace(' ', '-')}.mcap"
         for old in [recording, *recording.parent.glob(recording.stem + ".seg*.mcap")]:
             old.unlink(missing_ok=True)
         try:
             result = navigate(flow.with_params(planner={"eps_nav": DEMO_MAP.eps_nav}),
                               DEMO_MAP.scene, Path(summary["map"]), goal, start,
-                              recording=recording, progress=say, during=injector,
+                              recording=recording, progress=progress, during=injector,
                               timeout_s=900.0)
         finally:
             injector.close()
@@ -181,9 +186,11 @@ def main(argv: list[str]) -> int:
                      "messages_lost_in_recording": lost,
                      "stale_events": sum(1 for _, e in injector.events if e == "stale"),
                      "steps": result["steps"], "reason": result["reason"]})
-        say(f"  -> {'finished' if result['finished'] else 'NOT finished'}, goal distance "
-            f"{result['goal_distance_m']} m, recovered after {rows[-1]['recovered_after_s']} s, "
-            f"{lost} messages missing from the recording")
+        progress(f"  -> {'finished' if result['finished'] else 'NOT finished'}, goal distance "
+                 f"{result['goal_distance_m']} m, recovered after "
+                 f"{rows[-1]['recovered_after_s']} s, {lost} messages missing from the recording")
+        bar.update()
+    bar.close()
     report = {"faults": rows}
     print(json.dumps(report) if args.json else json.dumps(report, indent=2))
     return 0

@@ -35,7 +35,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
@@ -45,14 +44,18 @@ import numpy as np
 
 from topnav.infotheory import success_probability, table1_scores
 from topnav.plots import save_figure
+from topnav.progress import Progress
 
 DEFAULT_PNG = "out/bench_features.png"
 # Matchers whose result for (b, a) is exactly that of (a, b) with the sides swapped.
 SYMMETRIC = frozenset({"disk+lightglue"})
 
 
+PROGRESS = Progress()  # this bench's lines on stderr
+
+
 def log(msg: str) -> None:
-    print(f"[bench features] {msg}", file=sys.stderr, flush=True)
+    PROGRESS(f"[bench features] {msg}")
 
 
 def light_directions(n: int) -> np.ndarray:

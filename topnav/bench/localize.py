@@ -37,15 +37,15 @@ from typing import Any
 
 import numpy as np
 
-from topnav.cli.common import say
+from topnav.cli.common import add_progress_args, progress_of
 from topnav.features import DEFAULT_BACKEND
 from topnav.localize import LOCALIZE_TOP_K
+from topnav.progress import QUIET, Progress, advance
 
 STRIDE = 3  # keep every 3rd frame of a drive: one keyframe per 0.75 m or 30 deg at most
 QUERY_OFFSET_M = 0.3
 QUERY_OFFSET_DEG = 15.0
 NEAR_M = 0.5  # ground truth: a pick this close to the query pose is a right place
-PROGRESS_EVERY = 200  # paper mode: a progress line every this many registrations
 STAGES = ("extract", "embed", "select", "register", "localize")
 
 
@@ -70,21 +70,20 @@ def map_frames(env: Any, n: int, stride: int = STRIDE) -> tuple[list[Any], list[
     return frames, [i % len(frames) for i in range(n)]
 
 
-def build_map(env: Any, n: int, registrar: Any, embedder: Any) -> KeyframeMap:
+def build_map(env: Any, n: int, registrar: Any, embedder: Any,
+              progress: Progress = QUIET) -> KeyframeMap:
     """Drive the routes, then extract features and embeddings of each distinct frame once."""
     frames, index = map_frames(env, n)
     used = sorted(set(index))
-    say(f"map: {n} keyframes from {len(used)} distinct frames of {len(env.routes)} routes")
+    progress(f"map: {n} keyframes from {len(used)} distinct frames of {len(env.routes)} "
+             "routes")
     feats: dict[int, Any] = {}
-    t0 = time.perf_counter()
-    for done, i in enumerate(used, 1):
-        feats[i] = registrar.features(frames[i].rgb)
-        if done % 50 == 0 or done == len(used):
-            rate = (time.perf_counter() - t0) / done
-            say(f"map: features {done}/{len(used)} ({1000 * rate:.0f} ms each, "
-                f"{rate * (len(used) - done):.0f} s left)")
+    with progress.bar("map: features", total=len(used), unit="frame") as bar:
+        for i in used:
+            feats[i] = registrar.features(frames[i].rgb)
+            bar.update()
     emb = embedder.embed([frames[i].rgb for i in used])
-    say(f"map: {len(used)} embeddings")
+    progress(f"map: {len(used)} embeddings")
     row = {i: r for r, i in enumerate(used)}
     return KeyframeMap(
         features=[feats[i] for i in index],
@@ -130,7 +129,7 @@ def localize_query(obs: Any, keys: KeyframeMap, registrar: Any, embedder: Any, K
     poses = {}
     for done, i in enumerate(ids, 1):
         poses[i] = registrar.register(feats, obs.depth, keys.features[i], keys.depth[i], K)
-        if progress is not None and done % PROGRESS_EVERY == 0:
+        if progress is not None:
             progress(done)
     t.append(time.perf_counter())
     pick = localize(poses)
@@ -162,7 +161,7 @@ def summarize(picks: list[int | None], reference: list[int | None], times: list[
 
 
 def run(n: int, queries: int, k: int, sweep: list[int], scene: str, seed: int,
-        backend: str) -> dict[str, Any]:
+        backend: str, progress: Progress = QUIET) -> dict[str, Any]:
     """The benchmark as a JSON-ready dict."""
     import torch
 
@@ -177,32 +176,36 @@ def run(n: int, queries: int, k: int, sweep: list[int], scene: str, seed: int,
     env = make_env(scene, seed=seed)
     try:
         K = env.intrinsics
-        keys = build_map(env, n, registrar, embedder)
+        keys = build_map(env, n, registrar, embedder, progress)
         obs = draw_queries(env, keys.poses, queries, np.random.default_rng(seed))
     finally:
         env.close()
     # Warm-up (first calls build kernels and caches): not part of any query's time.
     localize_query(obs[0], keys, registrar, embedder, K, 1)
     prepare_s = time.perf_counter() - start
-    say(f"prepared in {prepare_s:.0f} s; {queries} queries, default k={k}, paper all {n}")
+    progress(f"prepared in {prepare_s:.0f} s; {queries} queries, default k={k}, paper all {n}")
 
     ks = sorted({k, *sweep})
     picks: dict[int, list[int | None]] = {kk: [] for kk in [*ks, 0]}
     times: dict[int, list[dict[str, float]]] = {kk: [] for kk in [*ks, 0]}
+    bar = progress.bar("queries", total=queries, unit="query", leave=True)
     for q, o in enumerate(obs, 1):
-
-        def progress(done: int, q: int = q) -> None:
-            say(f"query {q}/{queries} paper: {done}/{n} registered")
-
         for kk in [*ks, 0]:  # 0: paper mode, last
-            pick, t = localize_query(o, keys, registrar, embedder, K, kk,
-                                     progress if kk == 0 else None)
+            if kk:
+                pick, t = localize_query(o, keys, registrar, embedder, K, kk)
+            else:
+                with progress.bar(f"query {q} paper", total=n, unit="pair") as paper_bar:
+                    pick, t = localize_query(o, keys, registrar, embedder, K, kk,
+                                             lambda done, b=paper_bar: advance(b, done))
             picks[kk].append(pick)
             times[kk].append(t)
         shown = ", ".join(f"k={kk} {1000 * sum(times[kk][-1][s] for s in STAGES):.0f} ms "
                           f"pick {_name(picks[kk][-1])}" for kk in ks)
         paper_s = sum(times[0][-1][s] for s in STAGES)
-        say(f"query {q}/{queries}: {shown}; paper {paper_s:.1f} s pick {_name(picks[0][-1])}")
+        progress(f"query {q}/{queries}: {shown}; paper {paper_s:.1f} s pick "
+                 f"{_name(picks[0][-1])}")
+        bar.update()
+    bar.close()
 
     query_poses = np.array([o.pose for o in obs])
     summary = {kk: summarize(picks[kk], picks[0], times[kk], keys, query_poses)
@@ -257,6 +260,7 @@ def main(argv: list[str]) -> int:
                         help=f"registration backend, one of {', '.join(BACKENDS)}")
     parser.add_argument("--threads", type=int, default=0,
                         help="torch intra-op threads (0: torch's default)")
+    add_progress_args(parser)
     args = parser.parse_args(argv)
     try:
         sweep = [int(v) for v in args.sweep.split(",") if v]
@@ -270,7 +274,8 @@ def main(argv: list[str]) -> int:
         import torch
 
         torch.set_num_threads(args.threads)
-    out = run(args.keyframes, args.queries, args.k, sweep, args.scene, args.seed, args.backend)
+    out = run(args.keyframes, args.queries, args.k, sweep, args.scene, args.seed, args.backend,
+              progress_of(args))
     if args.json:
         print(json.dumps(out))
         return 0

@@ -35,7 +35,13 @@ from topnav.bus import (
     POLICY_KEY,
     REGISTRATION_KEY,
 )
-from topnav.cli.common import add_dataflow_args, add_scene_args, load_flow, say
+from topnav.cli.common import (
+    add_dataflow_args,
+    add_progress_args,
+    add_scene_args,
+    load_flow,
+    progress_of,
+)
 from topnav.features import DEFAULT_BACKEND
 from topnav.params import EPS_SELECT
 
@@ -100,6 +106,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--keep", type=Path, default=None, help="keep the runs in this folder")
     add_dataflow_args(parser, private=True)
+    add_progress_args(parser)
     args = parser.parse_args(argv)
     from topnav.tasks import teach_and_repeat
 
@@ -108,7 +115,7 @@ def main(argv: list[str]) -> int:
         work = args.keep or Path(tmp)
         result = teach_and_repeat(flow, args.env, args.route, work, seed=args.seed,
                                   eps_select=args.eps_select, plot=False,
-                                  progress=say)["repeat"]
+                                  progress=progress_of(args))["repeat"]
         latencies = stage_latencies(result["recording"])
     report = {"scene": args.env, "route": args.route, "backend": args.backend,
               "finished": result["finished"], "steps": result["steps"],

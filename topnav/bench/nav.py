@@ -26,7 +26,15 @@ from typing import Any
 
 import numpy as np
 
-from topnav.cli.common import add_dataflow_args, load_flow, say
+from topnav.cli.common import (
+    add_dataflow_args,
+    add_progress_args,
+    add_video_args,
+    load_flow,
+    progress_of,
+    write_run_video,
+)
+from topnav.progress import Progress
 
 SUCCESS_M = 0.25
 PAPER_TABLE = {  # the paper's Table 2: goal distance (m), trajectory (m), recovery
@@ -61,21 +69,27 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def paper_suite(flow: Any, out: Path, seed: int, only: list[int] | None) -> dict[str, Any]:
+def paper_suite(flow: Any, out: Path, seed: int, only: list[int] | None,
+                progress: Progress, video: bool = False) -> dict[str, Any]:
     from topnav.files import atomic_write_bytes
     from topnav.scenarios import PAPER_TASKS, run_task
 
     tasks = [t for t in PAPER_TASKS if not only or t.number in only]
-    for k, task in enumerate(tasks, start=1):
-        say(f"bench nav paper [{k}/{len(tasks)}] task {task.number}: {task.scene}, {task.what}")
-        t0 = time.monotonic()
-        row = run_task(flow, task, out, seed=seed, progress=say)
-        row["wall_s"] = round(time.monotonic() - t0, 1)
-        row.pop("detail")
-        atomic_write_bytes(out / f"task{task.number}.json", json.dumps(row).encode())
-        say(f"  -> {'finished' if row['finished'] else 'NOT finished'}, goal distance "
-            f"{row['goal_distance_m']} m, {row['trajectory_m']} m driven, recovery "
-            f"{row['recovery']} ({row['wall_s']} s)")
+    with progress.bar("bench nav paper", total=len(tasks), unit="task", leave=True) as bar:
+        for k, task in enumerate(tasks, start=1):
+            progress(f"bench nav paper [{k}/{len(tasks)}] task {task.number}: {task.scene}, "
+                     f"{task.what}")
+            t0 = time.monotonic()
+            row = run_task(flow, task, out, seed=seed, progress=progress)
+            if video:
+                row["video"] = write_run_video(Path(row["recording"]), progress)
+            row["wall_s"] = round(time.monotonic() - t0, 1)
+            row.pop("detail")
+            atomic_write_bytes(out / f"task{task.number}.json", json.dumps(row).encode())
+            progress(f"  -> {'finished' if row['finished'] else 'NOT finished'}, goal distance "
+                     f"{row['goal_distance_m']} m, {row['trajectory_m']} m driven, recovery "
+                     f"{row['recovery']} ({row['wall_s']} s)")
+            bar.update()
     # The table holds every task of the suite whose row is in ``out``: those just run and,
     # with --only, the others' rows from earlier runs into the same folder.
     rows = [json.loads((out / f"task{t.number}.json").read_text()) for t in PAPER_TASKS
@@ -103,7 +117,8 @@ def random_start(scene: str, seed: int, near: np.ndarray, rng: np.random.Generat
 
 
 def random_suite(flow: Any, out: Path, seed: int, count: int, task_seed: int,
-                 max_path: int, resume: bool = False) -> dict[str, Any]:
+                 max_path: int, progress: Progress, resume: bool = False,
+                 video: bool = False) -> dict[str, Any]:
     import networkx as nx
 
     from topnav.files import atomic_write_bytes
@@ -114,10 +129,12 @@ def random_suite(flow: Any, out: Path, seed: int, count: int, task_seed: int,
     rng = np.random.default_rng(task_seed)
     scenes = list(SCENE_MAPS)
     rows = []
+    bar = progress.bar("bench nav random", total=count, unit="task", leave=True)
     for k in range(count):
+        bar.update(k - bar.n)
         scene = scenes[k % len(scenes)]
         spec = SCENE_MAPS[scene]
-        summary = teach_scene(flow, spec, out / scene, seed=seed, progress=say)
+        summary = teach_scene(flow, spec, out / scene, seed=seed, progress=progress)
         topo = TopologicalMap.load(summary["map"])
         G = topo.graph
         for _ in range(100):
@@ -128,9 +145,9 @@ def random_suite(flow: Any, out: Path, seed: int, count: int, task_seed: int,
                 break
         goal = int(rng.choice(goals))
         start = random_start(scene, seed, topo.keyframes.poses_gt[node], rng)
-        say(f"bench nav random [{k + 1}/{count}] {scene}: near node {node}, start "
-            f"({start[0]:.2f}, {start[1]:.2f}, {math.degrees(start[2]):.0f} deg), goal node "
-            f"{goal} ({lengths[goal]} edges away)")
+        progress(f"bench nav random [{k + 1}/{count}] {scene}: near node {node}, start "
+                 f"({start[0]:.2f}, {start[1]:.2f}, {math.degrees(start[2]):.0f} deg), goal "
+                 f"node {goal} ({lengths[goal]} edges away)")
         row_file = out / f"random-{k}-{scene}.json"
         task = {"task": k, "env": scene, "near_node": node,
                 "start": [round(v, 3) for v in start], "goal": goal,
@@ -139,12 +156,14 @@ def random_suite(flow: Any, out: Path, seed: int, count: int, task_seed: int,
             row = json.loads(row_file.read_text())
             if all(row.get(key) == value for key, value in task.items()):
                 rows.append(row)
-                say(f"  -> {'success' if row['success'] else 'failure'} (kept from {row_file})")
+                progress(f"  -> {'success' if row['success'] else 'failure'} (kept from "
+                         f"{row_file})")
                 continue
         t0 = time.monotonic()
+        recording = out / f"random-{k}-{scene}.mcap"
         result = navigate(flow.with_params(planner={"eps_nav": spec.eps_nav}), scene,
                           Path(summary["map"]), goal, start, seed=seed,
-                          recording=out / f"random-{k}-{scene}.mcap", progress=say)
+                          recording=recording, progress=progress)
         result.pop("trajectory")
         ok = bool(result["finished"] and result["goal_distance_m"] is not None
                   and result["goal_distance_m"] <= SUCCESS_M)
@@ -153,10 +172,14 @@ def random_suite(flow: Any, out: Path, seed: int, count: int, task_seed: int,
                "trajectory_m": result["trajectory_m"], "steps": result["steps"],
                "recoveries": len(result["recoveries"]), "reason": result["reason"],
                "wall_s": round(time.monotonic() - t0, 1)}
+        if video:
+            row["video"] = write_run_video(recording, progress)
         atomic_write_bytes(row_file, json.dumps(row).encode())
         rows.append(row)
-        say(f"  -> {'success' if ok else 'failure'}: goal distance {result['goal_distance_m']}"
-            f" m, {result['reason'] or 'finished'}")
+        progress(f"  -> {'success' if ok else 'failure'}: goal distance "
+                 f"{result['goal_distance_m']} m, {result['reason'] or 'finished'}")
+    bar.update(count - bar.n)
+    bar.close()
     steps_per_m = [r["steps"] / r["trajectory_m"] for r in rows if r["trajectory_m"] > 0]
     summary = summary_of(rows)
     summary["steps_per_m"] = round(float(np.median(steps_per_m)), 2) if steps_per_m else None
@@ -180,7 +203,9 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--out", type=Path, default=Path("out/bench-nav"),
                         help="folder for recordings, memories, maps and plots (reused)")
     parser.add_argument("--json", action="store_true")
+    add_video_args(parser)
     add_dataflow_args(parser, private=True)
+    add_progress_args(parser)
     args = parser.parse_args(argv)
     try:
         only = [int(t) for t in args.only.split(",") if t.strip()]
@@ -191,10 +216,10 @@ def main(argv: list[str]) -> int:
     flow = load_flow(args, private=True)
     args.out.mkdir(parents=True, exist_ok=True)
     if args.suite == "paper":
-        report = paper_suite(flow, args.out, args.seed, only)
+        report = paper_suite(flow, args.out, args.seed, only, progress_of(args), args.video)
     else:
         report = random_suite(flow, args.out, args.seed, args.tasks, args.task_seed,
-                              args.max_path, args.resume)
+                              args.max_path, progress_of(args), args.resume, args.video)
     print(json.dumps(report) if args.json else json.dumps(report, indent=2))
     return 0
 

@@ -16,18 +16,18 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import time
 from typing import Any
 
 import numpy as np
 
+from topnav.progress import Progress
+
 MAX_DIST_M = 1.0
 MAX_YAW_DEG = 40.0
 
 
-def _log(msg: str) -> None:
-    print(msg, file=sys.stderr, flush=True)
+_log = Progress()  # this bench's lines on stderr
 
 
 def route_poses(scene: str, seed: int) -> list[np.ndarray]:

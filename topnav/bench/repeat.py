@@ -17,7 +17,14 @@ import sys
 import time
 from pathlib import Path
 
-from topnav.cli.common import add_dataflow_args, load_flow, say
+from topnav.cli.common import (
+    add_dataflow_args,
+    add_progress_args,
+    add_video_args,
+    load_flow,
+    progress_of,
+    write_run_video,
+)
 from topnav.params import EPS_SELECT
 
 ROUTES = ("apartment/left", "apartment/right", "room/left", "castle/gallery",
@@ -56,27 +63,37 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--out", type=Path, default=Path("out/bench-repeat"),
                         help="folder for recordings, memories and plots")
     parser.add_argument("--json", action="store_true")
+    add_video_args(parser)
     add_dataflow_args(parser, private=True)
+    add_progress_args(parser)
     args = parser.parse_args(argv)
     from topnav.plots import plot_goal_distances
     from topnav.tasks import teach_and_repeat
 
     flow = load_flow(args, private=True)
+    progress = progress_of(args)
     rows = []
+    bar = progress.bar("bench repeat", total=len(args.routes), unit="route", leave=True)
     for k, (scene, route) in enumerate(args.routes, start=1):
-        say(f"bench repeat [{k}/{len(args.routes)}] {scene}/{route}")
+        progress(f"bench repeat [{k}/{len(args.routes)}] {scene}/{route}")
         t0 = time.monotonic()
         stages = teach_and_repeat(flow, scene, route, args.out, seed=args.seed,
-                                  eps_select=args.eps_select, progress=say)
+                                  eps_select=args.eps_select, progress=progress)
         result = stages["repeat"]
+        if args.video:
+            result["video"] = write_run_video(Path(result["recording"]), progress)
         rows.append({"scene": scene, "route": route, "finished": result["finished"],
                      "goal_distance_m": result["goal_distance_m"], "steps": result["steps"],
                      "trajectory_m": result["trajectory_m"],
                      "taught_m": stages["teach"]["trajectory_m"],
                      "keyframes": stages["memory"]["keyframes"],
                      "end": result["end"], "png": result["png"],
+                     **({"video": result["video"]} if args.video else {}),
                      "wall_s": round(time.monotonic() - t0, 1)})
-        say(f"  -> finished {result['finished']}, goal distance {result['goal_distance_m']} m")
+        progress(f"  -> finished {result['finished']}, goal distance "
+                 f"{result['goal_distance_m']} m")
+        bar.update()
+    bar.close()
     png = args.out / "goal_distances.png"
     plot_goal_distances(rows, png, target_m=TARGET_M)
     report = {"routes": rows, "finished": sum(r["finished"] for r in rows),

@@ -18,6 +18,7 @@ COMMANDS: dict[str, str] = {
     "info": "summarise an MCAP recording",
     "play": "republish an MCAP recording on Zenoh",
     "replay": "run a recorded navigation again through today's code; list what differs",
+    "video": "a recorded run as a video: camera, keyframe matches, top-down, captions",
     "teach": "drive a route through the dataflow and record it",
     "memory": "build a visual memory from a recording",
     "retrace": "label a retraced path for navigator training",
@@ -45,6 +46,7 @@ USER_ERRORS = (
     ("topnav.topomap", "MapFileError"), ("topnav.policy", "ModelFileError"),
     ("topnav.policy", "DatasetError"), ("topnav.recording", "RecordingError"),
     ("topnav.tasks", "TaskError"), ("topnav.embedding", "EmbedderUnavailable"),
+    ("topnav.video", "VideoError"),
 )
 
 

@@ -5,14 +5,20 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import time
 import uuid
 from typing import Any
 
+from topnav.progress import Progress
 
-def say(text: str) -> None:
-    """Progress goes to stderr, results to stdout."""
-    print(text, file=sys.stderr, flush=True)
+
+def add_progress_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--quiet", action="store_true",
+                        help="no progress on stderr (bars are drawn on a terminal only)")
+
+
+def progress_of(args: argparse.Namespace) -> Progress:
+    """The command's progress on stderr (results go to stdout); ``--quiet`` silences it."""
+    return Progress(quiet=args.quiet)
 
 
 def add_scene_args(parser: argparse.ArgumentParser) -> None:
@@ -56,31 +62,24 @@ def parse_pose(text: str) -> tuple[float, float, float]:
     return x, y, yaw
 
 
-class ProgressBar:
-    """``bar(done, total)``: a progress bar on stderr (one redrawn line on a terminal, a line
-    per tenth otherwise), with the rate and the time left."""
+def add_video_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--video", action="store_true",
+                        help="also write a video of each run beside its recording (.mp4)")
 
-    def __init__(self, label: str, width: int = 30) -> None:
-        self.label, self.width = label, width
-        self._t0 = time.monotonic()
-        self._tty = sys.stderr.isatty()
-        self._shown = -1
 
-    def __call__(self, done: int, total: int) -> None:
-        if total <= 0:
-            return
-        tenth = done * 10 // total
-        if not self._tty and tenth == self._shown and done != total:
-            return
-        self._shown = tenth
-        elapsed = time.monotonic() - self._t0
-        rate = done / elapsed if elapsed > 0 else 0.0
-        left = (total - done) / rate if rate > 0 else 0.0
-        fill = self.width * done // total
-        line = (f"{self.label} [{'#' * fill}{'.' * (self.width - fill)}] {done}/{total} "
-                f"{rate:.1f}/s, {left:.0f} s left")
-        end = "\n" if not self._tty or done == total else ""
-        print(("\r" if self._tty else "") + line, end=end, file=sys.stderr, flush=True)
+def write_run_video(recording: Any, progress: Progress) -> str:
+    """``--video``: the MP4 of a recorded run, beside it; what it left out goes to stderr."""
+    from topnav.video import write_video
+
+    result = write_video(recording, recording.with_suffix(".mp4"), progress=progress)
+    warn_left_out(result)
+    return result["video"]
+
+
+def warn_left_out(video: dict[str, Any]) -> None:
+    """One stderr line per part of a video that :func:`topnav.video.write_video` left out."""
+    for what in video["left_out"]:
+        print(f"topnav video: left out {what}", file=sys.stderr)
 
 
 def fail(command: str, message: str) -> int:

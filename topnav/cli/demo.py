@@ -13,7 +13,14 @@ import sys
 import time
 from pathlib import Path
 
-from topnav.cli.common import add_dataflow_args, load_flow, say
+from topnav.cli.common import (
+    add_dataflow_args,
+    add_progress_args,
+    add_video_args,
+    load_flow,
+    progress_of,
+    write_run_video,
+)
 from topnav.features import DEFAULT_BACKEND
 
 
@@ -25,16 +32,21 @@ def main(argv: list[str]) -> int:
                         help=f"registration backend (default {DEFAULT_BACKEND}; with sift "
                              "the robot no longer gets past the obstacle)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
+    add_video_args(parser)
     add_dataflow_args(parser)
+    add_progress_args(parser)
     args = parser.parse_args(argv)
     args.set = [f"registration.backend={args.backend}", *args.set]
     from topnav.scenarios import DEMO_MAP, DEMO_TASK, run_task
 
     t0 = time.monotonic()
-    say(f"demo: {DEMO_MAP.scene}, routes {' and '.join(DEMO_MAP.routes)}; then navigate "
+    progress = progress_of(args)
+    progress(f"demo: {DEMO_MAP.scene}, routes {' and '.join(DEMO_MAP.routes)}; then navigate "
         f"{DEMO_TASK.what}")
-    row = run_task(load_flow(args), DEMO_TASK, args.out, seed=args.seed, progress=say)
+    row = run_task(load_flow(args), DEMO_TASK, args.out, seed=args.seed, progress=progress)
     detail = row.pop("detail")
+    if args.video:
+        row["video"] = write_run_video(Path(row["recording"]), progress)
     row["wall_s"] = round(time.monotonic() - t0, 1)
     if args.json:
         print(json.dumps({**row, "detail": detail}))
@@ -52,6 +64,7 @@ def main(argv: list[str]) -> int:
             f"recoveries    {causes}",
             f"recording     {row['recording']}",
             f"plot          {row['png']}",
+            *([f"video         {row['video']}"] if "video" in row else []),
             f"time          {row['wall_s']} s",
         ]))
     return 0 if row["finished"] else 1

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from topnav.cli.common import ProgressBar, fail, say
+from topnav.cli.common import add_progress_args, fail, progress_of
 from topnav.features import BACKENDS, DEFAULT_BACKEND
 from topnav.params import EPS_LATERAL, EPS_SELECT, EPS_VISUAL, EPS_Z_M
 
@@ -40,6 +40,7 @@ def main(argv: list[str]) -> int:
                        help=f"largest lateral / ahead ratio (default {EPS_LATERAL})")
     build.add_argument("--backend", default=DEFAULT_BACKEND, choices=BACKENDS)
     build.add_argument("--json", action="store_true")
+    add_progress_args(build)
     info = sub.add_parser("info", help="what a map holds")
     info.add_argument("map", type=Path)
     info.add_argument("--json", action="store_true")
@@ -63,7 +64,7 @@ def main(argv: list[str]) -> int:
             result = build_map(args.sources, args.out, eps_select=args.eps_select,
                                eps_visual=args.eps_visual, eps_z=args.eps_z,
                                eps_lateral=args.eps_lateral, backend=args.backend,
-                               progress=say, pairs_progress=ProgressBar("map: registering"))
+                               progress=progress_of(args))
             print(json.dumps(result) if args.json else
                   format_info(result) + f"\nwritten     {result['map']} in {result['wall_s']} s")
             return 0
@@ -78,7 +79,7 @@ def main(argv: list[str]) -> int:
         if args.env not in SCENES:
             return fail(command, f"--env {args.env!r}: expected one of {', '.join(SCENES)}")
         plot_topological_map(args.env, args.seed, topo.graph, args.out)
-        say(f"wrote {args.out}")
+        print(f"wrote {args.out}", file=sys.stderr)
         return 0
     except (MapFileError, MemoryFileError, RecordingError, TaskError) as exc:
         return fail(command, str(exc))

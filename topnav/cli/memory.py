@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from topnav.cli.common import say
+from topnav.cli.common import add_progress_args, progress_of
 from topnav.params import EPS_SELECT
 
 
@@ -21,12 +21,13 @@ def main(argv: list[str]) -> int:
     build.add_argument("--backends", default="disk+lightglue,sift",
                        help="local-feature backends whose keyframe features are cached")
     build.add_argument("--out", type=Path, required=True, help="memory directory")
+    add_progress_args(build)
     args = parser.parse_args(argv)
     from topnav.tasks import build_memory
 
     result = build_memory(args.recording, args.out, eps_select=args.eps_select,
                           embedder=args.embedder, backends=tuple(args.backends.split(",")),
-                          progress=say)
+                          progress=progress_of(args))
     print(json.dumps(result))
     return 0
 

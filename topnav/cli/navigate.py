@@ -10,12 +10,15 @@ from pathlib import Path
 
 from topnav.cli.common import (
     add_dataflow_args,
+    add_progress_args,
     add_scene_args,
     add_scene_edit_args,
+    add_video_args,
     fail,
     load_flow,
     parse_pose,
-    say,
+    progress_of,
+    write_run_video,
 )
 
 
@@ -34,6 +37,8 @@ def format_result(result: dict) -> str:
               + (f", edge {r['edge'][0]} -> {r['edge'][1]} removed" if r["edge"] else "")
               for r in result["recoveries"]]
     lines += [f"recording      {result['recording']}", f"plot           {result['png']}"]
+    if "video" in result:
+        lines.append(f"video          {result['video']}")
     return "\n".join(lines)
 
 
@@ -51,7 +56,9 @@ def main(argv: list[str]) -> int:
                         help="top-down plot (default: beside the recording)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
     add_scene_edit_args(parser)
+    add_video_args(parser)
     add_dataflow_args(parser)
+    add_progress_args(parser)
     args = parser.parse_args(argv)
     from topnav.plots import plot_navigation
     from topnav.sim import SCENES
@@ -59,6 +66,7 @@ def main(argv: list[str]) -> int:
     from topnav.topomap import MapFileError, TopologicalMap
 
     command = "topnav navigate"
+    progress = progress_of(args)
     if args.env not in SCENES:
         return fail(command, f"--env {args.env!r}: expected one of {', '.join(SCENES)}")
     try:
@@ -67,7 +75,7 @@ def main(argv: list[str]) -> int:
             f"recordings/navigate-{args.env}-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
         result = navigate(load_flow(args), args.env, args.map, args.goal, args.start,
                           seed=args.seed, recording=recording, model=args.model,
-                          max_steps=args.max_steps, progress=say,
+                          max_steps=args.max_steps, progress=progress,
                           edits={"obstacles": args.obstacle, "changes": args.change})
     except (MapFileError, TaskError) as exc:
         return fail(command, str(exc))
@@ -75,6 +83,8 @@ def main(argv: list[str]) -> int:
     plot_navigation(args.env, args.seed, topo.graph, result, png, obstacles=args.obstacle,
                     changes=args.change)
     result["png"] = str(png)
+    if args.video:
+        result["video"] = write_run_video(recording, progress)
     del result["trajectory"]
     print(json.dumps(result) if args.json else format_result(result))
     return 0 if result["finished"] else 1

@@ -8,7 +8,29 @@ import sys
 import time
 from pathlib import Path
 
-from topnav.cli.common import add_dataflow_args, add_scene_args, load_flow, parse_pose, say
+from topnav.cli.common import (
+    add_dataflow_args,
+    add_progress_args,
+    add_scene_args,
+    add_video_args,
+    load_flow,
+    parse_pose,
+    progress_of,
+    write_run_video,
+)
+
+
+def format_result(result: dict) -> str:
+    state = ("finished" if result["finished"] else
+             f"stopped ({result['detail'].get('reason', result['end'])})")
+    lines = [f"outcome        {state}",
+             f"goal           {result['goal_distance_m']:.3f} m from the last keyframe",
+             f"steps          {result['steps']}, {result['trajectory_m']:.2f} m driven",
+             f"recoveries     {result['recoveries']}",
+             f"recording      {result['recording']}", f"plot           {result['png']}"]
+    if "video" in result:
+        lines.append(f"video          {result['video']}")
+    return "\n".join(lines)
 
 
 def main(argv: list[str]) -> int:
@@ -23,20 +45,25 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--png", type=Path, default=None,
                         help="top-down trajectory plot (default: beside the recording)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
+    add_video_args(parser)
     add_dataflow_args(parser)
+    add_progress_args(parser)
     args = parser.parse_args(argv)
     from topnav.plots import plot_run
     from topnav.tasks import repeat
 
     recording = args.recording or Path(
         f"recordings/repeat-{args.env}-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
+    progress = progress_of(args)
     result = repeat(load_flow(args), args.env, args.memory, seed=args.seed, start=args.start,
-                    recording=recording, model=args.model, progress=say)
+                    recording=recording, model=args.model, progress=progress)
     png = args.png or recording.with_suffix(".png")
     plot_run(args.env, args.seed, args.memory, result["trajectory"], png)
     result["png"] = str(png)
+    if args.video:
+        result["video"] = write_run_video(recording, progress)
     del result["trajectory"]
-    print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
+    print(json.dumps(result) if args.json else format_result(result))
     return 0 if result["finished"] else 1
 
 

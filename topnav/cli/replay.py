@@ -13,7 +13,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from topnav.cli.common import add_dataflow_args, fail, load_flow, say
+from topnav.cli.common import (
+    add_dataflow_args,
+    add_progress_args,
+    fail,
+    load_flow,
+    progress_of,
+)
 
 
 def describe(decision: dict[str, Any] | None) -> str:
@@ -50,6 +56,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--timeout", type=float, default=3600.0, help="seconds (default 3600)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
     add_dataflow_args(parser, private=True)
+    add_progress_args(parser)
     args = parser.parse_args(argv)
     from topnav.replay import replay
 
@@ -59,7 +66,8 @@ def main(argv: list[str]) -> int:
     # parameters first, then the user's --set on top of them.
     sets, args.set = args.set, []
     flow = load_flow(args, private=True)
-    result = replay(flow, args.file, overrides=sets, timeout_s=args.timeout, progress=say)
+    result = replay(flow, args.file, overrides=sets, timeout_s=args.timeout,
+                    progress=progress_of(args))
     print(json.dumps(result) if args.json else format_result(result))
     return 0
 

@@ -14,7 +14,14 @@ import json
 import sys
 from pathlib import Path
 
-from topnav.cli.common import add_dataflow_args, add_scene_args, load_flow, parse_pose, say
+from topnav.cli.common import (
+    add_dataflow_args,
+    add_progress_args,
+    add_scene_args,
+    load_flow,
+    parse_pose,
+    progress_of,
+)
 
 
 def main(argv: list[str]) -> int:
@@ -37,12 +44,14 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--teleop", action="store_true",
                         help="a human labels each step at the keyboard (teleop operator)")
     add_dataflow_args(parser)
+    add_progress_args(parser)
     args = parser.parse_args(argv)
     from topnav.tasks import retrace
 
     result = retrace(load_flow(args), args.env, args.memory, args.out, seed=args.seed,
                      start=args.start, explore=args.explore, explore_seed=args.explore_seed,
-                     jitter=args.jitter, teleop=args.teleop, progress=say)
+                     jitter=args.jitter, teleop=args.teleop,
+                     progress=progress_of(args))
     print(json.dumps(result))
     return 0 if result["finished"] else 1
 

@@ -7,7 +7,13 @@ import json
 import sys
 from pathlib import Path
 
-from topnav.cli.common import add_dataflow_args, add_scene_args, load_flow, say
+from topnav.cli.common import (
+    add_dataflow_args,
+    add_progress_args,
+    add_scene_args,
+    load_flow,
+    progress_of,
+)
 
 
 def main(argv: list[str]) -> int:
@@ -17,11 +23,12 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--teleop", action="store_true", help="a human drives (keyboard)")
     parser.add_argument("--out", type=Path, required=True, help="MCAP file to write")
     add_dataflow_args(parser)
+    add_progress_args(parser)
     args = parser.parse_args(argv)
     from topnav.tasks import teach
 
     result = teach(load_flow(args), args.env, args.route, args.out, seed=args.seed,
-                   teleop=args.teleop, progress=say)
+                   teleop=args.teleop, progress=progress_of(args))
     print(json.dumps(result))
     return 0 if result["blocked"] == 0 else 1
 

@@ -17,6 +17,7 @@ import shlex
 import sys
 from pathlib import Path
 
+from topnav.cli.common import add_progress_args, progress_of
 from topnav.params import (
     MLP_ACTIVATIONS,
     MLP_HIDDEN,
@@ -62,6 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="solver grid (default adam,sgd)")
     parser.add_argument("--test-fraction", type=float, default=MLP_TEST_FRACTION,
                         help="test split fraction (default %(default)s)")
+    add_progress_args(parser)
     return parser
 
 
@@ -86,22 +88,26 @@ def main(argv: list[str]) -> int:
     except DatasetError as exc:
         print(f"topnav train: {exc}", file=sys.stderr)
         return 2
-    print(f"topnav train: {len(y)} rows from {len(args.data)} file(s)", file=sys.stderr)
+    progress = progress_of(args)
+    progress(f"topnav train: {len(y)} rows from {len(args.data)} file(s)")
+    with progress.bar("train: grid", total=len(args.activations) * len(args.solvers),
+                      unit="config") as bar:
 
-    def progress(done: int, total: int, entry: dict) -> None:
-        print(f"  [{done}/{total}] {entry['activation']:>8} + {entry['solver']:<4}  "
-              f"weighted F1 {entry['weighted_f1']:.4f}  accuracy {entry['accuracy']:.4f}  "
-              f"{entry['n_iter']} iter  {entry['train_s']:.1f} s", file=sys.stderr, flush=True)
+        def trained(done: int, total: int, entry: dict) -> None:
+            progress(f"  [{done}/{total}] {entry['activation']:>8} + {entry['solver']:<4}  "
+                     f"weighted F1 {entry['weighted_f1']:.4f}  accuracy "
+                     f"{entry['accuracy']:.4f}  {entry['n_iter']} iter  {entry['train_s']:.1f} s")
+            bar.update()
 
-    try:
-        model, report = train_policy(
-            X, y, seed=args.seed, hidden=args.hidden, max_iter=args.max_iter,
-            activations=args.activations, solvers=args.solvers,
-            test_fraction=args.test_fraction, progress=progress, sources=args.data,
-            command=reproduce_command(args))
-    except ValueError as exc:
-        print(f"topnav train: {exc}", file=sys.stderr)
-        return 2
+        try:
+            model, report = train_policy(
+                X, y, seed=args.seed, hidden=args.hidden, max_iter=args.max_iter,
+                activations=args.activations, solvers=args.solvers,
+                test_fraction=args.test_fraction, progress=trained, sources=args.data,
+                command=reproduce_command(args))
+        except ValueError as exc:
+            print(f"topnav train: {exc}", file=sys.stderr)
+            return 2
     model.save(args.out)
     report["model"] = {"path": args.out, "sha256": sha256_file(args.out),
                        "classes": list(model.classes)}

@@ -1,0 +1,73 @@
+"""The planner's events as lines for people (topnav.events): one test per event kind, with
+the details the planner, navigator and mission put in them."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+
+from topnav.bus import SCHEMAS, decode, encode
+from topnav.events import describe_event
+
+# One event of each kind as the planner publishes it, and what its line must say.
+EXAMPLES = {
+    "started": ({"memory": "map-room", "keyframes": 42, "driver": "navigator", "goal": 17},
+                ["started", "42 keyframes", "goal node 17"]),
+    "localized": ({"keyframe": 3, "cost": 1.2345678, "path": [3, 4, 9, 17], "attempt": 0},
+                  ["localized at node 3", "cost 1.2", "4 nodes to 17"]),
+    "keyframe": ({"keyframe": 9, "index": 2}, ["keyframe 9 is next", "path position 2"]),
+    "recovery": ({"cause": "low_similarity", "action": "continue", "keyframe": 77,
+                  "similarity": np.float32(0.7412), "count": 1},
+                 ["low similarity 0.74 at node 77 -> continue"]),
+    "edge_removed": ({"from": 4, "to": 9, "cause": "obstacle", "existed": True},
+                     ["edge 4 -> 9 removed (obstacle)"]),
+    "replanned": ({"from": 4, "goal": 17, "path": [4, 5, 17], "cause": "obstacle",
+                   "keyframe": 5}, ["replanned from node 4", "3 nodes to 17"]),
+    "relocalizing": ({"reason": "no frontal keyframe", "turn": 3, "action": "left"},
+                     ["no frontal keyframe", "turning left (turn 3)"]),
+    "relocalize": ({"reason": "similarity below eps_nav", "failed_keyframe": 9,
+                    "attempt": 2}, ["localizing again (attempt 2)", "similarity below"]),
+    "finished": ({"keyframe": 17, "steps": 250, "initial_node": 3, "path_initial": [3, 17],
+                  "path_final": [3, 17], "removed_edges": [[4, 9]]},
+                 ["finished at keyframe 17"]),
+    "stopped": ({"reason": "max_steps 3000 reached"}, ["stopped: max_steps 3000 reached"]),
+    "stale": ({"inputs": ["registration", "policy"], "deadline_s": 0.5},
+              ["waiting (no motion): registration, policy late", "0.5 s"]),
+    "resumed": ({"after_s": 2.3456}, ["inputs back after 2.3 s"]),
+    "sensor_fault": ({"fault": "no contrast", "frames": 50},
+                     ["holding still: no contrast (50 frames)"]),
+    "guide": ({"keyframe": 5, "ok": True, "ahead_m": 1.24, "right_m": -0.31, "yaw_deg": 12.0},
+              ["keyframe 5: 1.24 m ahead", "-0.31 m right", "12 deg"]),
+}
+REPR = re.compile(r"\{'|\[np\.|np\.|array\(|\bdict\(")
+
+
+def test_every_event_kind_of_the_schema_has_an_example() -> None:
+    kinds = SCHEMAS["topnav.Event"].fields["event"].choices
+    assert set(EXAMPLES) == set(kinds)
+
+
+@pytest.mark.parametrize("kind", sorted(EXAMPLES))
+def test_an_event_reads_as_one_short_line(kind: str) -> None:
+    detail, words = EXAMPLES[kind]
+    # Through the codec, as a task receives it (numpy scalars become plain numbers there).
+    payload = encode("topnav.Event", seq=247, event=kind,
+                     detail={k: float(v) if isinstance(v, np.floating) else v
+                             for k, v in {**detail, "run": "abc"}.items()})
+    line = describe_event(decode(payload, "topnav.Event"))
+    assert line.startswith("step 247  "), line
+    for word in words:
+        assert word in line, (word, line)
+    assert "\n" not in line and len(line) < 120 and not REPR.search(line), line
+    assert "abc" not in line  # the run id is for tasks, not for people
+
+
+def test_a_numpy_detail_and_the_other_resumed_and_a_failed_guide() -> None:
+    recovery = {"seq": 3, "event": "recovery", "detail": EXAMPLES["recovery"][0]}
+    assert describe_event(recovery) == "step 3  low similarity 0.74 at node 77 -> continue"
+    assert "good again after 4 frames" in describe_event(
+        {"seq": 1, "event": "resumed", "detail": {"after_frames": 4}})
+    assert "not registered" in describe_event(
+        {"seq": 1, "event": "guide", "detail": {"keyframe": 2, "ok": False}})

@@ -1,0 +1,61 @@
+"""Planner events (``topnav.Event``) as short lines for people: the one formatter that task
+progress, the planner's log, command output and video captions all use."""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+def _nodes(path: Any) -> str:
+    path = list(path or [])
+    return f"{len(path)} nodes to {path[-1]}" if path else "no path"
+
+
+def event_text(ev: dict[str, Any]) -> str:
+    """What one event says, without its step: ``low similarity 0.74 at node 77 ->
+    continue``."""
+    d, what = ev.get("detail") or {}, ev["event"]
+    if what == "started":
+        goal = f", goal node {d['goal']}" if "goal" in d else ""
+        return f"started: {d.get('keyframes', '?')} keyframes, driver {d.get('driver', '?')}{goal}"
+    if what == "localized":
+        cost = f" (cost {d['cost']:.1f})" if isinstance(d.get("cost"), (int, float)) else ""
+        return f"localized at node {d['keyframe']}{cost}; path of {_nodes(d.get('path'))}"
+    if what == "keyframe":
+        where = f" (path position {d['index']})" if "index" in d else ""
+        return f"keyframe {d['keyframe']} is next{where}"
+    if what == "recovery":
+        similarity = f" {d['similarity']:.2f}" if "similarity" in d else ""
+        return (f"{str(d.get('cause', '?')).replace('_', ' ')}{similarity} at node "
+                f"{d.get('keyframe', '?')} -> {d.get('action', '?')}")
+    if what == "edge_removed":
+        return f"edge {d['from']} -> {d['to']} removed ({str(d['cause']).replace('_', ' ')})"
+    if what == "replanned":
+        return f"replanned from node {d['from']}: {_nodes(d.get('path'))}"
+    if what == "relocalizing":
+        return f"{d['reason']}: turning {d['action']} (turn {d['turn']})"
+    if what == "relocalize":
+        return f"localizing again (attempt {d['attempt']}): {d['reason']}"
+    if what == "finished":
+        return f"finished at keyframe {d['keyframe']}"
+    if what == "stopped":
+        return f"stopped: {d.get('reason', '?')}"
+    if what == "stale":
+        return (f"waiting (no motion): {', '.join(d['inputs'])} late over the "
+                f"{d['deadline_s']:g} s deadline")
+    if what == "resumed":
+        return (f"inputs back after {d['after_s']:.1f} s: going on" if "after_s" in d
+                else f"the camera is good again after {d['after_frames']} frames")
+    if what == "sensor_fault":
+        return f"holding still: {d['fault']} ({d['frames']} frames)"
+    if what == "guide":
+        if not d.get("ok"):
+            return f"keyframe {d['keyframe']}: not registered, turn to find it"
+        return (f"keyframe {d['keyframe']}: {d['ahead_m']:.2f} m ahead, {d['right_m']:.2f} m "
+                f"right, you are turned {d['yaw_deg']:.0f} deg from it")
+    return what
+
+
+def describe_event(ev: dict[str, Any]) -> str:
+    """One event as a line: ``step 247  low similarity 0.74 at node 77 -> continue``."""
+    return f"step {ev['seq']}  {event_text(ev)}"
