@@ -37,6 +37,9 @@ CASES = {
     "replay, junk": (["replay", "{root}/junk.mcap"], "junk.mcap"),
     "replay, none": (["replay", "{root}/none.mcap"], "none.mcap"),
     "run, not UTF-8": (["run", "{root}/latin1.yaml"], "latin1.yaml"),
+    "video, junk": (["video", "{root}/junk.mcap", "--out", "{root}/v.mp4"], "junk.mcap"),
+    "video, none": (["video", "{root}/none.mcap"], "none.mcap"),
+    "video, not an mp4": (["video", "{root}/junk.mcap", "--out", "{root}/v.avi"], "v.avi"),
     "train, junk": (["train", "{root}/junk.csv", "--out", "{root}/x.npz", "--report",
                      "{root}/x.json"], "junk.csv"),
 }
@@ -54,3 +57,4 @@ def test_a_bad_file_gets_one_line_and_exit_2(bad: Path, case: str) -> None:
     assert len(lines) == 1, out.stderr
     assert named.format(**fill) in lines[0]
     assert not (bad / "m").exists() and not (bad / "mp").exists()  # nothing half-written
+    assert not list(bad.glob("*.mp4")) and not list(bad.glob(".v.mp4*"))

@@ -74,6 +74,21 @@ def test_the_robot_never_entered_the_obstacle(demo) -> None:
     assert gap.min() > 0.0
 
 
+def test_the_demo_run_as_a_video_has_a_frame_per_step(demo, tmp_path: Path) -> None:
+    import cv2
+
+    from topnav.video import write_video
+
+    video = write_video(demo["row"]["recording"], tmp_path / "demo.mp4")
+    assert video["left_out"] == []
+    capture = cv2.VideoCapture(video["video"])
+    frames = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
+    ok, image = capture.read()
+    capture.release()
+    assert frames == video["frames"] == demo["row"]["auto_steps"]
+    assert ok and image.shape[0] > 256 and image.std() > 10  # a picture, not a blank
+
+
 def topnav(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "topnav", *args], capture_output=True,
                           text=True, timeout=120, cwd=ROOT)

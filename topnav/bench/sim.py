@@ -14,15 +14,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 
 import numpy as np
 
+from topnav.progress import QUIET, Progress
+
 NEAR_WALL_M = 0.4  # a frame whose centre sees a surface this close shows little texture
 
 
-def bench_scene(name: str, seed: int, renderer: str = "tiny") -> dict:
+def bench_scene(name: str, seed: int, renderer: str = "tiny",
+                progress: Progress = QUIET) -> dict:
     """Per-scene figures: frames, render ms (median, p90), SIFT keypoints (median, p10, min,
     fraction >= 120), frames with pixels that see no surface, per route frames and length."""
     import cv2
@@ -33,7 +35,7 @@ def bench_scene(name: str, seed: int, renderer: str = "tiny") -> dict:
     times, cpu, counts, routes, holes, near = [], [], [], {}, 0, 0
     with make_env(name, seed, renderer) as env:
         for route in env.routes.values():
-            print(f"bench sim: {name}/{route.name}", file=sys.stderr)
+            progress(f"bench sim: {name}/{route.name}")
             t0, c0 = time.perf_counter(), time.thread_time()
             obs = env.reset(route.start)
             times.append(time.perf_counter() - t0)
@@ -86,7 +88,7 @@ def main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     scenes, all_counts = {}, []
     for name in [args.env] if args.env else SCENES:
-        result = bench_scene(name, args.seed, args.renderer)
+        result = bench_scene(name, args.seed, args.renderer, Progress())
         all_counts.append(result.pop("_counts"))
         scenes[name] = result
     c = np.concatenate(all_counts)

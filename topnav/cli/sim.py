@@ -9,12 +9,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 
 from topnav.plots import plot_floor_plan, save_figure
+from topnav.progress import QUIET, Progress
 
 
 def _list(args: argparse.Namespace) -> int:
@@ -36,7 +36,7 @@ def _list(args: argparse.Namespace) -> int:
     return 0
 
 
-def draw_views(env, path: Path, per_route: int) -> None:
+def draw_views(env, path: Path, per_route: int, progress: Progress = QUIET) -> None:
     """Mosaic: one row per route, ``per_route`` colour views each followed by its depth."""
     import matplotlib.pyplot as plt
 
@@ -47,7 +47,7 @@ def draw_views(env, path: Path, per_route: int) -> None:
                              figsize=(2 * per_route * 1.3, len(routes) * 1.45), squeeze=False)
     far = max(env.spec.bounds[2] - env.spec.bounds[0], env.spec.bounds[3] - env.spec.bounds[1])
     for row, route in zip(axes, routes, strict=True):
-        print(f"driving {env.name}/{route.name}", file=sys.stderr)
+        progress(f"driving {env.name}/{route.name}")
         steps = drive_route(env, route)
         picks = np.linspace(0, len(steps) - 1, per_route).round().astype(int)
         for k, i in enumerate(picks):
@@ -76,7 +76,7 @@ def _show(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     with make_env(args.env, args.seed) as env:
         plot_floor_plan(env.spec, out / "topdown.png")
-        draw_views(env, out / "views.png", args.per_route)
+        draw_views(env, out / "views.png", args.per_route, Progress())
     print(json.dumps({"topdown": str(out / "topdown.png"), "views": str(out / "views.png")}))
     return 0
 
