@@ -338,9 +338,10 @@ def run_status(events: list[dict[str, Any]], traj: Trajectory, goal_xy: Any = No
         d = ev["detail"]
         if node is None and ev["event"] in ("keyframe", "localized", "replanned"):
             node = d["keyframe"]
-            position = d.get("index", 0 if ev["event"] == "localized" else 1)
+            # A new plan starts on its first node (localized) or heads for its second.
+            position = {"keyframe": d.get("index"), "localized": 0, "replanned": 1}[ev["event"]]
         if ev["event"] in ("localized", "replanned"):
-            length = len(d.get("path") or [])
+            length = len(d.get("path") or []) or None
             break
     distance = None
     if goal_xy is not None and traj.poses:

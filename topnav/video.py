@@ -101,7 +101,8 @@ class TopDown:
     the robot are drawn over a copy (OpenCV), so a long run stays quick."""
 
     def __init__(self, spec: Any, graph: Any = None, keyframe_poses: Any = None,
-                 obstacles: Any = (), changes: Any = (), height_px: int = VIEW_PX) -> None:
+                 obstacles: Any = (), changes: Any = (), goal: Any = None,
+                 height_px: int = VIEW_PX) -> None:
         import matplotlib.pyplot as plt
 
         from topnav.plots import (
@@ -122,6 +123,8 @@ class TopDown:
             draw_topological_map(ax, graph, node_size=5.0, alpha=0.5)
         elif keyframe_poses is not None:
             draw_keyframes(ax, np.asarray(keyframe_poses), ms=2.5)
+        if goal is not None:
+            ax.plot(goal[0], goal[1], "*", color="tab:red", mec="darkred", ms=14, zorder=10)
         ax.set_axis_off()
         fig.canvas.draw()
         self.image = cv2.cvtColor(np.asarray(fig.canvas.buffer_rgba()), cv2.COLOR_RGBA2BGR)
@@ -244,8 +247,10 @@ class _Matcher:
         return uv_obs, uv_key
 
 
-def _scene_panel(camera: dict[str, Any], graph: Any, keyframes: Any,
+def _scene_panel(camera: dict[str, Any], planner: dict[str, Any], graph: Any, keyframes: Any,
                  left_out: list[str]) -> TopDown | None:
+    """The top-down panel of the recorded scene, its edits, the map and the goal (a map's
+    goal node, a memory's last keyframe)."""
     from topnav.sim import SCENES, build_scene
 
     scene = camera.get("scene")
@@ -255,9 +260,13 @@ def _scene_panel(camera: dict[str, Any], graph: Any, keyframes: Any,
         left_out.append(f"the top-down panel: the recording names no known scene ({scene})")
         return None
     poses = keyframes.poses_gt if keyframes is not None else None
+    goal = None
+    if poses is not None:
+        node = planner.get("goal") if graph is not None else len(poses) - 1
+        goal = poses[node] if isinstance(node, int) and 0 <= node < len(poses) else None
     return TopDown(build_scene(scene, int(camera.get("seed", 0))), graph=graph,
                    keyframe_poses=poses, obstacles=camera.get("obstacles") or (),
-                   changes=camera.get("changes") or ())
+                   changes=camera.get("changes") or (), goal=goal)
 
 
 def _keyframes(described: dict[str, Any], recording: Path,
@@ -322,7 +331,8 @@ def write_video(recording: str | os.PathLike[str], out: str | os.PathLike[str],
         except (ValueError, OSError, RuntimeError) as exc:
             left_out.append(f"inlier matches: the run's registration backend does not load "
                             f"here ({exc})")
-    panel = _scene_panel(ops.get("camera", {}).get("params", {}), graph, keyframes, left_out)
+    panel = _scene_panel(ops.get("camera", {}).get("params", {}),
+                         ops.get("planner", {}).get("params", {}), graph, keyframes, left_out)
     every = max(1, -(-len(steps) // GIF_MAX_FRAMES))
     gif_frames: list[np.ndarray] = []
     out.parent.mkdir(parents=True, exist_ok=True)
