@@ -28,7 +28,7 @@ class Progress:
     def bar(self, desc: str, total: int | None = None, unit: str = "it",
             leave: bool = False) -> Any:
         """A tqdm bar (a no-op one where bars are not drawn); close it, or use ``with``."""
-        return tqdm(total=total, desc=desc, unit=unit, file=self.stream, leave=leave,
+        return tqdm(total=total, desc=desc, unit=f" {unit}", file=self.stream, leave=leave,
                     disable=not self.bars, dynamic_ncols=True)
 
 
