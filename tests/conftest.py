@@ -8,12 +8,15 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
 
 from topnav.bus import free_loopback_endpoint, open_session
 from topnav.runtime import RUN_ENV, wait_alive
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def cam_world(x: float, y: float, yaw: float):
@@ -92,3 +95,18 @@ def stop(proc: subprocess.Popen, timeout: float = 10.0) -> str:
         proc.kill()
         out, _ = proc.communicate()
     return out
+
+
+@pytest.fixture(scope="session")
+def demo(tmp_path_factory) -> dict:
+    """The demo task on one host (teach the room's two routes, build their map, navigate past
+    the obstacle): ``out`` (``out/room`` holds the teach recordings and the map), ``row``."""
+    from topnav.dataflow import load_dataflow
+    from topnav.scenarios import DEMO_TASK, run_task
+
+    flow = load_dataflow(ROOT / "dataflow.yaml").with_overrides({
+        "zenoh.endpoint": free_endpoint(),
+        "policy.model": str(ROOT / "models" / "navigator.npz"),
+    })
+    out = tmp_path_factory.mktemp("demo")
+    return {"out": out, "row": run_task(flow, DEMO_TASK, out)}

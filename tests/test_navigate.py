@@ -13,28 +13,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import free_endpoint
 
-from topnav.dataflow import load_dataflow
 from topnav.recording import iter_messages
-from topnav.scenarios import DEMO_MAP, DEMO_TASK, run_task
+from topnav.scenarios import DEMO_MAP, DEMO_TASK
 from topnav.topomap import TopologicalMap
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(scope="module")
-def flow():
-    return load_dataflow(ROOT / "dataflow.yaml").with_overrides({
-        "zenoh.endpoint": free_endpoint(),
-        "policy.model": str(ROOT / "models" / "navigator.npz"),
-    })
-
-
-@pytest.fixture(scope="module")
-def demo(flow, tmp_path_factory) -> dict:
-    out = tmp_path_factory.mktemp("demo")
-    return {"out": out, "row": run_task(flow, DEMO_TASK, out)}
 
 
 def test_the_map_holds_both_routes_and_edges_between_them(demo) -> None:

@@ -20,7 +20,7 @@ from conftest import free_endpoint, wait_until
 from mcap.exceptions import EndOfFile
 from mcap.reader import NonSeekingReader, make_reader
 
-from topnav.bus import decode, encode, open_session
+from topnav.bus import declare_publisher, decode, encode, open_session
 from topnav.cli import info as info_cli
 from topnav.recording import (
     McapRecorder,
@@ -171,11 +171,11 @@ def test_official_reader_reads_the_file(recording) -> None:
         assert by_topic(messages) == by_topic(recording["sent"])
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
         assert meta["topnav"]["prefix"] == PREFIX
-    # publish_time is the message's stamp when it has one, else the receive time.
-    first = next(m for m in messages if m[0] == f"{PREFIX}/camera/rgbd")
-    assert first[3] != first[2]
-    raw = next(m for m in messages if m[0] == f"{PREFIX}/custom/raw")
-    assert raw[3] == raw[2]
+    # publish_time is the sample's Zenoh timestamp (the publisher's clock): a little before
+    # the recorder received it, also for a payload without a stamp of its own.
+    for topic in (f"{PREFIX}/camera/rgbd", f"{PREFIX}/custom/raw"):
+        _, _, log_time, publish_time = next(m for m in messages if m[0] == topic)
+        assert 0 < log_time - publish_time < 10**9
 
 
 def test_info_numbers_are_right(recording, capsys) -> None:
@@ -429,6 +429,54 @@ def test_a_restarted_recorder_keeps_what_the_killed_one_wrote(hub, tmp_path, cap
     both = json.loads(capsys.readouterr().out)
     assert [s["path"] for s in both["segments"]] == [str(kept), str(out)]
     assert both["message_count"] == 10 + summarize(out)["message_count"]
+
+
+def test_a_recorder_killed_mid_run_loses_nothing_once_restarted(hub, tmp_path, capsys) -> None:
+    # What the killed recorder had not flushed (flush_s 1 s) and what was published while none
+    # ran come back from the publishers' histories; what its segment holds is not repeated.
+    endpoint, _ = hub
+    out = tmp_path / "gap.mcap"
+    key = f"{PREFIX}/camera/rgbd"
+    sender = open_session(connect=[endpoint])
+    sent: list[bytes] = []
+    stop = threading.Event()
+    try:
+        proc = start_recorder(endpoint, out)
+        pub = declare_publisher(sender, key)
+        assert wait_until(lambda: Path(str(out) + ".part").exists(), timeout=30.0)
+        time.sleep(0.5)  # the recorder's subscription reaches this publisher
+
+        def publish() -> None:
+            for seq in range(100):  # 5 s at 20 Hz, bounded
+                if stop.is_set():
+                    return
+                sent.append(frame(seq))
+                pub.put(sent[-1])
+                time.sleep(0.05)
+
+        thread = threading.Thread(target=publish)
+        thread.start()
+        assert wait_until(lambda: len(sent) >= 30, timeout=20.0)
+        proc.kill()
+        proc.communicate(timeout=10)
+        killed_at = len(sent)
+        time.sleep(0.5)  # published while no recorder runs
+        proc = start_recorder(endpoint, out)
+        thread.join(timeout=30)
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGINT)
+        log = proc.communicate(timeout=30)[0]
+    finally:
+        stop.set()
+        sender.close()
+    kept = tmp_path / "gap.seg1.mcap"
+    before_kill = [p for _, p, _ in iter_messages(kept)]
+    assert 0 < len(before_kill) < killed_at, "the killed one's last second was not on disk"
+    after = [p for _, p, _ in iter_messages(out)]
+    assert sorted(before_kill + after) == sorted(sent), log  # every frame, each once
+    assert "already in earlier segments" in log  # the history repeated them; not written
+    assert info_cli.main([str(out)]) == 0
+    assert "missed    0 (none" in capsys.readouterr().out
 
 
 def test_recorder_class_direct(tmp_path) -> None:

@@ -23,6 +23,7 @@ import yaml
 from topnav.bus import Inbox, TlsFiles, encode, open_session
 from topnav.dataflow import Supervisor, load_dataflow
 from topnav.runtime import wait_alive
+from topnav.scenarios import DEMO_MAP, DEMO_TASK, run_task
 from topnav.sim import intrinsics
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -78,8 +79,11 @@ def _certificates(folder: Path, machines: dict[str, str]) -> None:
             "-extfile", str(folder / f"{name}.ext"))
 
 
-def _two_machine_flow(folder: Path, robot_ip: str, gpu_ip: str, port: int) -> Path:
-    """The repository's dataflow with `embedding` on machine `gpu`, the rest on `robot`."""
+def _two_machine_flow(folder: Path, robot_ip: str, gpu_ip: str, port: int,
+                      on_gpu: tuple[str, ...] = ("embedding",), only_gpu: bool = True,
+                      mutual: bool = False) -> Path:
+    """The repository's dataflow with ``on_gpu`` on machine `gpu`, the rest on `robot`
+    (``only_gpu``: the robot's not started by `topnav run`, the test plays them)."""
     raw = yaml.safe_load((ROOT / "dataflow.yaml").read_text())
     raw["robot"] = "remote-test"
     raw["machines"] = {
@@ -88,14 +92,33 @@ def _two_machine_flow(folder: Path, robot_ip: str, gpu_ip: str, port: int) -> Pa
         for name, ip in (("robot", robot_ip), ("gpu", gpu_ip))}
     raw["zenoh"] = {"endpoint": f"tls/{robot_ip}:{port}", "hub": "robot",
                     "listen": {"robot": [f"tls/{robot_ip}:0"], "gpu": [f"tls/{gpu_ip}:0"]},
-                    "tls": {"root_ca": "ca.pem"}}
+                    "tls": {"root_ca": "ca.pem", "mutual": mutual}}
     for name, op in raw["operators"].items():
-        op["machine"] = "gpu" if name == "embedding" else "robot"
-        if name != "embedding":
-            op["autostart"] = False  # this test's own session plays the camera
+        op["machine"] = "gpu" if name in on_gpu else "robot"
+        if name not in on_gpu and only_gpu:
+            op["autostart"] = False
+    raw["operators"]["policy"].setdefault("params", {})["model"] = str(
+        ROOT / "models" / "navigator.npz")
     path = folder / "two-machines.yaml"
     path.write_text(yaml.safe_dump(raw, sort_keys=False))
     return path
+
+
+def _start_gpu_launcher(ns: str, flow: Path, logs: Path) -> subprocess.Popen:
+    """`topnav run FILE --machine gpu` on the namespace's host."""
+    return subprocess.Popen(
+        ["ip", "netns", "exec", ns, sys.executable, "-m", "topnav", "run", str(flow),
+         "--machine", "gpu", "--log-dir", str(logs)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=10)
 
 
 def test_embedding_on_a_second_host_over_tls(gpu_host, tmp_path):
@@ -106,10 +129,7 @@ def test_embedding_on_a_second_host_over_tls(gpu_host, tmp_path):
     assert flow.select("robot") == []
 
     with Supervisor(flow, machine="robot"):  # hosts the hub on the veth address, TLS only
-        gpu = subprocess.Popen(
-            ["ip", "netns", "exec", ns, sys.executable, "-m", "topnav", "run", str(flow.path),
-             "--machine", "gpu", "--log-dir", str(tmp_path / "gpu-logs")],
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+        gpu = _start_gpu_launcher(ns, flow.path, tmp_path / "gpu-logs")
         session = open_session(connect=[flow.endpoint], listen=[f"tls/{robot_ip}:0"],
                                tls=flow.tls_for("robot"))
         try:
@@ -141,13 +161,57 @@ def test_embedding_on_a_second_host_over_tls(gpu_host, tmp_path):
                 stranger.close()
         finally:
             session.close()
-            gpu.send_signal(signal.SIGINT)
-            try:
-                gpu.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                gpu.kill()
-                gpu.wait(timeout=10)
+            _stop(gpu)
     assert gpu.returncode == 0, _output(gpu, tmp_path)
+
+
+@pytest.mark.slow
+def test_a_navigation_task_with_perception_on_a_second_host_over_mutual_tls(
+        gpu_host, tmp_path, demo):
+    # The demo task (room map, obstacle, replanning) with embedding and registration in the
+    # namespace: the same outcome as on one host. Its map and teach runs are the one-host
+    # demo's (conftest), so only the navigation runs again.
+    ns, robot_ip, gpu_ip = gpu_host
+    _certificates(tmp_path, {"robot": robot_ip, "gpu": gpu_ip})
+    flow = load_dataflow(_two_machine_flow(tmp_path, robot_ip, gpu_ip, 7447,
+                                           on_gpu=("embedding", "registration"),
+                                           only_gpu=False, mutual=True))
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / DEMO_MAP.scene).symlink_to(demo["out"] / DEMO_MAP.scene)
+    gpu = _start_gpu_launcher(ns, flow.path, tmp_path / "gpu-logs")
+    try:
+        row = run_task(flow, DEMO_TASK, tmp_path / "out")
+        here = demo["row"]
+        assert row["finished"] and here["finished"], (row["detail"]["reason"],
+                                                      _output(gpu, tmp_path))
+        for what in ("initial_node", "path_initial", "path_final", "removed_edges"):
+            assert row["detail"][what] == here["detail"][what], what
+        assert abs(row["goal_distance_m"] - here["goal_distance_m"]) < 0.05
+
+    finally:
+        _stop(gpu)
+    assert gpu.returncode == 0, _output(gpu, tmp_path)
+
+    # The hub again (the task's launcher hosted it and is gone), with the perception host's
+    # launcher: a peer that trusts the CA but shows no certificate is refused (mutual TLS),
+    # and so is one that does not trust the CA, while one with its certificate gets in.
+    with Supervisor(flow, machine="robot", only=[]):
+        gpu = _start_gpu_launcher(ns, flow.path, tmp_path / "gpu-logs-2")
+        try:
+            member = open_session(connect=[flow.endpoint], listen=[],
+                                  tls=flow.tls_for("robot"))
+            try:
+                assert not wait_alive(member, flow.prefix, ["embedding"], timeout=120.0)
+            finally:
+                member.close()
+            for tls in (TlsFiles(str(tmp_path / "ca.pem")), TlsFiles(str(tmp_path / "gpu.pem"))):
+                stranger = open_session(connect=[flow.endpoint], listen=[], tls=tls)
+                try:
+                    assert wait_alive(stranger, flow.prefix, ["embedding"], timeout=3.0)
+                finally:
+                    stranger.close()
+        finally:
+            _stop(gpu)
 
 
 def _output(proc: subprocess.Popen, folder: Path) -> str:

@@ -43,6 +43,10 @@ MAX_PAYLOAD_BYTES = 64 * 1024 * 1024
 UNIT_TOLERANCE = 1e-3
 # An inbox logs dropped (malformed) messages at most once per this many seconds.
 DROP_LOG_INTERVAL_S = 10.0
+# Samples each publisher keeps for a late or restarted subscriber (the recorder): a killed
+# recorder's unwritten chunk and its restart gap are read back from here. 128 RGB-D frames
+# of 256x256 are ~60 MB in the camera's process; 4 s of a 30 Hz camera.
+HISTORY_SAMPLES = 128
 
 
 # --------------------------------------------------------------------------- sessions
@@ -59,6 +63,9 @@ class TlsFiles:
     root_ca: str  # the CA that signed every machine's certificate
     certificate: str | None = None  # this machine's, for the endpoints it listens on
     private_key: str | None = None
+    # Mutual: a listener asks each peer for a certificate the CA signed (a peer without one is
+    # refused), and this session shows its own when it connects.
+    mutual: bool = False
 
 
 def zenoh_config(
@@ -82,10 +89,15 @@ def zenoh_config(
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    # Publishers keep a history (declare_publisher); Zenoh orders it by timestamps.
+    conf.insert_json5("timestamping/enabled", "true")
     if tls is not None:
         link = {"root_ca_certificate": tls.root_ca}
         if tls.certificate is not None and tls.private_key is not None:
             link |= {"listen_certificate": tls.certificate, "listen_private_key": tls.private_key}
+            if tls.mutual:
+                link |= {"enable_mtls": True, "connect_certificate": tls.certificate,
+                         "connect_private_key": tls.private_key}
         conf.insert_json5("transport/link/tls", json.dumps(link))
     return conf
 
@@ -109,13 +121,45 @@ def free_loopback_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
-def declare_publisher(session: Any, key: str) -> Any:
-    """A publisher that blocks rather than drops when the link is congested: the loop is
-    lock-step, so a sample lost on the way (to an operator, or the recorder) would stall it or
-    leave a hole in the recording."""
-    import zenoh
+def declare_publisher(session: Any, key: str, history: bool = True) -> Any:
+    """A publisher that blocks rather than drops when the link is congested (the loop is
+    lock-step: a sample lost on the way would stall it or leave a hole in the recording).
 
-    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+    With ``history`` it keeps its last :data:`HISTORY_SAMPLES` for a subscriber that asks for
+    them (:class:`HistorySubscriber`) and numbers its samples so that such a subscriber sees a
+    miss; without, it is a plain publisher (which can tell whether anyone subscribes).
+    """
+    import zenoh
+    import zenoh.ext
+
+    block = zenoh.CongestionControl.BLOCK
+    if not history:
+        return session.declare_publisher(key, congestion_control=block)
+    return zenoh.ext.declare_advanced_publisher(
+        session, key, congestion_control=block, cache=zenoh.ext.CacheConfig(HISTORY_SAMPLES),
+        publisher_detection=True, sample_miss_detection=zenoh.ext.MissDetectionConfig())
+
+
+class HistorySubscriber:
+    """A subscriber that first receives what the publishers on ``key`` still keep from the
+    last ``max_age_s`` seconds (also from publishers that appear later), then live samples;
+    ``on_miss(publisher, count)`` hears of samples that neither delivered."""
+
+    def __init__(self, session: Any, key: str, callback: Callable[[Any], None],
+                 max_age_s: float, on_miss: Callable[[str, int], None] | None = None) -> None:
+        import zenoh.ext
+
+        self._sub = zenoh.ext.declare_advanced_subscriber(
+            session, key, callback,
+            history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_age=max_age_s),
+            recovery=zenoh.ext.RecoveryConfig(periodic_queries=None, heartbeat=True))
+        self._miss = None if on_miss is None else self._sub.sample_miss_listener(
+            lambda miss: on_miss(str(miss.source), int(miss.nb)))
+
+    def undeclare(self) -> None:
+        if self._miss is not None:
+            self._miss.undeclare()
+        self._sub.undeclare()
 
 
 def prefix_for(robot: str = DEFAULT_ROBOT) -> str:

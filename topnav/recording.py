@@ -11,8 +11,10 @@ A recording holds every sample the recorder saw, payload bytes unchanged:
   ``data`` raw little-endian bytes). A key no schema knows gets a schema-less
   channel (schema id 0);
 - ``log_time`` = receive time (ns since the Unix epoch, made non-decreasing so
-  that file order is log-time order), ``publish_time`` = the message's
-  ``stamp_ns`` when the payload carries one, else the receive time;
+  that file order is log-time order), ``publish_time`` = the sample's Zenoh timestamp
+  (the publisher's clock; unique per publication, so a restarted recorder can tell what an
+  earlier segment already holds), else the message's ``stamp_ns`` when the payload carries
+  one, else the receive time;
   ``sequence`` = the message's ``seq`` when it fits in 32 bits;
 - a ``topnav`` metadata record (prefix, schema version, start time).
 
@@ -27,7 +29,10 @@ raises ``EndOfFile`` at the torn tail), and :func:`summarize`,
 (``finalized: False``). A recorder that starts where a killed one left ``PATH.part`` (a
 restarted operator) first keeps that part as the segment ``PATH`` with ``.segN`` before
 ``.mcap`` (:func:`crashed_segment`), never truncating it; :func:`segments` lists a
-recording's segments and ``topnav info`` reads them all.
+recording's segments and ``topnav info`` reads them all. What the killed writer had not
+written yet, and what was published while it was down, the restarted recorder reads back
+from the publishers' histories (:class:`topnav.bus.HistorySubscriber`), skipping what the
+kept segments hold (:func:`recorded_publications`).
 """
 
 from __future__ import annotations
@@ -274,8 +279,10 @@ class McapRecorder:
             self._channels[key] = channel
         return channel
 
-    def write(self, key: str, payload: bytes, log_time_ns: int | None = None) -> bool:
-        """Record one sample received on ``key`` at ``log_time_ns`` (default: now).
+    def write(self, key: str, payload: bytes, log_time_ns: int | None = None,
+              publish_time_ns: int | None = None) -> bool:
+        """Record one sample received on ``key`` at ``log_time_ns`` (default: now), published
+        at ``publish_time_ns`` (default: the payload's stamp, else the log time).
 
         Returns ``False`` (and writes nothing) once the recorder is closed: a
         sample that races shutdown is dropped, never an error in Zenoh's thread.
@@ -295,7 +302,8 @@ class McapRecorder:
                 channel_id=self._channel(key, payload),
                 log_time=log_ns,
                 data=payload,
-                publish_time=_u64(header.get("stamp_ns")) or log_ns,
+                publish_time=(_u64(publish_time_ns) or _u64(header.get("stamp_ns"))
+                              or log_ns),
                 sequence=seq if _u64(seq) is not None and seq < 2**32 else 0,
             )
             self.message_count += 1
@@ -344,25 +352,31 @@ class QueuedRecorder:
 
     :meth:`put` never blocks the callback (compression and disk writes happen on the
     writer thread): a sample that finds the bounded queue (``max_samples``) full is dropped
-    and counted per key, logged at most once per ``DROP_LOG_INTERVAL_S``; :meth:`close`
-    writes the rest, then the counts (``topnav.end`` metadata: ``dropped`` as JSON, which
-    ``topnav info`` shows) and finalises the file.
+    and counted per key, logged at most once per ``DROP_LOG_INTERVAL_S``; :meth:`missed`
+    counts samples the bus says never arrived. ``held``: ``(key, publish_time_ns)`` of
+    samples earlier segments already hold (a restarted recorder's history repeats them), not
+    written again. :meth:`close` writes the rest, then the counts (``topnav.end`` metadata:
+    ``dropped`` and ``missed`` as JSON, which ``topnav info`` shows) and finalises the file.
     """
 
-    def __init__(self, recorder: McapRecorder, max_samples: int = 4096) -> None:
+    def __init__(self, recorder: McapRecorder, max_samples: int = 4096,
+                 held: set[tuple[str, int]] | None = None) -> None:
         if max_samples < 1:
             raise ValueError(f"max_samples {max_samples}: expected >= 1")
         self.recorder = recorder
         self.dropped: dict[str, int] = {}
+        self.missing: dict[str, int] = {}
+        self.repeated = 0  # history samples an earlier segment holds
+        self._held = held or set()
         self._queue: queue.Queue = queue.Queue(maxsize=max_samples)
         self._logged_at = -math.inf
         self._thread = threading.Thread(target=self._drain, name="recorder-writer", daemon=True)
         self._thread.start()
 
-    def put(self, key: str, payload: bytes) -> None:
+    def put(self, key: str, payload: bytes, publish_time_ns: int | None = None) -> None:
         """Queue one sample received now on ``key`` (from any thread; never blocks)."""
         try:
-            self._queue.put_nowait((key, bytes(payload), time.time_ns()))
+            self._queue.put_nowait((key, bytes(payload), time.time_ns(), publish_time_ns))
         except queue.Full:
             self.dropped[key] = self.dropped.get(key, 0) + 1
             now = time.monotonic()
@@ -381,13 +395,22 @@ class QueuedRecorder:
                 continue
             if item is None:
                 return
+            if self._held and (item[0], item[3]) in self._held:
+                self.repeated += 1
+                continue
             self.recorder.write(*item)
+
+    def missed(self, publisher: str, count: int) -> None:
+        """Count ``count`` samples of ``publisher`` the bus lost before they reached us."""
+        self.missing[publisher] = self.missing.get(publisher, 0) + count
+        log.warning("recorder: %d samples of publisher %s never arrived", count, publisher)
 
     def close(self) -> None:
         """Write what is queued, then the drop counts, and finalise the file."""
         self._queue.put(None)  # after every sample already queued
         self._thread.join()
-        self.recorder.close({"dropped": json.dumps(self.dropped, sort_keys=True)})
+        self.recorder.close({"dropped": json.dumps(self.dropped, sort_keys=True),
+                             "missed": json.dumps(self.missing, sort_keys=True)})
 
 
 # --------------------------------------------------------------------------- reading
@@ -627,6 +650,15 @@ def iter_messages(
                 yield item.topic, item.message.data, t
 
 
+def recorded_publications(paths: Iterable[str | os.PathLike[str]]) -> set[tuple[str, int]]:
+    """``(topic, publish_time_ns)`` of every message the files hold (read up to a torn tail)."""
+    held: set[tuple[str, int]] = set()
+    for path in paths:
+        with _open(path) as f:
+            held.update((item.topic, item.message.publish_time) for item in _Linear(f))
+    return held
+
+
 def recorded_frames(path: str | os.PathLike[str]) -> Iterator[dict[str, Any]]:
     """The decoded ``camera/rgbd`` frames of a recording, each ``seq`` once (heartbeats
     repeat a frame), in recorded order."""
@@ -676,7 +708,8 @@ def play(
     fast as possible). ``loop`` repeats until ``stop`` is set or ``max_loops``
     passes were played (``max_loops`` alone also repeats). ``wait_s``: first wait
     up to this long for a subscriber matching any played topic. Publishing blocks
-    rather than drops when Zenoh's queue is full. Returns ``messages`` (published),
+    rather than drops when Zenoh's queue is full; the player keeps no history (the
+    file is one). Returns ``messages`` (published),
     ``loops`` (complete passes), ``topics`` (count per topic), ``elapsed_s`` and
     ``stopped`` (whether ``stop`` ended it).
     """
@@ -697,7 +730,8 @@ def play(
             key = topic
             if prefix is not None and (topic + "/").startswith(prefix[0] + "/"):
                 key = prefix[1] + topic[len(prefix[0]):]
-            pub = publishers[topic] = bus.declare_publisher(session, key)
+            # The file is the history: the player keeps none of its own.
+            pub = publishers[topic] = bus.declare_publisher(session, key, history=False)
         return pub
 
     if wait_s > 0:

@@ -60,7 +60,16 @@ class SetupError(RuntimeError):
 # The run id the hub's supervisor gives the operators it starts: they stamp what they publish
 # with it and take only messages of that run (topnav.bus.Inbox).
 RUN_ENV = "TOPNAV_RUN"
+# When the run began (Unix seconds): a restarted operator names its files as its first start did.
+STARTED_ENV = "TOPNAV_STARTED"
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _run_started() -> float:
+    try:
+        return float(os.environ[STARTED_ENV])
+    except (KeyError, ValueError):
+        return time.time()
 
 
 def end_with_supervisor() -> None:
@@ -145,6 +154,7 @@ class OperatorContext:
     prefix: str
     params: dict[str, Any]
     run: str = ""  # the launcher's run id ("" when started by hand: any run is taken)
+    started: float = field(default_factory=time.time)  # when the run began (Unix seconds)
     stop: threading.Event = field(default_factory=threading.Event)
     _publishers: dict[str, Any] = field(default_factory=dict)
     _inboxes: list[Inbox] = field(default_factory=list)
@@ -275,6 +285,9 @@ def operator_parser(name: str) -> argparse.ArgumentParser:
     parser.add_argument("--tls-certificate", default=None,
                         help="this machine's certificate (PEM), for tls/ listen endpoints")
     parser.add_argument("--tls-private-key", default=None, help="its private key (PEM)")
+    parser.add_argument("--tls-mutual", action="store_true",
+                        help="show this certificate when connecting; peers without one are "
+                             "refused")
     parser.add_argument("--log-level", default="INFO")
     return parser
 
@@ -299,10 +312,10 @@ def operator_context(
         connect=args.endpoint or [DEFAULT_ENDPOINT],
         listen=args.listen or ["tcp/127.0.0.1:0"],
         tls=None if args.tls_root_ca is None else TlsFiles(
-            args.tls_root_ca, args.tls_certificate, args.tls_private_key),
+            args.tls_root_ca, args.tls_certificate, args.tls_private_key, args.tls_mutual),
     )
     ctx = OperatorContext(name=name, session=session, prefix=args.prefix, params=params,
-                          run=os.environ.get(RUN_ENV, ""))
+                          run=os.environ.get(RUN_ENV, ""), started=_run_started())
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: ctx.stop.set())

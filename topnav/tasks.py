@@ -49,9 +49,18 @@ class TaskError(RuntimeError):
 def running(flow: Dataflow, operators: list[str], log_dir: Path,
             run: str | None = None) -> Iterator[tuple[Any, Any]]:
     """Start ``operators`` of ``flow`` (as run ``run``; default a fresh id) and open an
-    observer session on its hub."""
-    with Supervisor(flow, only=operators, log_dir=log_dir, run_id=run) as sup:
-        session = open_session(connect=[flow.endpoint], tls=flow.tls_for(sup.machine))
+    observer session on its hub.
+
+    A task runs on the hub's machine: operators the file places on another machine are that
+    machine's launcher's (``topnav run FILE --machine NAME``), and the camera waits for them.
+    """
+    here = [name for name in operators if flow.operators[name].machine == flow.hub]
+    for name in sorted(set(operators) - set(here)):
+        log.info("%s runs on machine %s: expected from its launcher there", name,
+                 flow.operators[name].machine)
+    with Supervisor(flow, machine=flow.hub, only=here, log_dir=log_dir, run_id=run) as sup:
+        session = open_session(connect=[flow.endpoint], listen=flow.listen_for(flow.hub),
+                               tls=flow.tls_for(flow.hub))
         try:
             yield sup, session
         finally:

@@ -30,19 +30,29 @@ def _size(n: int) -> str:
     return f"{n} B"
 
 
-def _dropped(info: dict[str, Any]) -> list[str]:
-    """The line on what the recorder dropped (its queue full), when the file says."""
-    text = info.get("metadata", {}).get("topnav.end", {}).get("dropped")
-    if text is None:
-        return []
-    try:
-        dropped = {str(k): int(n) for k, n in json.loads(text).items()}
-    except (ValueError, TypeError, AttributeError):
-        return ["dropped   unknown (the file's count is unreadable)"]
-    total = sum(dropped.values())
-    return [f"dropped   {total}" + (" (" + ", ".join(f"{k}: {n}" for k, n in
-                                                    sorted(dropped.items())) + ")" if total
-                                    else " (none: every sample received was written)")]
+# What the recorder counted as not written, as its topnav.end metadata names it.
+LOSSES = {"dropped": "every sample received was written",
+          "missed": "the bus lost no sample on its way to the recorder"}
+
+
+def _losses(info: dict[str, Any]) -> list[str]:
+    """A line per loss the recorder counted (its queue full; samples that never arrived),
+    when the file says."""
+    end = info.get("metadata", {}).get("topnav.end", {})
+    lines = []
+    for name, none in LOSSES.items():
+        if name not in end:
+            continue
+        try:
+            counts = {str(k): int(n) for k, n in json.loads(end[name]).items()}
+        except (ValueError, TypeError, AttributeError):
+            lines.append(f"{name:<9} unknown (the file's count is unreadable)")
+            continue
+        total = sum(counts.values())
+        detail = (" (" + ", ".join(f"{k}: {n}" for k, n in sorted(counts.items())) + ")"
+                  if total else f" (none: {none})")
+        lines.append(f"{name:<9} {total}{detail}")
+    return lines
 
 
 def format_table(info: dict[str, Any]) -> str:
@@ -56,7 +66,7 @@ def format_table(info: dict[str, Any]) -> str:
         f"status    {status}",
         *([f"tail      {info['error']}"] if info["truncated"] else []),
         f"messages  {info['message_count']} on {info['channel_count']} channels",
-        *_dropped(info),
+        *_losses(info),
         f"duration  {info['duration_s']:.3f} s",
         f"first     {_utc(info['first_stamp_ns'])} UTC ({info['first_stamp_ns']} ns)",
         f"last      {_utc(info['last_stamp_ns'])} UTC ({info['last_stamp_ns']} ns)",

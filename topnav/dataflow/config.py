@@ -92,6 +92,7 @@ class Dataflow:
     machines: dict[str, Machine]
     operators: dict[str, OperatorConfig]
     tls_root_ca: str | None = None  # CA certificate of tls/ and quic/ links (absolute path)
+    tls_mutual: bool = False  # each peer must show a certificate the CA signed
     supervisor: SupervisorPolicy = field(default_factory=SupervisorPolicy)
     check_modules: bool = True
     # The file as read, overrides applied, and which (operator, parameter) came from --set.
@@ -132,7 +133,7 @@ class Dataflow:
         if self.tls_root_ca is None:
             return None
         m = self.machines[machine]
-        return TlsFiles(self.tls_root_ca, m.certificate, m.private_key)
+        return TlsFiles(self.tls_root_ca, m.certificate, m.private_key, mutual=self.tls_mutual)
 
     def described(self) -> dict[str, Any]:
         """The run as data: robot and each operator's module, machine and parameters."""
@@ -180,4 +181,6 @@ class Dataflow:
             cmd += ["--tls-root-ca", tls.root_ca]
             if tls.certificate is not None and tls.private_key is not None:
                 cmd += ["--tls-certificate", tls.certificate, "--tls-private-key", tls.private_key]
+            if tls.mutual:
+                cmd += ["--tls-mutual"]
         return cmd

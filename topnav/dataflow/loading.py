@@ -41,7 +41,7 @@ _RESERVED_NAMES = {"robot", "zenoh", "supervisor", "version", "machines", "opera
 _NAME = re.compile(r"^[a-z][a-z0-9_]*$")
 _TOP_KEYS = ("version", "robot", "zenoh", "machines", "supervisor", "operators")
 _ZENOH_KEYS = ("endpoint", "hub", "listen", "tls")
-_TLS_KEYS = ("root_ca",)
+_TLS_KEYS = ("root_ca", "mutual")
 _MACHINE_KEYS = ("host", "remote", "certificate", "private_key")
 _OPERATOR_KEYS = ("machine", "module", "params", "restart", "autostart",
                   "inputs", "outputs", "queries", "serves")
@@ -200,7 +200,7 @@ def _build(raw: dict[str, Any], path: Path, check_modules: bool,
     if hub not in machines:
         problems.append(f"zenoh.hub: unknown machine {hub!r}; machines: {sorted(machines)}")
     listen = _parse_listen(zenoh.get("listen"), machines, problems)
-    tls_root_ca = _parse_tls(zenoh.get("tls"), path, problems)
+    tls_root_ca, tls_mutual = _parse_tls(zenoh.get("tls"), path, problems)
     policy = _parse_policy(raw.get("supervisor"), problems)
 
     operators: dict[str, OperatorConfig] = {}
@@ -217,7 +217,8 @@ def _build(raw: dict[str, Any], path: Path, check_modules: bool,
         raise DataflowError(path, problems)
     dataflow = Dataflow(
         path=path, robot=robot, endpoint=endpoint, hub=hub, listen=listen,
-        machines=machines, operators=operators, tls_root_ca=tls_root_ca, supervisor=policy,
+        machines=machines, operators=operators, tls_root_ca=tls_root_ca,
+        tls_mutual=tls_mutual, supervisor=policy,
         check_modules=check_modules, raw=raw, overridden=where,
     )
     validate(dataflow)
@@ -238,17 +239,23 @@ def _pem_file(value: Any, path: Path, where: str, problems: list[str]) -> str | 
     return str(file)
 
 
-def _parse_tls(value: Any, path: Path, problems: list[str]) -> str | None:
+def _parse_tls(value: Any, path: Path, problems: list[str]) -> tuple[str | None, bool]:
+    """``zenoh.tls``: the CA file, and whether links are mutual (each peer shows its
+    certificate)."""
     if value is None:
-        return None
+        return None, False
     if not isinstance(value, dict):
-        problems.append("zenoh.tls: expected a mapping {root_ca: PEM file}")
-        return None
+        problems.append("zenoh.tls: expected a mapping {root_ca: PEM file, mutual: bool}")
+        return None, False
     problems += _unknown(value, _TLS_KEYS, "zenoh.tls")
     if "root_ca" not in value:
         problems.append("zenoh.tls.root_ca: required (the CA that signed the machines' "
                         "certificates)")
-    return _pem_file(value.get("root_ca"), path, "zenoh.tls.root_ca", problems)
+    mutual = value.get("mutual", False)
+    if not isinstance(mutual, bool):
+        problems.append(f"zenoh.tls.mutual: {mutual!r}: expected true or false")
+        mutual = False
+    return _pem_file(value.get("root_ca"), path, "zenoh.tls.root_ca", problems), mutual
 
 
 def _parse_machines(value: Any, path: Path, problems: list[str]) -> dict[str, Machine]:

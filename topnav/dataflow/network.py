@@ -153,7 +153,8 @@ def _secure(endpoint: str) -> bool:
 
 
 def _check_tls(df: Dataflow) -> list[str]:
-    """Encrypted links need the CA; a machine that listens on one needs its certificate."""
+    """Encrypted links need the CA; a machine that listens on one needs its certificate, and
+    with mutual TLS every machine that runs operators does (it shows it when connecting)."""
     listeners = {name for name, endpoints in df.listen.items()
                  if any(_secure(e) for e in endpoints)}
     if _secure(df.endpoint):
@@ -168,4 +169,10 @@ def _check_tls(df: Dataflow) -> list[str]:
         if df.machines[name].certificate is None:
             problems.append(f"machines.{name}: listens on tls/ or quic/ endpoints; set its "
                             "certificate and private_key (PEM files)")
+    if df.tls_mutual:
+        users = {op.machine for op in df.operators.values()} | {df.hub}
+        for name in sorted(users - listeners):
+            if df.machines[name].certificate is None:
+                problems.append(f"machines.{name}: zenoh.tls.mutual: every machine shows a "
+                                "certificate; set its certificate and private_key (PEM files)")
     return problems

@@ -20,6 +20,7 @@ from topnav.dataflow.config import DEFAULT_MACHINE, Dataflow, OperatorConfig, Su
 from topnav.runtime import (
     RUN_ENV,
     SETUP_EXIT,
+    STARTED_ENV,
     SUPERVISOR_PID_ENV,
 )
 
@@ -110,6 +111,7 @@ class Supervisor:
         self.run_id = run_id or (uuid.uuid4().hex[:12] if self.host_hub else None)
         self.log_dir = Path(log_dir) if log_dir is not None else None
         self._env = {**os.environ, "PYTHONUNBUFFERED": "1", SUPERVISOR_PID_ENV: str(os.getpid()),
+                     STARTED_ENV: repr(time.time()),
                      **({RUN_ENV: self.run_id} if self.run_id else {}), **(env or {})}
         if not self.run_id:
             self._env.pop(RUN_ENV, None)  # not a run id this launcher inherited
