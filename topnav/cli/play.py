@@ -3,6 +3,10 @@
 It refuses to publish into a prefix where operators are alive (their liveliness tokens):
 replayed frames would mix with a live run's. ``--prefix`` replays under another prefix
 (point viewers and operators there); ``--into-live`` publishes anyway.
+
+``--foxglove`` serves the recording to the Foxglove app instead (a WebSocket server on
+127.0.0.1, ``--port``), with the app's playback controls: play, pause, seek and speed
+(topnav.foxglove_view.RecordingPlayer). Nothing goes on Zenoh then.
 """
 
 from __future__ import annotations
@@ -26,6 +30,32 @@ def recorded_prefix(info: dict) -> str | None:
     topics = [c["topic"] for c in info["channels"]]
     parts = topics[0].split("/") if topics else []
     return "/".join(parts[:2]) if len(parts) > 2 else None
+
+
+def serve_foxglove(args: argparse.Namespace) -> int:
+    """``--foxglove``: serve the recording until Ctrl-C."""
+    from topnav.foxglove_view import RecordingPlayer
+
+    if not 0 <= args.port <= 65535:
+        print(f"topnav play: --port {args.port}: expected 0..65535", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        player = RecordingPlayer(args.file, port=args.port, map_dir=args.map)
+    except RuntimeError as exc:  # the port is taken
+        print(f"topnav play: port {args.port}: {exc}", file=sys.stderr)
+        return 2
+    print(f"topnav play: {args.file} ({len(player.times)} messages, "
+          f"{(player.times[-1] - player.times[0]) / 1e9:.2f} s) on "
+          f"ws://127.0.0.1:{player.port}, paused at the start (Ctrl-C stops)",
+          file=sys.stderr, flush=True)
+    try:
+        stop.wait()
+    finally:
+        player.close()
+    return 0
 
 
 def main(argv: list[str]) -> int:
@@ -56,7 +86,18 @@ def main(argv: list[str]) -> int:
                         help="publish even where live operators are (they would take the "
                              "replayed messages as their run's)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
+    parser.add_argument("--foxglove", action="store_true",
+                        help="serve the recording to the Foxglove app (WebSocket, with play, "
+                             "pause, seek and speed) instead of publishing it on Zenoh")
+    parser.add_argument("--port", type=int, default=8765,
+                        help="with --foxglove: the WebSocket port on 127.0.0.1 (default 8765; "
+                             "0 picks a free one)")
+    parser.add_argument("--map", default=None, metavar="DIR",
+                        help="with --foxglove: the map folder to draw (default: the recorded "
+                             "run's)")
     args = parser.parse_args(argv)
+    if args.foxglove:
+        return serve_foxglove(args)
 
     try:
         info = summarize(args.file)
