@@ -26,6 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / "models" / "navigator.npz"
 SUBPROTOCOL = "foxglove.sdk.v1"  # the 0.30 SDK's server refuses the older foxglove.websocket.v1
 SIDE = 256
+OBSTACLE = (3.75, 0.9, 0.3)  # in the room, away from the taught route
 
 # Field numbers of the Foxglove protobuf schemas read here.
 RAW_IMAGE = {"width": 2, "height": 3, "encoding": 4, "step": 5, "data": 6, "frame_id": 7}
@@ -182,7 +183,8 @@ def live(flow, tmp_path_factory) -> dict:
         nodes = build_map([recording], out / "map", eps_select=0.94, backend="sift")["nodes"]
         start = next(recorded_frames(recording))["pose_gt"]
         nav = navigate(flow, "room", out / "map", goal=nodes - 1, start=tuple(start),
-                       max_steps=20, recording=out / "navigate.mcap")
+                       max_steps=20, recording=out / "navigate.mcap",
+                       edits={"obstacles": [list(OBSTACLE)]})
         assert wait_until(lambda: "/map" in client.messages, 10)
         return {"client": client, "frames_seen": frames_seen, "navigate": nav,
                 "navigate_recording": out / "navigate.mcap", "out": out}
@@ -228,7 +230,8 @@ def test_export_writes_foxglove_channels_and_keeps_every_raw_one(live, tmp_path)
     for topic, schema in {"/camera/color": "foxglove.RawImage",
                           "/camera/depth": "foxglove.RawImage",
                           "/tf": "foxglove.FrameTransforms", "/map": "foxglove.SceneUpdate",
-                          "/events": "foxglove.Log"}.items():
+                          "/events": "foxglove.Log",
+                          "/obstacles": "foxglove.SceneUpdate"}.items():
         assert schema_of[topic] == schema and by_topic[topic] > 0, topic
     depth = proto_fields(first["/camera/depth"])
     assert depth[RAW_IMAGE["encoding"]] == [b"32FC1"]
