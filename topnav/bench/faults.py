@@ -8,12 +8,15 @@ like to the robot; this bench does not cut a real link between network namespace
 
     {"fault": "kill registration", "finished": true, "goal_distance_m": 0.03,
      "forward_cmds_while_stale": 0, "recovered_after_s": 6.2,
-     "messages_lost_in_recording": 0, "stale_events": 1, "steps": 80}
+     "messages_lost_in_recording": 0, "messages_repeated_in_recording": 0,
+     "stale_events": 1, "steps": 80}
 
 ``forward_cmds_while_stale``: forward commands published between a ``stale`` event and the
 ``resumed`` that ends it; ``recovered_after_s``: from the fault to the first command of a
 later frame; ``messages_lost_in_recording``: samples this bench's own subscriber saw on the
-bus that the recording (all its segments) does not hold.
+bus that the recording (all its segments) does not hold; ``messages_repeated_in_recording``:
+samples the recording holds more often than the bus carried them (a restarted recorder's
+history written twice).
 """
 
 from __future__ import annotations
@@ -179,11 +182,13 @@ def main(argv: list[str]) -> int:
             injector.close()
         recorded = recorded_counts(recording)
         lost = sum(max(0, n - recorded.get(key, 0)) for key, n in injector.observed.items())
+        repeated = sum(max(0, n - injector.observed.get(key, 0)) for key, n in recorded.items())
         rows.append({"fault": fault, "finished": result["finished"],
                      "goal_distance_m": result["goal_distance_m"],
                      "forward_cmds_while_stale": injector.forward_while_stale(),
                      "recovered_after_s": injector.recovered_after_s(),
                      "messages_lost_in_recording": lost,
+                     "messages_repeated_in_recording": repeated,
                      "stale_events": sum(1 for _, e in injector.events if e == "stale"),
                      "steps": result["steps"], "reason": result["reason"]})
         progress(f"  -> {'finished' if result['finished'] else 'NOT finished'}, goal distance "
