@@ -19,9 +19,9 @@ import sys
 import time
 from pathlib import Path
 
-from topnav.bus import COMMAND_KEY, FRAME_KEY
+from topnav.bus import COMMAND_KEY, FRAME_KEY, MessageError, check_codecs
 from topnav.files import atomic_write_bytes
-from topnav.runtime import operator_context, wait_alive
+from topnav.runtime import SetupError, operator_context, wait_alive
 
 log = logging.getLogger("topnav.camera")
 
@@ -40,6 +40,9 @@ PARAMS = {
     # restarts). "": none.
     "state": "",
     "wait_for": [],  # operators that must be up (ready) before the first frame
+    # How frames travel: array field -> codec (topnav.bus), e.g. {depth: zstd, rgb: jpeg}
+    # for a slow link to a perception host; {}: raw, the fastest on one machine.
+    "wire": {},
     "wait_timeout_s": 120.0,
 }
 
@@ -64,6 +67,10 @@ def main(argv: list[str] | None = None) -> int:
 
     with operator_context("camera", PARAMS, argv) as ctx:
         p = ctx.params
+        try:
+            wire = check_codecs("topnav.RGBD", p["wire"])
+        except MessageError as exc:
+            raise SetupError(f"camera: wire: {exc}") from None
         env = make_env(p["scene"], seed=p["seed"], renderer=p["renderer"])
         apply_scene_edits(env, p["obstacles"], p["changes"])
         if p["obstacles"] or p["changes"]:
@@ -79,7 +86,8 @@ def main(argv: list[str] | None = None) -> int:
 
         def publish(seq: int, obs, action: str) -> None:
             ctx.publish(FRAME_KEY, "topnav.RGBD", seq=seq, rgb=obs.rgb, depth=obs.depth,
-                        K=env.intrinsics, pose_gt=obs.pose, blocked=obs.blocked, action=action)
+                        K=env.intrinsics, pose_gt=obs.pose, blocked=obs.blocked, action=action,
+                        codecs=wire)
             if p["state"] and ctx.run:
                 atomic_write_bytes(p["state"], json.dumps({
                     "run": ctx.run, "seq": seq, "pose": [float(v) for v in obs.pose],

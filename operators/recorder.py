@@ -22,6 +22,7 @@ import json
 import logging
 import sys
 import time
+from collections.abc import Collection
 from typing import Any
 
 from topnav.bus import HistorySubscriber
@@ -66,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
             metadata={"prefix": ctx.prefix, **({"dataflow": json.dumps(ctx.params["dataflow"])}
                                                if ctx.params["dataflow"] else {})},
         )
-        held: set[tuple[str, int]] = set()
+        held: Collection[tuple[str, int]] = ()
         if recorder.kept_segment is not None:
             log.warning("a killed recorder left %s: kept as %s", recorder.part_path,
                         recorder.kept_segment)

@@ -327,3 +327,44 @@ def test_a_frame_whose_parts_do_not_fit_together_is_rejected() -> None:
         payload = encode("topnav.RGBD", seq=1, **{**fields, **change})
         with pytest.raises(MessageError, match=why):
             decode(payload)
+
+
+def _rendered_frame() -> dict[str, Any]:
+    from topnav.sim import make_env
+
+    with make_env("room", 0) as env:
+        obs = env.reset(next(iter(env.routes.values())).start)
+        return {"rgb": obs.rgb, "depth": obs.depth, "K": env.intrinsics, "blocked": False,
+                "action": "forward"}
+
+
+def test_compressed_arrays_decode_to_what_was_sent_lossless_where_promised() -> None:
+    frame = _rendered_frame()
+    raw = encode("topnav.RGBD", seq=1, **frame)
+    for codecs in ({"depth": "zstd", "rgb": "png"}, {"depth": "zstd", "rgb": "zstd"}):
+        payload = encode("topnav.RGBD", seq=1, codecs=codecs, **frame)
+        assert len(payload) < len(raw) / 2, codecs
+        msg = decode(payload, "topnav.RGBD")
+        assert np.array_equal(msg["rgb"], frame["rgb"]) and msg["rgb"].dtype == np.uint8
+        assert np.array_equal(msg["depth"], frame["depth"]) and msg["depth"].dtype == np.float32
+    lossy = decode(encode("topnav.RGBD", seq=1, codecs={"rgb": "jpeg"}, **frame))["rgb"]
+    assert lossy.shape == frame["rgb"].shape
+    mse = np.mean((lossy.astype(float) - frame["rgb"]) ** 2)
+    assert mse > 0 and 10 * np.log10(255**2 / mse) > 30.0  # JPEG q90 4:4:4: close, not equal
+
+
+def test_a_bad_codec_is_refused_by_name_and_corrupt_data_is_a_message_error() -> None:
+    with pytest.raises(MessageError, match="depth: 'jpeg' does not take float32"):
+        bus.check_codecs("topnav.RGBD", {"depth": "jpeg"})
+    with pytest.raises(MessageError, match="no array field of topnav.RGBD"):
+        bus.check_codecs("topnav.RGBD", {"pose": "zstd"})
+    frame = _rendered_frame()
+    msg = msgpack.unpackb(encode("topnav.RGBD", seq=1, codecs={"depth": "zstd", "rgb": "png"},
+                                 **frame))
+    for field, data in (("depth", b"not zstd"), ("rgb", b"\x89PNG broken"),
+                        # Decompresses to far more than its shape holds: refused, not unpacked.
+                        ("depth", __import__("zstandard").ZstdCompressor().compress(
+                            bytes(64 * 1024 * 1024)))):
+        bad = {**msg, field: {**msg[field], "data": data}}
+        with pytest.raises(MessageError, match=f"field '{field}'"):
+            decode(msgpack.packb(bad, use_bin_type=True))

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 import yaml
 
+from topnav.bench.netns import NetnsUnavailable, veth_host
 from topnav.bus import Inbox, TlsFiles, encode, open_session
 from topnav.dataflow import Supervisor, load_dataflow
 from topnav.runtime import wait_alive
@@ -40,28 +41,11 @@ def _sh(*cmd: str) -> None:
 @pytest.fixture()
 def gpu_host() -> Iterator[tuple[str, str, str]]:
     """A network namespace reached over a veth pair: (namespace, robot address, gpu address)."""
-    tag = f"{os.getpid() % 100000}"
-    ns, host_if, ns_if = f"topnav-gpu-{tag}", f"tnh{tag}", f"tnn{tag}"
-    net = f"10.213.{os.getpid() % 250}"
-    robot_ip, gpu_ip = f"{net}.1", f"{net}.2"
     try:
-        _sh("ip", "netns", "add", ns)
-        _sh("ip", "link", "add", host_if, "type", "veth", "peer", "name", ns_if)
-        _sh("ip", "link", "set", ns_if, "netns", ns)
-        _sh("ip", "addr", "add", f"{robot_ip}/30", "dev", host_if)
-        _sh("ip", "link", "set", host_if, "up")
-        _sh("ip", "netns", "exec", ns, "ip", "addr", "add", f"{gpu_ip}/30", "dev", ns_if)
-        _sh("ip", "netns", "exec", ns, "ip", "link", "set", ns_if, "up")
-        _sh("ip", "netns", "exec", ns, "ip", "link", "set", "lo", "up")
-    except subprocess.CalledProcessError as exc:
-        subprocess.run(["ip", "netns", "del", ns], capture_output=True)
-        subprocess.run(["ip", "link", "del", host_if], capture_output=True)
-        pytest.skip(f"network namespaces unavailable here: {exc.stderr.strip()}")
-    try:
-        yield ns, robot_ip, gpu_ip
-    finally:
-        subprocess.run(["ip", "netns", "del", ns], capture_output=True)  # takes the veth pair
-        subprocess.run(["ip", "link", "del", host_if], capture_output=True)
+        with veth_host() as host:
+            yield host.namespace, host.local_ip, host.remote_ip
+    except NetnsUnavailable as exc:
+        pytest.skip(str(exc))
 
 
 def _certificates(folder: Path, machines: dict[str, str]) -> None:

@@ -8,6 +8,11 @@ raw little-endian bytes, so any msgpack client can decode them::
     m = msgpack.unpackb(payload)
     rgb = np.frombuffer(m["rgb"]["data"], m["rgb"]["dtype"]).reshape(m["rgb"]["shape"])
 
+An array may instead travel compressed (a publisher's choice, e.g. the camera's ``wire``
+parameter for a slow link): its map then says ``"codec"``: ``"zstd"`` (lossless, any dtype:
+``data`` is the zstd frame of those bytes), ``"png"`` (lossless uint8 images) or ``"jpeg"``
+(lossy uint8 colour). :func:`decode` undoes it; a recording keeps the payload as sent.
+
 Decoding validates type, shape and range against the schemas below and raises
 :class:`MessageError` naming the key and the problem; :class:`Inbox` turns that
 into a logged, counted drop so that a bad payload never kills an operator.
@@ -73,13 +78,17 @@ def zenoh_config(
     listen: Iterable[str] = ("tcp/127.0.0.1:0",),
     mode: str = "peer",
     tls: TlsFiles | None = None,
+    shared_memory: bool = True,
 ) -> Any:
     """A Zenoh config for topnav: peer mode, multicast scouting off, loopback by default.
 
     Each session listens on its own port (port 0 picks a free one) and connects to
     the dataflow's endpoint; gossip then links peers to each other directly, which
     peer-to-peer routing needs. Remote machines are reached only through endpoints
-    named explicitly (the dataflow file's ``zenoh`` section).
+    named explicitly (the dataflow file's ``zenoh`` section). Zenoh hands large samples
+    between processes of one machine through shared memory (also across network
+    namespaces); ``shared_memory=False`` sends every byte over the link, as between two
+    machines (the transport bench).
     """
     import zenoh
 
@@ -91,6 +100,8 @@ def zenoh_config(
     conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     # Publishers keep a history (declare_publisher); Zenoh orders it by timestamps.
     conf.insert_json5("timestamping/enabled", "true")
+    if not shared_memory:
+        conf.insert_json5("transport/shared_memory/enabled", "false")
     if tls is not None:
         link = {"root_ca_certificate": tls.root_ca}
         if tls.certificate is not None and tls.private_key is not None:
@@ -107,11 +118,13 @@ def open_session(
     listen: Iterable[str] = ("tcp/127.0.0.1:0",),
     mode: str = "peer",
     tls: TlsFiles | None = None,
+    shared_memory: bool = True,
 ) -> Any:
     """Open a Zenoh session with :func:`zenoh_config`."""
     import zenoh
 
-    return zenoh.open(zenoh_config(connect=connect, listen=listen, mode=mode, tls=tls))
+    return zenoh.open(zenoh_config(connect=connect, listen=listen, mode=mode, tls=tls,
+                                   shared_memory=shared_memory))
 
 
 def free_loopback_endpoint() -> str:
@@ -349,13 +362,82 @@ class MessageError(ValueError):
 # --------------------------------------------------------------------------- codec
 
 
-def _pack_array(name: str, value: Any, spec: Array) -> dict[str, Any]:
+# How arrays may be compressed on the wire (module text), and which dtypes each takes.
+CODECS: dict[str, tuple[str, ...] | None] = {"zstd": None, "png": ("uint8",),
+                                             "jpeg": ("uint8",)}
+JPEG_QUALITY = 90
+ZSTD_LEVEL = 1  # a frame per camera step: fast beats small
+
+
+def _pack_array(name: str, value: Any, spec: Array, codec: str | None = None) -> dict[str, Any]:
     arr = np.asarray(value)
     if arr.dtype != np.dtype(spec.dtype):
         arr = arr.astype(spec.dtype)
     _check_shape(name, arr.shape, spec)
     arr = np.ascontiguousarray(arr, dtype=np.dtype(spec.dtype).newbyteorder("<"))
-    return {"dtype": spec.dtype, "shape": list(arr.shape), "data": arr.tobytes()}
+    packed = {"dtype": spec.dtype, "shape": list(arr.shape)}
+    if codec is None:
+        return packed | {"data": arr.tobytes()}
+    if codec not in CODECS or (CODECS[codec] is not None and spec.dtype not in CODECS[codec]):
+        raise MessageError(f"field {name!r}: codec {codec!r} does not take {spec.dtype}; "
+                           f"codecs: {sorted(CODECS)} (png and jpeg: uint8 images)")
+    if codec == "zstd":
+        import zstandard
+
+        data = zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress(arr.tobytes())
+    else:
+        import cv2
+
+        image = cv2.cvtColor(arr, cv2.COLOR_RGB2BGR) if arr.ndim == 3 else arr
+        # Full-resolution chroma: the scenes' fine textures lose 6 dB PSNR to 4:2:0.
+        params = [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY, cv2.IMWRITE_JPEG_SAMPLING_FACTOR,
+                  cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444] if codec == "jpeg" else []
+        ok, buf = cv2.imencode(f".{codec}", image, params)
+        if not ok:
+            raise MessageError(f"field {name!r}: {codec} cannot encode shape {arr.shape}")
+        data = buf.tobytes()
+    return packed | {"codec": codec, "data": data}
+
+
+def check_codecs(kind: str, codecs: Any) -> dict[str, str]:
+    """``codecs`` for messages of ``kind`` (array field -> codec), or MessageError naming what
+    does not fit."""
+    if not isinstance(codecs, dict):
+        raise MessageError(f"codecs {codecs!r}: expected a mapping of array field -> codec")
+    arrays = {n: f.type for n, f in SCHEMAS[kind].fields.items() if isinstance(f.type, Array)}
+    for name, codec in codecs.items():
+        if name not in arrays:
+            raise MessageError(f"codecs: {name!r} is no array field of {kind}; those are "
+                               f"{sorted(arrays)}")
+        allowed = CODECS.get(codec, ()) if isinstance(codec, str) else ()
+        if codec not in CODECS or (allowed is not None and arrays[name].dtype not in allowed):
+            raise MessageError(f"codecs: {name}: {codec!r} does not take "
+                               f"{arrays[name].dtype}; codecs: {sorted(CODECS)} (png and jpeg: "
+                               "uint8 images)")
+    return dict(codecs)
+
+
+def _decompress(name: str, value: dict[str, Any], shape: list[int], dtype: np.dtype) -> bytes:
+    """The raw bytes of a compressed array map; never more than its shape holds."""
+    codec, data = value["codec"], value["data"]
+    expected = math.prod(shape) * dtype.itemsize
+    if codec not in CODECS or not isinstance(data, bytes):
+        raise MessageError(f"field {name!r}: codec {str(codec)[:20]!r}, expected one of "
+                           f"{sorted(CODECS)} with bytes")
+    try:
+        if codec == "zstd":
+            import zstandard
+
+            return zstandard.ZstdDecompressor().decompress(data, max_output_size=expected)
+        import cv2
+
+        flag = cv2.IMREAD_COLOR if len(shape) == 3 else cv2.IMREAD_GRAYSCALE
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
+    except Exception as exc:  # a corrupt stream is a malformed message, not a crash
+        raise MessageError(f"field {name!r}: {codec} data does not decode ({exc})") from None
+    if image is None or list(image.shape) != shape:
+        raise MessageError(f"field {name!r}: {codec} data does not decode to shape {shape}")
+    return (cv2.cvtColor(image, cv2.COLOR_BGR2RGB) if image.ndim == 3 else image).tobytes()
 
 
 def _check_shape(name: str, shape: tuple[int, ...], spec: Array) -> None:
@@ -366,8 +448,9 @@ def _check_shape(name: str, shape: tuple[int, ...], spec: Array) -> None:
 
 
 def _unpack_array(name: str, value: Any, spec: Array) -> np.ndarray:
-    if not isinstance(value, dict) or set(value) != {"dtype", "shape", "data"}:
-        raise MessageError(f"field {name!r}: expected an array map {{dtype, shape, data}}")
+    if not isinstance(value, dict) or set(value) - {"codec"} != {"dtype", "shape", "data"}:
+        raise MessageError(f"field {name!r}: expected an array map {{dtype, shape, data}} "
+                           "(and an optional codec)")
     if value["dtype"] != spec.dtype:
         raise MessageError(f"field {name!r}: dtype {value['dtype']!r}, expected {spec.dtype!r}")
     shape = value["shape"]
@@ -376,6 +459,8 @@ def _unpack_array(name: str, value: Any, spec: Array) -> np.ndarray:
     _check_shape(name, tuple(shape), spec)
     data = value["data"]
     dtype = np.dtype(spec.dtype).newbyteorder("<")
+    if "codec" in value:
+        data = _decompress(name, value, shape, dtype)
     if not isinstance(data, bytes) or len(data) != math.prod(shape) * dtype.itemsize:
         raise MessageError(f"field {name!r}: data length does not match shape {shape}")
     arr = np.frombuffer(data, dtype=dtype).reshape(shape).astype(spec.dtype, copy=False)
@@ -425,9 +510,10 @@ def _check_run(run: Any) -> str:
 
 
 def encode(kind: str, seq: int, stamp_ns: int | None = None, run: str | None = None,
-           **fields: Any) -> bytes:
+           codecs: dict[str, str] | None = None, **fields: Any) -> bytes:
     """Encode one message of schema ``kind`` (e.g. ``"topnav.RGBD"``) to msgpack bytes;
-    ``run``: the run it belongs to (see :class:`Inbox`), none when not given."""
+    ``run``: the run it belongs to (see :class:`Inbox`), none when not given; ``codecs``:
+    array field -> how it is compressed (module text; default raw)."""
     schema = SCHEMAS[kind]
     msg: dict[str, Any] = {
         "kind": kind,
@@ -447,7 +533,7 @@ def encode(kind: str, seq: int, stamp_ns: int | None = None, run: str | None = N
                 raise MessageError(f"{kind}: missing field {name!r}")
             continue
         if isinstance(field.type, Array):
-            msg[name] = _pack_array(name, value, field.type)
+            msg[name] = _pack_array(name, value, field.type, (codecs or {}).get(name))
         else:
             if field.type is float:
                 value = float(value)

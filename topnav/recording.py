@@ -46,7 +46,8 @@ import os
 import queue
 import threading
 import time
-from collections.abc import Iterable, Iterator
+from collections import Counter
+from collections.abc import Collection, Iterable, Iterator
 from dataclasses import dataclass
 from typing import IO, Any
 
@@ -88,7 +89,10 @@ def _json_type(field: bus.Field) -> dict[str, Any]:
                 "dtype": {"const": field.type.dtype},
                 "shape": {"type": "array", "prefixItems": shape_items,
                           "minItems": len(shape_items), "maxItems": len(shape_items)},
-                "data": {"description": "raw little-endian bytes (msgpack bin), C order"},
+                "data": {"description": "raw little-endian bytes (msgpack bin), C order; with "
+                                        "codec, those bytes compressed (zstd) or the image "
+                                        "file (png, jpeg)"},
+                "codec": {"enum": sorted(bus.CODECS)},
             },
             "required": ["dtype", "shape", "data"],
         }
@@ -360,14 +364,14 @@ class QueuedRecorder:
     """
 
     def __init__(self, recorder: McapRecorder, max_samples: int = 4096,
-                 held: set[tuple[str, int]] | None = None) -> None:
+                 held: Collection[tuple[str, int]] = ()) -> None:
         if max_samples < 1:
             raise ValueError(f"max_samples {max_samples}: expected >= 1")
         self.recorder = recorder
         self.dropped: dict[str, int] = {}
         self.missing: dict[str, int] = {}
         self.repeated = 0  # history samples an earlier segment holds
-        self._held = held or set()
+        self._held = held
         self._queue: queue.Queue = queue.Queue(maxsize=max_samples)
         self._logged_at = -math.inf
         self._thread = threading.Thread(target=self._drain, name="recorder-writer", daemon=True)
@@ -650,9 +654,10 @@ def iter_messages(
                 yield item.topic, item.message.data, t
 
 
-def recorded_publications(paths: Iterable[str | os.PathLike[str]]) -> set[tuple[str, int]]:
-    """``(topic, publish_time_ns)`` of every message the files hold (read up to a torn tail)."""
-    held: set[tuple[str, int]] = set()
+def recorded_publications(paths: Iterable[str | os.PathLike[str]]) -> Counter[tuple[str, int]]:
+    """How often the files hold each ``(topic, publish_time_ns)``: each publication once,
+    unless a restarted recorder wrote one twice (read up to a torn tail)."""
+    held: Counter[tuple[str, int]] = Counter()
     for path in paths:
         with _open(path) as f:
             held.update((item.topic, item.message.publish_time) for item in _Linear(f))

@@ -15,8 +15,8 @@ like to the robot; this bench does not cut a real link between network namespace
 ``resumed`` that ends it; ``recovered_after_s``: from the fault to the first command of a
 later frame; ``messages_lost_in_recording``: samples this bench's own subscriber saw on the
 bus that the recording (all its segments) does not hold; ``messages_repeated_in_recording``:
-samples the recording holds more often than the bus carried them (a restarted recorder's
-history written twice).
+publications (topic and Zenoh timestamp) the recording holds twice (a restarted recorder's
+history written again).
 """
 
 from __future__ import annotations
@@ -155,6 +155,7 @@ def main(argv: list[str]) -> int:
         print(f"topnav bench faults: --faults {', '.join(unknown)}: expected some of "
               f"{', '.join(FAULTS)}", file=sys.stderr)
         return 2
+    from topnav.recording import recorded_publications, segments
     from topnav.scenarios import DEMO_MAP, DEMO_TASK, node_of, start_pose, teach_scene
     from topnav.tasks import navigate
     from topnav.topomap import TopologicalMap
@@ -182,7 +183,8 @@ def main(argv: list[str]) -> int:
             injector.close()
         recorded = recorded_counts(recording)
         lost = sum(max(0, n - recorded.get(key, 0)) for key, n in injector.observed.items())
-        repeated = sum(max(0, n - injector.observed.get(key, 0)) for key, n in recorded.items())
+        repeated = sum(n - 1 for n in recorded_publications(segments(recording)).values()
+                       if n > 1)
         rows.append({"fault": fault, "finished": result["finished"],
                      "goal_distance_m": result["goal_distance_m"],
                      "forward_cmds_while_stale": injector.forward_while_stale(),

@@ -15,6 +15,7 @@ BENCHES: dict[str, str] = {
     "nav": "topological navigation: the paper's Table 2 suite, or kidnapped random starts",
     "localize": "localization (A4) time and agreement, top-k candidates vs every keyframe",
     "faults": "a navigation task per fault (an operator killed, perception paused) mid-task",
+    "transport": "one RGB-D frame on the wire per codec and link (loopback, veth, shaped)",
     "recorder": "whether the recorder keeps every sample of a 30 Hz camera (and across a kill)",
 }
 
