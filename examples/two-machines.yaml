@@ -18,6 +18,10 @@
 #         -set_serial $RANDOM -days 365 -out certs/$n.pem -extfile certs/$n.ext
 #   done
 # A peer without a certificate signed by that CA is refused (tests/test_remote.py shows it).
+# A navigation task then runs on the robot against the perception host's operators:
+#   robot$      topnav navigate --dataflow examples/two-machines.yaml --map maps/room ...
+# Over a slow link, compress the frames: camera params {wire: {depth: zstd, rgb: jpeg}}
+# (`topnav bench transport` measures what each codec costs and saves).
 # Paths are relative to this file. Put your hosts' addresses in place of the examples.
 version: 1
 robot: robot
@@ -28,7 +32,8 @@ zenoh:
   listen:
     robot: [tls/192.168.1.10:0]
     perception: [tls/192.168.1.20:0]
-  tls: {root_ca: certs/ca.pem}
+  # mutual: each peer shows its certificate; one without a certificate the CA signed is refused.
+  tls: {root_ca: certs/ca.pem, mutual: true}
 
 machines:
   robot: {host: 192.168.1.10, remote: true, certificate: certs/robot.pem,

@@ -37,6 +37,9 @@ from topnav.recording import (
 from topnav.runtime import operator_context
 
 log = logging.getLogger("topnav.operators.recorder")
+# A restarted recorder waits at most this long to reach the publishers before it asks them
+# for their history (topnav.bus.HistorySubscriber); a fresh one has no gap to fill.
+DISCOVER_S = 3.0
 
 PARAMS: dict = {
     "out": "recordings/topnav-%Y%m%d-%H%M%S.mcap",
@@ -67,11 +70,14 @@ def main(argv: list[str] | None = None) -> int:
             metadata={"prefix": ctx.prefix, **({"dataflow": json.dumps(ctx.params["dataflow"])}
                                                if ctx.params["dataflow"] else {})},
         )
-        held: Collection[tuple[str, int]] = ()
+        def held() -> Collection[tuple[str, int]]:
+            if recorder.kept_segment is None:
+                return ()
+            return recorded_publications(p for p in segments(path) if p != recorder.part_path)
+
         if recorder.kept_segment is not None:
             log.warning("a killed recorder left %s: kept as %s", recorder.part_path,
                         recorder.kept_segment)
-            held = recorded_publications(p for p in segments(path) if p != recorder.part_path)
         queued = QueuedRecorder(recorder, ctx.params["max_samples"], held=held)
         try:
             def on_sample(sample: Any) -> None:
@@ -81,8 +87,10 @@ def main(argv: list[str] | None = None) -> int:
 
             # First what the publishers still hold (a restarted recorder's gap; a recorder
             # joining a live run gets its last history_s seconds), then live samples.
-            sub = HistorySubscriber(ctx.session, f"{ctx.prefix}/**", on_sample,
-                                    max_age_s=ctx.params["history_s"], on_miss=queued.missed)
+            sub = HistorySubscriber(
+                ctx.session, f"{ctx.prefix}/**", on_sample, max_age_s=ctx.params["history_s"],
+                on_miss=queued.missed,
+                discover_s=0.0 if recorder.kept_segment is None else DISCOVER_S)
             ctx.ready()  # others (the camera's wait_for) start once this is announced
             print(f"recorder: recording {ctx.prefix}/** to {recorder.part_path} "
                   f"(renamed to {path} when stopped)", flush=True)

@@ -149,22 +149,51 @@ def declare_publisher(session: Any, key: str, history: bool = True) -> Any:
     if not history:
         return session.declare_publisher(key, congestion_control=block)
     return zenoh.ext.declare_advanced_publisher(
-        session, key, congestion_control=block, cache=zenoh.ext.CacheConfig(HISTORY_SAMPLES),
+        session, key, congestion_control=block,
+        # Its history is answered as its samples are sent: blocking, never dropped (a
+        # camera's 128 frames overflow the link's queue at once).
+        cache=zenoh.ext.CacheConfig(
+            HISTORY_SAMPLES, replies_config=zenoh.ext.RepliesConfig(congestion_control=block)),
         publisher_detection=True, sample_miss_detection=zenoh.ext.MissDetectionConfig())
+
+
+def publishers_reached(session: Any, key: str, timeout_s: float, settle_s: float = 0.2) -> int:
+    """Wait until the publishers (:func:`declare_publisher`) on ``key`` that this session sees
+    stop appearing (none new for ``settle_s``), at most ``timeout_s``; how many it sees."""
+    deadline, seen, since = time.monotonic() + timeout_s, -1, time.monotonic()
+    while True:
+        now = time.monotonic()
+        count = sum(1 for reply in session.liveliness().get(f"{key}/@adv/pub/**", timeout=1.0)
+                    if reply.ok is not None)
+        if count != seen:
+            seen, since = count, now
+        if (seen > 0 and now - since >= settle_s) or now >= deadline:
+            return seen
+        time.sleep(0.02)
 
 
 class HistorySubscriber:
     """A subscriber that first receives what the publishers on ``key`` still keep from the
-    last ``max_age_s`` seconds (also from publishers that appear later), then live samples;
-    ``on_miss(publisher, count)`` hears of samples that neither delivered."""
+    last ``max_age_s`` seconds, then live samples; ``on_miss(publisher, count)`` hears of
+    samples that neither delivered.
+
+    History comes from the publishers this session reaches when it is declared, and a
+    session that has just connected reaches only the hub until gossip links it to the others:
+    with ``discover_s`` it first waits (at most that long) until the publishers it sees stop
+    appearing (without, a recorder restarted at 30 Hz got no history in 3 of 8 tries).
+    """
 
     def __init__(self, session: Any, key: str, callback: Callable[[Any], None],
-                 max_age_s: float, on_miss: Callable[[str, int], None] | None = None) -> None:
+                 max_age_s: float, on_miss: Callable[[str, int], None] | None = None,
+                 discover_s: float = 0.0) -> None:
         import zenoh.ext
+
+        if discover_s > 0:
+            publishers_reached(session, key, discover_s)
 
         self._sub = zenoh.ext.declare_advanced_subscriber(
             session, key, callback,
-            history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_age=max_age_s),
+            history=zenoh.ext.HistoryConfig(max_age=max_age_s),
             recovery=zenoh.ext.RecoveryConfig(periodic_queries=None, heartbeat=True))
         self._miss = None if on_miss is None else self._sub.sample_miss_listener(
             lambda miss: on_miss(str(miss.source), int(miss.nb)))

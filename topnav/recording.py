@@ -47,7 +47,7 @@ import queue
 import threading
 import time
 from collections import Counter
-from collections.abc import Collection, Iterable, Iterator
+from collections.abc import Callable, Collection, Iterable, Iterator
 from dataclasses import dataclass
 from typing import IO, Any
 
@@ -357,21 +357,23 @@ class QueuedRecorder:
     :meth:`put` never blocks the callback (compression and disk writes happen on the
     writer thread): a sample that finds the bounded queue (``max_samples``) full is dropped
     and counted per key, logged at most once per ``DROP_LOG_INTERVAL_S``; :meth:`missed`
-    counts samples the bus says never arrived. ``held``: ``(key, publish_time_ns)`` of
-    samples earlier segments already hold (a restarted recorder's history repeats them), not
-    written again. :meth:`close` writes the rest, then the counts (``topnav.end`` metadata:
-    ``dropped`` and ``missed`` as JSON, which ``topnav info`` shows) and finalises the file.
+    counts samples the bus says never arrived. ``held`` gives the ``(key, publish_time_ns)``
+    of samples earlier segments already hold (a restarted recorder's history repeats them),
+    which are not written again; the writer thread calls it before it writes anything, so
+    that reading those segments does not delay the subscription (samples queue meanwhile).
+    :meth:`close` writes the rest, then the counts (``topnav.end`` metadata: ``dropped`` and
+    ``missed`` as JSON, which ``topnav info`` shows) and finalises the file.
     """
 
     def __init__(self, recorder: McapRecorder, max_samples: int = 4096,
-                 held: Collection[tuple[str, int]] = ()) -> None:
+                 held: Callable[[], Collection[tuple[str, int]]] = tuple) -> None:
         if max_samples < 1:
             raise ValueError(f"max_samples {max_samples}: expected >= 1")
         self.recorder = recorder
         self.dropped: dict[str, int] = {}
         self.missing: dict[str, int] = {}
         self.repeated = 0  # history samples an earlier segment holds
-        self._held = held
+        self._held_by = held
         self._queue: queue.Queue = queue.Queue(maxsize=max_samples)
         self._logged_at = -math.inf
         self._thread = threading.Thread(target=self._drain, name="recorder-writer", daemon=True)
@@ -391,6 +393,7 @@ class QueuedRecorder:
 
     def _drain(self) -> None:
         idle_s = min(0.25, self.recorder.flush_s / 2)
+        held = self._held_by()
         while True:
             try:
                 item = self._queue.get(timeout=idle_s)
@@ -399,7 +402,7 @@ class QueuedRecorder:
                 continue
             if item is None:
                 return
-            if self._held and (item[0], item[3]) in self._held:
+            if held and (item[0], item[3]) in held:
                 self.repeated += 1
                 continue
             self.recorder.write(*item)
