@@ -27,3 +27,18 @@ def test_no_file_is_replaced_unless_all_were_written(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["good.json"]  # no temp files left
     atomic_write_files({good: b"new", other: b"x"})
     assert good.read_bytes() == b"new" and other.read_bytes() == b"x"
+
+
+def test_atomic_output_renames_only_a_finished_file(tmp_path) -> None:
+    from topnav.files import atomic_output
+
+    out = tmp_path / "run.mp4"
+    out.write_bytes(b"the good one")
+    with pytest.raises(RuntimeError), atomic_output(out) as tmp:
+        assert tmp.parent == tmp_path and tmp.suffix == ".mp4" and tmp != out
+        tmp.write_bytes(b"half")
+        raise RuntimeError("the writer failed")
+    assert out.read_bytes() == b"the good one" and sorted(tmp_path.iterdir()) == [out]
+    with atomic_output(out) as tmp:
+        tmp.write_bytes(b"the new one")
+    assert out.read_bytes() == b"the new one" and sorted(tmp_path.iterdir()) == [out]

@@ -524,3 +524,19 @@ def test_a_full_writer_queue_drops_counts_and_says_so_in_the_file(tmp_path, caps
     with McapRecorder(tmp_path / "y.mcap") as other, pytest.raises(ValueError,
                                                                    match="max_samples"):
         QueuedRecorder(other, max_samples=0)
+
+
+def test_a_folder_the_run_named_is_found_as_its_launcher_saw_it(tmp_path, monkeypatch) -> None:
+    from topnav.recording import recorded_folder
+
+    (tmp_path / "maps" / "room").mkdir(parents=True)
+    recording = tmp_path / "out" / "runs" / "nav.mcap"
+    recording.parent.mkdir(parents=True)
+    described = {"operators": {"recorder": {"params": {"out": "out/runs/nav.mcap"}}}}
+    monkeypatch.chdir(recording.parent)  # not where the run was started
+    assert recorded_folder(recording, described, "maps/room") == tmp_path / "maps" / "room"
+    assert recorded_folder(recording, {"operators": {}}, "maps/room") == (
+        tmp_path / "maps" / "room")  # found from a folder above the recording
+    assert recorded_folder(recording, described, "maps/gone") is None
+    assert recorded_folder(recording, described, str(tmp_path / "maps" / "room")) == (
+        tmp_path / "maps" / "room")

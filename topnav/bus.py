@@ -407,9 +407,6 @@ def _pack_array(name: str, value: Any, spec: Array, codec: str | None = None) ->
     packed = {"dtype": spec.dtype, "shape": list(arr.shape)}
     if codec is None:
         return packed | {"data": arr.tobytes()}
-    if codec not in CODECS or (CODECS[codec] is not None and spec.dtype not in CODECS[codec]):
-        raise MessageError(f"field {name!r}: codec {codec!r} does not take {spec.dtype}; "
-                           f"codecs: {sorted(CODECS)} (png and jpeg: uint8 images)")
     if codec == "zstd":
         import zstandard
 
@@ -438,10 +435,11 @@ def check_codecs(kind: str, codecs: Any) -> dict[str, str]:
         if name not in arrays:
             raise MessageError(f"codecs: {name!r} is no array field of {kind}; those are "
                                f"{sorted(arrays)}")
-        allowed = CODECS.get(codec, ()) if isinstance(codec, str) else ()
-        if codec not in CODECS or (allowed is not None and arrays[name].dtype not in allowed):
+        dtype = arrays[name].dtype
+        if not isinstance(codec, str) or codec not in CODECS or (
+                CODECS[codec] is not None and dtype not in CODECS[codec]):
             raise MessageError(f"codecs: {name}: {codec!r} does not take "
-                               f"{arrays[name].dtype}; codecs: {sorted(CODECS)} (png and jpeg: "
+                               f"{dtype}; codecs: {sorted(CODECS)} (png and jpeg: "
                                "uint8 images)")
     return dict(codecs)
 
@@ -552,6 +550,7 @@ def encode(kind: str, seq: int, stamp_ns: int | None = None, run: str | None = N
     }
     if run:
         msg["run"] = _check_run(run)
+    codecs = check_codecs(kind, codecs) if codecs else {}
     unknown = set(fields) - set(schema.fields)
     if unknown:
         raise MessageError(f"{kind}: unknown fields {sorted(unknown)}")
@@ -562,7 +561,7 @@ def encode(kind: str, seq: int, stamp_ns: int | None = None, run: str | None = N
                 raise MessageError(f"{kind}: missing field {name!r}")
             continue
         if isinstance(field.type, Array):
-            msg[name] = _pack_array(name, value, field.type, (codecs or {}).get(name))
+            msg[name] = _pack_array(name, value, field.type, codecs.get(name))
         else:
             if field.type is float:
                 value = float(value)

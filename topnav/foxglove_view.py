@@ -57,6 +57,8 @@ from foxglove.websocket import (
 )
 
 from topnav import bus
+from topnav.embedding import cosine_similarity
+from topnav.files import atomic_output
 from topnav.geometry import ahead_and_lateral, matrix_from_quat, quat_from_matrix, yaw_from_matrix
 from topnav.recording import (
     MESSAGE_ENCODING,
@@ -64,6 +66,7 @@ from topnav.recording import (
     RecordingError,
     iter_messages,
     recorded_dataflow,
+    recorded_folder,
     schema_for,
     schema_json,
     summarize,
@@ -153,17 +156,17 @@ def layout_from_graph(graph: dict[str, Any], positions: np.ndarray | None = None
                      graph["embeddings"], metric)
 
 
-def layout_from_folder(path: str | os.PathLike[str]) -> MapLayout:
-    """The layout of a map (or memory) folder on disk: its graph, embeddings, and ground-truth
-    node poses where it has them."""
-    from topnav.memory import VisualMemory
-    from topnav.topomap import GRAPH_FILE, TopologicalMap
+def layout_from_folder(path: str | os.PathLike[str], route: bool = False) -> MapLayout:
+    """The layout of a map (or memory) folder on disk, as the map operator serves it (a map
+    folder served as a route is its memory): its graph, embeddings, and ground-truth node
+    poses where it has them."""
+    from topnav.topomap import load_keyframes
 
-    if (Path(path) / GRAPH_FILE).is_file():
-        topo = TopologicalMap.load(path)
-        keyframes, edges, layout = topo.keyframes, np.array(list(topo.graph.edges)), "graph"
+    keyframes, topo_graph = load_keyframes(path, route)
+    if topo_graph is not None:
+        edges, layout = np.array(list(topo_graph.edges)), "graph"
     else:
-        keyframes, edges, layout = VisualMemory.load(path), np.zeros((0, 2)), "route"
+        edges, layout = np.zeros((0, 2)), "route"
     graph = {"name": bus.map_name(os.fspath(path)), "layout": layout,
              "embeddings": keyframes.embeddings, "edges": edges.reshape(-1, 2)}
     return layout_from_graph(graph, keyframes.poses_gt)
@@ -363,10 +366,9 @@ class FoxgloveView:
         key, vector = layout.embeddings[active], msg["vector"]
         if key.shape != vector.shape:
             return
-        norm = float(np.linalg.norm(key) * np.linalg.norm(vector))
-        if norm > 0:
-            self._json["similarity"].log({"seq": msg["seq"], "keyframe": active,
-                                          "similarity": float(key @ vector) / norm}, log_time=t)
+        self._json["similarity"].log({"seq": msg["seq"], "keyframe": active,
+                                      "similarity": float(cosine_similarity(key, vector))},
+                                     log_time=t)
 
     def _emit_map(self, t: int) -> None:
         state = self._state
@@ -418,22 +420,6 @@ class FoxgloveView:
 # --------------------------------------------------------------------------- a recording
 
 
-def _recorded_map_path(recording: str | os.PathLike[str],
-                       described: dict[str, Any]) -> Path | None:
-    """The map folder a recorded run served: its ``map.path``, resolved as the launcher saw
-    it (a relative path is relative to the directory the recorder's relative ``out`` was)."""
-    path = described["operators"].get("map", {}).get("params", {}).get("path")
-    if not path:
-        return None
-    if os.path.isabs(path):
-        return Path(path)
-    out = described["operators"].get("recorder", {}).get("params", {}).get("out", "")
-    here = Path(recording).resolve()
-    if out and not os.path.isabs(out) and here.as_posix().endswith("/" + Path(out).as_posix()):
-        return Path(here.as_posix()[:-len(Path(out).as_posix())]) / path
-    return Path(path)
-
-
 def recorded_scene(recording: str | os.PathLike[str],
                    map_dir: str | os.PathLike[str] | None = None,
                    ) -> tuple[MapLayout | None, list[list[float]]]:
@@ -441,14 +427,18 @@ def recorded_scene(recording: str | os.PathLike[str],
     obstacle boxes of a recording; a missing recorded map is logged and left out."""
     described = recorded_dataflow(recording) or {"operators": {}}
     boxes = described["operators"].get("camera", {}).get("params", {}).get("obstacles") or []
-    folder = Path(map_dir) if map_dir is not None else _recorded_map_path(recording, described)
+    if map_dir is not None:
+        return layout_from_folder(map_dir), boxes
+    served = described["operators"].get("map", {}).get("params", {})
+    named = served.get("path")
+    if not named:
+        return None, boxes
+    folder = recorded_folder(recording, described, named)
     if folder is None:
-        return None, boxes
-    if map_dir is None and not folder.is_dir():
         log.warning("%s: the map it ran on (%s) is not here; exporting without it",
-                    recording, folder)
+                    recording, named)
         return None, boxes
-    return layout_from_folder(folder), boxes
+    return layout_from_folder(folder, bool(served.get("route"))), boxes
 
 
 def _raw_channel(context: foxglove.Context, topic: str, payload: bytes) -> foxglove.Channel:
@@ -465,46 +455,41 @@ def export(recording: str | os.PathLike[str], out: str | os.PathLike[str],
            compressed: bool = False) -> dict[str, Any]:
     """Write ``out``: the Foxglove topics of ``recording`` and every recorded channel as it was.
 
-    Written to ``out.part``, renamed when complete. Returns ``messages`` (recorded, all
-    copied), ``converted``, ``undecodable`` (copied, not converted) and ``map`` (its name or
-    None).
+    Written to a temporary file beside ``out``, renamed when complete. Returns ``messages``
+    (recorded, all copied), ``converted``, ``undecodable`` (copied, not converted) and ``map``
+    (its name or None).
     """
     info = summarize(recording)  # RecordingError names a missing or broken file
     layout, boxes = recorded_scene(recording, map_dir)
     out = Path(out)
     if not out.parent.is_dir():
         raise RecordingError(f"{out}: its folder {out.parent} does not exist")
-    part = out.with_name(out.name + ".part")
     context = foxglove.Context()
     view = FoxgloveView(context, compressed=compressed)
     raw: dict[str, foxglove.Channel] = {}
     copied = converted = undecodable = 0
-    try:
-        writer = foxglove.open_mcap(part, allow_overwrite=True, context=context)
-        with writer:
-            for name, values in info["metadata"].items():
-                writer.write_metadata(name, values)
-            start = info["first_stamp_ns"] or 0
-            if layout is not None:
-                view.set_map(layout, start)
-            if boxes:
-                view.set_obstacles(boxes, start)
-            for topic, payload, log_ns in iter_messages(recording):
-                channel = raw.get(topic)
-                if channel is None:
-                    channel = raw[topic] = _raw_channel(context, topic, payload)
-                channel.log(payload, log_time=log_ns)
-                copied += 1
-                try:
-                    msg = bus.decode(payload)
-                except bus.MessageError:
-                    undecodable += 1
-                    continue
-                view.show(msg, log_ns)
-                converted += 1
-        os.replace(part, out)
-    finally:
-        part.unlink(missing_ok=True)
+    with atomic_output(out) as part, foxglove.open_mcap(part, allow_overwrite=True,
+                                                        context=context) as writer:
+        for name, values in info["metadata"].items():
+            writer.write_metadata(name, values)
+        start = info["first_stamp_ns"] or 0
+        if layout is not None:
+            view.set_map(layout, start)
+        if boxes:
+            view.set_obstacles(boxes, start)
+        for topic, payload, log_ns in iter_messages(recording):
+            channel = raw.get(topic)
+            if channel is None:
+                channel = raw[topic] = _raw_channel(context, topic, payload)
+            channel.log(payload, log_time=log_ns)
+            copied += 1
+            try:
+                msg = bus.decode(payload)
+            except bus.MessageError:
+                undecodable += 1
+                continue
+            view.show(msg, log_ns)
+            converted += 1
     return {"recording": os.fspath(recording), "out": os.fspath(out), "messages": copied,
             "converted": converted, "undecodable": undecodable,
             "map": layout.name if layout is not None else None}

@@ -49,6 +49,7 @@ import time
 from collections import Counter
 from collections.abc import Callable, Collection, Iterable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import IO, Any
 
 import msgpack
@@ -691,6 +692,23 @@ def recorded_dataflow(path: str | os.PathLike[str]) -> dict[str, Any] | None:
     if not isinstance(described, dict) or not isinstance(described.get("operators"), dict):
         raise RecordingError(f"{path}: its dataflow metadata has no operators")
     return described
+
+
+def recorded_folder(recording: str | os.PathLike[str], described: dict[str, Any],
+                    named: str) -> Path | None:
+    """Where a folder the recorded run named (``named``, e.g. its map operator's ``path``) is
+    now, or None when it is not found. A relative name is tried as the run's launcher saw it
+    (from the directory the recorder's relative ``out`` was relative to), then from the
+    working directory, then from the recording's folder and each one above it."""
+    path = Path(named)
+    if path.is_absolute():
+        return path if path.exists() else None
+    here = Path(recording).resolve()
+    bases = [Path.cwd(), *here.parents]
+    out = described["operators"].get("recorder", {}).get("params", {}).get("out", "")
+    if out and not os.path.isabs(out) and here.as_posix().endswith("/" + Path(out).as_posix()):
+        bases.insert(0, Path(here.as_posix()[:-len(Path(out).as_posix())]))
+    return next((base / path for base in bases if (base / path).exists()), None)
 
 
 # --------------------------------------------------------------------------- playback

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import io
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,9 +21,9 @@ import numpy as np
 
 from topnav import bus
 from topnav.events import event_text
-from topnav.files import atomic_write_bytes
+from topnav.files import atomic_output, atomic_write_bytes
 from topnav.progress import QUIET, Progress
-from topnav.recording import iter_messages, recorded_dataflow, recorded_frames
+from topnav.recording import iter_messages, recorded_dataflow, recorded_folder, recorded_frames
 
 VIEW_PX = 384  # the camera and keyframe views, scaled up from 256 px
 CAPTION_PX = 52
@@ -82,18 +81,6 @@ def recorded_steps(path: str | os.PathLike[str]) -> dict[int, Step]:
         step.embedding = None if embedding is None else embedding["vector"]
         steps[seq] = step
     return steps
-
-
-def find_recorded_path(recorded: str, recording: Path) -> Path | None:
-    """A folder a recording names: as given, else relative to the recording's folder or
-    one above it (a run started in the repository root names ``out/...``)."""
-    path = Path(recorded)
-    if path.is_absolute():
-        return path if path.exists() else None
-    for base in (Path.cwd(), *recording.resolve().parents):
-        if (base / path).exists():
-            return base / path
-    return None
 
 
 class TopDown:
@@ -280,7 +267,7 @@ def _keyframes(described: dict[str, Any], recording: Path,
     if not params.get("path"):
         left_out.append("keyframe images: the run served no map or memory (a teach run)")
         return None, None
-    found = find_recorded_path(params["path"], recording)
+    found = recorded_folder(recording, described, params["path"])
     if found is None:
         left_out.append(f"keyframe images, similarities, matches and the map: "
                         f"{params['path']} is not found (moved?)")
@@ -335,13 +322,11 @@ def write_video(recording: str | os.PathLike[str], out: str | os.PathLike[str],
                          ops.get("planner", {}).get("params", {}), graph, keyframes, left_out)
     every = max(1, -(-len(steps) // GIF_MAX_FRAMES))
     gif_frames: list[np.ndarray] = []
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".mp4", dir=out.parent)
-    os.close(fd)
     writer = None
     written, recoveries, path_xy = 0, 0, []
-    try:
-        with progress.bar(f"video {recording.name}", total=len(steps), unit="step") as bar:
+    with atomic_output(out) as tmp, progress.bar(f"video {recording.name}", total=len(steps),
+                                                 unit="step") as bar:
+        try:
             for frame in recorded_frames(recording):
                 step = steps.get(frame["seq"])
                 pose = frame.get("pose_gt")
@@ -353,7 +338,7 @@ def write_video(recording: str | os.PathLike[str], out: str | os.PathLike[str],
                 image = _frame(step, frame, keyframes, matcher, panel, np.array(path_xy),
                                recoveries)
                 if writer is None:
-                    writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"mp4v"), fps,
+                    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps,
                                              (image.shape[1], image.shape[0]))
                     if not writer.isOpened():
                         raise VideoError(f"{out}: OpenCV cannot write an mp4v video here")
@@ -364,16 +349,11 @@ def write_video(recording: str | os.PathLike[str], out: str | os.PathLike[str],
                                                  interpolation=cv2.INTER_AREA))
                 written += 1
                 bar.update()
-        if writer is None:
-            raise VideoError(f"{recording}: no camera frames of the recorded steps")
-        writer.release()
-        writer = None
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, out)
-    finally:
-        if writer is not None:
-            writer.release()
-        Path(tmp).unlink(missing_ok=True)
+            if writer is None:
+                raise VideoError(f"{recording}: no camera frames of the recorded steps")
+        finally:
+            if writer is not None:
+                writer.release()  # before the file is renamed
     result: dict[str, Any] = {"video": str(out), "frames": written, "fps": fps,
                               "left_out": left_out}
     if gif:

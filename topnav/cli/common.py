@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import math
+import signal
 import sys
+import threading
 import uuid
 from typing import Any
 
@@ -80,6 +82,15 @@ def warn_left_out(video: dict[str, Any]) -> None:
     """One stderr line per part of a video that :func:`topnav.video.write_video` left out."""
     for what in video["left_out"]:
         print(f"topnav video: left out {what}", file=sys.stderr)
+
+
+def stop_on_signals() -> threading.Event:
+    """An event that SIGINT and SIGTERM set: how a command that runs until stopped ends
+    cleanly (its sessions closed, its files finished)."""
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
 
 
 def fail(command: str, message: str) -> int:

@@ -13,11 +13,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
-import threading
 
 from topnav.bus import DEFAULT_ENDPOINT, open_session
+from topnav.cli.common import stop_on_signals
 from topnav.recording import RecordingError, play, summarize
 from topnav.runtime import live_operators
 
@@ -39,9 +38,7 @@ def serve_foxglove(args: argparse.Namespace) -> int:
     if not 0 <= args.port <= 65535:
         print(f"topnav play: --port {args.port}: expected 0..65535", file=sys.stderr)
         return 2
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     try:
         player = RecordingPlayer(args.file, port=args.port, map_dir=args.map)
     except RuntimeError as exc:  # the port is taken
@@ -107,9 +104,7 @@ def main(argv: list[str]) -> int:
     if not info["finalized"]:
         print(f"topnav play: {args.file} is not finalized; playing up to its last chunk",
               file=sys.stderr)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     listen = args.listen or ["tcp/127.0.0.1:0"]
     connect = args.endpoint if args.endpoint is not None else (
         [] if args.listen else [DEFAULT_ENDPOINT])

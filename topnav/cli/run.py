@@ -14,10 +14,9 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
-import threading
 
+from topnav.cli.common import stop_on_signals
 from topnav.dataflow import (
     DEFAULT_MACHINE,
     DataflowError,
@@ -69,9 +68,7 @@ def main(argv: list[str]) -> int:
         print(f"topnav run: {exc}", file=sys.stderr)
         return 2
 
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     try:
         supervisor.start()
     except SupervisorError as exc:

@@ -10,11 +10,9 @@ docs/foxglove-layout.json.
 from __future__ import annotations
 
 import argparse
-import signal
-import threading
 
 from topnav.bus import DEFAULT_ENDPOINT, DEFAULT_ROBOT, open_session, prefix_for
-from topnav.cli.common import add_progress_args, fail, progress_of
+from topnav.cli.common import add_progress_args, fail, progress_of, stop_on_signals
 
 
 def main(argv: list[str]) -> int:
@@ -53,9 +51,7 @@ def main(argv: list[str]) -> int:
                                        port=args.port, context=context)
     except RuntimeError as exc:
         return fail("topnav view", f"port {args.port}: {exc}")
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     session = open_session(connect=[args.endpoint])
     bridge = LiveBridge(session, prefix, view, folder)
     progress = progress_of(args)
