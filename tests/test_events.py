@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from topnav.bus import SCHEMAS, decode, encode
-from topnav.events import describe_event
+from topnav.events import describe_event, event_text
 
 # One event of each kind as the planner publishes it, and what its line must say.
 EXAMPLES = {
@@ -71,3 +71,10 @@ def test_a_numpy_detail_and_the_other_resumed_and_a_failed_guide() -> None:
         {"seq": 1, "event": "resumed", "detail": {"after_frames": 4}})
     assert "not registered" in describe_event(
         {"seq": 1, "event": "guide", "detail": {"keyframe": 2, "ok": False}})
+
+
+def test_an_event_without_the_detail_its_kind_carries_is_shown_as_it_is() -> None:
+    # The live viewer formats whatever the bus carries (another planner's events, strays).
+    assert event_text({"event": "finished", "detail": {}}) == "finished"
+    assert event_text({"event": "edge_removed", "detail": {"from": 3, "run": "r1"}}) == (
+        "edge_removed: from 3")

@@ -13,8 +13,17 @@ def _nodes(path: Any) -> str:
 
 def event_text(ev: dict[str, Any]) -> str:
     """What one event says, without its step: ``low similarity 0.74 at node 77 ->
-    continue``."""
-    d, what = ev.get("detail") or {}, ev["event"]
+    continue``. An event whose detail lacks what its kind carries (another planner's, or a
+    stray one on the bus: the live viewer shows whatever comes) is given as it is."""
+    what, detail = ev["event"], ev.get("detail") or {}
+    try:
+        return _text(what, detail)
+    except (KeyError, TypeError, ValueError, IndexError):
+        shown = ", ".join(f"{k} {v}" for k, v in detail.items() if k != "run")
+        return f"{what}: {shown}" if shown else what
+
+
+def _text(what: str, d: dict[str, Any]) -> str:
     if what == "started":
         goal = f", goal node {d['goal']}" if "goal" in d else ""
         return f"started: {d.get('keyframes', '?')} keyframes, driver {d.get('driver', '?')}{goal}"

@@ -58,6 +58,7 @@ from foxglove.websocket import (
 
 from topnav import bus
 from topnav.embedding import cosine_similarity
+from topnav.events import describe_event
 from topnav.files import atomic_output
 from topnav.geometry import ahead_and_lateral, matrix_from_quat, quat_from_matrix, yaw_from_matrix
 from topnav.recording import (
@@ -85,6 +86,7 @@ EVENT_LEVELS = {"stopped": fm.LogLevel.Error, "recovery": fm.LogLevel.Warning,
                 "stale": fm.LogLevel.Warning, "sensor_fault": fm.LogLevel.Warning}
 FRAME_STAMPS_KEPT = 64  # frames whose stamps are kept for /latency (answers come within a few)
 NODE_Z_M = 0.05
+CAMERA_MOUNT = camera_pose_world((0.0, 0.0, 0.0))  # the camera in base_link
 
 
 def _timestamp(ns: int) -> fm.Timestamp:
@@ -303,13 +305,10 @@ class FoxgloveView:
             self._json["command"].log({"seq": msg["seq"], "action": msg["action"],
                                        "source": msg["source"]}, log_time=t)
         elif kind == "topnav.Event":
-            detail = ", ".join(f"{k}={v}" for k, v in msg["detail"].items() if k != "run")
             self._events.log(fm.Log(
                 timestamp=_timestamp(stamp), level=EVENT_LEVELS.get(msg["event"],
                                                                     fm.LogLevel.Info),
-                message=f"frame {msg['seq']}: {msg['event']}" + (f" ({detail})" if detail
-                                                                 else ""),
-                name="planner"), log_time=t)
+                message=describe_event(msg), name="planner"), log_time=t)
 
     def _emit_frame(self, msg: dict[str, Any], t: int) -> None:
         stamp, rgb, depth = _timestamp(msg["stamp_ns"]), msg["rgb"], msg["depth"]
@@ -334,8 +333,8 @@ class FoxgloveView:
             timestamp=stamp, frame_id=CAMERA, width=width, height=height,
             distortion_model="plumb_bob", D=[0.0] * 5, K=K.ravel().tolist(),
             R=np.eye(3).ravel().tolist(), P=P.ravel().tolist()), log_time=t)
-        mount = camera_pose_world((0.0, 0.0, 0.0))
-        transforms = [_transform(msg["stamp_ns"], BASE, CAMERA, mount[:3, :3], mount[:3, 3])]
+        transforms = [_transform(msg["stamp_ns"], BASE, CAMERA, CAMERA_MOUNT[:3, :3],
+                                 CAMERA_MOUNT[:3, 3])]
         if msg["pose_gt"] is not None:
             x, y, yaw = msg["pose_gt"]
             c, s = math.cos(yaw), math.sin(yaw)
