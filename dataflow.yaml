@@ -45,7 +45,7 @@ operators:
     params: {model: efficientnet-lite0}
   registration:
     machine: local
-    params: {backend: disk+lightglue, mode: robust}   # or backend: sift
+    params: {backend: disk+lightglue, mode: robust}   # or aliked+lightglue, or sift
   policy:
     machine: local
     params: {model: models/navigator.npz}

@@ -84,10 +84,10 @@ def main(argv: list[str] | None = None) -> int:
         commands: queue.Queue = queue.Queue()
         ctx.inbox(COMMAND_KEY, "topnav.Command", on_message=commands.put)
 
-        def publish(seq: int, obs, action: str) -> None:
+        def publish(seq: int, obs, action: str, render_s: float) -> None:
             ctx.publish(FRAME_KEY, "topnav.RGBD", seq=seq, rgb=obs.rgb, depth=obs.depth,
                         K=env.intrinsics, pose_gt=obs.pose, blocked=obs.blocked, action=action,
-                        codecs=wire)
+                        stage_ms={"render": 1000.0 * render_s}, codecs=wire)
             if p["state"] and ctx.run:
                 atomic_write_bytes(p["state"], json.dumps({
                     "run": ctx.run, "seq": seq, "pose": [float(v) for v in obs.pose],
@@ -100,8 +100,10 @@ def main(argv: list[str] | None = None) -> int:
         seq, pose, last = resumed(p["state"], ctx.run) or (0, start, "reset")
         if seq:
             log.warning("resuming run %s at frame %d, pose %s", ctx.run, seq, pose)
+        started = time.perf_counter()
         obs = env.reset(pose)
-        publish(seq, obs, last)
+        render_s = time.perf_counter() - started  # the sim's step and render of this frame
+        publish(seq, obs, last, render_s)
         since = time.monotonic()  # when the current frame was first published
         log.info("scene %s seed %d, start %s", p["scene"], p["seed"], start)
         try:
@@ -110,16 +112,18 @@ def main(argv: list[str] | None = None) -> int:
                     cmd = commands.get(timeout=p["heartbeat_s"])
                 except queue.Empty:
                     if time.monotonic() - since < p["resend_for_s"]:
-                        publish(seq, obs, last)
+                        publish(seq, obs, last, render_s)
                     continue
                 if cmd["seq"] != seq:
                     continue
+                started = time.perf_counter()
                 if cmd["action"] == "reset":
                     obs = env.reset(tuple(cmd["pose"]) if cmd["pose"] is not None else start)
                 else:
                     obs = env.step(cmd["action"])
+                render_s = time.perf_counter() - started
                 seq, last = seq + 1, cmd["action"]
-                publish(seq, obs, last)
+                publish(seq, obs, last, render_s)
                 since = time.monotonic()
                 if obs.blocked:
                     log.warning("frame %d: %s blocked at %s", seq, last, obs.pose.round(3).tolist())

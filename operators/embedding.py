@@ -4,26 +4,29 @@ from __future__ import annotations
 
 import sys
 
+from topnav import embedding
 from topnav.bus import EMBEDDING_KEY, FRAME_KEY
 from topnav.runtime import SetupError, operator_context
 
-# One torch thread: the registration operator shares the cores (2 here) with two threads,
-# and more threads spinning against each other stall both (measured: 10x slower with two
-# threads in each).
-PARAMS = {"model": "efficientnet-lite0", "device": "cpu", "threads": 1}
+# One thread: the registration operator shares the cores (2 here) with two threads, and more
+# threads spinning against each other stall both (measured: 10x slower with two threads in
+# each). runtime and precision: topnav.inference.
+PARAMS = {"model": "efficientnet-lite0", "device": "cpu", "threads": 1,
+          "runtime": embedding.RUNTIME, "precision": embedding.PRECISION}
 
 
 def main(argv: list[str] | None = None) -> int:
     import torch
 
-    from topnav.embedding import EmbedderUnavailable, make_embedder
-
     with operator_context("embedding", PARAMS, argv) as ctx:
-        if ctx.params["threads"]:
-            torch.set_num_threads(ctx.params["threads"])
+        p = ctx.params
+        if p["threads"]:
+            torch.set_num_threads(p["threads"])
         try:
-            embedder = make_embedder(ctx.params["model"], device=ctx.params["device"])
-        except (ValueError, OSError, EmbedderUnavailable) as exc:
+            embedder = embedding.make_embedder(p["model"], device=p["device"],
+                                               runtime=p["runtime"], precision=p["precision"],
+                                               threads=p["threads"] or None)
+        except (ValueError, OSError, RuntimeError) as exc:
             raise SetupError(f"embedding: {exc}") from None
         frames = ctx.inbox(FRAME_KEY, "topnav.RGBD", keep=2)
         ctx.ready()

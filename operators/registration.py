@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import sys
+import time
 
 import numpy as np
 
@@ -23,22 +24,39 @@ from topnav.bus import (
     fetch,
     map_keyframe_key,
 )
-from topnav.features import DEFAULT_BACKEND
+from topnav.features import DEFAULT_BACKEND, LEARNED
 from topnav.runtime import Requests, SetupError, operator_context
 
 log = logging.getLogger("topnav.registration")
 
-# Two torch threads: registration is the loop's longest stage, and the embedding operator
-# (one thread) is done long before it. Measured on 2 cores, `topnav bench loop --env room`:
+# Two threads: registration is the loop's longest stage, and the embedding operator (one
+# thread) is done long before it. Measured on 2 cores, `topnav bench loop --env room`:
 # DISK + LightGlue registration median 267 ms with one thread, 200 ms with two.
+# runtime and precision go to a learned backend (topnav.inference), max_keypoints to any (0: the
+# backend's default); device cuda runs a learned one on a GPU (the OpenCV backends are CPU).
 PARAMS = {"backend": DEFAULT_BACKEND, "mode": "robust", "seed": 0, "frame_timeout_s": 5.0,
-          "threads": 2, "max_pending": 8,
-          "device": "cpu"}  # cuda: DISK + LightGlue on a GPU (the OpenCV backends are CPU)
+          "threads": 2, "max_pending": 8, "device": "cpu", "runtime": "auto",
+          "precision": "auto", "max_keypoints": 0}
 
 
 def finite_rmse(pose) -> float:
     """The bus carries finite numbers only; a failed pose (``ok`` False) says 0."""
     return float(pose.rmse) if pose.ok else 0.0
+
+
+def backend_config(p: dict) -> dict | None:
+    """The operator's settings that its backend takes; SetupError for one it does not."""
+    settings = {k: p[k] for k in ("runtime", "precision") if p[k] != "auto"}
+    if p["device"] != "cpu":
+        settings["device"] = p["device"]
+    if p["backend"] not in LEARNED and settings:
+        raise SetupError(f"registration: {', '.join(sorted(settings))}: backend {p['backend']} "
+                         "is OpenCV's, on the CPU, with no such setting")
+    if p["backend"] in LEARNED:
+        settings["threads"] = p["threads"]
+    if p["max_keypoints"]:
+        settings["max_keypoints"] = p["max_keypoints"]
+    return settings or None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -50,12 +68,9 @@ def main(argv: list[str] | None = None) -> int:
         p = ctx.params
         if p["threads"]:
             torch.set_num_threads(p["threads"])
-        if p["device"] != "cpu" and p["backend"] != "disk+lightglue":
-            raise SetupError(f"registration: device {p['device']!r}: backend {p['backend']} "
-                             "runs on the CPU only")
         try:
-            registrar = Registrar(p["backend"], mode=p["mode"], seed=p["seed"], backend_config=(
-                {"device": p["device"]} if p["backend"] == "disk+lightglue" else None))
+            registrar = Registrar(p["backend"], mode=p["mode"], seed=p["seed"],
+                                  backend_config=backend_config(p))
         except (ValueError, OSError, RuntimeError) as exc:
             raise SetupError(f"registration: {exc}") from None
         keyframes: dict[tuple[str, int], tuple] = {}
@@ -95,8 +110,11 @@ def main(argv: list[str] | None = None) -> int:
             except MessageError as exc:  # a keyframe nobody serves: answer nothing
                 ctx.complain("keyframe", f"frame {seq}: {exc}")
                 continue
+            started = time.perf_counter()
             feats = registrar.features(frame["rgb"])
-            poses = [registrar.register(feats, frame["depth"], key_feats, key_depth, frame["K"])
+            timings = {"extraction": time.perf_counter() - started}
+            poses = [registrar.register(feats, frame["depth"], key_feats, key_depth, frame["K"],
+                                        timings)
                      for key_feats, key_depth in keys]
             if req["candidates"]:
                 payload = ctx.publish(
@@ -111,7 +129,8 @@ def main(argv: list[str] | None = None) -> int:
             payload = ctx.publish(
                 REGISTRATION_KEY, "topnav.Registration", seq=seq, answers=frame,
                 keyframe=ids[0], t=pose.t, q=pose.q, rmse=finite_rmse(pose),
-                matches=pose.matches, inliers=pose.inliers, ok=pose.ok, reason=pose.reason)
+                matches=pose.matches, inliers=pose.inliers, ok=pose.ok, reason=pose.reason,
+                stage_ms={k: 1000.0 * v for k, v in timings.items()})
             requests.answered(req, REGISTRATION_KEY, payload)
     return 0
 

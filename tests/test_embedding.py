@@ -130,3 +130,36 @@ def test_adjacent_frame_beats_other_room_on_renders(embedder, scene):
     adjacent = np.sum(emb[:, 0] * emb[:, 1], axis=1)
     other_room = np.sum(emb[:, 0] * emb[:, 2], axis=1)
     assert np.mean(adjacent > other_room) >= 0.95
+
+
+def test_every_runtime_keeps_the_eager_float32_embedding(embedder):
+    """Real renders of the room: each runtime's fp32 embedding has cosine >= 0.999 (the
+    acceptance figure) to eager PyTorch's; bf16 is offered but measured below that."""
+    from topnav.sim import make_env
+
+    env = make_env("room", seed=0)
+    try:
+        start = next(iter(env.routes.values())).start
+        frames = [env.reset(start).rgb] + [env.step(a).rgb for a in ("left", "forward", "left")]
+    finally:
+        env.close()
+    want = make_embedder(runtime="torch", precision="fp32").embed(frames)
+    assert embedder.runtime == "openvino" and embedder.precision == "fp32"  # the default
+    for runtime in ("openvino", "onnx"):
+        got = make_embedder(runtime=runtime, precision="fp32", threads=1).embed(frames)
+        assert np.min(np.sum(got * want, axis=1)) >= 0.999, runtime
+    with pytest.raises(ValueError, match="ONNX Runtime"):
+        make_embedder(runtime="onnx", precision="bf16")
+
+
+def test_bench_embedding_reports_speed_and_closeness_to_eager(capsys):
+    import json
+
+    from topnav.bench.embedding import main
+
+    assert main(["--json", "--scenes", "room", "--batch", "4"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["runtime"] == "openvino" and report["precision"] == "fp32"
+    assert report["ms_per_image_batch1"] > 0
+    assert report["cosine_to_eager_fp32_min"] >= 0.999
+    assert 0.0 <= report["scenes"]["room"]["recall_at_1"] <= 1.0

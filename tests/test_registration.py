@@ -239,3 +239,11 @@ def test_bench_draws_pairs_within_limits_and_reports_json() -> None:
                           "ms_per_pair_cached", "ms_per_pair"}
         assert s["ms_per_pair"] >= s["ms_per_pair_cached"] > 0
     assert out["backends"]["orb"]["robust"]["t_err_median_m"] < 0.05
+    # Against a reference on the same pairs: the reference is 0 from itself.
+    from topnav.bench.configs import Config
+
+    out = run(4, 0, [Config("orb", max_keypoints=500)], ["room"], reference=Config("orb"))
+    assert list(out["backends"]) == ["orb", "orb 500 kp"]
+    assert out["backends"]["orb"]["robust"]["vs_reference"]["t_err_median_m"] == 0.0
+    assert set(out["backends"]["orb 500 kp"]["robust"]["vs_reference"]) == {
+        "reference", "t_err_median_m", "t_err_p90_m", "r_err_median_deg"}

@@ -186,9 +186,12 @@ def test_repeat_reaches_the_goal_with_the_shipped_navigator(repeated):
     assert summarize(recording)["finalized"]
     # The loop bench reads per-stage latencies back from such a recording.
     stages = stage_latencies(recording)
-    for stage in ("embedding", "registration", "policy", "watchdog", "planner", "transport",
-                  "step_period"):
+    for stage in ("render", "transport", "embedding", "extraction", "matching", "fit",
+                  "registration", "policy", "watchdog", "decision", "step_period"):
         assert stages[stage]["n"] >= 1 and stages[stage]["median_ms"] >= 0.0, stage
+    # The registration operator's own stages fit inside its latency.
+    inner = sum(stages[s]["median_ms"] for s in ("extraction", "matching", "fit"))
+    assert inner <= stages["registration"]["median_ms"] * 1.5
 
 
 def test_the_recording_keeps_the_run_it_was_made_by(repeated):

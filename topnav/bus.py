@@ -305,6 +305,7 @@ SCHEMAS: dict[str, Schema] = {
             "pose_gt": Field(Array("float64", (3,), finite=True), optional=True),
             "blocked": Field(bool),
             "action": Field(str, optional=True, choices=(*ALL_ACTIONS, "reset")),
+            "stage_ms": Field(dict, optional=True),  # {"render": ms}: the stage budget's
         }, check=_rgbd_problem),
         Schema("topnav.Embedding", EMBEDDING_KEY, {
             "vector": Field(Array("float32", (None,), finite=True)),
@@ -319,6 +320,8 @@ SCHEMAS: dict[str, Schema] = {
             "inliers": Field(int, low=0),
             "ok": Field(bool),
             "reason": Field(str),
+            # {"extraction", "matching", "fit": ms} of this frame (`topnav bench loop`)
+            "stage_ms": Field(dict, optional=True),
         }),
         Schema("topnav.PolicyAction", POLICY_KEY, {
             # No proposal (None) when the registration it answers failed.

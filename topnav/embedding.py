@@ -35,6 +35,11 @@ from topnav.params import IMAGE_SIZE
 
 EMBEDDERS: tuple[str, ...] = ("efficientnet-lite0", "resnet50")
 
+# How the network runs (topnav.inference). fp32, not auto: bf16 embeddings fall to cosine 0.9987
+# of the float32 ones on room frames, and the similarity thresholds are read to 0.01.
+RUNTIME = "auto"
+PRECISION = "fp32"
+
 # Normalisations, in 0-255 pixel units (see the module docstring for the sources).
 _TF_LITE_MEAN_STD = ((127.0, 127.0, 127.0), (128.0, 128.0, 128.0))
 _IMAGENET_MEAN_STD = (
@@ -65,10 +70,14 @@ class Embedder:
         device: str = "cpu",
         input_size: int = IMAGE_SIZE,
         batch_size: int = 16,
+        runtime: str = RUNTIME,
+        precision: str = PRECISION,
+        threads: int | None = None,
     ) -> None:
         import torch
 
         from topnav.features import torch_device
+        from topnav.inference import CompiledModel, resolve_runtime
 
         if batch_size < 1:
             raise ValueError(f"embedder batch_size must be >= 1, got {batch_size}")
@@ -77,14 +86,20 @@ class Embedder:
         self.dim = int(dim)
         self.device = device
         self.input_size = int(input_size)
-        self.batch_size = int(batch_size)
+        # An exported model has static shapes: one image at a time keeps it to one export
+        # (batching gains little on a CPU).
+        self.batch_size = int(batch_size) if resolve_runtime(runtime, device) == "torch" else 1
         self._torch = torch
-        self._model = model.eval().to(device).to(memory_format=torch.channels_last)
+        example = torch.zeros(self.batch_size, 3, self.input_size, self.input_size)
+        self._model = CompiledModel(model, (example,), name=name, runtime=runtime,
+                                    precision=precision, threads=threads, device=device)
+        self.runtime, self.precision = self._model.runtime, self._model.precision
         self._mean = torch.tensor(mean, dtype=torch.float32, device=device).view(1, 3, 1, 1)
         self._std = torch.tensor(std, dtype=torch.float32, device=device).view(1, 3, 1, 1)
 
     def __repr__(self) -> str:
-        return f"Embedder(name={self.name!r}, dim={self.dim}, device={self.device!r})"
+        return (f"Embedder(name={self.name!r}, dim={self.dim}, device={self.device!r}, "
+                f"runtime={self.runtime!r}, precision={self.precision!r})")
 
     def _as_batch(self, images: Any) -> np.ndarray:
         """Validate and stack the input into a (B, S, S, 3) uint8 array."""
@@ -131,9 +146,8 @@ class Embedder:
                 chunk = torch.from_numpy(batch[start : start + self.batch_size]).to(self.device)
                 # (B,H,W,3) uint8 viewed as NCHW is already channels-last in memory.
                 x = chunk.permute(0, 3, 1, 2).float()
-                x = (x - self._mean) / self._std
-                feats = self._model(x.contiguous(memory_format=torch.channels_last))
-                feats = torch.nn.functional.normalize(feats.float(), dim=1)
+                feats = self._model((x - self._mean) / self._std)
+                feats = torch.nn.functional.normalize(feats, dim=1)
                 out[start : start + len(chunk)] = feats.cpu().numpy()
         return out
 
@@ -154,7 +168,7 @@ def _load_state_dict(path: str, what: str) -> dict[str, Any]:
     return state
 
 
-def _efficientnet_lite0(device: str, weights: str | None, batch_size: int) -> Embedder:
+def _efficientnet_lite0(weights: str | None) -> tuple[Any, int, Any, Any]:
     try:
         from efficientnet_lite_pytorch import EfficientNet
     except ImportError as exc:
@@ -192,13 +206,10 @@ def _efficientnet_lite0(device: str, weights: str | None, batch_size: int) -> Em
         def forward(self, x: torch.Tensor) -> torch.Tensor:
             return self.net.extract_features(x).mean(dim=(2, 3))
 
-    mean, std = _TF_LITE_MEAN_STD
-    return Embedder(
-        "efficientnet-lite0", Lite0Features(net), 1280, mean, std, device, IMAGE_SIZE, batch_size
-    )
+    return (Lite0Features(net), 1280, *_TF_LITE_MEAN_STD)
 
 
-def _resnet50(device: str, weights: str | None, batch_size: int) -> Embedder:
+def _resnet50(weights: str | None) -> tuple[Any, int, Any, Any]:
     try:
         import torchvision  # only here: never a dependency of topnav
     except ImportError as exc:
@@ -228,8 +239,7 @@ def _resnet50(device: str, weights: str | None, batch_size: int) -> Embedder:
             f"resnet50 weights {weights} do not match the network: {exc}"
         ) from exc
     net.fc = torch.nn.Identity()  # the paper removes the final FC layer: 2048-d output
-    mean, std = _IMAGENET_MEAN_STD
-    return Embedder("resnet50", net, 2048, mean, std, device, IMAGE_SIZE, batch_size)
+    return (net, 2048, *_IMAGENET_MEAN_STD)
 
 
 def make_embedder(
@@ -237,19 +247,24 @@ def make_embedder(
     device: str = "cpu",
     weights: str | None = None,
     batch_size: int = 16,
+    runtime: str = RUNTIME,
+    precision: str = PRECISION,
+    threads: int | None = None,
 ) -> Embedder:
-    """Build the embedder ``name`` (one of :data:`EMBEDDERS`) on ``device``.
+    """Build the embedder ``name`` (one of :data:`EMBEDDERS`) on ``device``, run by
+    ``runtime`` at ``precision`` (see :mod:`topnav.inference`; ``threads`` is the runtime's).
 
     ``weights`` is an explicit path to a state dict; by default the packaged or
     cached weights are used. Raises :class:`EmbedderUnavailable` with what to
     install when a model or its weights are missing, ``ValueError`` for an
-    unknown name.
+    unknown name or setting.
     """
-    if name == "efficientnet-lite0":
-        return _efficientnet_lite0(device, weights, batch_size)
-    if name == "resnet50":
-        return _resnet50(device, weights, batch_size)
-    raise ValueError(f"unknown embedder {name!r}; expected one of {', '.join(EMBEDDERS)}")
+    builders = {"efficientnet-lite0": _efficientnet_lite0, "resnet50": _resnet50}
+    if name not in builders:
+        raise ValueError(f"unknown embedder {name!r}; expected one of {', '.join(EMBEDDERS)}")
+    model, dim, mean, std = builders[name](weights)
+    return Embedder(name, model, dim, mean, std, device, IMAGE_SIZE, batch_size, runtime,
+                    precision, threads)
 
 
 def cosine_similarity(a: Any, b: Any) -> float | np.ndarray:

@@ -14,6 +14,7 @@ back-projects the matches with K and each frame's depth, and fits ``T_key_obs``
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -191,17 +192,33 @@ def relative_pose_and_inliers(
     mode: str = "robust",
     seed: int = 0,
     config: dict[str, Any] | None = None,
+    timings: dict[str, float] | None = None,
 ) -> tuple[RelativePose, np.ndarray, np.ndarray]:
     """:func:`relative_pose` and the pixels of the matches the fit kept: ``(pose, uv_obs
     (n, 2), uv_key (n, 2))``; none when the registration failed (``paper`` mode keeps every
-    match with valid depth)."""
+    match with valid depth). ``timings``, when given, gets the seconds spent in
+    ``matching`` and in the ``fit`` (back-projection, Kabsch or RANSAC), for the stage
+    budget."""
     if mode not in MODES:
         raise ValueError(f"registration mode must be one of {MODES}, got {mode!r}")
     c = _merge_config(config)
     obs_depth = _check_depth("obs_depth", obs_depth, obs)
     key_depth = _check_depth("key_depth", key_depth, key)
 
+    start = time.perf_counter()
     m = backend.match(obs, key)
+    matched = time.perf_counter()
+    try:
+        return _fit(m, obs, obs_depth, key, key_depth, K, mode, seed, c)
+    finally:
+        if timings is not None:
+            timings["matching"] = matched - start
+            timings["fit"] = time.perf_counter() - matched
+
+
+def _fit(m: Any, obs: Features, obs_depth: np.ndarray, key: Features, key_depth: np.ndarray,
+         K: np.ndarray, mode: str, seed: int, c: dict[str, Any]
+         ) -> tuple[RelativePose, np.ndarray, np.ndarray]:
     uv_obs, uv_key = m.points(obs, key)
     P_obs, valid_obs = geometry.backproject(uv_obs, obs_depth, K)
     P_key, valid_key = geometry.backproject(uv_key, key_depth, K)
@@ -262,21 +279,24 @@ class Registrar:
         return self.backend.extract(rgb)
 
     def register_features(self, obs_features: Features, obs_depth: np.ndarray,
-                          key_features: Features, key_depth: np.ndarray,
-                          K: np.ndarray) -> RelativePose:
-        """T_key_obs from already extracted observation features."""
-        return relative_pose(obs_features, obs_depth, key_features, key_depth, K, self.backend,
-                             mode=self.mode, seed=self.seed, config=self.config)
+                          key_features: Features, key_depth: np.ndarray, K: np.ndarray,
+                          timings: dict[str, float] | None = None) -> RelativePose:
+        """T_key_obs from already extracted observation features (``timings``: see
+        :func:`relative_pose_and_inliers`)."""
+        return relative_pose_and_inliers(obs_features, obs_depth, key_features, key_depth, K,
+                                         self.backend, mode=self.mode, seed=self.seed,
+                                         config=self.config, timings=timings)[0]
 
     def register(self, obs_rgb: np.ndarray | Features, obs_depth: np.ndarray,
-                 key_features: Features, key_depth: np.ndarray, K: np.ndarray) -> RelativePose:
+                 key_features: Features, key_depth: np.ndarray, K: np.ndarray,
+                 timings: dict[str, float] | None = None) -> RelativePose:
         """T_key_obs of an observed RGB-D frame relative to a keyframe's cached features.
 
         obs_rgb is the observed image, or its features when they were already extracted (one
         observation registered against several keyframes, as in localization).
         """
         obs = obs_rgb if isinstance(obs_rgb, Features) else self.features(obs_rgb)
-        return self.register_features(obs, obs_depth, key_features, key_depth, K)
+        return self.register_features(obs, obs_depth, key_features, key_depth, K, timings)
 
     def register_with_inliers(self, obs_features: Features, obs_depth: np.ndarray,
                               key_features: Features, key_depth: np.ndarray, K: np.ndarray

@@ -17,7 +17,9 @@ rectangles), ``adjacent_beats_other_room_same_scene`` (the other room in the sam
 scene; None for one-room scenes), and per route the number of keyframes
 Algorithm A2 keeps at eps_select 0.90, 0.92 and 0.95 (``frames_per_keyframe``:
 the paper's order is one keyframe every 1-13 frames).
-Timing: median ms per image at batch 1 and at ``--batch``, on rendered frames.
+Timing: median ms per image at batch 1 and at ``--batch``, on rendered frames, with the
+runtime, precision and threads given (default: as the embedding operator runs); and the
+cosine of those embeddings to eager PyTorch float32's (``cosine_to_eager_fp32_min``).
 """
 
 from __future__ import annotations
@@ -123,8 +125,22 @@ def second_pass(env: Any, poses: np.ndarray, rng: np.random.Generator, offset_m:
     return np.stack(frames), shifted
 
 
+def cosine_to_eager(args: argparse.Namespace, emb: np.ndarray, rgb: np.ndarray
+                    ) -> dict[str, float]:
+    """How close ``emb`` (the benched embedder's vectors of ``rgb``) is to eager PyTorch in
+    float32, the embedding every runtime and precision must keep."""
+    from topnav.embedding import make_embedder
+
+    eager = make_embedder(args.model, device=args.device, weights=args.weights,
+                          runtime="torch", precision="fp32").embed(rgb)
+    cos = np.sum(emb * eager, axis=1)
+    return {"cosine_to_eager_fp32_min": float(cos.min()),
+            "cosine_to_eager_fp32_median": float(np.median(cos))}
+
+
 def main(argv: list[str]) -> int:
-    from topnav.embedding import EMBEDDERS
+    from topnav.embedding import EMBEDDERS, PRECISION, RUNTIME
+    from topnav.inference import PRECISIONS, RUNTIMES
 
     parser = argparse.ArgumentParser(prog="topnav bench embedding", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -133,7 +149,11 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--model", default="efficientnet-lite0", choices=EMBEDDERS)
     parser.add_argument("--weights", default=None, help="explicit weights file for --model")
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--threads", type=int, default=2, help="torch threads")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="threads (1: as the embedding operator runs it)")
+    parser.add_argument("--runtime", default=RUNTIME, choices=RUNTIMES,
+                        help="topnav.inference runtime (auto: openvino on a CPU)")
+    parser.add_argument("--precision", default=PRECISION, choices=PRECISIONS)
     parser.add_argument("--batch", type=int, default=16, help="batch size of the batched timing")
     parser.add_argument("--scenes", nargs="+", default=None, help="default: all four")
     parser.add_argument("--offset-m", type=float, default=0.1, help="second-pass offset, metres")
@@ -153,8 +173,12 @@ def main(argv: list[str]) -> int:
         parser.error(f"unknown scenes {sorted(unknown)}; one of {', '.join(SCENES)}")
     rng = np.random.default_rng(args.seed)
     start = time.perf_counter()
-    embedder = make_embedder(args.model, device=args.device, weights=args.weights,
-                             batch_size=args.batch)
+    try:
+        embedder = make_embedder(args.model, device=args.device, weights=args.weights,
+                                 batch_size=args.batch, runtime=args.runtime,
+                                 precision=args.precision, threads=args.threads)
+    except ValueError as exc:
+        parser.error(str(exc))
 
     teach: dict[str, dict[str, tuple[np.ndarray, list[Any], np.ndarray]]] = {}
     per_scene: dict[str, dict[str, Any]] = {}
@@ -171,7 +195,9 @@ def main(argv: list[str]) -> int:
                 teach[scene][name] = (poses, [r if r[1] else None for r in rooms], emb)
                 if timing is None:
                     timing = time_embedder(embedder, rgb, args.batch)
-                    log(f"timing {timing}")
+                    timing.update(cosine_to_eager(args, emb, rgb))
+                    log(f"{timing['ms_per_image_batch1']:.1f} ms per image at batch 1, cosine "
+                        f"to eager float32 at least {timing['cosine_to_eager_fp32_min']:.7f}")
                 q_rgb, q_poses = second_pass(env, poses, rng, args.offset_m, args.offset_deg)
                 sims = cosine_similarity(embedder.embed(q_rgb), emb)
                 for q_pose, row in zip(q_poses, sims, strict=True):
@@ -217,6 +243,8 @@ def main(argv: list[str]) -> int:
     report = {
         "model": embedder.name,
         "dim": embedder.dim,
+        "runtime": embedder.runtime,
+        "precision": embedder.precision,
         "threads": args.threads,
         "seed": args.seed,
         "offset_m": args.offset_m,
@@ -228,5 +256,12 @@ def main(argv: list[str]) -> int:
     if args.json:
         print(json.dumps(report))
     else:
-        print(json.dumps(report, indent=2))
+        print(f"{embedder.name} ({embedder.runtime}, {embedder.precision}, {args.threads} "
+              f"thread(s)): {report['ms_per_image_batch1']:.1f} ms per image, cosine to eager "
+              f"float32 {report['cosine_to_eager_fp32_min']:.7f} at least")
+        for scene, r in per_scene.items():
+            beats = r["adjacent_beats_other_room"]
+            print(f"  {scene:10s} recall@1 {r['recall_at_1']:.2f}, within a step "
+                  f"{r['recall_at_1_within_step']:.2f}, adjacent beats another room "
+                  f"{'-' if beats is None else f'{beats:.2f}'}")
     return 0

@@ -9,6 +9,12 @@ extraction + matching + fit) and without (both extractions + matching + fit).
 
 A pair whose registration is not ok is scored with the pose it returns (identity), so failures
 count against the errors instead of being left out.
+
+Configurations (``--backend``, ``--runtime``, ``--precision``, ``--max-keypoints``, every
+combination; see :mod:`topnav.bench.configs`) are reported under their labels. The reference,
+DISK + LightGlue in eager float32, runs too (unless ``--no-reference``), and each robust entry
+gives ``vs_reference``: how far its median and p90 translation errors and median rotation
+error are from the reference's on the same pairs.
 """
 
 from __future__ import annotations
@@ -21,10 +27,13 @@ from typing import Any
 
 import numpy as np
 
+from topnav.bench.configs import Config, add_config_args, configs_from_args
 from topnav.progress import Progress
 
 MAX_DIST_M = 1.0
 MAX_YAW_DEG = 40.0
+# What a faster configuration's accuracy is checked against: the paper's matcher in float32.
+REFERENCE = Config("disk+lightglue", "torch", "fp32")
 
 
 _log = Progress()  # this bench's lines on stderr
@@ -81,10 +90,15 @@ def _summary(t_err: list[float], r_err: list[float], ok: list[bool], cached_s: l
     }
 
 
-def run(pairs_n: int, seed: int, backends: list[str], scenes: list[str], scene_seed: int = 0,
-        backend_config: dict[str, dict[str, Any]] | None = None,
-        registration_config: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The benchmark as a JSON-ready dict."""
+def run(pairs_n: int, seed: int, backends: list[str | Config], scenes: list[str],
+        scene_seed: int = 0, backend_config: dict[str, dict[str, Any]] | None = None,
+        registration_config: dict[str, Any] | None = None,
+        reference: Config | None = None) -> dict[str, Any]:
+    """The benchmark as a JSON-ready dict, one entry per configuration (a backend name is its
+    defaults), keyed by label. ``backend_config`` adds settings per backend name. With
+    ``reference``, each robust entry says how far its errors are from the reference's
+    (``vs_reference``: the signed differences of the median and p90 translation errors and of
+    the median rotation error)."""
     from topnav import geometry
     from topnav.features import make_backend
     from topnav.registration import DEFAULTS, MODES, relative_pose
@@ -130,9 +144,14 @@ def run(pairs_n: int, seed: int, backends: list[str], scenes: list[str], scene_s
         T = np.linalg.inv(camera_pose_world(frames[key_i][1])) @ camera_pose_world(frames[obs_i][1])
         truth.append((T[:3, :3], T[:3, 3]))
 
+    configs = [Config(b) if isinstance(b, str) else b for b in backends]
+    if reference is not None and reference not in configs:
+        configs.insert(0, reference)
     results: dict[str, Any] = {}
-    for name in backends:
-        backend = make_backend(name, (backend_config or {}).get(name))
+    for config in configs:
+        name = config.label
+        backend = make_backend(config.backend, {**config.backend_config(),
+                                                **(backend_config or {}).get(config.backend, {})})
         feats, extract_s = [], []
         for rgb, _ in images:
             t0 = time.perf_counter()
@@ -140,7 +159,12 @@ def run(pairs_n: int, seed: int, backends: list[str], scenes: list[str], scene_s
             extract_s.append(time.perf_counter() - t0)
         _log(f"{name}: extracted {len(feats)} images, {1000 * np.mean(extract_s):.1f} ms/image, "
              f"{np.median([len(f) for f in feats]):.0f} keypoints median")
-        per_mode: dict[str, Any] = {"ms_per_image_extract": 1000.0 * float(np.mean(extract_s))}
+        per_mode: dict[str, Any] = {
+            **config.as_dict(), "ms_per_image_extract": 1000.0 * float(np.mean(extract_s)),
+            "keypoints_median": float(np.median([len(f) for f in feats]))}
+        for setting in ("runtime", "precision"):  # what auto resolved to
+            if hasattr(backend, setting):
+                per_mode[f"{setting}_resolved"] = getattr(backend, setting)
         for mode in MODES:
             t_err, r_err, ok, cached, full, inliers = [], [], [], [], [], []
             for k, (obs_i, key_i) in enumerate(pairs):
@@ -171,6 +195,14 @@ def run(pairs_n: int, seed: int, backends: list[str], scenes: list[str], scene_s
                  f"r {s['r_err_median_deg']:.2f} deg, ok {s['ok_rate']:.2f}, "
                  f"{s['ms_per_pair_cached']:.0f} ms cached / {s['ms_per_pair']:.0f} ms")
         results[name] = per_mode
+    if reference is not None:
+        ref = results[reference.label]["robust"]
+        for entry in results.values():
+            robust = entry["robust"]
+            robust["vs_reference"] = {
+                "reference": reference.label,
+                **{key: robust[key] - ref[key]
+                   for key in ("t_err_median_m", "t_err_p90_m", "r_err_median_deg")}}
 
     dist = [math.hypot(*(frames[o][1][:2] - frames[k][1][:2])) for o, k in pairs]
     return {
@@ -195,8 +227,10 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--json", action="store_true", help="print one JSON object to stdout")
     parser.add_argument("--pairs", type=int, default=200, help="observation/keyframe pairs")
     parser.add_argument("--seed", type=int, default=0, help="seed of the pair draw and RANSAC")
-    parser.add_argument("--backends", default=",".join(BACKENDS),
-                        help=f"comma-separated, of {', '.join(BACKENDS)}")
+    add_config_args(parser, ",".join(BACKENDS))
+    parser.add_argument("--no-reference", action="store_true",
+                        help=f"leave out the reference ({REFERENCE.label}) the robust errors "
+                             "are compared with")
     parser.add_argument("--scenes", default=",".join(SCENES),
                         help=f"comma-separated, of {', '.join(SCENES)}")
     parser.add_argument("--env-seed", type=int, default=0, help="seed of the scenes")
@@ -212,20 +246,20 @@ def main(argv: list[str]) -> int:
         import torch
 
         torch.set_num_threads(args.threads)
-    backends = [b for b in args.backends.split(",") if b]
+    configs = configs_from_args(parser, args)
     scenes = [s for s in args.scenes.split(",") if s]
-    bad = [b for b in backends if b not in BACKENDS] + [s for s in scenes if s not in SCENES]
-    if bad or not backends or not scenes or args.pairs < 1:
-        parser.error(f"need --pairs >= 1 and known backends/scenes; unknown: {bad}")
-    out = run(args.pairs, args.seed, backends, scenes, args.env_seed, args.backend_config,
-              args.registration_config)
+    bad = [s for s in scenes if s not in SCENES]
+    if bad or not scenes or args.pairs < 1:
+        parser.error(f"need --pairs >= 1 and known scenes; unknown: {bad}")
+    out = run(args.pairs, args.seed, configs, scenes, args.env_seed, args.backend_config,
+              args.registration_config, None if args.no_reference else REFERENCE)
     if args.json:
         print(json.dumps(out))
     else:
         for name, modes in out["backends"].items():
             for mode in ("paper", "robust"):
                 s = modes[mode]
-                print(f"{name:15s} {mode:6s} t_med {s['t_err_median_m']:.3f} m  "
+                print(f"{name:32s} {mode:6s} t_med {s['t_err_median_m']:.3f} m  "
                       f"t_p90 {s['t_err_p90_m']:.3f} m  r_med {s['r_err_median_deg']:.2f} deg  "
                       f"ok {s['ok_rate']:.2f}  {s['ms_per_pair_cached']:.0f} ms cached  "
                       f"{s['ms_per_pair']:.0f} ms")

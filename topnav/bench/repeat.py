@@ -59,7 +59,10 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--routes", type=parse_routes, default=",".join(ROUTES),
                         help="comma-separated SCENE/ROUTE (default: the README's table)")
     parser.add_argument("--seed", type=int, default=0, help="scene variant seed (default 0)")
-    parser.add_argument("--eps-select", type=float, default=EPS_SELECT)
+    parser.add_argument("--eps-select", type=float, default=None,
+                        help="A2's threshold for every route (default: each scene's own, "
+                             "topnav/scenarios.py, as the demo and the suites use; "
+                             f"{EPS_SELECT} is the paper's)")
     parser.add_argument("--out", type=Path, default=Path("out/bench-repeat"),
                         help="folder for recordings, memories and plots")
     parser.add_argument("--json", action="store_true")
@@ -68,6 +71,7 @@ def main(argv: list[str]) -> int:
     add_progress_args(parser)
     args = parser.parse_args(argv)
     from topnav.plots import plot_goal_distances
+    from topnav.scenarios import SCENE_MAPS
     from topnav.tasks import teach_and_repeat
 
     flow = load_flow(args, private=True)
@@ -77,8 +81,9 @@ def main(argv: list[str]) -> int:
     for k, (scene, route) in enumerate(args.routes, start=1):
         progress(f"bench repeat [{k}/{len(args.routes)}] {scene}/{route}")
         t0 = time.monotonic()
+        eps_select = args.eps_select or SCENE_MAPS[scene].eps_select
         stages = teach_and_repeat(flow, scene, route, args.out, seed=args.seed,
-                                  eps_select=args.eps_select, progress=progress)
+                                  eps_select=eps_select, progress=progress)
         result = stages["repeat"]
         if args.video:
             result["video"] = write_run_video(Path(result["recording"]), progress)
@@ -86,7 +91,7 @@ def main(argv: list[str]) -> int:
                      "goal_distance_m": result["goal_distance_m"], "steps": result["steps"],
                      "trajectory_m": result["trajectory_m"],
                      "taught_m": stages["teach"]["trajectory_m"],
-                     "keyframes": stages["memory"]["keyframes"],
+                     "keyframes": stages["memory"]["keyframes"], "eps_select": eps_select,
                      "end": result["end"], "png": result["png"],
                      **({"video": result["video"]} if args.video else {}),
                      "wall_s": round(time.monotonic() - t0, 1)})

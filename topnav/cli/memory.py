@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from topnav.cli.common import add_progress_args, progress_of
+from topnav.features import DEFAULT_BACKEND
 from topnav.params import EPS_SELECT
 
 
@@ -18,7 +19,7 @@ def main(argv: list[str]) -> int:
     build.add_argument("recording", type=Path)
     build.add_argument("--eps-select", type=float, default=EPS_SELECT)
     build.add_argument("--embedder", default="efficientnet-lite0")
-    build.add_argument("--backends", default="disk+lightglue,sift",
+    build.add_argument("--backends", default=f"{DEFAULT_BACKEND},sift",
                        help="local-feature backends whose keyframe features are cached")
     build.add_argument("--out", type=Path, required=True, help="memory directory")
     add_progress_args(build)

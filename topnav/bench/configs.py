@@ -1,0 +1,136 @@
+"""Perception configurations for the benches that compare them side by side.
+
+A configuration is a feature backend with how its network runs (``runtime``, ``precision``,
+``max_keypoints``; see :mod:`topnav.inference`). ``--backend``, ``--runtime``,
+``--precision`` and ``--max-keypoints`` take comma-separated lists; the configurations are
+every combination (an OpenCV backend has no runtime or precision, so it appears once per
+keypoint count), or, with ``--config`` (repeatable), exactly the ones named:
+``--config sift --config disk+lightglue,runtime=torch,max_keypoints=512``. 0 keypoints and
+``auto`` mean the backend's defaults (``topnav.features.DEFAULTS``).
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+from typing import Any
+
+from topnav.features import BACKENDS, DEFAULT_BACKEND, LEARNED
+from topnav.inference import PRECISIONS, RUNTIMES
+
+
+@dataclass(frozen=True)
+class Config:
+    backend: str = DEFAULT_BACKEND
+    runtime: str = "auto"
+    precision: str = "auto"
+    max_keypoints: int = 0
+
+    @property
+    def label(self) -> str:
+        parts = [self.backend]
+        if self.backend in LEARNED:
+            parts += [self.runtime, self.precision]
+        if self.max_keypoints:
+            parts.append(f"{self.max_keypoints} kp")
+        return " ".join(parts)
+
+    def backend_config(self) -> dict[str, Any]:
+        """The settings :func:`topnav.features.make_backend` takes for this configuration."""
+        out: dict[str, Any] = {}
+        if self.backend in LEARNED:  # auto: the backend's own default
+            out = {k: v for k, v in (("runtime", self.runtime), ("precision", self.precision))
+                   if v != "auto"}
+        if self.max_keypoints:
+            out["max_keypoints"] = self.max_keypoints
+        return out
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"label": self.label, "backend": self.backend, "runtime": self.runtime,
+                "precision": self.precision, "max_keypoints": self.max_keypoints}
+
+
+def add_config_args(parser: argparse.ArgumentParser, backends: str = DEFAULT_BACKEND) -> None:
+    parser.add_argument("--backend", "--backends", dest="backend", default=backends,
+                        help=f"comma-separated feature backends, of {', '.join(BACKENDS)}")
+    parser.add_argument("--runtime", default="auto",
+                        help=f"comma-separated runtimes, of {', '.join(RUNTIMES)}")
+    parser.add_argument("--precision", default="auto",
+                        help=f"comma-separated precisions, of {', '.join(PRECISIONS)}")
+    parser.add_argument("--max-keypoints", default="0",
+                        help="comma-separated keypoint budgets (0: the backend's default)")
+    parser.add_argument("--config", action="append", default=[], metavar="SPEC",
+                        help="one configuration, BACKEND[,runtime=R][,precision=P]"
+                             "[,max_keypoints=N] (repeatable; replaces the combinations)")
+
+
+def parse_config(text: str) -> Config:
+    """``"disk+lightglue,runtime=torch,max_keypoints=512"`` -> a Config; ValueError naming the
+    part that is wrong."""
+    backend, *settings = [part.strip() for part in text.split(",")]
+    if backend not in BACKENDS:
+        raise ValueError(f"--config {text!r}: backend {backend!r} is not one of "
+                         f"{', '.join(BACKENDS)}")
+    values: dict[str, Any] = {}
+    allowed = {"runtime": RUNTIMES, "precision": PRECISIONS, "max_keypoints": None}
+    for setting in settings:
+        key, _, value = setting.partition("=")
+        if key not in allowed or not value:
+            raise ValueError(f"--config {text!r}: {setting!r} is not KEY=VALUE with KEY one of "
+                             f"{', '.join(allowed)}")
+        choices = allowed[key]
+        if choices is None:
+            if not value.isdigit():
+                raise ValueError(f"--config {text!r}: max_keypoints {value!r}: expected a "
+                                 "whole number")
+            values[key] = int(value)
+        elif value not in choices:
+            raise ValueError(f"--config {text!r}: {key} {value!r}: expected one of "
+                             f"{', '.join(choices)}")
+        else:
+            values[key] = value
+    if backend not in LEARNED and {"runtime", "precision"} & set(values):
+        raise ValueError(f"--config {text!r}: {backend} has no runtime or precision")
+    return Config(backend, **values)
+
+
+def _items(parser: argparse.ArgumentParser, option: str, text: str,
+           allowed: tuple[str, ...] | None) -> list[str]:
+    items = [s.strip() for s in text.split(",") if s.strip()]
+    bad = [s for s in items if allowed is not None and s not in allowed]
+    if not items or bad:
+        parser.error(f"{option} {text!r}: expected a comma-separated list of "
+                     f"{', '.join(allowed) if allowed else 'values'}")
+    return items
+
+
+def configs_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace,
+                      first: Config | None = None) -> list[Config]:
+    """Every combination the arguments name (or the ``--config`` ones), without repeats;
+    ``first`` (when given) leads, as the reference the others are compared with."""
+    out: list[Config] = [first] if first is not None else []
+    if args.config:
+        for text in args.config:
+            try:
+                config = parse_config(text)
+            except ValueError as exc:
+                parser.error(str(exc))
+            if config not in out:
+                out.append(config)
+        return out
+    try:
+        counts = [int(k) for k in _items(parser, "--max-keypoints", args.max_keypoints, None)]
+    except ValueError:
+        parser.error(f"--max-keypoints {args.max_keypoints!r}: expected whole numbers")
+    if any(k < 0 for k in counts):
+        parser.error(f"--max-keypoints {args.max_keypoints!r}: expected 0 or more")
+    for backend in _items(parser, "--backend", args.backend, BACKENDS):
+        learned = backend in LEARNED
+        for runtime in _items(parser, "--runtime", args.runtime, RUNTIMES) if learned else ["auto"]:
+            for precision in (_items(parser, "--precision", args.precision, PRECISIONS)
+                              if learned else ["auto"]):
+                for count in counts:
+                    config = Config(backend, runtime, precision, count)
+                    if config not in out:
+                        out.append(config)
+    return out
