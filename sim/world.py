@@ -72,6 +72,14 @@ CHANGE_DEPTH_M = 0.3
 CHANGE_HEIGHT_M = 2.0
 DEFAULT_LIGHT = {"direction": (0.4, -0.3, 1.0), "ambient": 0.6, "diffuse": 0.35,
                  "specular": 0.05}
+# Shadowed renders (Env.set_light with a shadow target). TinyRenderer draws its shadow map
+# from lightDirection * lightDistance towards the world origin, through the camera's own
+# projection, and calls a fragment lit when its depth is within 0.05 - NEAR of the map's
+# (clip units, about metres): at NEAR_M (0.05) that margin is nil and every surface not
+# facing the light shadows itself in stripes. Shadowed renders therefore use this near plane
+# (a 4 cm margin; nothing is drawn nearer than the agent's radius anyway), and the world is
+# moved so that the shadow target sits at the origin.
+SHADOW_NEAR_M = 0.01
 
 
 def wrap_angle(a: float) -> float:
@@ -342,9 +350,11 @@ class Env:
         self._obstacle_count = 0
         self._change_count = 0
         self._footprints = self._static
-        self._light = dict(DEFAULT_LIGHT)
+        self._light = {**DEFAULT_LIGHT, "shadow_target": None, "shadow_distance": 2.5}
         self._proj = p.computeProjectionMatrixFOV(HFOV_DEG, 1.0, NEAR_M, FAR_M,
                                                   physicsClientId=self._client)
+        self._proj_shadow = p.computeProjectionMatrixFOV(HFOV_DEG, 1.0, SHADOW_NEAR_M, FAR_M,
+                                                         physicsClientId=self._client)
         first = next(iter(self.routes.values()))
         self._pose = np.array(first.start, float)
 
@@ -427,21 +437,44 @@ class Env:
     def observe(self) -> Observation:
         """Render RGB and metric depth at the current pose, without moving."""
         T = camera_pose_world(self._pose)
-        eye = T[:3, 3]
-        view = p.computeViewMatrix(eye.tolist(), (eye + T[:3, 2]).tolist(), [0, 0, 1],
+        light = self._light
+        target = light["shadow_target"]
+        if target is None:
+            return self._render(T[:3, 3], T[:3, 2], self._proj, NEAR_M)
+        # The shadow map looks at the world origin: move the world so the target is there.
+        offset = np.asarray(target, float)
+        self._move_world(-offset)
+        try:
+            return self._render(T[:3, 3] - offset, T[:3, 2], self._proj_shadow, SHADOW_NEAR_M,
+                                light_distance=light["shadow_distance"])
+        finally:
+            self._move_world(np.zeros(3))
+
+    def _render(self, eye: np.ndarray, forward: np.ndarray, proj: Sequence[float], near: float,
+                light_distance: float | None = None) -> Observation:
+        """One getCameraImage; shadows cast from ``light_distance`` when given."""
+        shadow = {} if light_distance is None else {"lightDistance": light_distance}
+        view = p.computeViewMatrix(eye.tolist(), (eye + forward).tolist(), [0, 0, 1],
                                    physicsClientId=self._client)
         light = self._light
         _, _, rgba, buf, _ = p.getCameraImage(
-            IMAGE_SIZE, IMAGE_SIZE, view, self._proj, lightDirection=list(light["direction"]),
-            lightColor=[1, 1, 1], shadow=0, lightAmbientCoeff=light["ambient"],
+            IMAGE_SIZE, IMAGE_SIZE, view, proj, lightDirection=list(light["direction"]),
+            lightColor=[1, 1, 1], lightAmbientCoeff=light["ambient"],
             lightDiffuseCoeff=light["diffuse"], lightSpecularCoeff=light["specular"],
             renderer=self._renderer, flags=p.ER_NO_SEGMENTATION_MASK,
-            physicsClientId=self._client)
+            shadow=int(light_distance is not None), physicsClientId=self._client, **shadow)
         rgb = np.asarray(rgba, np.uint8).reshape(IMAGE_SIZE, IMAGE_SIZE, 4)[..., :3].copy()
         buf = np.asarray(buf, np.float32).reshape(IMAGE_SIZE, IMAGE_SIZE)
-        depth = (FAR_M * NEAR_M / (FAR_M - (FAR_M - NEAR_M) * buf.astype(np.float64)))
+        depth = (FAR_M * near / (FAR_M - (FAR_M - near) * buf.astype(np.float64)))
         depth[buf >= 1.0 - 1e-6] = 0.0  # no surface hit
         return Observation(rgb, depth.astype(np.float32), self.pose, False)
+
+    def _move_world(self, position: np.ndarray) -> None:
+        """Place every body's origin at ``position`` (bodies are built in world coordinates)."""
+        for k in range(p.getNumBodies(physicsClientId=self._client)):
+            body = p.getBodyUniqueId(k, physicsClientId=self._client)
+            p.resetBasePositionAndOrientation(body, position.tolist(), [0, 0, 0, 1],
+                                              physicsClientId=self._client)
 
     # -- scene edits
 
@@ -495,16 +528,39 @@ class Env:
         self._footprints = np.concatenate([self._static, extra]) if len(extra) else self._static
 
     def set_light(self, direction: tuple[float, float, float] = DEFAULT_LIGHT["direction"],
-                  ambient: float = 0.6, diffuse: float = 0.35, specular: float = 0.05) -> None:
-        """Light direction (world frame, towards the light) and shading coefficients."""
+                  ambient: float = 0.6, diffuse: float = 0.35, specular: float = 0.05, *,
+                  shadow_target: Sequence[float] | None = None,
+                  shadow_distance: float = 2.5) -> None:
+        """Light direction (world frame, towards the light) and shading coefficients.
+
+        Shading is directional (TinyRenderer has no point lights). With ``shadow_target`` (a
+        world point) renders also cast shadows, as seen from a light ``shadow_distance``
+        metres from the target along ``direction`` with the camera's field of view: place the
+        target in view and the light near the camera to shadow what the camera sees, as a
+        flash would. TinyRenderer dims shadowed direct light to 0.8 (its fixed factor), not to
+        nothing. The defaults are the navigation light, without shadows.
+        """
         d = np.asarray(direction, float).reshape(-1)
         if d.shape != (3,) or not np.all(np.isfinite(d)) or np.linalg.norm(d) == 0:
             raise ValueError(f"light direction {direction!r}: expected a non-zero 3-vector")
         for label, v in (("ambient", ambient), ("diffuse", diffuse), ("specular", specular)):
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"light {label} {v!r}: expected a finite value >= 0")
+        target = None
+        if shadow_target is not None:
+            t = np.asarray(shadow_target, float).reshape(-1)
+            if t.shape != (3,) or not np.all(np.isfinite(t)):
+                raise ValueError(f"shadow target {shadow_target!r}: expected a finite 3-vector")
+            if not (math.isfinite(shadow_distance) and shadow_distance > 0):
+                raise ValueError(f"shadow distance {shadow_distance!r}: expected a length > 0")
+            # The shadow map's view has up = +z: a light straight above or below has none.
+            if np.linalg.norm(d[:2]) < 1e-3 * np.linalg.norm(d):
+                raise ValueError(f"light direction {direction!r}: a shadowing light may not "
+                                 "be vertical")
+            target = tuple(t.tolist())
         self._light = {"direction": tuple(d.tolist()), "ambient": float(ambient),
-                       "diffuse": float(diffuse), "specular": float(specular)}
+                       "diffuse": float(diffuse), "specular": float(specular),
+                       "shadow_target": target, "shadow_distance": float(shadow_distance)}
 
     def obstacle_footprints(self) -> list[Part]:
         """The obstacles and changes present now, as parts (for plots; changes have kind
