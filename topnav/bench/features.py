@@ -44,7 +44,8 @@ Cost control, so that 30 x 625 pairs x 5 algorithms fit in about 20 minutes on 2
 
 ``mean_time_s`` is the cost of one pair from raw images: the mean matching time of
 a pair plus the mean extraction time of its two images (``mean_match_s + 2 *
-mean_extract_s``, both also reported), as measured on one core.
+mean_extract_s``, both also reported), in CPU seconds (the cost on one core; see
+:func:`count_pairs`).
 
 The PNG (``--png``) shows the first viewpoint under a few of its lights above each
 algorithm's L x L success probabilities.
@@ -179,22 +180,24 @@ def count_pairs(
 
     With ``symmetric`` the pair (b, a) is taken from (a, b) (see the module doc).
     Returns TP (L, L), FP (L, L), per-image extraction times (L,) and per-pair
-    matching times (L, L), in seconds.
+    matching times (L, L), in seconds of this process's CPU time: the cost on one core,
+    whatever else the machine runs (a wall clock would also count other users' load and
+    pauses; OpenCV's threads are summed).
     """
     n = len(images)
     feats, extract_s = [], np.zeros(n)
     for i, img in enumerate(images):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         feats.append(backend.extract(img))
-        extract_s[i] = time.perf_counter() - t0
+        extract_s[i] = time.process_time() - t0
     tp = np.zeros((n, n), dtype=np.int64)
     fp = np.zeros((n, n), dtype=np.int64)
     match_s = np.zeros((n, n))
     for a in range(n):
         for b in range(a if symmetric else 0, n):
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             m = backend.match(feats[a], feats[b])
-            match_s[a, b] = time.perf_counter() - t0
+            match_s[a, b] = time.process_time() - t0
             uv_a, uv_b = m.points(feats[a], feats[b])
             good = int(np.count_nonzero(np.linalg.norm(uv_a - uv_b, axis=1) < tp_px))
             tp[a, b], fp[a, b] = good, len(m) - good
@@ -457,7 +460,8 @@ def main(argv: list[str]) -> int:
         "workers": workers,
         "threads": args.threads,
         "time_definition": "mean_time_s = mean per-pair match time + 2 x mean per-image "
-                           "extraction time (features extracted once per image, one core)",
+                           "extraction time (features extracted once per image), in CPU "
+                           "seconds of the worker process",
         "png": args.png or None,
         "wall_s": time.perf_counter() - start,
     }
