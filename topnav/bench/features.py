@@ -246,7 +246,7 @@ def render_grid(viewpoints: list[tuple[str, list[float]]], lights: np.ndarray,
             env = envs.get(scene)
             if env is None:
                 env = envs[scene] = make_env(scene)
-            env.set_light()
+            env.set_light()  # the last viewpoint's shadows off: this render is for its depth
             target, reach = flash_target(pose, env.reset(pose).depth)
             row = []
             for d in lights @ camera_pose_world(pose)[:3, :3].T:
