@@ -24,7 +24,7 @@ from topnav.bus import (
     fetch,
     map_keyframe_key,
 )
-from topnav.features import DEFAULT_BACKEND, LEARNED
+from topnav.features import DEFAULT_BACKEND, LEARNED, backend_settings
 from topnav.runtime import Requests, SetupError, operator_context
 
 log = logging.getLogger("topnav.registration")
@@ -46,16 +46,13 @@ def finite_rmse(pose) -> float:
 
 def backend_config(p: dict) -> dict | None:
     """The operator's settings that its backend takes; SetupError for one it does not."""
-    settings = {k: p[k] for k in ("runtime", "precision") if p[k] != "auto"}
-    if p["device"] != "cpu":
-        settings["device"] = p["device"]
-    if p["backend"] not in LEARNED and settings:
-        raise SetupError(f"registration: {', '.join(sorted(settings))}: backend {p['backend']} "
-                         "is OpenCV's, on the CPU, with no such setting")
+    try:
+        settings = backend_settings(p["backend"], p["runtime"], p["precision"],
+                                    p["max_keypoints"], p["device"])
+    except ValueError as exc:
+        raise SetupError(f"registration: {exc}") from None
     if p["backend"] in LEARNED:
         settings["threads"] = p["threads"]
-    if p["max_keypoints"]:
-        settings["max_keypoints"] = p["max_keypoints"]
     return settings or None
 
 

@@ -218,3 +218,12 @@ def test_sift_matching_equals_opencv_brute_force(backends, pair) -> None:
             if p[0].distance < 0.8 * p[1].distance and back[p[0].trainIdx] == p[0].queryIdx}
     assert len(want) >= 50
     assert set(zip(m.idx_a.tolist(), m.idx_b.tolist(), strict=True)) == want
+
+
+def test_backend_settings_leave_defaults_and_refuse_what_opencv_lacks() -> None:
+    assert F.backend_settings("disk+lightglue") == {}
+    assert F.backend_settings("disk+lightglue", "torch", "auto", 256, "cuda") == {
+        "runtime": "torch", "max_keypoints": 256, "device": "cuda"}
+    assert F.backend_settings("sift", max_keypoints=500) == {"max_keypoints": 500}
+    with pytest.raises(ValueError, match="precision: backend sift is OpenCV's"):
+        F.backend_settings("sift", precision="bf16")

@@ -313,6 +313,22 @@ class OpenCVBackend:
         return Matches(ia, ib, sc)
 
 
+def backend_settings(backend: str, runtime: str = "auto", precision: str = "auto",
+                     max_keypoints: int = 0, device: str = "cpu") -> dict[str, Any]:
+    """The :func:`make_backend` config of ``backend`` run this way ("auto", 0 and "cpu" leave
+    the backend's defaults); ValueError for a setting an OpenCV backend has no."""
+    settings: dict[str, Any] = {k: v for k, v in (("runtime", runtime), ("precision", precision))
+                                if v != "auto"}
+    if device != "cpu":
+        settings["device"] = device
+    if backend not in LEARNED and settings:
+        raise ValueError(f"{', '.join(sorted(settings))}: backend {backend} is OpenCV's, on "
+                         "the CPU, with no such setting")
+    if max_keypoints:
+        settings["max_keypoints"] = int(max_keypoints)
+    return settings
+
+
 def make_backend(name: str, config: dict[str, Any] | None = None) -> FeatureBackend:
     """A feature backend by name (one of BACKENDS); config overrides its DEFAULTS."""
     if name not in BACKENDS:

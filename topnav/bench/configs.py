@@ -15,7 +15,7 @@ import argparse
 from dataclasses import dataclass
 from typing import Any
 
-from topnav.features import BACKENDS, DEFAULT_BACKEND, LEARNED
+from topnav.features import BACKENDS, DEFAULT_BACKEND, LEARNED, backend_settings
 from topnav.inference import PRECISIONS, RUNTIMES
 
 
@@ -37,13 +37,7 @@ class Config:
 
     def backend_config(self) -> dict[str, Any]:
         """The settings :func:`topnav.features.make_backend` takes for this configuration."""
-        out: dict[str, Any] = {}
-        if self.backend in LEARNED:  # auto: the backend's own default
-            out = {k: v for k, v in (("runtime", self.runtime), ("precision", self.precision))
-                   if v != "auto"}
-        if self.max_keypoints:
-            out["max_keypoints"] = self.max_keypoints
-        return out
+        return backend_settings(self.backend, self.runtime, self.precision, self.max_keypoints)
 
     def as_dict(self) -> dict[str, Any]:
         return {"label": self.label, "backend": self.backend, "runtime": self.runtime,
