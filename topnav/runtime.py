@@ -72,6 +72,22 @@ def _run_started() -> float:
         return time.time()
 
 
+def set_on_signals(stop: threading.Event) -> threading.Event:
+    """Have SIGINT and SIGTERM set ``stop``; returns it.
+
+    The handler runs in the main thread between two bytecodes, possibly while that thread
+    holds ``stop``'s own lock inside ``stop.wait()``: an ``Event.set`` there would wait for
+    that lock forever (an orphaned operator hung so, SIGTERMed by its supervisor's death). So
+    the handler hands the set to a thread of its own.
+    """
+    def handler(*_: Any) -> None:
+        threading.Thread(target=stop.set, daemon=True).start()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, handler)
+    return stop
+
+
 def end_with_supervisor() -> None:
     """Have Linux send this operator SIGTERM when its supervisor dies, however it dies.
 
@@ -317,8 +333,7 @@ def operator_context(
     ctx = OperatorContext(name=name, session=session, prefix=args.prefix, params=params,
                           run=os.environ.get(RUN_ENV, ""), started=_run_started())
     if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: ctx.stop.set())
+        set_on_signals(ctx.stop)
         end_with_supervisor()
     log.info("operator %s on %s, params %s", name, args.prefix, params)
     try:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import signal
 import sys
 import threading
 import uuid
@@ -87,10 +86,9 @@ def warn_left_out(video: dict[str, Any]) -> None:
 def stop_on_signals() -> threading.Event:
     """An event that SIGINT and SIGTERM set: how a command that runs until stopped ends
     cleanly (its sessions closed, its files finished)."""
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    return stop
+    from topnav.runtime import set_on_signals
+
+    return set_on_signals(threading.Event())
 
 
 def fail(command: str, message: str) -> int:
