@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from conftest import stop, wait_until
 
-from topnav.bus import Inbox, MessageError, encode, fetch, map_name
+from topnav.bus import Inbox, MessageError, declare_publisher, encode, fetch, map_name
 from topnav.memory import VisualMemory
 from topnav.policy import PolicyMLP
 from topnav.routing import graph_from_edges
@@ -46,7 +46,8 @@ def rgbd(frame: dict, seq: int) -> bytes:
 
 
 def spam(hub, key: str, bad_frame: bytes) -> int:
-    pub = hub.session.declare_publisher(f"{PREFIX}/{key}")
+    # Blocking, as the operators publish: a dropped frame would make the counts flaky.
+    pub = declare_publisher(hub.session, f"{PREFIX}/{key}", history=False)
     for payload in [*MALFORMED, bad_frame]:
         pub.put(payload)
     return len(MALFORMED) + 1
@@ -311,7 +312,7 @@ def test_a_far_off_seq_and_a_flood_of_bad_payloads_wedge_nothing(hub, frame):
     try:
         expect(hub, "watchdog/obstacle", "topnav.Obstacle",
                put(hub, "camera/rgbd", rgbd(frame, 10**12)), seq=10**12)
-        pub = hub.session.declare_publisher(f"{PREFIX}/camera/rgbd")
+        pub = declare_publisher(hub.session, f"{PREFIX}/camera/rgbd", history=False)
         for k in range(300):
             pub.put(MALFORMED[k % len(MALFORMED)])
         expect(hub, "watchdog/obstacle", "topnav.Obstacle",
@@ -331,7 +332,7 @@ def test_an_operator_takes_only_its_runs_frames_and_one_elsewhere_answers_any(hu
                   on_message=replies.put)
     ours = hub.start_operator("watchdog", PREFIX, {}, run="ours")
     try:
-        pub = hub.session.declare_publisher(f"{PREFIX}/camera/rgbd")
+        pub = declare_publisher(hub.session, f"{PREFIX}/camera/rgbd", history=False)
         for seq in range(3):
             pub.put(encode("topnav.RGBD", seq=seq, run="theirs", blocked=False, **frame))
         pub.put(encode("topnav.RGBD", seq=3, blocked=False, **frame))
