@@ -33,10 +33,11 @@ log = logging.getLogger("topnav.registration")
 # thread) is done long before it. Measured on 2 cores, `topnav bench loop --env room`:
 # DISK + LightGlue registration median 267 ms with one thread, 200 ms with two.
 # runtime and precision go to a learned backend (topnav.inference), max_keypoints to any (0: the
-# backend's default); device cuda runs a learned one on a GPU (the OpenCV backends are CPU).
+# backend's default), depth_confidence to LightGlue's early stop (0: the backend's default, -1:
+# none); device cuda runs a learned one on a GPU (the OpenCV backends are CPU).
 PARAMS = {"backend": DEFAULT_BACKEND, "mode": "robust", "seed": 0, "frame_timeout_s": 5.0,
           "threads": 2, "max_pending": 8, "device": "cpu", "runtime": "auto",
-          "precision": "auto", "max_keypoints": 0}
+          "precision": "auto", "max_keypoints": 0, "depth_confidence": 0.0}
 
 
 def finite_rmse(pose) -> float:
@@ -48,7 +49,7 @@ def backend_config(p: dict) -> dict | None:
     """The operator's settings that its backend takes; SetupError for one it does not."""
     try:
         settings = backend_settings(p["backend"], p["runtime"], p["precision"],
-                                    p["max_keypoints"], p["device"])
+                                    p["max_keypoints"], p["device"], p["depth_confidence"])
     except ValueError as exc:
         raise SetupError(f"registration: {exc}") from None
     if p["backend"] in LEARNED:

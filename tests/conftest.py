@@ -66,6 +66,13 @@ class Hub:
             raise AssertionError(f"operator {name} not ready: {proc.communicate()[0][-3000:]}")
         return proc
 
+    def put(self, key: str, payload: bytes) -> None:
+        """One message, blocking rather than dropped when the link is busy (as operators
+        publish): a test's single frame lost under load would fail it for nothing."""
+        import zenoh
+
+        self.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+
     def stats(self, prefix: str, name: str) -> dict[str, dict[str, int]]:
         for reply in self.session.get(f"{prefix}/stats/{name}", timeout=5.0):
             if reply.ok is not None:

@@ -36,9 +36,24 @@ def test_explicit_configurations_and_their_settings() -> None:
     assert got[1].label == "disk+lightglue torch fp32"
 
 
+def test_lightglue_early_stop_is_a_configuration_of_the_learned_backends() -> None:
+    got = parse(["--backend", "sift,aliked+lightglue", "--depth-confidence", "0,0.8,-1"])
+    assert got == [Config("sift"), Config("aliked+lightglue"),
+                   Config("aliked+lightglue", depth_confidence=0.8),
+                   Config("aliked+lightglue", depth_confidence=-1)]
+    assert got[2].label == "aliked+lightglue auto auto dc 0.8"
+    assert got[2].backend_config() == {"depth_confidence": 0.8}
+    assert parse_config("disk+lightglue,depth_confidence=-1").backend_config() == {
+        "depth_confidence": -1.0}
+
+
 @pytest.mark.parametrize("spec, message", [
     ("superglue", "not one of"),
-    ("sift,runtime=torch", "no runtime or precision"),
+    ("sift,runtime=torch", "sift is OpenCV's"),
+    ("sift,depth_confidence=0.9", "sift is OpenCV's"),
+    ("disk+lightglue,depth_confidence=1.5", "expected -1"),
+    ("disk+lightglue,depth_confidence=high", "expected a number"),
+    ("disk+lightglue,max_keypoints=-5", "0 or more"),
     ("disk+lightglue,runtime=tensorrt", "runtime 'tensorrt'"),
     ("disk+lightglue,max_keypoints=many", "whole number"),
     ("disk+lightglue,threads", "KEY=VALUE"),
@@ -53,3 +68,9 @@ def test_a_bad_list_is_a_usage_error(capsys) -> None:
         parse(["--runtime", "torch,gpu"])
     assert exc.value.code == 2
     assert "--runtime 'torch,gpu'" in capsys.readouterr().err
+
+
+def test_a_confidence_out_of_range_is_a_usage_error(capsys) -> None:
+    with pytest.raises(SystemExit):
+        parse(["--depth-confidence", "0.9,2"])
+    assert "--depth-confidence '0.9,2': depth_confidence 2: expected -1" in capsys.readouterr().err

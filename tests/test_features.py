@@ -227,3 +227,9 @@ def test_backend_settings_leave_defaults_and_refuse_what_opencv_lacks() -> None:
     assert F.backend_settings("sift", max_keypoints=500) == {"max_keypoints": 500}
     with pytest.raises(ValueError, match="precision: backend sift is OpenCV's"):
         F.backend_settings("sift", precision="bf16")
+    assert F.backend_settings("aliked+lightglue", depth_confidence=-1) == {
+        "depth_confidence": -1.0}
+    with pytest.raises(ValueError, match="depth_confidence: backend sift is OpenCV's"):
+        F.backend_settings("sift", depth_confidence=0.9)
+    with pytest.raises(ValueError, match="depth_confidence -0.5: expected -1"):
+        F.backend_settings("disk+lightglue", depth_confidence=-0.5)

@@ -50,7 +50,7 @@ def answered(hub, key: str, kind: str, send, seq: int, timeout: float = 60.0) ->
 
 
 def put(hub, key: str, kind: str, seq: int, **fields: Any):
-    return lambda: hub.session.put(f"{PREFIX}/{key}", encode(kind, seq=seq, **fields))
+    return lambda: hub.put(f"{PREFIX}/{key}", encode(kind, seq=seq, **fields))
 
 
 def accounted(hub, name: str, key: str, sent: int) -> None:
@@ -140,14 +140,14 @@ def test_registration_survives_fuzzed_frames_and_requests(hub, tmp_path: Path):
         frame = small_frame()
 
         def ask() -> None:
-            hub.session.put(f"{PREFIX}/camera/rgbd", encode("topnav.RGBD", seq=777, **frame))
-            hub.session.put(f"{PREFIX}/planner/keyframe", encode(
+            hub.put(f"{PREFIX}/camera/rgbd", encode("topnav.RGBD", seq=777, **frame))
+            hub.put(f"{PREFIX}/planner/keyframe", encode(
                 "topnav.Keyframe", seq=777, keyframe=0, memory="tiny_map"))
 
         answered(hub, "perception/registration", "topnav.Registration", ask, seq=777,
                  timeout=120.0)
         # Asked again (a stale planner, a restarted policy that missed it): answered again.
-        answered(hub, "perception/registration", "topnav.Registration", lambda: hub.session.put(
+        answered(hub, "perception/registration", "topnav.Registration", lambda: hub.put(
             f"{PREFIX}/planner/keyframe", encode("topnav.Keyframe", seq=777, keyframe=0,
                                                  memory="tiny_map")), seq=777, timeout=30.0)
         assert proc.poll() is None and served.poll() is None
@@ -189,7 +189,7 @@ def test_the_planner_survives_every_input_fuzzed(hub, tmp_path: Path):
                      on_message=asked.put)
     events = Inbox(hub.session, f"{PREFIX}/planner/event", "topnav.Event")
     try:
-        hub.session.put(f"{PREFIX}/camera/rgbd", encode("topnav.RGBD", seq=0, **small_frame()))
+        hub.put(f"{PREFIX}/camera/rgbd", encode("topnav.RGBD", seq=0, **small_frame()))
         assert events.wait_for(0, timeout=30.0) is not None  # started on frame 0
         vector = topo.keyframes.embeddings[0]
         inputs = [
@@ -217,12 +217,12 @@ def test_the_planner_survives_every_input_fuzzed(hub, tmp_path: Path):
                  ("perception/registration", encode("topnav.Registration", seq=0,
                                                     **{**REGISTRATION, "keyframe": 10**9}))]
         for key, payload in wrong:
-            hub.session.put(f"{PREFIX}/{key}", payload)
-        hub.session.put(f"{PREFIX}/watchdog/obstacle", encode(
+            hub.put(f"{PREFIX}/{key}", payload)
+        hub.put(f"{PREFIX}/watchdog/obstacle", encode(
             "topnav.Obstacle", seq=0, blocked=False, nearest_m=2.0))
         time.sleep(1.0)
         assert asked.empty() and planner.poll() is None  # still waiting for an embedding
-        hub.session.put(f"{PREFIX}/perception/embedding", encode(
+        hub.put(f"{PREFIX}/perception/embedding", encode(
             "topnav.Embedding", seq=0, vector=vector, model="m"))
         assert wait_until(lambda: not asked.empty(), timeout=30.0)
         request = asked.get()

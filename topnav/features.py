@@ -47,7 +47,10 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         # AVX512-BF16), else fp32; checked against fp32 on `topnav bench registration`.
         "precision": "auto",
         "filter_threshold": 0.1,  # LightGlue's match-score threshold
-        "depth_confidence": 0.95,  # LightGlue early stopping (-1 disables)
+        # LightGlue's early stop (-1 disables; its own default is 0.95). 0.8 was as accurate
+        # on `topnav bench registration` (0.0003 m, 0.002 deg from DISK + LightGlue fp32 at
+        # 0.95), kept 7 of 7 routes on `topnav bench repeat`, and halved the loop's matching.
+        "depth_confidence": 0.8,
         # LightGlue point pruning off (-1): it changes tensor shapes every layer, which on CPU
         # costs more (new oneDNN kernels) than the pruned points save.
         "width_confidence": -1,
@@ -314,13 +317,20 @@ class OpenCVBackend:
 
 
 def backend_settings(backend: str, runtime: str = "auto", precision: str = "auto",
-                     max_keypoints: int = 0, device: str = "cpu") -> dict[str, Any]:
+                     max_keypoints: int = 0, device: str = "cpu",
+                     depth_confidence: float = 0.0) -> dict[str, Any]:
     """The :func:`make_backend` config of ``backend`` run this way ("auto", 0 and "cpu" leave
-    the backend's defaults); ValueError for a setting an OpenCV backend has no."""
+    the backend's defaults; ``depth_confidence`` is LightGlue's early stop, -1 disables it);
+    ValueError for a setting an OpenCV backend has no, or a confidence out of range."""
     settings: dict[str, Any] = {k: v for k, v in (("runtime", runtime), ("precision", precision))
                                 if v != "auto"}
     if device != "cpu":
         settings["device"] = device
+    if depth_confidence:
+        if not (depth_confidence == -1 or 0 < depth_confidence <= 1):
+            raise ValueError(f"depth_confidence {depth_confidence:g}: expected -1 (no early "
+                             "stop) or a fraction in (0, 1]")
+        settings["depth_confidence"] = float(depth_confidence)
     if backend not in LEARNED and settings:
         raise ValueError(f"{', '.join(sorted(settings))}: backend {backend} is OpenCV's, on "
                          "the CPU, with no such setting")

@@ -402,3 +402,41 @@ class Requests:
         self._answers[self.identity(req)] = (key, payload)
         while len(self._answers) > self._remember:
             self._answers.popitem(last=False)
+
+
+class RegistrationFirst:
+    """Which frames' registrations are asked for and which are out, so that work nobody waits
+    for (the embedding, in navigation) starts on a frame only once its registration is done
+    and does not slow it down: on two cores, a second network beside DISK's doubled its time.
+
+    ``asked`` and ``answered`` take the ``topnav.Keyframe`` requests and the
+    ``topnav.Registration`` answers (from Zenoh's threads); a localization's request
+    (candidates) is not waited for, since its asker waits for the embedding first.
+    """
+
+    def __init__(self, remember: int = 64) -> None:
+        self._asked: deque = deque(maxlen=remember)
+        self._answered: deque = deque(maxlen=remember)
+        self._cond = threading.Condition()
+
+    def asked(self, req: dict[str, Any]) -> None:
+        if not req["candidates"]:
+            with self._cond:
+                self._asked.append(req["seq"])
+
+    def answered(self, reg: dict[str, Any]) -> None:
+        with self._cond:
+            self._answered.append(reg["seq"])
+            self._cond.notify_all()
+
+    def wait(self, seq: int, timeout: float, stop: threading.Event | None = None) -> bool:
+        """Until frame ``seq``'s registration is out (True at once if it was never asked
+        for), at most ``timeout`` s; False if it was not out by then (or on ``stop``)."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while seq in self._asked and seq not in self._answered:
+                left = deadline - time.monotonic()
+                if left <= 0 or (stop is not None and stop.is_set()):
+                    return False
+                self._cond.wait(min(left, 0.1))
+        return True

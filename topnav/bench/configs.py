@@ -1,12 +1,13 @@
 """Perception configurations for the benches that compare them side by side.
 
 A configuration is a feature backend with how its network runs (``runtime``, ``precision``,
-``max_keypoints``; see :mod:`topnav.inference`). ``--backend``, ``--runtime``,
-``--precision`` and ``--max-keypoints`` take comma-separated lists; the configurations are
-every combination (an OpenCV backend has no runtime or precision, so it appears once per
-keypoint count), or, with ``--config`` (repeatable), exactly the ones named:
-``--config sift --config disk+lightglue,runtime=torch,max_keypoints=512``. 0 keypoints and
-``auto`` mean the backend's defaults (``topnav.features.DEFAULTS``).
+``max_keypoints``; see :mod:`topnav.inference`) and LightGlue's early stop
+(``depth_confidence``, -1: none). ``--backend``, ``--runtime``, ``--precision``,
+``--max-keypoints`` and ``--depth-confidence`` take comma-separated lists; the configurations
+are every combination (an OpenCV backend has no runtime, precision or LightGlue, so it appears
+once per keypoint count), or, with ``--config`` (repeatable), exactly the ones named:
+``--config sift --config disk+lightglue,runtime=torch,max_keypoints=512``. 0 keypoints, 0
+confidence and ``auto`` mean the backend's defaults (``topnav.features.DEFAULTS``).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ class Config:
     runtime: str = "auto"
     precision: str = "auto"
     max_keypoints: int = 0
+    depth_confidence: float = 0.0
 
     @property
     def label(self) -> str:
@@ -33,15 +35,19 @@ class Config:
             parts += [self.runtime, self.precision]
         if self.max_keypoints:
             parts.append(f"{self.max_keypoints} kp")
+        if self.depth_confidence:
+            parts.append(f"dc {self.depth_confidence:g}")
         return " ".join(parts)
 
     def backend_config(self) -> dict[str, Any]:
         """The settings :func:`topnav.features.make_backend` takes for this configuration."""
-        return backend_settings(self.backend, self.runtime, self.precision, self.max_keypoints)
+        return backend_settings(self.backend, self.runtime, self.precision, self.max_keypoints,
+                                depth_confidence=self.depth_confidence)
 
     def as_dict(self) -> dict[str, Any]:
         return {"label": self.label, "backend": self.backend, "runtime": self.runtime,
-                "precision": self.precision, "max_keypoints": self.max_keypoints}
+                "precision": self.precision, "max_keypoints": self.max_keypoints,
+                "depth_confidence": self.depth_confidence}
 
 
 def add_config_args(parser: argparse.ArgumentParser, backends: str = DEFAULT_BACKEND) -> None:
@@ -53,9 +59,13 @@ def add_config_args(parser: argparse.ArgumentParser, backends: str = DEFAULT_BAC
                         help=f"comma-separated precisions, of {', '.join(PRECISIONS)}")
     parser.add_argument("--max-keypoints", default="0",
                         help="comma-separated keypoint budgets (0: the backend's default)")
+    parser.add_argument("--depth-confidence", default="0",
+                        help="comma-separated LightGlue early-stop confidences (-1: none, 0: "
+                             "the backend's default)")
     parser.add_argument("--config", action="append", default=[], metavar="SPEC",
                         help="one configuration, BACKEND[,runtime=R][,precision=P]"
-                             "[,max_keypoints=N] (repeatable; replaces the combinations)")
+                             "[,max_keypoints=N][,depth_confidence=C] (repeatable; replaces "
+                             "the combinations)")
 
 
 def parse_config(text: str) -> Config:
@@ -66,26 +76,33 @@ def parse_config(text: str) -> Config:
         raise ValueError(f"--config {text!r}: backend {backend!r} is not one of "
                          f"{', '.join(BACKENDS)}")
     values: dict[str, Any] = {}
-    allowed = {"runtime": RUNTIMES, "precision": PRECISIONS, "max_keypoints": None}
+    allowed = {"runtime": RUNTIMES, "precision": PRECISIONS, "max_keypoints": int,
+               "depth_confidence": float}
     for setting in settings:
         key, _, value = setting.partition("=")
         if key not in allowed or not value:
             raise ValueError(f"--config {text!r}: {setting!r} is not KEY=VALUE with KEY one of "
                              f"{', '.join(allowed)}")
         choices = allowed[key]
-        if choices is None:
-            if not value.isdigit():
-                raise ValueError(f"--config {text!r}: max_keypoints {value!r}: expected a "
-                                 "whole number")
-            values[key] = int(value)
-        elif value not in choices:
-            raise ValueError(f"--config {text!r}: {key} {value!r}: expected one of "
-                             f"{', '.join(choices)}")
-        else:
+        if isinstance(choices, tuple):
+            if value not in choices:
+                raise ValueError(f"--config {text!r}: {key} {value!r}: expected one of "
+                                 f"{', '.join(choices)}")
             values[key] = value
-    if backend not in LEARNED and {"runtime", "precision"} & set(values):
-        raise ValueError(f"--config {text!r}: {backend} has no runtime or precision")
-    return Config(backend, **values)
+            continue
+        try:
+            values[key] = choices(value)
+        except ValueError:
+            raise ValueError(f"--config {text!r}: {key} {value!r}: expected a "
+                             f"{'whole number' if choices is int else 'number'}") from None
+        if choices is int and values[key] < 0:
+            raise ValueError(f"--config {text!r}: {key} {value!r}: expected 0 or more")
+    config = Config(backend, **values)
+    try:
+        config.backend_config()
+    except ValueError as exc:
+        raise ValueError(f"--config {text!r}: {exc}") from None
+    return config
 
 
 def _items(parser: argparse.ArgumentParser, option: str, text: str,
@@ -118,13 +135,22 @@ def configs_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace,
         parser.error(f"--max-keypoints {args.max_keypoints!r}: expected whole numbers")
     if any(k < 0 for k in counts):
         parser.error(f"--max-keypoints {args.max_keypoints!r}: expected 0 or more")
+    try:
+        confidences = [float(c) for c in _items(parser, "--depth-confidence",
+                                                args.depth_confidence, None)]
+        for c in confidences:
+            backend_settings(DEFAULT_BACKEND, depth_confidence=c)
+    except ValueError as exc:
+        parser.error(f"--depth-confidence {args.depth_confidence!r}: "
+                     f"{exc if 'depth_confidence' in str(exc) else 'expected numbers'}")
     for backend in _items(parser, "--backend", args.backend, BACKENDS):
         learned = backend in LEARNED
         for runtime in _items(parser, "--runtime", args.runtime, RUNTIMES) if learned else ["auto"]:
             for precision in (_items(parser, "--precision", args.precision, PRECISIONS)
                               if learned else ["auto"]):
                 for count in counts:
-                    config = Config(backend, runtime, precision, count)
-                    if config not in out:
-                        out.append(config)
+                    for confidence in confidences if learned else [0.0]:
+                        config = Config(backend, runtime, precision, count, confidence)
+                        if config not in out:
+                            out.append(config)
     return out

@@ -2,7 +2,8 @@
 
 Teaches a route once, builds its memory, then repeats it through the real operator processes
 once per perception configuration (``--backend``, ``--runtime``, ``--precision``,
-``--max-keypoints``: comma-separated lists, every combination; the default configuration
+``--max-keypoints``, ``--depth-confidence``: comma-separated lists, every combination, or
+``--config``; see :mod:`topnav.bench.configs`; the default configuration
 always runs first and every other is also given as a ratio to it, since absolute times on a
 shared machine drift). Each repeat's MCAP recording gives, per frame ``seq``, from the
 ``stamp_ns`` every message carries (set by the publishing process, one clock: one machine)
@@ -10,13 +11,15 @@ and the stage times the camera and registration measure themselves (``stage_ms``
 
 - render: the camera's sim step and render of the frame;
 - transport: the recorder's receive time minus the frame's stamp;
-- embedding: its output stamp minus the frame's stamp (so with the frame's transport);
+- embedding: its output stamp minus the frame's stamp (so with the frame's transport; in
+  navigation it starts after the frame's registration, and the planner uses it a frame later);
 - extraction, matching, fit: the registration operator's own times (the fit is the
   back-projection and RANSAC);
 - registration: its output stamp minus the frame's stamp (all of the above, and waiting);
 - watchdog: its output stamp minus the frame's stamp;
 - policy: its output stamp minus the registration's stamp;
-- decision: the planner's command stamp minus the latest of its inputs' stamps;
+- decision: the planner's command stamp minus the latest of the frame's registration, policy
+  and watchdog stamps (the inputs a navigation step waits for);
 - step period: between consecutive frames' stamps.
 
 Prints median and p90 in ms per stage and configuration.
@@ -91,8 +94,7 @@ def stage_latencies(recording: str | Path) -> dict[str, Any]:
                 out[stage].append(stamps[stage][seq] - t)
         if seq in stamps["policy"] and seq in stamps["registration"]:
             out["policy"].append(stamps["policy"][seq] - stamps["registration"][seq])
-        inputs = [stamps[s].get(seq) for s in ("embedding", "registration", "policy",
-                                               "watchdog")]
+        inputs = [stamps[s].get(seq) for s in ("registration", "policy", "watchdog")]
         if seq in stamps["command"] and None not in inputs:
             out["decision"].append(stamps["command"][seq] - max(inputs))
     seqs = sorted(frame)
@@ -131,7 +133,8 @@ def measure(flow: Any, configs: list[Config], scene: str, route: str, work: Path
         embedding = {} if config.runtime == "auto" else {"runtime": config.runtime}
         run_flow = flow.with_params(registration={
             "backend": config.backend, "runtime": config.runtime,
-            "precision": config.precision, "max_keypoints": config.max_keypoints},
+            "precision": config.precision, "max_keypoints": config.max_keypoints,
+            "depth_confidence": config.depth_confidence},
             embedding=embedding)
         result = repeat(run_flow, scene, Path(memory), seed=seed,
                         recording=work / f"repeat-{name}-{i}.mcap", progress=progress)

@@ -10,11 +10,12 @@ extraction + matching + fit) and without (both extractions + matching + fit).
 A pair whose registration is not ok is scored with the pose it returns (identity), so failures
 count against the errors instead of being left out.
 
-Configurations (``--backend``, ``--runtime``, ``--precision``, ``--max-keypoints``, every
-combination; see :mod:`topnav.bench.configs`) are reported under their labels. The reference,
-DISK + LightGlue in eager float32, runs too (unless ``--no-reference``), and each robust entry
-gives ``vs_reference``: how far its median and p90 translation errors and median rotation
-error are from the reference's on the same pairs.
+Configurations (``--backend``, ``--runtime``, ``--precision``, ``--max-keypoints``,
+``--depth-confidence``, every combination; see :mod:`topnav.bench.configs`) are reported under
+their labels. The reference, DISK + LightGlue in eager float32 with LightGlue's own early stop
+(0.95), runs too (unless ``--no-reference``), and each robust entry gives ``vs_reference``: how
+far its median and p90 translation errors and median rotation error are from the reference's
+on the same pairs.
 """
 
 from __future__ import annotations
@@ -32,8 +33,9 @@ from topnav.progress import Progress
 
 MAX_DIST_M = 1.0
 MAX_YAW_DEG = 40.0
-# What a faster configuration's accuracy is checked against: the paper's matcher in float32.
-REFERENCE = Config("disk+lightglue", "torch", "fp32")
+# What a faster configuration's accuracy is checked against: the paper's matcher in float32, at
+# LightGlue's own depth confidence (the navigation default stops earlier).
+REFERENCE = Config("disk+lightglue", "torch", "fp32", depth_confidence=0.95)
 
 
 _log = Progress()  # this bench's lines on stderr
