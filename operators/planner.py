@@ -1,15 +1,9 @@
 """planner: the control loop's decision point, lock-step by frame ``seq``.
 
-Per frame it gathers (under one ``deadline_s`` for them all) the frame's registration,
-policy proposal and obstacle report and an embedding, asks the mission state machine
+Per frame it gathers (under one ``deadline_s`` for them all) the frame's embedding,
+registration, policy proposal and obstacle report, asks the mission state machine
 (topnav.mission: localization, Dijkstra, the A5 navigator, relocalization) what to do, and
 publishes ``planner/keyframe`` for the next frame, then ``cmd/action`` and ``planner/event``.
-
-**The embedding it uses.** A localization takes the frame's own. Navigation's similarity
-check takes the one ``similarity_lag_frames`` before (1 by default, 0: the frame's own): the
-embedding operator embeds a frame only after its registration (so the two networks do not
-share the cores), and waiting for it would add its time to every step. The check is then one
-frame, about 0.1 m, late; a drop in similarity must last ``low_similarity_frames`` anyway.
 
 **Stale inputs.** An input (or the next frame) that misses the deadline makes the loop
 stale: a ``stale`` event names what is late, no command at all is sent (the robot stays
@@ -82,7 +76,6 @@ PARAMS = {
     "driver": "navigator",  # "expert" / "teleop": path retracing (ground truth / human)
     "dataset": "",
     "eps_nav": EPS_NAV,
-    "similarity_lag_frames": 1,  # 0 or 1 (see the module text)
     "deadline_s": 0.5,  # per frame, for all its inputs (the step period is about 0.2 s)
     "stale_timeout_s": 60.0,  # stale this long: stop
     "label_timeout_s": 600.0,  # teleop driver: the most a human may take over one label
@@ -182,9 +175,6 @@ def main(argv: list[str] | None = None) -> int:
         if p["driver"] not in ("navigator", *LABEL_KEYS):
             raise SetupError(f"planner: driver {p['driver']!r}, expected navigator, expert "
                              "or teleop")
-        if p["similarity_lag_frames"] not in (0, 1):
-            raise SetupError(f"planner: similarity_lag_frames {p['similarity_lag_frames']}, "
-                             "expected 0 (the frame's own embedding) or 1 (the previous one's)")
         served = fetch_map(ctx, p["map"], p["startup_timeout_s"])
         name, embeddings = served["name"], served["embeddings"]
         graph = None
@@ -261,14 +251,12 @@ LOCALIZING_INPUTS = ("embedding", "obstacle", "frame")
 
 
 def frame_inputs(ctx: OperatorContext, box: dict[str, Any], names: tuple[str, ...], seq: int,
-                 event: Any, again: Any,
-                 seqs: dict[str, int] | None = None) -> dict[str, Any] | None:
-    """Frame ``seq``'s messages from ``names`` (another frame's for those in ``seqs``) under
-    one deadline. Any late: stale (see the module text), calling ``again()`` (the request,
-    sent once more) every ``deadline_s``; None (after a ``stopped`` event) once stale for
-    ``stale_timeout_s``."""
+                 event: Any, again: Any) -> dict[str, Any] | None:
+    """Frame ``seq``'s messages from ``names`` under one deadline. Any late: stale (see the
+    module text), calling ``again()`` (the request, sent once more) every ``deadline_s``;
+    None (after a ``stopped`` event) once stale for ``stale_timeout_s``."""
     p = ctx.params
-    got = gather({k: box[k] for k in names}, seq, p["deadline_s"], ctx.stop, seqs)
+    got = gather({k: box[k] for k in names}, seq, p["deadline_s"], ctx.stop)
     late = [k for k, v in got.items() if v is None]
     if not late:
         return got
@@ -276,7 +264,7 @@ def frame_inputs(ctx: OperatorContext, box: dict[str, Any], names: tuple[str, ..
     event(seq, "stale", inputs=late, deadline_s=p["deadline_s"])
     while not ctx.stop.is_set() and time.monotonic() - since < p["stale_timeout_s"]:
         again()
-        more = gather({k: box[k] for k in late}, seq, p["deadline_s"], ctx.stop, seqs)
+        more = gather({k: box[k] for k in late}, seq, p["deadline_s"], ctx.stop)
         got.update({k: v for k, v in more.items() if v is not None})
         late = [k for k in late if got[k] is None]
         if not late:
@@ -332,18 +320,14 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], embeddings: Any, graph: 
                       accept_cost=p["accept_cost"], localize=p["localize"],
                       navigator_options={"low_similarity_frames": p["low_similarity_frames"]})
     watch = SensorWatch(p["max_fault_frames"])
-    asked = None  # the request sent ahead with the last command
-    decided = None  # the frame of the last decision, whose embedding the next one may use
     for _ in range(p["max_steps"]):
         localizing = mission.localizing
         active = mission.active_keyframe
-        if not localizing and asked != (seq, active):
+        if not localizing:
             ask(seq, active)
-        similar = seq if localizing or not p["similarity_lag_frames"] or decided is None \
-            else decided
         got = frame_inputs(ctx, box, LOCALIZING_INPUTS if localizing else NAVIGATION_INPUTS,
                            seq, event, (lambda: None) if localizing else
-                           functools.partial(ask, seq, active), {"embedding": similar})
+                           functools.partial(ask, seq, active))
         if got is None:
             return
         state = held_for_fault(ctx, box, watch, got["frame"], seq, event)
@@ -372,7 +356,6 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], embeddings: Any, graph: 
                 similarity=float(cosine_similarity(got["embedding"]["vector"],
                                                    embeddings[active])),
                 obstacle=got["obstacle"]["blocked"], bumped=got["frame"]["blocked"]))
-        decided = seq
         for what, detail in decision.events:
             event(seq, what, **detail)
         if decision.command is None:
@@ -384,11 +367,6 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], embeddings: Any, graph: 
                   initial_node=mission.initial_node, path_initial=mission.path_initial,
                   path_final=mission.path, removed_edges=mission.removed_edges)
             return
-        if not mission.localizing:
-            # Asked before the command, so the request is there when the frame comes: the
-            # registration starts at once, and the embedding knows to wait for it.
-            asked = (seq + 1, mission.active_keyframe)
-            ask(*asked)
         command(ctx, seq, decision.command)
         if not next_frame(ctx, box, seq, event, decision.command):
             return

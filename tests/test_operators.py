@@ -455,124 +455,20 @@ def test_a_black_frame_holds_the_planner_still_and_a_good_one_goes_on(hub, frame
             inbox.close()
 
 
-def navigation_step(hub, frame: dict, seq: int, embedding: np.ndarray | None) -> None:
-    """Everything the planner waits for on frame ``seq`` (at keyframe 0, policy: forward),
-    its embedding only when given."""
-    hub.put(f"{PREFIX}/camera/rgbd", rgbd(frame, seq))
-    hub.put(f"{PREFIX}/watchdog/obstacle", encode(
-        "topnav.Obstacle", seq=seq, blocked=False, nearest_m=2.0))
-    if embedding is not None:
-        hub.put(f"{PREFIX}/perception/embedding", encode(
-            "topnav.Embedding", seq=seq, vector=embedding, model="test"))
-    hub.put(f"{PREFIX}/perception/registration", encode(
-        "topnav.Registration", seq=seq, keyframe=0, t=np.array([0.0, 0.0, 0.5]),
-        q=np.array([1.0, 0.0, 0.0, 0.0]), rmse=0.01, matches=40, inliers=30, ok=True,
-        reason=""))
-    hub.put(f"{PREFIX}/policy/action", encode(
-        "topnav.PolicyAction", seq=seq, action="forward", probs=np.full(4, 0.25, np.float32),
-        classes=["forward", "left", "right", "update"]))
-
-
-@pytest.mark.parametrize("lag", [1, 0])
-def test_navigation_asks_ahead_and_checks_similarity_on_the_previous_frame(hub, frame, lag,
-                                                                           tmp_path: Path):
-    # Frame 1 comes without its embedding. Lagging (the default), the planner decides it with
-    # frame 0's; without, it waits (stale). Either way the request for the next frame goes
-    # out before the command, so it is there when the frame comes.
-    memory = tiny_map(tmp_path).keyframes  # followed from its first keyframe
-    memory.save(tmp_path / "memory")
-    events, said, inboxes = watch_planner(hub)
-    served = hub.start_operator("map", PREFIX, {"path": str(tmp_path / "memory")})
-    planner = hub.start_operator("planner", PREFIX, {
-        "localize": False, "deadline_s": 0.3, "stale_timeout_s": 30.0,
-        "similarity_lag_frames": lag})
-    vector = memory.embeddings[0]
-    try:
-        navigation_step(hub, frame, 0, vector)
-        assert wait_until(lambda: said.qsize() >= 3, 30.0)
-        order = [(what, msg["seq"]) for what, msg in [said.get() for _ in range(3)]]
-        assert order == [("keyframe", 0), ("keyframe", 1), ("command", 0)]
-        navigation_step(hub, frame, 1, None)
-        if lag:
-            assert wait_until(lambda: ("command", 1) in [(w, m["seq"]) for w, m in
-                                                         list(said.queue)], 30.0)
-            assert "stale" not in [e["event"] for e in list(events.queue)]
-        else:
-            assert wait_until(lambda: "stale" in [e["event"] for e in list(events.queue)],
-                              30.0)
-            stale = [e for e in list(events.queue) if e["event"] == "stale"][0]
-            assert stale["seq"] == 1 and stale["detail"]["inputs"] == ["embedding"]
-            assert ("command", 1) not in [(w, m["seq"]) for w, m in list(said.queue)]
-    finally:
-        stop(planner)
-        stop(served)
-        for inbox in inboxes:
-            inbox.close()
-
-
-def test_a_planner_refuses_settings_it_cannot_follow(hub, tmp_path: Path):
+def test_a_planner_refuses_to_start_a_map_on_a_first_keyframe(hub, tmp_path: Path):
+    # localize false follows a memory from its first keyframe; a map has none (it was a
+    # traceback from the mission's constructor).
     tiny_map(tmp_path)
     served = hub.start_operator("map", PREFIX, {"path": str(tmp_path / "tiny map")})
     try:
-        out = [subprocess.run(
+        out = subprocess.run(
             [sys.executable, "-m", "topnav.operators.planner", "--endpoint", hub.endpoint,
-             "--prefix", PREFIX, "--params", params], capture_output=True, text=True,
-            timeout=120) for params in ('{"similarity_lag_frames": 2}', '{"localize": false}')]
+             "--prefix", PREFIX, "--params", '{"goal": 4, "localize": false}'],
+            capture_output=True, text=True, timeout=120)
     finally:
         stop(served)
-    assert all(o.returncode != 0 and "Traceback" not in o.stderr for o in out)
-    assert "similarity_lag_frames 2, expected 0" in out[0].stderr
-    assert "localize false starts on a memory's first keyframe" in out[1].stderr
-
-
-def test_the_embedding_waits_for_an_asked_registration_and_no_longer(hub, frame):
-    # A frame whose registration was asked for is embedded once that is out (or after
-    # after_registration_timeout_s); a frame nobody asked about, at once.
-    got: queue.Queue = queue.Queue()
-    inbox = Inbox(hub.session, f"{PREFIX}/perception/embedding", "topnav.Embedding",
-                  on_message=got.put)
-    proc = hub.start_operator("embedding", PREFIX, {"after_registration_timeout_s": 3.0})
-
-    def seqs() -> list[int]:
-        return [m["seq"] for m in list(got.queue)]
-
-    try:
-        expect(hub, "perception/embedding", "topnav.Embedding",
-               put(hub, "camera/rgbd", rgbd(frame, 0)), seq=0)
-        hub.put(f"{PREFIX}/planner/keyframe", encode("topnav.Keyframe", seq=1, keyframe=0,
-                                                     memory="m"))
-        time.sleep(0.3)  # the request is in before the frame, as the planner sends it
-        hub.put(f"{PREFIX}/camera/rgbd", rgbd(frame, 1))
-        time.sleep(1.0)
-        assert 1 not in seqs()  # waiting for the registration
-        hub.put(f"{PREFIX}/perception/registration", encode(
-            "topnav.Registration", seq=1, keyframe=0, t=np.zeros(3),
-            q=np.array([1.0, 0.0, 0.0, 0.0]), rmse=0.0, matches=0, inliers=0, ok=False,
-            reason="test"))
-        assert wait_until(lambda: 1 in seqs(), 10.0)
-        hub.put(f"{PREFIX}/planner/keyframe", encode("topnav.Keyframe", seq=2, keyframe=0,
-                                                     memory="m"))
-        time.sleep(0.3)
-        started = time.monotonic()
-        hub.put(f"{PREFIX}/camera/rgbd", rgbd(frame, 2))  # its registration never comes
-        assert wait_until(lambda: 2 in seqs(), 20.0)
-        assert time.monotonic() - started >= 2.5
-    finally:
-        stop(proc)
-        inbox.close()
-
-
-def test_registration_first_waits_only_for_what_was_asked():
-    from topnav.runtime import RegistrationFirst
-
-    turn = RegistrationFirst()
-    assert turn.wait(3, 0.0)  # never asked for
-    turn.asked({"seq": 4, "candidates": [1, 2]})  # a localization: its asker waits for us
-    assert turn.wait(4, 0.0)
-    turn.asked({"seq": 5, "candidates": None})
-    assert not turn.wait(5, 0.05)
-    turn.answered({"seq": 5})
-    assert turn.wait(5, 0.0)
+    assert out.returncode != 0 and "Traceback" not in out.stderr
+    assert "localize false starts on a memory's first keyframe" in out.stderr
 
 
 def test_requests_keep_the_newest_and_answer_a_repeat_once_more():

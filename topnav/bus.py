@@ -742,15 +742,11 @@ class Inbox:
 
 
 def gather(inboxes: dict[str, Inbox], seq: int, timeout: float,
-           stop: threading.Event | None = None,
-           seqs: dict[str, int] | None = None) -> dict[str, dict[str, Any] | None]:
-    """Frame ``seq``'s message from each inbox (another frame's for those named in ``seqs``)
-    under one deadline for them all (``None`` for those that missed it): a frame waits
-    ``timeout`` at most, not once per input."""
+           stop: threading.Event | None = None) -> dict[str, dict[str, Any] | None]:
+    """Frame ``seq``'s message from each inbox under one deadline for them all (``None``
+    for those that missed it): a frame waits ``timeout`` at most, not once per input."""
     deadline = time.monotonic() + timeout
-    seqs = seqs or {}
-    return {name: inbox.wait_for(seqs.get(name, seq), max(0.0, deadline - time.monotonic()),
-                                 stop)
+    return {name: inbox.wait_for(seq, max(0.0, deadline - time.monotonic()), stop)
             for name, inbox in inboxes.items()}
 
 

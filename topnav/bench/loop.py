@@ -11,15 +11,13 @@ and the stage times the camera and registration measure themselves (``stage_ms``
 
 - render: the camera's sim step and render of the frame;
 - transport: the recorder's receive time minus the frame's stamp;
-- embedding: its output stamp minus the frame's stamp (so with the frame's transport; in
-  navigation it starts after the frame's registration, and the planner uses it a frame later);
+- embedding: its output stamp minus the frame's stamp (so with the frame's transport);
 - extraction, matching, fit: the registration operator's own times (the fit is the
   back-projection and RANSAC);
 - registration: its output stamp minus the frame's stamp (all of the above, and waiting);
 - watchdog: its output stamp minus the frame's stamp;
 - policy: its output stamp minus the registration's stamp;
-- decision: the planner's command stamp minus the latest of the frame's registration, policy
-  and watchdog stamps (the inputs a navigation step waits for);
+- decision: the planner's command stamp minus the latest of its inputs' stamps;
 - step period: between consecutive frames' stamps.
 
 Prints median and p90 in ms per stage and configuration.
@@ -94,7 +92,8 @@ def stage_latencies(recording: str | Path) -> dict[str, Any]:
                 out[stage].append(stamps[stage][seq] - t)
         if seq in stamps["policy"] and seq in stamps["registration"]:
             out["policy"].append(stamps["policy"][seq] - stamps["registration"][seq])
-        inputs = [stamps[s].get(seq) for s in ("registration", "policy", "watchdog")]
+        inputs = [stamps[s].get(seq) for s in ("embedding", "registration", "policy",
+                                               "watchdog")]
         if seq in stamps["command"] and None not in inputs:
             out["decision"].append(stamps["command"][seq] - max(inputs))
     seqs = sorted(frame)
