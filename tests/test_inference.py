@@ -64,7 +64,7 @@ def test_exports_are_cached_by_weights_and_reused(cache: Path, image) -> None:
     assert [p.stat().st_mtime_ns for p in first] == stamps
     CompiledModel(small_net(1), (image,), name="net", runtime="openvino")
     assert len(list(cache.glob("net-*.xml"))) == 2  # other weights: another key
-    assert not list(cache.glob(".export-*"))  # no temporary folder left behind
+    assert not list(cache.glob(".*"))  # no temporary file left behind
 
 
 def test_a_damaged_cached_export_is_made_again(cache: Path, image) -> None:

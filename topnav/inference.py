@@ -34,6 +34,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from topnav.files import atomic_output, atomic_write_files
+
 RUNTIMES: tuple[str, ...] = ("auto", "torch", "openvino", "onnx")
 PRECISIONS: tuple[str, ...] = ("auto", "fp32", "bf16")
 
@@ -107,16 +109,6 @@ def model_key(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...], runtime
     return h.hexdigest()[:16]
 
 
-def _replace_from_temp(folder: Path, write: Any, names: list[str]) -> None:
-    """Run ``write(tmp_dir)``, which makes ``names`` in tmp_dir, then move them into ``folder``
-    in order (the last one is what a reader looks for, so it comes last)."""
-    folder.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix=".export-", dir=folder) as tmp:
-        write(Path(tmp))
-        for name in names:
-            os.replace(Path(tmp) / name, folder / name)
-
-
 def _trace(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...]) -> Any:
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore")  # tracer warnings about Python values taken as constants
@@ -182,11 +174,14 @@ class CompiledModel(torch.nn.Module):
 
         xml = cache_dir() / f"{key}.xml"
         if not xml.is_file():
-            def write(tmp: Path) -> None:
-                model = ov.convert_model(_trace(self._module.float(), inputs))
-                ov.save_model(model, tmp / xml.name, compress_to_fp16=False)
-
-            _replace_from_temp(xml.parent, write, [xml.with_suffix(".bin").name, xml.name])
+            # OpenVINO writes the pair itself; it lands in the cache as one atomic write, the
+            # .xml (what a reader looks for) after the .bin.
+            with tempfile.TemporaryDirectory() as tmp:
+                saved = Path(tmp) / xml.name
+                ov.save_model(ov.convert_model(_trace(self._module.float(), inputs)), saved,
+                              compress_to_fp16=False)
+                atomic_write_files({xml.with_suffix(".bin"): saved.with_suffix(".bin").read_bytes(),
+                                    xml: saved.read_bytes()})
         config = {"INFERENCE_PRECISION_HINT": "bf16" if self.precision == "bf16" else "f32",
                   "PERFORMANCE_HINT": "LATENCY", "NUM_STREAMS": 1}
         if self._threads:
@@ -206,13 +201,10 @@ class CompiledModel(torch.nn.Module):
 
         path = cache_dir() / f"{key}.onnx"
         if not path.is_file():
-            def write(tmp: Path) -> None:
-                with torch.no_grad(), warnings.catch_warnings():
-                    warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation note
-                    torch.onnx.export(self._module.float(), inputs, str(tmp / path.name),
-                                      dynamo=False, opset_version=17)
-
-            _replace_from_temp(path.parent, write, [path.name])
+            with atomic_output(path) as tmp, torch.no_grad(), warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation note
+                torch.onnx.export(self._module.float(), inputs, str(tmp), dynamo=False,
+                                  opset_version=17)
         options = ort.SessionOptions()
         if self._threads:
             options.intra_op_num_threads = int(self._threads)

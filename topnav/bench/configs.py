@@ -138,11 +138,13 @@ def configs_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace,
     try:
         confidences = [float(c) for c in _items(parser, "--depth-confidence",
                                                 args.depth_confidence, None)]
-        for c in confidences:
-            backend_settings(DEFAULT_BACKEND, depth_confidence=c)
-    except ValueError as exc:
-        parser.error(f"--depth-confidence {args.depth_confidence!r}: "
-                     f"{exc if 'depth_confidence' in str(exc) else 'expected numbers'}")
+    except ValueError:
+        parser.error(f"--depth-confidence {args.depth_confidence!r}: expected numbers")
+    for confidence in confidences:  # checked once, whichever backends take it
+        try:
+            backend_settings(LEARNED[0], depth_confidence=confidence)
+        except ValueError as exc:
+            parser.error(f"--depth-confidence {args.depth_confidence!r}: {exc}")
     for backend in _items(parser, "--backend", args.backend, BACKENDS):
         learned = backend in LEARNED
         for runtime in _items(parser, "--runtime", args.runtime, RUNTIMES) if learned else ["auto"]:

@@ -130,11 +130,9 @@ def measure(flow: Any, configs: list[Config], scene: str, route: str, work: Path
     for i, config in enumerate(configs):
         progress(f"repeat {name} with {config.label} ({i + 1} of {len(configs)})")
         embedding = {} if config.runtime == "auto" else {"runtime": config.runtime}
-        run_flow = flow.with_params(registration={
-            "backend": config.backend, "runtime": config.runtime,
-            "precision": config.precision, "max_keypoints": config.max_keypoints,
-            "depth_confidence": config.depth_confidence},
-            embedding=embedding)
+        # A configuration's fields are the registration operator's parameters of those names.
+        settings = {k: v for k, v in config.as_dict().items() if k != "label"}
+        run_flow = flow.with_params(registration=settings, embedding=embedding)
         result = repeat(run_flow, scene, Path(memory), seed=seed,
                         recording=work / f"repeat-{name}-{i}.mcap", progress=progress)
         stages = stage_latencies(result["recording"])
