@@ -66,6 +66,23 @@ def test_backend_extracts_and_matches(name: str, backends, pair) -> None:
     assert correct.mean() > 0.9, f"{name}: {correct.mean():.2f} of matches follow the shift"
 
 
+@pytest.mark.parametrize("name", F.LEARNED)
+def test_learned_features_are_their_own_after_the_next_extraction(name, backends, pair) -> None:
+    # Under OpenVINO the dense maps are views of its buffers (share_outputs): what extract
+    # returns must not change when the next image overwrites them.
+    backend = backends[name] if name == "disk+lightglue" else F.make_backend(
+        name, {"runtime": "openvino"})
+    assert backend.runtime == "openvino"
+    fa = backend.extract(pair[0])
+    kept = (fa.keypoints.copy(), fa.descriptors.copy(), fa.scores.copy())
+    backend.extract(textured_image(seed=3))
+    for got, want in zip((fa.keypoints, fa.descriptors, fa.scores), kept, strict=True):
+        np.testing.assert_array_equal(got, want)
+    again = backend.extract(pair[0])
+    np.testing.assert_array_equal(again.keypoints, fa.keypoints)
+    np.testing.assert_array_equal(again.descriptors, fa.descriptors)
+
+
 def test_features_round_trip_npz_without_pickle(backends, pair, tmp_path: Path) -> None:
     sift, disk = backends["sift"], backends["disk+lightglue"]
     fs, fd = sift.extract(pair[0]), disk.extract(pair[0])

@@ -43,6 +43,19 @@ def test_each_runtime_gives_the_eager_float32_output(cache: Path, image) -> None
         np.testing.assert_allclose(got.numpy(), want.numpy(), atol=1e-4, err_msg=runtime)
 
 
+def test_outputs_are_the_callers_own_unless_shared(cache: Path, image) -> None:
+    other = torch.rand(1, 3, 32, 32, generator=torch.Generator().manual_seed(2))
+    with torch.inference_mode():
+        want = small_net()(image)
+    own = CompiledModel(small_net(), (image,), name="net", runtime="openvino", precision="fp32")
+    first = own(image)
+    own(other)  # the runtime's buffers now hold another output
+    np.testing.assert_allclose(first.numpy(), want.numpy(), atol=1e-4)
+    shared = CompiledModel(small_net(), (image,), name="net", runtime="openvino",
+                           precision="fp32", share_outputs=True)
+    np.testing.assert_allclose(shared(image).numpy(), want.numpy(), atol=1e-4)
+
+
 def test_bf16_is_close_to_float32(cache: Path, image) -> None:
     with torch.inference_mode():
         want = small_net()(image)

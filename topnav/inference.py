@@ -18,6 +18,10 @@ torch module (tensors in, tensors out), so it can stand in for the network it wr
 
 Shapes are static per export: a new input shape is a new trace (cached too). The callers feed
 one shape (256 x 256 frames), so that costs one export per model and machine.
+
+Outputs are the caller's own, except with ``share_outputs`` (OpenVINO): then they are views of
+the runtime's buffers until the next call, which the feature extractors take for their dense
+maps (DISK's is 33 MB a frame, and its copies cost a quarter of the extraction).
 """
 
 from __future__ import annotations
@@ -31,7 +35,6 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from topnav.files import atomic_output, atomic_write_files
@@ -124,17 +127,21 @@ class CompiledModel(torch.nn.Module):
     """``module`` run under ``runtime`` at ``precision``; tensors in, tensors (or one) out.
 
     ``threads`` is the runtime's thread count (openvino, onnx); eager torch uses the process's
-    ``torch.set_num_threads``. ``name`` names the cache files.
+    ``torch.set_num_threads``. ``name`` names the cache files. With ``share_outputs`` OpenVINO's
+    outputs are views of its own buffers, valid until the next call: for a caller that is done
+    with them by then (a feature extractor's dense maps, which it samples into arrays of its own),
+    it saves copying them (DISK's U-Net: 33 MB, about 10 ms a frame on 2 cores).
     """
 
     def __init__(self, module: torch.nn.Module, example: tuple[torch.Tensor, ...], *, name: str,
                  runtime: str = "torch", precision: str = "fp32", threads: int | None = None,
-                 device: str = "cpu") -> None:
+                 device: str = "cpu", share_outputs: bool = False) -> None:
         super().__init__()
         self.runtime = runtime = resolve_runtime(runtime, device)
         self.precision = resolve_precision(precision, runtime, device)
         self.name = name
         self._threads = threads
+        self._share_outputs = share_outputs
         self._device = torch.device(device)
         self._module = module.eval()
         self._dtype = torch.bfloat16 if self.precision == "bf16" else torch.float32
@@ -190,9 +197,10 @@ class CompiledModel(torch.nn.Module):
         request = compiled.create_infer_request()
 
         def run(*arrays: Any) -> list[Any]:
-            results = request.infer(list(arrays))
-            # Copies: the request reuses its output buffers on the next call.
-            return [np.array(results[out]) for out in compiled.outputs]
+            # Unshared, infer copies each output out of the request's buffers (which the next
+            # call reuses).
+            results = request.infer(list(arrays), share_outputs=self._share_outputs)
+            return [results[out] for out in compiled.outputs]
 
         return run
 

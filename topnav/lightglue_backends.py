@@ -190,7 +190,7 @@ class LightGlueBackend:
             self._disk.load_state_dict(state.get("extractor", state), strict=True)
             self._disk.eval()
             self._disk.unet = CompiledModel(self._disk.unet, (example,), name="disk-unet",
-                                            **compile_settings)
+                                            share_outputs=True, **compile_settings)
             self.runtime = self._disk.unet.runtime
         else:
             from kornia.feature import ALIKED
@@ -206,7 +206,7 @@ class LightGlueBackend:
             self._aliked.load_state_dict(state, strict=True)
             self._aliked.eval().to(self._device)
             self._dense = CompiledModel(AlikedDenseMap(self._aliked), (example,), name=model,
-                                        **compile_settings)
+                                        share_outputs=True, **compile_settings)
             # The runtime's cast took the whole model: the heads after the backbone stay fp32.
             self._aliked.dkd.float()
             self._aliked.desc_head.float()
