@@ -4,6 +4,7 @@ navigate run, read by a client speaking the Foxglove WebSocket protocol; `topnav
 
 from __future__ import annotations
 
+import contextlib
 import json
 import socket
 import struct
@@ -79,10 +80,12 @@ class FoxgloveClient:
 
     def __init__(self, port: int, timeout: float = 30.0) -> None:
         deadline = time.monotonic() + timeout
+        # Entered as a context manager, as websockets (17.1 on) asks; left in close().
+        self._connection = contextlib.ExitStack()
         while True:
             try:
-                self.ws = connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL],
-                                  max_size=None)
+                self.ws = self._connection.enter_context(connect(
+                    f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], max_size=None))
                 break
             except OSError:
                 if time.monotonic() > deadline:
@@ -130,7 +133,7 @@ class FoxgloveClient:
                      + rid)
 
     def close(self) -> None:
-        self.ws.close()
+        self._connection.close()
         self._thread.join(timeout=5)
 
 
