@@ -127,10 +127,8 @@ class CompiledModel(torch.nn.Module):
     """``module`` run under ``runtime`` at ``precision``; tensors in, tensors (or one) out.
 
     ``threads`` is the runtime's thread count (openvino, onnx); eager torch uses the process's
-    ``torch.set_num_threads``. ``name`` names the cache files. With ``share_outputs`` OpenVINO's
-    outputs are views of its own buffers, valid until the next call: for a caller that is done
-    with them by then (a feature extractor's dense maps, which it samples into arrays of its own),
-    it saves copying them (DISK's U-Net: 33 MB, about 10 ms a frame on 2 cores).
+    ``torch.set_num_threads``. ``name`` names the cache files. ``share_outputs``: OpenVINO's
+    outputs are views of its buffers, valid until the next call (see the module text).
     """
 
     def __init__(self, module: torch.nn.Module, example: tuple[torch.Tensor, ...], *, name: str,
