@@ -13,7 +13,7 @@ confidence and ``auto`` mean the backend's defaults (``topnav.features.DEFAULTS`
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 from topnav.features import BACKENDS, DEFAULT_BACKEND, LEARNED, backend_settings
@@ -45,9 +45,8 @@ class Config:
                                 depth_confidence=self.depth_confidence)
 
     def as_dict(self) -> dict[str, Any]:
-        return {"label": self.label, "backend": self.backend, "runtime": self.runtime,
-                "precision": self.precision, "max_keypoints": self.max_keypoints,
-                "depth_confidence": self.depth_confidence}
+        """The fields (which are also the registration operator's parameters), and the label."""
+        return {"label": self.label, **asdict(self)}
 
 
 def add_config_args(parser: argparse.ArgumentParser, backends: str = DEFAULT_BACKEND) -> None:
@@ -76,33 +75,46 @@ def parse_config(text: str) -> Config:
         raise ValueError(f"--config {text!r}: backend {backend!r} is not one of "
                          f"{', '.join(BACKENDS)}")
     values: dict[str, Any] = {}
-    allowed = {"runtime": RUNTIMES, "precision": PRECISIONS, "max_keypoints": int,
-               "depth_confidence": float}
+    allowed = {"runtime": RUNTIMES, "precision": PRECISIONS, "max_keypoints": None,
+               "depth_confidence": None}
     for setting in settings:
         key, _, value = setting.partition("=")
         if key not in allowed or not value:
             raise ValueError(f"--config {text!r}: {setting!r} is not KEY=VALUE with KEY one of "
                              f"{', '.join(allowed)}")
         choices = allowed[key]
-        if isinstance(choices, tuple):
-            if value not in choices:
-                raise ValueError(f"--config {text!r}: {key} {value!r}: expected one of "
-                                 f"{', '.join(choices)}")
+        if choices is None:
+            try:
+                values[key] = _number(key, value)
+            except ValueError as exc:
+                raise ValueError(f"--config {text!r}: {exc}") from None
+        elif value not in choices:
+            raise ValueError(f"--config {text!r}: {key} {value!r}: expected one of "
+                             f"{', '.join(choices)}")
+        else:
             values[key] = value
-            continue
-        try:
-            values[key] = choices(value)
-        except ValueError:
-            raise ValueError(f"--config {text!r}: {key} {value!r}: expected a "
-                             f"{'whole number' if choices is int else 'number'}") from None
-        if choices is int and values[key] < 0:
-            raise ValueError(f"--config {text!r}: {key} {value!r}: expected 0 or more")
     config = Config(backend, **values)
     try:
         config.backend_config()
     except ValueError as exc:
         raise ValueError(f"--config {text!r}: {exc}") from None
     return config
+
+
+def _number(key: str, value: str) -> int | float:
+    """``max_keypoints`` (a whole number, 0 or more) or ``depth_confidence`` (what
+    :func:`topnav.features.backend_settings` takes) from its text; ValueError naming it."""
+    kind = int if key == "max_keypoints" else float
+    try:
+        number = kind(value)
+    except ValueError:
+        raise ValueError(f"{key} {value!r}: expected a "
+                         f"{'whole number' if kind is int else 'number'}") from None
+    if kind is int and number < 0:
+        raise ValueError(f"{key} {value!r}: expected 0 or more")
+    if kind is float:
+        backend_settings(LEARNED[0], depth_confidence=number)  # its range, checked once
+    return number
 
 
 def _items(parser: argparse.ArgumentParser, option: str, text: str,
@@ -129,22 +141,14 @@ def configs_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace,
             if config not in out:
                 out.append(config)
         return out
-    try:
-        counts = [int(k) for k in _items(parser, "--max-keypoints", args.max_keypoints, None)]
-    except ValueError:
-        parser.error(f"--max-keypoints {args.max_keypoints!r}: expected whole numbers")
-    if any(k < 0 for k in counts):
-        parser.error(f"--max-keypoints {args.max_keypoints!r}: expected 0 or more")
-    try:
-        confidences = [float(c) for c in _items(parser, "--depth-confidence",
-                                                args.depth_confidence, None)]
-    except ValueError:
-        parser.error(f"--depth-confidence {args.depth_confidence!r}: expected numbers")
-    for confidence in confidences:  # checked once, whichever backends take it
+    numbers = {}
+    for key, option, text in (("max_keypoints", "--max-keypoints", args.max_keypoints),
+                              ("depth_confidence", "--depth-confidence", args.depth_confidence)):
         try:
-            backend_settings(LEARNED[0], depth_confidence=confidence)
+            numbers[key] = [_number(key, v) for v in _items(parser, option, text, None)]
         except ValueError as exc:
-            parser.error(f"--depth-confidence {args.depth_confidence!r}: {exc}")
+            parser.error(f"{option} {text!r}: {exc}")
+    counts, confidences = numbers["max_keypoints"], numbers["depth_confidence"]
     for backend in _items(parser, "--backend", args.backend, BACKENDS):
         learned = backend in LEARNED
         for runtime in _items(parser, "--runtime", args.runtime, RUNTIMES) if learned else ["auto"]:

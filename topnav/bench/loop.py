@@ -26,6 +26,7 @@ Prints median and p90 in ms per stage and configuration.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import tempfile
@@ -131,8 +132,7 @@ def measure(flow: Any, configs: list[Config], scene: str, route: str, work: Path
         progress(f"repeat {name} with {config.label} ({i + 1} of {len(configs)})")
         embedding = {} if config.runtime == "auto" else {"runtime": config.runtime}
         # A configuration's fields are the registration operator's parameters of those names.
-        settings = {k: v for k, v in config.as_dict().items() if k != "label"}
-        run_flow = flow.with_params(registration=settings, embedding=embedding)
+        run_flow = flow.with_params(registration=dataclasses.asdict(config), embedding=embedding)
         result = repeat(run_flow, scene, Path(memory), seed=seed,
                         recording=work / f"repeat-{name}-{i}.mcap", progress=progress)
         stages = stage_latencies(result["recording"])
