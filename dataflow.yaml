@@ -4,7 +4,7 @@
 #   topnav run dataflow.yaml --check               # validate, print who runs where
 #   topnav run dataflow.yaml --set camera.scene=castle --only camera,teleop,recorder
 #
-# Format and rules: topnav/dataflow/__init__.py (module docstring) and docs/architecture.md. Parameters not set here keep the
+# Format and rules: topnav/transport/dataflow/__init__.py (module docstring) and docs/architecture.md. Parameters not set here keep the
 # operator's defaults (its PARAMS; the paper's values come from topnav/params.py).
 version: 1
 robot: robot                        # key prefix topnav/robot

@@ -19,9 +19,9 @@ import sys
 import time
 from pathlib import Path
 
-from topnav.bus import COMMAND_KEY, FRAME_KEY, MessageError, check_codecs
 from topnav.files import atomic_write_bytes
-from topnav.runtime import SetupError, operator_context, wait_alive
+from topnav.transport.bus import COMMAND_KEY, FRAME_KEY, MessageError, check_codecs
+from topnav.transport.runtime import SetupError, operator_context, wait_alive
 
 log = logging.getLogger("topnav.camera")
 
@@ -40,7 +40,7 @@ PARAMS = {
     # restarts). "": none.
     "state": "",
     "wait_for": [],  # operators that must be up (ready) before the first frame
-    # How frames travel: array field -> codec (topnav.bus), e.g. {depth: zstd, rgb: jpeg}
+    # How frames travel: array field -> codec (topnav.transport.bus), e.g. {depth: zstd, rgb: jpeg}
     # for a slow link to a perception host; {}: raw, the fastest on one machine.
     "wire": {},
     "wait_timeout_s": 120.0,

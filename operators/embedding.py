@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import sys
 
-from topnav import embedding
-from topnav.bus import EMBEDDING_KEY, FRAME_KEY
-from topnav.runtime import SetupError, operator_context
+from topnav.perception import embedding
+from topnav.transport.bus import EMBEDDING_KEY, FRAME_KEY
+from topnav.transport.runtime import SetupError, operator_context
 
 # One thread: the registration operator shares the cores (2 here) with two threads, and more
 # threads spinning against each other stall both (measured: 10x slower with two threads in
-# each). runtime and precision: topnav.inference.
+# each). runtime and precision: topnav.perception.inference.
 PARAMS = {"model": "efficientnet-lite0", "device": "cpu", "threads": 1,
           "runtime": embedding.RUNTIME, "precision": embedding.PRECISION}
 

@@ -18,8 +18,8 @@ from __future__ import annotations
 import logging
 import sys
 
-from topnav.bus import COMMAND_KEY, FRAME_KEY, KEYFRAME_KEY, LABEL_KEY
-from topnav.runtime import OperatorContext, SetupError, operator_context
+from topnav.transport.bus import COMMAND_KEY, FRAME_KEY, KEYFRAME_KEY, LABEL_KEY
+from topnav.transport.runtime import OperatorContext, SetupError, operator_context
 
 log = logging.getLogger("topnav.expert")
 
@@ -59,7 +59,7 @@ def drive(ctx: OperatorContext) -> None:
 
 def label(ctx: OperatorContext) -> None:
     """Retracing: the ground-truth label of each frame against the keyframe it is asked for."""
-    from topnav.memory import VisualMemory
+    from topnav.mapping.memory import VisualMemory
     from topnav.sim import retrace_action
 
     p = ctx.params

@@ -21,9 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from topnav.bus import encode, map_graph_key, map_keyframe_key, map_name
-from topnav.runtime import SetupError, operator_context
-from topnav.topomap import load_keyframes
+from topnav.mapping.topomap import load_keyframes
+from topnav.transport.bus import encode, map_graph_key, map_keyframe_key, map_name
+from topnav.transport.runtime import SetupError, operator_context
 
 log = logging.getLogger("topnav.map")
 

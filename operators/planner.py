@@ -2,7 +2,8 @@
 
 Per frame it gathers (under one ``deadline_s`` for them all) the frame's embedding,
 registration, policy proposal and obstacle report, asks the mission state machine
-(topnav.mission: localization, Dijkstra, the A5 navigator, relocalization) what to do, and
+(topnav.navigation.mission: localization, Dijkstra, the A5 navigator, relocalization) what to do,
+and
 publishes ``planner/keyframe`` for the next frame, then ``cmd/action`` and ``planner/event``.
 
 **Stale inputs.** An input (or the next frame) that misses the deadline makes the loop
@@ -35,7 +36,11 @@ import sys
 import time
 from typing import Any
 
-from topnav.bus import (
+from topnav.navigation.events import describe_event
+from topnav.navigation.localize import LOCALIZE_ACCEPT_COST, LOCALIZE_TOP_K
+from topnav.navigation.navigator import NO_MOTION
+from topnav.params import EPS_NAV
+from topnav.transport.bus import (
     COMMAND_KEY,
     EMBEDDING_KEY,
     EVENT_KEY,
@@ -52,11 +57,7 @@ from topnav.bus import (
     gather,
     map_graph_key,
 )
-from topnav.events import describe_event
-from topnav.localize import LOCALIZE_ACCEPT_COST, LOCALIZE_TOP_K
-from topnav.navigator import NO_MOTION
-from topnav.params import EPS_NAV
-from topnav.runtime import OperatorContext, SetupError, operator_context
+from topnav.transport.runtime import OperatorContext, SetupError, operator_context
 
 log = logging.getLogger("topnav.planner")
 
@@ -67,7 +68,7 @@ PARAMS = {
     "goal": -1,  # a map's goal node; a memory's goal is its last keyframe
     "top_k": LOCALIZE_TOP_K,  # keyframes registered per localization; 0: all (paper A4)
     "max_relocalizations": 5,
-    # A dearer localization is taken only after looking around (topnav.mission).
+    # A dearer localization is taken only after looking around (topnav.navigation.mission).
     "accept_cost": LOCALIZE_ACCEPT_COST,
     # Low similarity must last this many frames before a map recovery: one frame below eps_nav
     # is often a view between keyframes (our embedder's cosines are compressed, see
@@ -100,7 +101,7 @@ LABEL_KEYS = {"expert": (LABEL_KEY, "topnav.Label"),
 
 def relative_pose_from(msg: dict[str, Any]) -> Any:
     """The RelativePose a ``topnav.Registration`` message carries."""
-    from topnav.registration import RelativePose
+    from topnav.perception.registration import RelativePose
 
     return RelativePose.from_tq(msg["t"], msg["q"], msg["rmse"], msg["matches"],
                                 msg["inliers"], msg["ok"], msg["reason"])
@@ -108,14 +109,14 @@ def relative_pose_from(msg: dict[str, Any]) -> Any:
 
 def poses_from(loc: dict[str, Any]) -> dict[int, Any]:
     """keyframe id -> RelativePose of a ``topnav.Localization`` message."""
-    from topnav.registration import RelativePose
+    from topnav.perception.registration import RelativePose
 
     return {int(k): RelativePose.from_tq(t, q, e, ok=ok) for k, t, q, e, ok in zip(
         loc["keyframes"], loc["t"], loc["q"], loc["rmse"], loc["ok"], strict=True)}
 
 
 def map_checks(nodes: int, dim: int) -> dict[str, Any]:
-    """Per input, what a well-formed message must also be for this map (topnav.bus.Inbox's
+    """Per input, what a well-formed message must also be for this map (topnav.transport.bus.Inbox's
     ``check``): an embedding of the map's length, keyframe ids among its nodes."""
 
     def embedding(msg: dict[str, Any]) -> str | None:
@@ -168,7 +169,7 @@ def fetch_map(ctx: OperatorContext, name: str, timeout_s: float) -> dict[str, An
 
 
 def main(argv: list[str] | None = None) -> int:
-    from topnav.routing import graph_from_edges
+    from topnav.navigation.routing import graph_from_edges
 
     with operator_context("planner", PARAMS, argv) as ctx:
         p = ctx.params
@@ -286,7 +287,8 @@ def next_frame(ctx: OperatorContext, box: dict[str, Any], seq: int, event: Any,
 def held_for_fault(ctx: OperatorContext, box: dict[str, Any], watch: Any, frame: dict[str, Any],
                    seq: int, event: Any) -> str:
     """``go`` for a good camera frame (after faulty ones, with a ``resumed`` event); ``held``
-    for a faulty one (topnav.sensors: no motion, and the next frame came); ``end`` once the
+    for a faulty one (topnav.perception.sensors: no motion, and the next frame came); ``end`` once
+    the
     fault has lasted ``watch.max_frames`` or the next frame did not come (``stopped``)."""
     before = watch.faulty
     fault = watch.check(frame)
@@ -306,10 +308,10 @@ def held_for_fault(ctx: OperatorContext, box: dict[str, Any], watch: Any, frame:
 def navigate(ctx: OperatorContext, box: dict[str, Any], embeddings: Any, graph: Any,
              seq: int, event: Any, ask: Any) -> None:
     """The autonomous loop (A4 + A5) until the mission finishes or stops."""
-    from topnav.embedding import cosine_similarity
-    from topnav.mission import Mission
-    from topnav.navigator import FrameInputs
-    from topnav.sensors import SensorWatch
+    from topnav.navigation.mission import Mission
+    from topnav.navigation.navigator import FrameInputs
+    from topnav.perception.embedding import cosine_similarity
+    from topnav.perception.sensors import SensorWatch
 
     p = ctx.params
     goal = p["goal"] if graph is not None else len(embeddings) - 1
@@ -378,8 +380,8 @@ def retrace(ctx: OperatorContext, box: dict[str, Any], keyframes: int, seq: int,
             ask: Any) -> None:
     """Manual path retracing (4.1.3): each frame's label (the expert's or a human's, over the
     bus) is executed and becomes a training row with the frame's registration."""
-    from topnav.policy import write_dataset
-    from topnav.retrace import PathRetrace, guide
+    from topnav.navigation.policy import write_dataset
+    from topnav.navigation.retrace import PathRetrace, guide
 
     p = ctx.params
     human = p["driver"] == "teleop"

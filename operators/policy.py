@@ -6,15 +6,15 @@ import sys
 
 import numpy as np
 
-from topnav.bus import POLICY_KEY, REGISTRATION_KEY
-from topnav.runtime import SetupError, operator_context
+from topnav.transport.bus import POLICY_KEY, REGISTRATION_KEY
+from topnav.transport.runtime import SetupError, operator_context
 
 PARAMS = {"model": "models/navigator.npz"}
 
 
 def main(argv: list[str] | None = None) -> int:
-    from topnav.policy import ModelFileError, PolicyMLP
-    from topnav.registration import RelativePose
+    from topnav.navigation.policy import ModelFileError, PolicyMLP
+    from topnav.perception.registration import RelativePose
 
     with operator_context("policy", PARAMS, argv) as ctx:
         try:

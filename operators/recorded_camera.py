@@ -13,8 +13,8 @@ import logging
 import queue
 import sys
 
-from topnav.bus import COMMAND_KEY, FRAME_KEY
-from topnav.runtime import operator_context, wait_alive
+from topnav.transport.bus import COMMAND_KEY, FRAME_KEY
+from topnav.transport.runtime import operator_context, wait_alive
 
 log = logging.getLogger("topnav.recorded_camera")
 
@@ -27,8 +27,8 @@ PARAMS = {
 
 
 def main(argv: list[str] | None = None) -> int:
-    from topnav.bus import SCHEMAS
-    from topnav.recording import recorded_frames
+    from topnav.transport.bus import SCHEMAS
+    from topnav.transport.recording import recorded_frames
 
     with operator_context("recorded_camera", PARAMS, argv) as ctx:
         p = ctx.params

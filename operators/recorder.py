@@ -6,12 +6,14 @@
 ``--out PATH`` is short for ``--set out=PATH``; ``out`` may hold ``time.strftime``
 fields (the default names the file by its start time). The file is written as
 ``PATH.part`` and renamed to ``PATH`` when SIGINT/SIGTERM finalises it; a killed
-recorder leaves ``PATH.part`` readable up to its last chunk (topnav/recording.py). Restarted
+recorder leaves ``PATH.part`` readable up to its last chunk (topnav/transport/recording.py).
+Restarted
 (by its supervisor), it keeps that part as a segment; every recorder first asks the publishers
 for what they still hold of the last ``history_s`` seconds: after a crash, what the killed one
 had not written yet and what was published while none ran (minus what the segments hold).
 Zenoh's callback only queues a sample; a writer thread compresses and writes
-(topnav.recording.QueuedRecorder), and what a full queue drops, or the bus never delivered, is
+(topnav.transport.recording.QueuedRecorder), and what a full queue drops, or the bus never
+delivered, is
 counted into the file.
 """
 
@@ -25,8 +27,8 @@ import time
 from collections.abc import Collection
 from typing import Any
 
-from topnav.bus import HistorySubscriber
-from topnav.recording import (
+from topnav.transport.bus import HistorySubscriber
+from topnav.transport.recording import (
     DEFAULT_CHUNK_BYTES,
     DEFAULT_FLUSH_S,
     McapRecorder,
@@ -34,11 +36,11 @@ from topnav.recording import (
     recorded_publications,
     segments,
 )
-from topnav.runtime import operator_context
+from topnav.transport.runtime import operator_context
 
 log = logging.getLogger("topnav.operators.recorder")
 # A restarted recorder waits at most this long to reach the publishers before it asks them
-# for their history (topnav.bus.HistorySubscriber); a fresh one has no gap to fill.
+# for their history (topnav.transport.bus.HistorySubscriber); a fresh one has no gap to fill.
 DISCOVER_S = 3.0
 
 PARAMS: dict = {

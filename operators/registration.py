@@ -15,7 +15,8 @@ import time
 
 import numpy as np
 
-from topnav.bus import (
+from topnav.perception.backends import DEFAULT_BACKEND, LEARNED, backend_settings
+from topnav.transport.bus import (
     FRAME_KEY,
     KEYFRAME_KEY,
     LOCALIZATION_KEY,
@@ -24,15 +25,15 @@ from topnav.bus import (
     fetch,
     map_keyframe_key,
 )
-from topnav.features import DEFAULT_BACKEND, LEARNED, backend_settings
-from topnav.runtime import Requests, SetupError, operator_context
+from topnav.transport.runtime import Requests, SetupError, operator_context
 
 log = logging.getLogger("topnav.registration")
 
 # Two threads: registration is the loop's longest stage, and the embedding operator (one
 # thread) is done long before it. Measured on 2 cores, `topnav bench loop --env room`:
 # DISK + LightGlue registration median 267 ms with one thread, 200 ms with two.
-# runtime and precision go to a learned backend (topnav.inference), max_keypoints to any (0: the
+# runtime and precision go to a learned backend (topnav.perception.inference), max_keypoints to any
+# (0: the
 # backend's default), depth_confidence to LightGlue's early stop (0: the backend's default, -1:
 # none); device cuda runs a learned one on a GPU (the OpenCV backends are CPU).
 PARAMS = {"backend": DEFAULT_BACKEND, "mode": "robust", "seed": 0, "frame_timeout_s": 5.0,
@@ -60,7 +61,7 @@ def backend_config(p: dict) -> dict | None:
 def main(argv: list[str] | None = None) -> int:
     import torch
 
-    from topnav.registration import Registrar
+    from topnav.perception.registration import Registrar
 
     with operator_context("registration", PARAMS, argv) as ctx:
         p = ctx.params
@@ -81,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
             return keyframes[memory, kid]
 
         # Served in arrival order, each once (a localization and the first registration both
-        # ask about one frame); see topnav.runtime.Requests.
+        # ask about one frame); see topnav.transport.runtime.Requests.
         requests = Requests(p["max_pending"], on_overflow=lambda n: ctx.complain(
             "backlog", f"more than {n} requests pending: the oldest dropped"))
 

@@ -15,8 +15,8 @@ import os
 import select
 import sys
 
-from topnav.bus import COMMAND_KEY
-from topnav.runtime import OperatorContext, operator_context
+from topnav.transport.bus import COMMAND_KEY
+from topnav.transport.runtime import OperatorContext, operator_context
 
 PARAMS = {"quit_on_finish": True}
 

@@ -4,15 +4,15 @@ from __future__ import annotations
 
 import sys
 
-from topnav.bus import FRAME_KEY, OBSTACLE_KEY
 from topnav.params import EPS_DISTANCE_M
-from topnav.runtime import operator_context
+from topnav.transport.bus import FRAME_KEY, OBSTACLE_KEY
+from topnav.transport.runtime import operator_context
 
 PARAMS = {"eps_distance": EPS_DISTANCE_M}
 
 
 def main(argv: list[str] | None = None) -> int:
-    from topnav.obstacle import frontal_obstacle
+    from topnav.navigation.obstacle import frontal_obstacle
 
     with operator_context("watchdog", PARAMS, argv) as ctx:
         frames = ctx.inbox(FRAME_KEY, "topnav.RGBD", keep=2)

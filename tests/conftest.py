@@ -13,8 +13,9 @@ from typing import Any
 
 import pytest
 
-from topnav.bus import free_loopback_endpoint, open_session
-from topnav.runtime import RUN_ENV, wait_alive
+from topnav.transport.bus import free_loopback_endpoint, open_session
+from topnav.transport.dataflow import with_overrides
+from topnav.transport.runtime import RUN_ENV, wait_alive
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -108,10 +109,10 @@ def stop(proc: subprocess.Popen, timeout: float = 10.0) -> str:
 def demo(tmp_path_factory) -> dict:
     """The demo task on one host (teach the room's two routes, build their map, navigate past
     the obstacle): ``out`` (``out/room`` holds the teach recordings and the map), ``row``."""
-    from topnav.dataflow import load_dataflow
     from topnav.scenarios import DEMO_TASK, run_task
+    from topnav.transport.dataflow import load_dataflow
 
-    flow = load_dataflow(ROOT / "dataflow.yaml").with_overrides({
+    flow = with_overrides(load_dataflow(ROOT / "dataflow.yaml"), {
         "zenoh.endpoint": free_endpoint(),
         "policy.model": str(ROOT / "models" / "navigator.npz"),
     })

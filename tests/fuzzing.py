@@ -15,7 +15,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from topnav.bus import SCHEMAS, Array, encode
+from topnav.transport.bus import SCHEMAS, Array, encode
 
 ODD_VALUES = (None, "x", "", 1.5, -1, 2**63, [], {}, True, b"\x00\xff", [None], {"a": 1},
               float("nan"), float("inf"))

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from topnav.bench import features as bench
-from topnav.features import BACKENDS, make_backend
+from topnav.perception.backends import BACKENDS, make_backend
 from topnav.sim import camera_pose_world, make_env, plan_route
 from topnav.sim import world as sim_world
 

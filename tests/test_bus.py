@@ -14,8 +14,8 @@ import pytest
 import zenoh
 from conftest import free_endpoint, wait_until
 
-from topnav import bus
-from topnav.bus import SCHEMAS, Array, Inbox, MessageError, decode, encode, open_session
+from topnav.transport import bus
+from topnav.transport.bus import SCHEMAS, Array, Inbox, MessageError, decode, encode, open_session
 
 # --------------------------------------------------------------------------- codec
 
@@ -257,7 +257,7 @@ def _documented_snippet() -> str:
 
 
 def test_outside_client_decodes_with_plain_msgpack(hub: str) -> None:
-    # A plain Zenoh client, configured by hand (no topnav.bus), connected to the endpoint.
+    # A plain Zenoh client, configured by hand (no topnav.transport.bus), connected to the endpoint.
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps("client"))
     conf.insert_json5("scouting/multicast/enabled", "false")

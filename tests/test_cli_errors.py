@@ -58,3 +58,18 @@ def test_a_bad_file_gets_one_line_and_exit_2(bad: Path, case: str) -> None:
     assert named.format(**fill) in lines[0]
     assert not (bad / "m").exists() and not (bad / "mp").exists()  # nothing half-written
     assert not list(bad.glob("*.mp4")) and not list(bad.glob(".v.mp4*"))
+
+
+def test_version_and_the_command_list():
+    """`topnav --version` prints the package's version; the command list names every bench
+    of the bench table."""
+    from topnav import __version__
+    from topnav.cli.bench import BENCHES
+
+    out = subprocess.run([sys.executable, "-m", "topnav", "--version"], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.strip() == f"topnav {__version__}"
+    usage = subprocess.run([sys.executable, "-m", "topnav"], capture_output=True, text=True,
+                           timeout=60).stdout
+    bench_line = next(line for line in usage.splitlines() if line.strip().startswith("bench "))
+    assert all(name in bench_line for name in BENCHES) and len(BENCHES) == 11

@@ -16,8 +16,8 @@ import pytest
 import yaml
 from conftest import free_port
 
-from topnav.bus import SCHEMA_BY_KEY, decode, open_session
-from topnav.dataflow import (
+from topnav.transport.bus import SCHEMA_BY_KEY, decode, open_session
+from topnav.transport.dataflow import (
     OPERATORS,
     DataflowError,
     Supervisor,
@@ -25,6 +25,8 @@ from topnav.dataflow import (
     SupervisorPolicy,
     load_dataflow,
     parse_endpoint,
+    with_overrides,
+    with_params,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -94,11 +96,11 @@ def test_load_defaults_overrides_and_command(tmp_path):
     assert cmd[cmd.index("--prefix") + 1] == "topnav/alpha"
     assert cmd[cmd.index("--listen") + 1] == "tcp/127.0.0.1:0"
 
-    again = df.with_params(ticker={"exit_code": "7"})
+    again = with_params(df, ticker={"exit_code": "7"})
     assert again.operators["ticker"].params["exit_code"] == 7
     assert again.operators["ticker"].params["period_s"] == 0.5  # earlier overrides kept
     assert df.operators["ticker"].params.get("exit_code") is None  # the original is unchanged
-    assert df.with_overrides({"zenoh.endpoint": "tcp/127.0.0.1:9000"}).endpoint.endswith("9000")
+    assert with_overrides(df, {"zenoh.endpoint": "tcp/127.0.0.1:9000"}).endpoint.endswith("9000")
     assert [o.name for o in df.select("local", None)] == ["ticker"]
 
 
@@ -176,7 +178,7 @@ ERRORS = {
     "not served": (_registration_without_map, "queries 'map/**' but no operator in the "
                                                   "file serves it (served by map)"),
     "table keys": (lambda f: f["operators"].update(watchdog={"inputs": ["x"]}),
-                   "the keys of operator 'watchdog' come from topnav.dataflow.OPERATORS"),
+                   "the keys of operator 'watchdog' come from topnav.transport.dataflow.OPERATORS"),
     "bad key": (lambda f: f["operators"]["ticker"].update(outputs=["a//b"]),
                 "'a//b' is not a valid key expression"),
     "endpoint off loopback": (lambda f: f["zenoh"].update(endpoint="tcp/10.1.2.3:7447"),
@@ -291,7 +293,7 @@ def test_operator_table_matches_the_codec():
     for name, spec in OPERATORS.items():
         for key in spec.inputs + spec.outputs:
             if "*" not in key:
-                assert key in SCHEMA_BY_KEY, f"{name}: {key} has no schema in topnav.bus"
+                assert key in SCHEMA_BY_KEY, f"{name}: {key} has no schema in topnav.transport.bus"
 
 
 def test_repo_dataflow_yaml():
@@ -342,7 +344,7 @@ def test_a_model_that_does_not_load_fails_the_run_at_once_with_its_line(tmp_path
     # SETUP_EXIT, and the supervisor gives up at once instead of restarting five times.
     junk = tmp_path / "junk.npz"
     junk.write_bytes(b"not a model")
-    df = load_dataflow(ROOT / "dataflow.yaml").with_overrides({
+    df = with_overrides(load_dataflow(ROOT / "dataflow.yaml"), {
         "zenoh.endpoint": f"tcp/127.0.0.1:{free_port()}", "policy.model": str(junk)})
     sup = Supervisor(df, only=["policy"], log_dir=tmp_path / "logs")
     assert sup.run(duration=60.0) == 1

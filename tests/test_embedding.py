@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from topnav.embedding import (
+from topnav.perception.embedding import (
     EMBEDDERS,
     EmbedderUnavailable,
     cosine_similarity,
@@ -87,7 +87,7 @@ def test_weights_errors(tmp_path):
 def test_lite0_never_imports_torchvision():
     code = (
         "import sys, numpy as np\n"
-        "from topnav.embedding import make_embedder\n"
+        "from topnav.perception.embedding import make_embedder\n"
         "make_embedder().embed(np.zeros((256, 256, 3), np.uint8))\n"
         "assert 'torchvision' not in sys.modules, 'torchvision imported'\n"
     )

@@ -1,4 +1,5 @@
-"""The planner's events as lines for people (topnav.events): one test per event kind, with
+"""The planner's events as lines for people (topnav.navigation.events): one test per event kind,
+with
 the details the planner, navigator and mission put in them."""
 
 from __future__ import annotations
@@ -8,8 +9,8 @@ import re
 import numpy as np
 import pytest
 
-from topnav.bus import SCHEMAS, decode, encode
-from topnav.events import describe_event, event_text
+from topnav.navigation.events import describe_event, event_text
+from topnav.transport.bus import SCHEMAS, decode, encode
 
 # One event of each kind as the planner publishes it, and what its line must say.
 EXAMPLES = {

@@ -11,7 +11,8 @@ import cv2
 import numpy as np
 import pytest
 
-from topnav import features as F
+from topnav.perception import backends as B
+from topnav.perception import features as F
 
 SHIFT = (6.0, 4.0)  # pixels (du, dv) between the two images of the pair
 
@@ -41,10 +42,10 @@ def pair() -> tuple[np.ndarray, np.ndarray]:
 
 @pytest.fixture(scope="module")
 def backends() -> dict[str, F.FeatureBackend]:
-    return {name: F.make_backend(name) for name in F.BACKENDS}
+    return {name: B.make_backend(name) for name in B.BACKENDS}
 
 
-@pytest.mark.parametrize("name", F.BACKENDS)
+@pytest.mark.parametrize("name", B.BACKENDS)
 def test_backend_extracts_and_matches(name: str, backends, pair) -> None:
     backend = backends[name]
     assert isinstance(backend, F.FeatureBackend)
@@ -56,7 +57,7 @@ def test_backend_extracts_and_matches(name: str, backends, pair) -> None:
         assert f.image_size == (256, 256)
         assert f.keypoints.dtype == np.float32 and f.keypoints.shape[1] == 2
         assert f.scores.dtype == np.float32
-        assert 100 <= len(f) <= F.DEFAULTS[name]["max_keypoints"]
+        assert 100 <= len(f) <= B.DEFAULTS[name]["max_keypoints"]
         assert np.all((f.keypoints >= 0) & (f.keypoints <= 255))
     m = backend.match(fa, fb)
     assert len(m) >= 50
@@ -66,11 +67,11 @@ def test_backend_extracts_and_matches(name: str, backends, pair) -> None:
     assert correct.mean() > 0.9, f"{name}: {correct.mean():.2f} of matches follow the shift"
 
 
-@pytest.mark.parametrize("name", F.LEARNED)
+@pytest.mark.parametrize("name", B.LEARNED)
 def test_learned_features_are_their_own_after_the_next_extraction(name, backends, pair) -> None:
     # Under OpenVINO the dense maps are views of its buffers (share_outputs): what extract
     # returns must not change when the next image overwrites them.
-    backend = backends[name] if name == "disk+lightglue" else F.make_backend(
+    backend = backends[name] if name == "disk+lightglue" else B.make_backend(
         name, {"runtime": "openvino"})
     assert backend.runtime == "openvino"
     fa = backend.extract(pair[0])
@@ -110,9 +111,9 @@ def test_blank_image_gives_no_features_and_no_matches(backends) -> None:
 
 def test_bad_input_is_a_clear_error(backends, pair) -> None:
     with pytest.raises(ValueError, match="unknown feature backend"):
-        F.make_backend("superglue")
+        B.make_backend("superglue")
     with pytest.raises(ValueError, match="unknown config keys"):
-        F.make_backend("orb", {"nfeatures": 10})
+        B.make_backend("orb", {"nfeatures": 10})
     with pytest.raises(ValueError, match="uint8"):
         backends["orb"].extract(pair[0].astype(np.float32))
     with pytest.raises(ValueError, match=r"\(H, W, 3\)"):
@@ -130,7 +131,7 @@ def test_opencv_constructors_found_in_this_version() -> None:
 
 
 def test_find_lightglue_weights_order(tmp_path: Path, monkeypatch) -> None:
-    from topnav import lightglue_backends as LB
+    from topnav.perception import lightglue_backends as LB
 
     disk, lg = LB.find_lightglue_weights()
     assert disk.name == "disk-depth-save.pth" and lg.name == "disk_lightglue.pth"
@@ -173,7 +174,7 @@ def test_learned_backends_load_offline_without_torchvision(tmp_path: Path) -> No
         "socket.socket.connect = refuse\n"
         "socket.create_connection = refuse\n"
         "import numpy as np\n"
-        "from topnav.features import make_backend\n"
+        "from topnav.perception.backends import make_backend\n"
         "img = (np.random.default_rng(0).random((64, 64, 3)) * 255).astype(np.uint8)\n"
         "for name in ('disk+lightglue', 'aliked+lightglue'):\n"
         "    b = make_backend(name)\n"
@@ -193,12 +194,12 @@ def test_learned_backends_load_offline_without_torchvision(tmp_path: Path) -> No
     assert list((tmp_path / "models").glob("disk-unet-*.xml"))
 
 
-@pytest.mark.parametrize("name", F.LEARNED)
+@pytest.mark.parametrize("name", B.LEARNED)
 def test_learned_precision_and_runtime_settings(name, backends, pair) -> None:
     auto = backends[name]
     assert auto.precision in ("fp32", "bf16")
     assert auto.runtime == {"disk+lightglue": "openvino", "aliked+lightglue": "torch"}[name]
-    fp32 = F.make_backend(name, {"precision": "fp32", "runtime": "torch"})
+    fp32 = B.make_backend(name, {"precision": "fp32", "runtime": "torch"})
     assert fp32.precision == "fp32" and fp32.runtime == "torch"
     fa, fb = fp32.extract(pair[0]), fp32.extract(pair[1])
     assert fa.descriptors.dtype == np.float32
@@ -208,15 +209,15 @@ def test_learned_precision_and_runtime_settings(name, backends, pair) -> None:
     # Features of one precision match with the other's model: both store float32.
     assert len(auto.match(fa, auto.extract(pair[1]))) >= 50
     with pytest.raises(ValueError, match="precision"):
-        F.make_backend(name, {"precision": "fp8"})
+        B.make_backend(name, {"precision": "fp8"})
     with pytest.raises(ValueError, match="runtime"):
-        F.make_backend(name, {"runtime": "tensorrt"})
+        B.make_backend(name, {"runtime": "tensorrt"})
 
 
 def test_aliked_models_offered_and_checked(pair) -> None:
     with pytest.raises(ValueError, match="aliked-t16"):
-        F.make_backend("aliked+lightglue", {"model": "aliked-t16"})
-    n32 = F.make_backend("aliked+lightglue", {"model": "aliked-n32", "max_keypoints": 256})
+        B.make_backend("aliked+lightglue", {"model": "aliked-t16"})
+    n32 = B.make_backend("aliked+lightglue", {"model": "aliked-n32", "max_keypoints": 256})
     fa, fb = n32.extract(pair[0]), n32.extract(pair[1])
     assert len(fa) == 256 and fa.descriptors.shape == (256, 128)
     ua, ub = n32.match(fa, fb).points(fa, fb)
@@ -238,15 +239,15 @@ def test_sift_matching_equals_opencv_brute_force(backends, pair) -> None:
 
 
 def test_backend_settings_leave_defaults_and_refuse_what_opencv_lacks() -> None:
-    assert F.backend_settings("disk+lightglue") == {}
-    assert F.backend_settings("disk+lightglue", "torch", "auto", 256, "cuda") == {
+    assert B.backend_settings("disk+lightglue") == {}
+    assert B.backend_settings("disk+lightglue", "torch", "auto", 256, "cuda") == {
         "runtime": "torch", "max_keypoints": 256, "device": "cuda"}
-    assert F.backend_settings("sift", max_keypoints=500) == {"max_keypoints": 500}
+    assert B.backend_settings("sift", max_keypoints=500) == {"max_keypoints": 500}
     with pytest.raises(ValueError, match="precision: backend sift is OpenCV's"):
-        F.backend_settings("sift", precision="bf16")
-    assert F.backend_settings("aliked+lightglue", depth_confidence=-1) == {
+        B.backend_settings("sift", precision="bf16")
+    assert B.backend_settings("aliked+lightglue", depth_confidence=-1) == {
         "depth_confidence": -1.0}
     with pytest.raises(ValueError, match="depth_confidence: backend sift is OpenCV's"):
-        F.backend_settings("sift", depth_confidence=0.9)
+        B.backend_settings("sift", depth_confidence=0.9)
     with pytest.raises(ValueError, match="depth_confidence -0.5: expected -1"):
-        F.backend_settings("disk+lightglue", depth_confidence=-0.5)
+        B.backend_settings("disk+lightglue", depth_confidence=-0.5)

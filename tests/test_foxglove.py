@@ -1,4 +1,5 @@
-"""What the robot sees, in Foxglove (topnav.foxglove_view): `topnav view` on a real teach and
+"""What the robot sees, in Foxglove (topnav.viewers.foxglove_view): `topnav view` on a real teach
+and
 navigate run, read by a client speaking the Foxglove WebSocket protocol; `topnav export
 --foxglove` read back by the official MCAP reader; `topnav play --foxglove` seeking."""
 
@@ -19,9 +20,9 @@ from conftest import free_endpoint, free_port, wait_until
 from mcap.reader import make_reader
 from websockets.sync.client import connect
 
-from topnav.dataflow import load_dataflow
-from topnav.recording import recorded_frames, summarize
 from topnav.tasks import build_map, navigate, teach
+from topnav.transport.dataflow import load_dataflow, with_overrides
+from topnav.transport.recording import recorded_frames, summarize
 
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / "models" / "navigator.npz"
@@ -155,7 +156,7 @@ def port_open(port: int) -> bool:
 
 @pytest.fixture(scope="module")
 def flow():
-    return load_dataflow(ROOT / "dataflow.yaml").with_overrides({
+    return with_overrides(load_dataflow(ROOT / "dataflow.yaml"), {
         "zenoh.endpoint": free_endpoint(), "registration.backend": "sift",
         "policy.model": str(MODEL)})
 

@@ -16,9 +16,9 @@ from conftest import stop, wait_until
 from fuzzing import payloads
 from test_operators import expect, tiny_map
 
-from topnav.bus import Inbox, declare_publisher, encode
-from topnav.geometry import quat_from_matrix
+from topnav.perception.geometry import quat_from_matrix
 from topnav.sim import intrinsics
+from topnav.transport.bus import Inbox, declare_publisher, encode
 
 PREFIX = "topnav/fuzz"
 N = 10_000
@@ -158,7 +158,7 @@ def test_registration_survives_fuzzed_frames_and_requests(hub, tmp_path: Path):
 
 
 def test_the_recorder_writes_a_fuzzed_flood_and_finalises(hub, tmp_path: Path):
-    from topnav.recording import summarize
+    from topnav.transport.recording import summarize
 
     path = tmp_path / "fuzz.mcap"
     proc = hub.start_operator("recorder", PREFIX, {"out": str(path)})
@@ -256,7 +256,7 @@ def test_the_map_operator_survives_fuzzed_queries(hub, tmp_path: Path):
     # Its input is queries: 10,000 selectors with ids that are not numbers, do not exist, or
     # name other maps; each is answered (an error reply) or matches nothing, and the map still
     # serves its keyframes after.
-    from topnav.bus import fetch
+    from topnav.transport.bus import fetch
 
     tiny_map(tmp_path)
     proc = hub.start_operator("map", PREFIX, {"path": str(tmp_path / "tiny map")})

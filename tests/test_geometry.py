@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from topnav import geometry as g
 from topnav.params import HFOV_DEG, IMAGE_SIZE
+from topnav.perception import geometry as g
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:

@@ -1,4 +1,5 @@
-"""Optimised inference (topnav.inference): the runtimes agree with eager float32, exports are
+"""Optimised inference (topnav.perception.inference): the runtimes agree with eager float32,
+exports are
 cached by weights and rebuilt when damaged, and settings that cannot run are refused."""
 
 from __future__ import annotations
@@ -9,8 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from topnav import inference
-from topnav.inference import CompiledModel, resolve_precision, resolve_runtime
+from topnav.perception import inference
+from topnav.perception.inference import CompiledModel, resolve_precision, resolve_runtime
 
 
 def small_net(seed: int = 0) -> torch.nn.Module:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from topnav.infotheory import (
+from topnav.perception.infotheory import (
     binary_entropy,
     confidence_entropy,
     information_gain_rate,

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from conftest import cam_world
 
-from topnav import geometry
-from topnav.localize import localization_costs, localize
+from topnav.navigation.localize import localization_costs, localize
 from topnav.params import D_STEP_M, THETA_STEP_DEG
-from topnav.registration import RelativePose
+from topnav.perception import geometry
+from topnav.perception.registration import RelativePose
 
 
 def seen(key: tuple, obs: tuple = (0.0, 0.0, 0.0), ok: bool = True) -> RelativePose:

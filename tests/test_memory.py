@@ -8,7 +8,7 @@ import os
 import numpy as np
 import pytest
 
-from topnav.memory import (
+from topnav.mapping.memory import (
     MemoryFileError,
     VisualMemory,
     build_visual_memory,
@@ -107,11 +107,11 @@ def test_save_load_roundtrip(tmp_path):
 
 
 def test_keyframe_features_with_real_backend(tmp_path):
-    features = pytest.importorskip("topnav.features")
+    backends = pytest.importorskip("topnav.perception.backends")
     mem = make_memory(k=2)
     rng = np.random.default_rng(1)
     images = [rng.integers(0, 256, (64, 64, 3), dtype=np.uint8) for _ in range(2)]
-    backend = features.make_backend("orb")
+    backend = backends.make_backend("orb")
     feats = [backend.extract(img) for img in images]
     assert mem.keyframe_features("orb") is None
     mem.set_keyframe_features("orb", feats)

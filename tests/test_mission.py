@@ -1,4 +1,4 @@
-"""The navigation task as a state machine (topnav.mission): A4 localization with top-k
+"""The navigation task as a state machine (topnav.navigation.mission): A4 localization with top-k
 candidates, turning in place to search, Dijkstra, the A5 navigator and relocalization."""
 
 from __future__ import annotations
@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from conftest import cam_world
 
-from topnav import geometry
-from topnav.localize import localize
-from topnav.mission import Mission, behind_obstacle
-from topnav.navigator import FULL_TURN, NO_MOTION, Decision, FrameInputs
-from topnav.registration import RelativePose
+from topnav.navigation.localize import localize
+from topnav.navigation.mission import Mission, behind_obstacle
+from topnav.navigation.navigator import FULL_TURN, NO_MOTION, Decision, FrameInputs
+from topnav.perception import geometry
+from topnav.perception.registration import RelativePose
 
 
 def seen(key: tuple, obs: tuple = (0.0, 0.0, 0.0)) -> RelativePose:

@@ -15,9 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from topnav.recording import iter_messages
+from topnav.mapping.topomap import TopologicalMap
 from topnav.scenarios import DEMO_MAP, DEMO_TASK
-from topnav.topomap import TopologicalMap
+from topnav.transport.dataflow import with_overrides
+from topnav.transport.recording import iter_messages
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -47,7 +48,7 @@ def test_an_obstacle_on_the_path_is_recovered_from(demo) -> None:
 
 
 def test_the_robot_never_entered_the_obstacle(demo) -> None:
-    from topnav.bus import decode
+    from topnav.transport.bus import decode
 
     x, y, size = DEMO_TASK.obstacles[0]
     poses = [decode(p, "topnav.RGBD")["pose_gt"]
@@ -62,7 +63,7 @@ def test_the_robot_never_entered_the_obstacle(demo) -> None:
 def test_the_demo_run_as_a_video_has_a_frame_per_step(demo, tmp_path: Path) -> None:
     import cv2
 
-    from topnav.video import write_video
+    from topnav.viewers.video import write_video
 
     video = write_video(demo["row"]["recording"], tmp_path / "demo.mp4")
     assert video["left_out"] == []
@@ -118,10 +119,10 @@ def test_the_demo_run_replayed_differs_nowhere_and_a_stricter_eps_nav_shows_wher
         demo) -> None:
     from conftest import free_endpoint
 
-    from topnav.dataflow import load_dataflow
     from topnav.replay import replay
+    from topnav.transport.dataflow import load_dataflow
 
-    flow = load_dataflow(ROOT / "dataflow.yaml").with_overrides(
+    flow = with_overrides(load_dataflow(ROOT / "dataflow.yaml"),
         {"zenoh.endpoint": free_endpoint()})
     recording = Path(demo["row"]["recording"])
     same = replay(flow, recording)
@@ -154,13 +155,13 @@ def test_a_recording_played_into_a_live_run_and_a_second_run_change_nothing(
 
     from conftest import free_endpoint
 
-    from topnav.bus import open_session
-    from topnav.dataflow import load_dataflow
-    from topnav.runtime import wait_alive
     from topnav.scenarios import run_task
+    from topnav.transport.bus import open_session
+    from topnav.transport.dataflow import load_dataflow
+    from topnav.transport.runtime import wait_alive
 
     endpoint = free_endpoint()
-    flow = load_dataflow(ROOT / "dataflow.yaml").with_overrides({
+    flow = with_overrides(load_dataflow(ROOT / "dataflow.yaml"), {
         "zenoh.endpoint": endpoint, "robot": "live-test",
         "policy.model": str(ROOT / "models" / "navigator.npz")})
     (tmp_path / DEMO_MAP.scene).symlink_to(demo["out"] / DEMO_MAP.scene)

@@ -10,10 +10,16 @@ import numpy as np
 import pytest
 from conftest import cam_world
 
-from topnav import geometry
-from topnav.navigator import FINISH_MIN_INLIERS, NO_MOTION, Decision, FrameInputs, Navigator
-from topnav.registration import RelativePose
-from topnav.routing import shortest_path
+from topnav.navigation.navigator import (
+    FINISH_MIN_INLIERS,
+    NO_MOTION,
+    Decision,
+    FrameInputs,
+    Navigator,
+)
+from topnav.navigation.routing import shortest_path
+from topnav.perception import geometry
+from topnav.perception.registration import RelativePose
 
 
 def seen(key: tuple, obs: tuple = (0.0, 0.0, 0.0)) -> RelativePose:

@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from topnav.geometry import intrinsics_from_fov
-from topnav.obstacle import (
+from topnav.navigation.obstacle import (
     AGENT_RADIUS_M,
     CAMERA_HEIGHT_M,
     MAX_RANGE_M,
@@ -14,6 +13,7 @@ from topnav.obstacle import (
     frontal_obstacle,
 )
 from topnav.params import D_STEP_M, EPS_DISTANCE_M
+from topnav.perception.geometry import intrinsics_from_fov
 
 K = intrinsics_from_fov(256, 256, 90.0)
 U, V = np.meshgrid(np.arange(256), np.arange(256))

@@ -16,12 +16,12 @@ import numpy as np
 import pytest
 from conftest import stop, wait_until
 
-from topnav.bus import Inbox, MessageError, declare_publisher, encode, fetch, map_name
-from topnav.memory import VisualMemory
-from topnav.policy import PolicyMLP
-from topnav.routing import graph_from_edges
+from topnav.mapping.memory import VisualMemory
+from topnav.mapping.topomap import TopologicalMap
+from topnav.navigation.policy import PolicyMLP
+from topnav.navigation.routing import graph_from_edges
 from topnav.sim import make_env
-from topnav.topomap import TopologicalMap
+from topnav.transport.bus import Inbox, MessageError, declare_publisher, encode, fetch, map_name
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -297,8 +297,9 @@ def test_the_planner_needs_no_simulator():
     imported |= {node.module for node in ast.walk(tree)
                  if isinstance(node, ast.ImportFrom) and node.module}
     assert not {m for m in imported if m.startswith(("topnav.sim", "pybullet", "sim"))}
-    code = ("import sys, topnav.operators.planner as p, topnav.mission, topnav.registration, "
-            "topnav.retrace, topnav.policy, topnav.routing\n"
+    code = ("import sys, topnav.operators.planner as p, topnav.navigation.mission, "
+            "topnav.perception.registration, topnav.navigation.retrace, "
+            "topnav.navigation.policy, topnav.navigation.routing\n"
             "print(sorted(m for m in sys.modules if m.startswith(('topnav.sim', 'pybullet'))))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, timeout=120)
@@ -472,7 +473,7 @@ def test_a_planner_refuses_to_start_a_map_on_a_first_keyframe(hub, tmp_path: Pat
 
 
 def test_requests_keep_the_newest_and_answer_a_repeat_once_more():
-    from topnav.runtime import Requests
+    from topnav.transport.runtime import Requests
 
     dropped: list[int] = []
     reqs = Requests(2, on_overflow=dropped.append)

@@ -1,4 +1,4 @@
-"""Pictures of topological maps and navigation runs (topnav.plots)."""
+"""Pictures of topological maps and navigation runs (topnav.viewers.plots)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import networkx as nx
 import numpy as np
 import pytest
 
-from topnav.plots import draw_topological_map, plot_navigation, plot_topological_map
+from topnav.viewers.plots import draw_topological_map, plot_navigation, plot_topological_map
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

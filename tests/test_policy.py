@@ -15,9 +15,7 @@ from conftest import cam_world
 from sklearn.neural_network import MLPClassifier
 from sklearn.preprocessing import StandardScaler
 
-from topnav import geometry
-from topnav.params import ACTIONS
-from topnav.policy import (
+from topnav.navigation.policy import (
     COLUMNS,
     DatasetError,
     ModelFileError,
@@ -28,7 +26,9 @@ from topnav.policy import (
     train_policy,
     write_dataset,
 )
-from topnav.registration import RelativePose
+from topnav.params import ACTIONS
+from topnav.perception import geometry
+from topnav.perception.registration import RelativePose
 
 SMALL = {"hidden": (16, 8), "max_iter": 300}
 

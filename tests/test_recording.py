@@ -20,9 +20,9 @@ from conftest import free_endpoint, wait_until
 from mcap.exceptions import EndOfFile
 from mcap.reader import NonSeekingReader, make_reader
 
-from topnav.bus import declare_publisher, decode, encode, open_session
 from topnav.cli import info as info_cli
-from topnav.recording import (
+from topnav.transport.bus import declare_publisher, decode, encode, open_session
+from topnav.transport.recording import (
     McapRecorder,
     QueuedRecorder,
     RecordingError,
@@ -527,7 +527,7 @@ def test_a_full_writer_queue_drops_counts_and_says_so_in_the_file(tmp_path, caps
 
 
 def test_a_folder_the_run_named_is_found_as_its_launcher_saw_it(tmp_path, monkeypatch) -> None:
-    from topnav.recording import recorded_folder
+    from topnav.transport.recording import recorded_folder
 
     (tmp_path / "maps" / "room").mkdir(parents=True)
     recording = tmp_path / "out" / "runs" / "nav.mcap"

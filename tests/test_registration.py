@@ -8,9 +8,15 @@ import cv2
 import numpy as np
 import pytest
 
-from topnav import geometry as g
-from topnav.features import Features, Matches
-from topnav.registration import DEFAULTS, Registrar, RelativePose, ransac_kabsch, relative_pose
+from topnav.perception import geometry as g
+from topnav.perception.features import Features, Matches
+from topnav.perception.registration import (
+    DEFAULTS,
+    Registrar,
+    RelativePose,
+    ransac_kabsch,
+    relative_pose,
+)
 
 K = g.intrinsics_from_fov(256, 256, 90.0)
 

@@ -21,11 +21,11 @@ import pytest
 import yaml
 
 from topnav.bench.netns import NetnsUnavailable, veth_host
-from topnav.bus import Inbox, TlsFiles, encode, open_session
-from topnav.dataflow import Supervisor, load_dataflow
-from topnav.runtime import wait_alive
 from topnav.scenarios import DEMO_MAP, DEMO_TASK, run_task
 from topnav.sim import intrinsics
+from topnav.transport.bus import Inbox, TlsFiles, encode, open_session
+from topnav.transport.dataflow import Supervisor, load_dataflow
+from topnav.transport.runtime import wait_alive
 
 ROOT = Path(__file__).resolve().parents[1]
 

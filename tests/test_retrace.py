@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from conftest import cam_world
 
-from topnav import geometry
-from topnav.registration import RelativePose
-from topnav.retrace import PathRetrace, guide
+from topnav.navigation.retrace import PathRetrace, guide
+from topnav.perception import geometry
+from topnav.perception.registration import RelativePose
 
 
 def seen(key: tuple, obs: tuple = (0.0, 0.0, 0.0)) -> RelativePose:

@@ -1,11 +1,11 @@
-"""Camera faults the loop must not drive on (topnav.sensors), on real sim renders."""
+"""Camera faults the loop must not drive on (topnav.perception.sensors), on real sim renders."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from topnav.sensors import SensorWatch, image_fault
+from topnav.perception.sensors import SensorWatch, image_fault
 from topnav.sim import make_env
 
 

@@ -240,7 +240,7 @@ def test_large_floors_are_pieces_with_textures_of_their_own() -> None:
 def test_a_corridor_view_does_not_register_to_the_view_metres_further_along() -> None:
     """Periodic floors and walls once registered the castle corridor to itself 6.4 m on
     (one floor texture further) with 70-90 inliers; the robot then skipped keyframes."""
-    from topnav.registration import Registrar
+    from topnav.perception.registration import Registrar
     from topnav.sim.world import intrinsics
 
     reg = Registrar("disk+lightglue")

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 from conftest import stop
 
-from topnav.bus import Inbox
 from topnav.cli.common import add_scene_edit_args, parse_box
-from topnav.embedding import cosine_similarity, make_embedder
 from topnav.params import EPS_NAV
+from topnav.perception.embedding import cosine_similarity, make_embedder
 from topnav.sim import CHANGE_DEPTH_M, apply_scene_edits, change_yaw, make_env
 from topnav.sim.textures import make_texture, rng_for
+from topnav.transport.bus import Inbox
 
 PREFIX = "topnav/editstest"
 
@@ -121,7 +121,7 @@ def test_parse_box_and_the_edit_arguments(capsys) -> None:
 def test_draw_scene_edits_labels_each_kind_once() -> None:
     import matplotlib.pyplot as plt
 
-    from topnav.plots import draw_scene_edits
+    from topnav.viewers.plots import draw_scene_edits
 
     fig, ax = plt.subplots()
     draw_scene_edits(ax, [[1.0, 1.0], [2.0, 2.0, 0.6]], [[3.0, 3.0], [4.0, 4.0, 2.0]])

@@ -16,10 +16,8 @@ import yaml
 from conftest import free_endpoint
 
 from topnav.bench.loop import stage_latencies
-from topnav.dataflow import load_dataflow
-from topnav.memory import VisualMemory
+from topnav.mapping.memory import VisualMemory
 from topnav.progress import Progress
-from topnav.recording import recorded_dataflow, summarize
 from topnav.replay import recorded_decisions, replay
 from topnav.tasks import (
     JITTER_ALONG_M,
@@ -31,6 +29,8 @@ from topnav.tasks import (
     retrace,
     teach,
 )
+from topnav.transport.dataflow import load_dataflow, with_overrides
+from topnav.transport.recording import recorded_dataflow, summarize
 
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / "models" / "navigator.npz"
@@ -51,7 +51,7 @@ def test_jittered_start_stays_within_its_bounds_in_the_pose_frame():
 @pytest.fixture(scope="module")
 def flow():
     # A free hub port per run, SIFT registration (fast), the shipped navigator.
-    return load_dataflow(ROOT / "dataflow.yaml").with_overrides({
+    return with_overrides(load_dataflow(ROOT / "dataflow.yaml"), {
         "zenoh.endpoint": free_endpoint(), "registration.backend": "sift",
         "policy.model": str(MODEL),
     })
@@ -141,7 +141,7 @@ def frame_count(video: Path) -> int:
 
 
 def test_a_run_video_has_one_frame_per_step(repeated, tmp_path):
-    from topnav.video import write_video
+    from topnav.viewers.video import write_video
 
     video = write_video(repeated["recording"], tmp_path / "run.mp4", gif=True)
     assert video["left_out"] == []

@@ -13,8 +13,8 @@ import time
 import pytest
 from conftest import free_port
 
-from topnav.bus import decode, open_session
 from topnav.operators.teleop import HELP, KeyDecoder, action_for_key
+from topnav.transport.bus import decode, open_session
 
 
 def test_action_for_key():

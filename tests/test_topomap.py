@@ -11,11 +11,8 @@ import numpy as np
 import pytest
 from conftest import cam_world
 
-from topnav import geometry
-from topnav.memory import JSON_NAME, NPZ_NAME, VisualMemory
-from topnav.registration import RelativePose
-from topnav.routing import NoPathError, remove_edge, replan, shortest_path
-from topnav.topomap import (
+from topnav.mapping.memory import JSON_NAME, NPZ_NAME, VisualMemory
+from topnav.mapping.topomap import (
     GRAPH_FILE,
     MapFileError,
     TopologicalMap,
@@ -24,6 +21,9 @@ from topnav.topomap import (
     merge_memories,
     similarity_matrix,
 )
+from topnav.navigation.routing import NoPathError, remove_edge, replan, shortest_path
+from topnav.perception import geometry
+from topnav.perception.registration import RelativePose
 
 
 def seen(key: tuple, obs: tuple) -> RelativePose:

@@ -21,10 +21,10 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from topnav.bus import COMMAND_KEY, EVENT_KEY, KEYFRAME_KEY, Inbox, decode
-from topnav.dataflow import Dataflow, DataflowError
 from topnav.progress import QUIET, Progress, advance
-from topnav.recording import iter_messages, recorded_dataflow, recorded_frames
+from topnav.transport.bus import COMMAND_KEY, EVENT_KEY, KEYFRAME_KEY, Inbox, decode
+from topnav.transport.dataflow import Dataflow, DataflowError, with_overrides, with_params
+from topnav.transport.recording import iter_messages, recorded_dataflow, recorded_frames
 
 # What the replay runs again: the recorded run's deciding operators (the camera's frames
 # come from the recording, nothing else is needed to decide).
@@ -79,14 +79,14 @@ def replay_flow(flow: Dataflow, recording: Path, described: dict[str, Any],
                          "runs (planner driver navigator)")
     params = {name: recorded[name]["params"] for name in REPLAYED if recorded[name]["params"]}
     try:
-        flow = flow.with_params(**params)
-        flow = flow.with_overrides(list(overrides)) if overrides else flow
+        flow = with_params(flow, **params)
+        flow = with_overrides(flow, list(overrides)) if overrides else flow
     except DataflowError as exc:
         raise ValueError(f"{recording}: cannot run it again with today's operators: "
                          f"{exc}") from None
     from topnav.tasks import OBSERVER
 
-    return flow.with_params(
+    return with_params(flow,
         recorded_camera={"recording": str(recording), "wait_for": [*REPLAYED, OBSERVER]})
 
 

@@ -19,9 +19,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from topnav.dataflow import Dataflow
 from topnav.params import EPS_LATERAL, EPS_Z_M
 from topnav.progress import QUIET, Progress
+from topnav.transport.dataflow import Dataflow, with_params
 
 # Low-similarity threshold for EfficientNet-Lite0 (the paper's 0.84 is ResNet50's): views a
 # step or two off a keyframe score 0.78-0.83 here, a scene change in view 0.6-0.7.
@@ -92,8 +92,8 @@ def teach_scene(flow: Dataflow, spec: SceneMap, out: Path, seed: int = 0,
                 progress: Progress = QUIET) -> dict[str, Any]:
     """Teach every route of ``spec`` and build its memories and map under ``out`` (reusing
     what a previous call left there); returns the map's summary plus teach frames."""
+    from topnav.mapping.topomap import MapFileError, TopologicalMap
     from topnav.tasks import build_map, teach
-    from topnav.topomap import MapFileError, TopologicalMap
 
     out.mkdir(parents=True, exist_ok=True)
     recordings, frames = [], 0
@@ -104,7 +104,7 @@ def teach_scene(flow: Dataflow, spec: SceneMap, out: Path, seed: int = 0,
                      "records")
             frames += teach(flow, spec.scene, route, rec, seed=seed, progress=progress)["frames"]
         else:
-            from topnav.recording import recorded_frames
+            from topnav.transport.recording import recorded_frames
 
             frames += sum(1 for _ in recorded_frames(rec))
         recordings.append(rec)
@@ -154,9 +154,9 @@ def run_task(flow: Dataflow, task: Task, out: Path, seed: int = 0,
              progress: Progress = QUIET) -> dict[str, Any]:
     """Teach the scene's map (once), then run ``task`` through the operator graph; returns
     the row of the paper's Table 2 plus the navigation's details, and writes a PNG."""
-    from topnav.plots import plot_navigation, plot_run
+    from topnav.mapping.topomap import TopologicalMap
     from topnav.tasks import navigate, repeat
-    from topnav.topomap import TopologicalMap
+    from topnav.viewers.plots import plot_navigation, plot_run
 
     spec = DEMO_MAP if task.number == 0 else SCENE_MAPS[task.scene]
     if task.repeat:
@@ -173,7 +173,7 @@ def run_task(flow: Dataflow, task: Task, out: Path, seed: int = 0,
     png = out / f"task{task.number}-{task.scene}.png"
     edits = {"obstacles": [list(o) for o in task.obstacles],
              "changes": [list(c) for c in task.changes]}
-    task_flow = flow.with_params(planner={"eps_nav": spec.eps_nav})
+    task_flow = with_params(flow, planner={"eps_nav": spec.eps_nav})
     progress(f"task {task.number} ({task.scene}, {task.what}): from {start} to node {goal}")
     if task.repeat:
         result = repeat(task_flow, task.scene, Path(summary["map"]), seed=seed, start=start,

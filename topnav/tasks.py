@@ -1,7 +1,7 @@
 """The paper's phases as runs of the operator graph: teach, retrace, repeat.
 
 Each task starts the operators it needs from the dataflow file (as processes,
-through :class:`topnav.dataflow.Supervisor`), watches the bus from its own Zenoh
+through :class:`topnav.transport.dataflow.Supervisor`), watches the bus from its own Zenoh
 session and returns a summary. There is no second control loop: the planner
 operator decides, the camera operator executes.
 
@@ -22,10 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from topnav.bus import EVENT_KEY, FRAME_KEY, Inbox, map_name, open_session
-from topnav.dataflow import Dataflow, Supervisor
-from topnav.events import describe_event
-from topnav.features import DEFAULT_BACKEND
+from topnav.navigation.events import describe_event
 from topnav.params import (
     D_STEP_M,
     EPS_LATERAL,
@@ -34,9 +31,12 @@ from topnav.params import (
     EPS_Z_M,
     THETA_STEP_RAD,
 )
+from topnav.perception.backends import DEFAULT_BACKEND
 from topnav.progress import QUIET, Progress, advance
-from topnav.recording import recorded_frames
-from topnav.runtime import alive_key
+from topnav.transport.bus import EVENT_KEY, FRAME_KEY, Inbox, map_name, open_session
+from topnav.transport.dataflow import Dataflow, Supervisor, with_params
+from topnav.transport.recording import recorded_frames
+from topnav.transport.runtime import alive_key
 
 log = logging.getLogger("topnav.tasks")
 
@@ -124,7 +124,7 @@ def teach(flow: Dataflow, scene: str, route: str, out: Path, seed: int = 0,
           progress: Progress = QUIET) -> dict[str, Any]:
     """Drive ``route`` (scripted expert, or a human with ``teleop``) and record it to ``out``."""
     driver = "teleop" if teleop else "expert"
-    flow = flow.with_params(
+    flow = with_params(flow,
         camera={"scene": scene, "seed": seed, "route": route,
                 "wait_for": ["recorder", driver, OBSERVER]},
         recorder={"out": str(out)},
@@ -154,9 +154,9 @@ def memory_from_recording(recording: Path, eps_select: float = EPS_SELECT,
                           backends: tuple[str, ...] = (DEFAULT_BACKEND,),
                           progress: Progress = QUIET) -> Any:
     """Visual memory (Algorithm A2) of a recorded traversal, with cached keyframe features."""
-    from topnav.embedding import make_embedder
-    from topnav.features import make_backend
-    from topnav.memory import build_visual_memory
+    from topnav.mapping.memory import build_visual_memory
+    from topnav.perception.backends import make_backend
+    from topnav.perception.embedding import make_embedder
 
     with progress.bar(f"memory: reading {Path(recording).name}", unit="frame") as bar:
         frames = []
@@ -217,16 +217,16 @@ def build_map(sources: list[Path], out: Path, eps_select: float = EPS_SELECT,
     pairs that pass the cosine prefilter and then A3's geometric criteria on a registration
     from cached features. Writes the self-contained map to ``out``; returns its summary.
     """
-    from topnav.features import make_backend
-    from topnav.memory import VisualMemory
-    from topnav.registration import Registrar
-    from topnav.topomap import (
+    from topnav.mapping.memory import VisualMemory
+    from topnav.mapping.topomap import (
         TopologicalMap,
         add_teach_edges,
         build_topological_map,
         merge_memories,
         teach_pairs,
     )
+    from topnav.perception.backends import make_backend
+    from topnav.perception.registration import Registrar
 
     t0 = time.monotonic()
     registrar = Registrar(make_backend(backend), mode=mode)
@@ -309,7 +309,7 @@ def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
         params["recorder"] = {"out": str(recording)}
         operators = [*operators, "recorder"]
         camera["wait_for"] = [*operators, OBSERVER]
-    flow = flow.with_params(**params)
+    flow = with_params(flow, **params)
     with running(flow, [*operators, "camera"], log_dir, run) as (sup, session):
         events, inbox = _events(session, flow)
         traj = Trajectory(session, flow, run)
@@ -394,7 +394,7 @@ def retrace(flow: Dataflow, scene: str, memory: Path, out: Path, seed: int = 0,
     """
     if teleop and explore:
         raise ValueError("explore is the expert's; a human retracing explores by hand")
-    from topnav.memory import VisualMemory
+    from topnav.mapping.memory import VisualMemory
 
     mem = VisualMemory.load(memory)
     start = tuple(mem.poses_gt[0]) if start is None else start
@@ -422,7 +422,7 @@ def repeat(flow: Dataflow, scene: str, memory: Path, seed: int = 0,
            progress: Progress = QUIET,
            edits: dict[str, list[list[float]]] | None = None) -> dict[str, Any]:
     """Follow a visual memory autonomously (paper tasks 1 and 2) and score it."""
-    from topnav.memory import VisualMemory
+    from topnav.mapping.memory import VisualMemory
 
     mem = VisualMemory.load(memory)
     start = tuple(mem.poses_gt[0]) if start is None else start
@@ -431,7 +431,7 @@ def repeat(flow: Dataflow, scene: str, memory: Path, seed: int = 0,
     taught = int(mem.meta.get("source_frames", len(mem)))
     planner: dict[str, Any] = {"driver": "navigator", "max_steps": max(200, 3 * taught)}
     if model is not None:
-        flow = flow.with_params(policy={"model": model})
+        flow = with_params(flow, policy={"model": model})
     log_dir = (recording.parent if recording is not None else Path(memory)) / "logs"
     events, traj = _run_planner(flow, NAVIGATION_OPERATORS, scene, seed, start, recording,
                                 log_dir, timeout_s, progress, memory, planner,
@@ -460,13 +460,13 @@ def navigate(flow: Dataflow, scene: str, map_dir: Path, goal: int,
              ) -> dict[str, Any]:
     """Navigate the topological map to node ``goal`` from ``start`` (A4 + A5) and score it
     against the goal keyframe's ground-truth pose (``during``: see :func:`_run_planner`)."""
-    from topnav.topomap import TopologicalMap
+    from topnav.mapping.topomap import TopologicalMap
 
     topo = TopologicalMap.load(map_dir)
     if not 0 <= goal < len(topo):
         raise TaskError(f"goal node {goal} is not in the map {map_dir} (0..{len(topo) - 1})")
     if model is not None:
-        flow = flow.with_params(policy={"model": model})
+        flow = with_params(flow, policy={"model": model})
     planner = {"goal": int(goal), "driver": "navigator", "max_steps": max_steps}
     poses_gt = topo.keyframes.poses_gt
     log_dir = (recording.parent if recording is not None else Path(map_dir)) / "logs"
@@ -529,7 +529,7 @@ def teach_and_repeat(flow: Dataflow, scene: str, route: str, out: Path, seed: in
     Writes ``out/teach-NAME.mcap``, ``out/memory-NAME``, ``out/repeat-NAME.mcap`` and, with
     ``plot``, ``out/repeat-NAME.png`` (NAME = scene-route). Returns the three stages' results.
     """
-    from topnav.plots import plot_run
+    from topnav.viewers.plots import plot_run
 
     backend = flow.operators["registration"].params.get("backend", DEFAULT_BACKEND)
     name = f"{scene}-{route}"

@@ -10,14 +10,14 @@ from __future__ import annotations
 
 import sys
 
-from topnav.runtime import operator_context
+from topnav.transport.runtime import operator_context
 
 PARAMS = {"memory": "", "first": "left"}
 REQUIRED = ("memory",)
 
 
 def main(argv: list[str] | None = None) -> int:
-    from topnav.memory import VisualMemory
+    from topnav.mapping.memory import VisualMemory
     from topnav.sim import retrace_action
 
     with operator_context("teleop", PARAMS, argv) as ctx:

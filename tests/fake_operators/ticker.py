@@ -11,7 +11,7 @@ import signal
 import sys
 import time
 
-from topnav.runtime import operator_context
+from topnav.transport.runtime import operator_context
 
 PARAMS = {
     "period_s": 0.05,

@@ -1,13 +1,13 @@
 """Perception configurations for the benches that compare them side by side.
 
 A configuration is a feature backend with how its network runs (``runtime``, ``precision``,
-``max_keypoints``; see :mod:`topnav.inference`) and LightGlue's early stop
+``max_keypoints``; see :mod:`topnav.perception.inference`) and LightGlue's early stop
 (``depth_confidence``, -1: none). ``--backend``, ``--runtime``, ``--precision``,
 ``--max-keypoints`` and ``--depth-confidence`` take comma-separated lists; the configurations
 are every combination (an OpenCV backend has no runtime, precision or LightGlue, so it appears
 once per keypoint count), or, with ``--config`` (repeatable), exactly the ones named:
 ``--config sift --config disk+lightglue,runtime=torch,max_keypoints=512``. 0 keypoints, 0
-confidence and ``auto`` mean the backend's defaults (``topnav.features.DEFAULTS``).
+confidence and ``auto`` mean the backend's defaults (``topnav.perception.backends.DEFAULTS``).
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ import argparse
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from topnav.features import BACKENDS, DEFAULT_BACKEND, LEARNED, backend_settings
-from topnav.inference import PRECISIONS, RUNTIMES
+from topnav.perception.backends import BACKENDS, DEFAULT_BACKEND, LEARNED, backend_settings
+from topnav.perception.inference import PRECISIONS, RUNTIMES
 
 
 @dataclass(frozen=True)
@@ -40,7 +40,8 @@ class Config:
         return " ".join(parts)
 
     def backend_config(self) -> dict[str, Any]:
-        """The settings :func:`topnav.features.make_backend` takes for this configuration."""
+        """The settings :func:`topnav.perception.backends.make_backend` takes for this
+        configuration."""
         return backend_settings(self.backend, self.runtime, self.precision, self.max_keypoints,
                                 depth_confidence=self.depth_confidence)
 
@@ -103,7 +104,8 @@ def parse_config(text: str) -> Config:
 
 def _number(key: str, value: str) -> int | float:
     """``max_keypoints`` (a whole number, 0 or more) or ``depth_confidence`` (what
-    :func:`topnav.features.backend_settings` takes) from its text; ValueError naming it."""
+    :func:`topnav.perception.backends.backend_settings` takes) from its text; ValueError naming
+    it."""
     kind = int if key == "max_keypoints" else float
     try:
         number = kind(value)

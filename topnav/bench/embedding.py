@@ -129,7 +129,7 @@ def cosine_to_eager(args: argparse.Namespace, emb: np.ndarray, rgb: np.ndarray
                     ) -> dict[str, float]:
     """How close ``emb`` (the benched embedder's vectors of ``rgb``) is to eager PyTorch in
     float32, the embedding every runtime and precision must keep."""
-    from topnav.embedding import make_embedder
+    from topnav.perception.embedding import make_embedder
 
     eager = make_embedder(args.model, device=args.device, weights=args.weights,
                           runtime="torch", precision="fp32").embed(rgb)
@@ -139,8 +139,8 @@ def cosine_to_eager(args: argparse.Namespace, emb: np.ndarray, rgb: np.ndarray
 
 
 def main(argv: list[str]) -> int:
-    from topnav.embedding import EMBEDDERS, PRECISION, RUNTIME
-    from topnav.inference import PRECISIONS, RUNTIMES
+    from topnav.perception.embedding import EMBEDDERS, PRECISION, RUNTIME
+    from topnav.perception.inference import PRECISIONS, RUNTIMES
 
     parser = argparse.ArgumentParser(prog="topnav bench embedding", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -152,7 +152,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--threads", type=int, default=1,
                         help="threads (1: as the embedding operator runs it)")
     parser.add_argument("--runtime", default=RUNTIME, choices=RUNTIMES,
-                        help="topnav.inference runtime (auto: openvino on a CPU)")
+                        help="topnav.perception.inference runtime (auto: openvino on a CPU)")
     parser.add_argument("--precision", default=PRECISION, choices=PRECISIONS)
     parser.add_argument("--batch", type=int, default=16, help="batch size of the batched timing")
     parser.add_argument("--scenes", nargs="+", default=None, help="default: all four")
@@ -162,8 +162,8 @@ def main(argv: list[str]) -> int:
 
     import torch
 
-    from topnav.embedding import cosine_similarity, make_embedder
-    from topnav.memory import select_keyframes
+    from topnav.mapping.memory import select_keyframes
+    from topnav.perception.embedding import cosine_similarity, make_embedder
     from topnav.sim import SCENES, make_env
 
     torch.set_num_threads(args.threads)

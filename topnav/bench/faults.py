@@ -33,6 +33,7 @@ from typing import Any
 
 from topnav.cli.common import add_dataflow_args, add_progress_args, load_flow, progress_of
 from topnav.progress import Progress
+from topnav.transport.dataflow import with_params
 
 FAULTS = ("none", "kill camera", "kill embedding", "kill registration", "kill policy",
           "kill watchdog", "kill planner", "kill recorder", "perception-pause")
@@ -54,7 +55,7 @@ class Injector:
         self._subs: list[Any] = []
 
     def watch(self, session: Any, prefix: str) -> None:
-        from topnav.bus import COMMAND_KEY, EVENT_KEY, decode
+        from topnav.transport.bus import COMMAND_KEY, EVENT_KEY, decode
 
         def on_sample(sample: Any) -> None:
             key = str(sample.key_expr)
@@ -129,7 +130,7 @@ class Injector:
 
 
 def recorded_counts(path: Path) -> dict[str, int]:
-    from topnav.recording import segments, summarize
+    from topnav.transport.recording import segments, summarize
 
     counts: dict[str, int] = {}
     for part in segments(path):
@@ -155,10 +156,10 @@ def main(argv: list[str]) -> int:
         print(f"topnav bench faults: --faults {', '.join(unknown)}: expected some of "
               f"{', '.join(FAULTS)}", file=sys.stderr)
         return 2
-    from topnav.recording import recorded_publications, segments
+    from topnav.mapping.topomap import TopologicalMap
     from topnav.scenarios import DEMO_MAP, DEMO_TASK, node_of, start_pose, teach_scene
     from topnav.tasks import navigate
-    from topnav.topomap import TopologicalMap
+    from topnav.transport.recording import recorded_publications, segments
 
     flow = load_flow(args, private=True)
     progress = progress_of(args)
@@ -175,7 +176,7 @@ def main(argv: list[str]) -> int:
         for old in [recording, *recording.parent.glob(recording.stem + ".seg*.mcap")]:
             old.unlink(missing_ok=True)
         try:
-            result = navigate(flow.with_params(planner={"eps_nav": DEMO_MAP.eps_nav}),
+            result = navigate(with_params(flow, planner={"eps_nav": DEMO_MAP.eps_nav}),
                               DEMO_MAP.scene, Path(summary["map"]), goal, start,
                               recording=recording, progress=progress, during=injector,
                               timeout_s=900.0)

@@ -5,8 +5,8 @@ each, the scene is rendered under L lights (below). For every viewpoint and each
 the L x L ordered lighting pairs the two images are matched; the camera did not move,
 so a match is a true positive when its keypoints lie less than ``--tp-px`` (10) pixels
 apart. The viewpoints are summed into one L x L TP/FP matrix per algorithm and
-scored with :func:`topnav.infotheory.table1_scores`. Every backend of
-:data:`topnav.features.BACKENDS` is studied unless ``--algorithms`` names fewer.
+scored with :func:`topnav.perception.infotheory.table1_scores`. Every backend of
+:data:`topnav.perception.backends.BACKENDS` is studied unless ``--algorithms`` names fewer.
 
 Lighting, as the paper's flash directions (the Multi-Illumination dataset: one flash
 turned to 25 directions, the scene otherwise dark):
@@ -63,9 +63,9 @@ from typing import Any
 
 import numpy as np
 
-from topnav.infotheory import success_probability, table1_scores
-from topnav.plots import save_figure
+from topnav.perception.infotheory import success_probability, table1_scores
 from topnav.progress import Progress
+from topnav.viewers.plots import save_figure
 
 DEFAULT_PNG = "out/bench_features.png"
 # Matchers whose result for (b, a) is exactly that of (a, b) with the sides swapped.
@@ -268,7 +268,7 @@ def run_worker(job: dict[str, Any]) -> dict[str, Any]:
     the image change (:func:`image_change`) of each viewpoint."""
     import torch
 
-    from topnav.features import make_backend
+    from topnav.perception.backends import make_backend
 
     torch.set_num_threads(job["threads"])
     lights = np.asarray(job["lights"])
@@ -346,7 +346,7 @@ def write_png(path: str, results: dict[str, dict[str, Any]], probs: dict[str, np
 
 def build_parser() -> argparse.ArgumentParser:
     """The command's arguments; ``--algorithms`` defaults to every backend there is."""
-    from topnav.features import BACKENDS
+    from topnav.perception.backends import BACKENDS
 
     parser = argparse.ArgumentParser(prog="topnav bench features", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -12,7 +12,7 @@ QUERY_OFFSET_DEG of random keyframes. Each query is localized end to end, timed 
 image to the picked keyframe, in two modes:
 
 - default: feature extraction, embedding, the ``--k`` keyframes most similar by cosine
-  (topnav.localize.candidate_keyframes), their registrations, A4's pick among them;
+  (topnav.navigation.localize.candidate_keyframes), their registrations, A4's pick among them;
 - paper: feature extraction, registration against every keyframe, A4's pick (A4 has no
   embedding, so none is computed).
 
@@ -38,8 +38,8 @@ from typing import Any
 import numpy as np
 
 from topnav.cli.common import add_progress_args, progress_of
-from topnav.features import DEFAULT_BACKEND
-from topnav.localize import LOCALIZE_TOP_K
+from topnav.navigation.localize import LOCALIZE_TOP_K
+from topnav.perception.backends import DEFAULT_BACKEND
 from topnav.progress import QUIET, Progress, advance
 
 STRIDE = 3  # keep every 3rd frame of a drive: one keyframe per 0.75 m or 30 deg at most
@@ -113,7 +113,7 @@ def localize_query(obs: Any, keys: KeyframeMap, registrar: Any, embedder: Any, K
                    k: int, progress: Callable[[int], None] | None = None,
                    ) -> tuple[int | None, dict[str, float]]:
     """A4's pick for one observation and the seconds of each stage; k <= 0 is paper mode."""
-    from topnav.localize import candidate_keyframes, localize
+    from topnav.navigation.localize import candidate_keyframes, localize
 
     t = [time.perf_counter()]
     feats = registrar.features(obs.rgb)
@@ -165,8 +165,8 @@ def run(n: int, queries: int, k: int, sweep: list[int], scene: str, seed: int,
     """The benchmark as a JSON-ready dict."""
     import torch
 
-    from topnav.embedding import make_embedder
-    from topnav.registration import Registrar
+    from topnav.perception.embedding import make_embedder
+    from topnav.perception.registration import Registrar
     from topnav.sim import make_env
 
     start = time.perf_counter()
@@ -241,7 +241,7 @@ def _mode_lines(name: str, s: dict[str, Any]) -> list[str]:
 
 
 def main(argv: list[str]) -> int:
-    from topnav.features import BACKENDS
+    from topnav.perception.backends import BACKENDS
     from topnav.sim import SCENES
 
     parser = argparse.ArgumentParser(prog="topnav bench localize", description=__doc__,

@@ -37,14 +37,6 @@ from typing import Any
 import numpy as np
 
 from topnav.bench.configs import Config, add_config_args, configs_from_args
-from topnav.bus import (
-    COMMAND_KEY,
-    EMBEDDING_KEY,
-    FRAME_KEY,
-    OBSTACLE_KEY,
-    POLICY_KEY,
-    REGISTRATION_KEY,
-)
 from topnav.cli.common import (
     add_dataflow_args,
     add_progress_args,
@@ -54,6 +46,15 @@ from topnav.cli.common import (
 )
 from topnav.params import EPS_SELECT
 from topnav.progress import Progress
+from topnav.transport.bus import (
+    COMMAND_KEY,
+    EMBEDDING_KEY,
+    FRAME_KEY,
+    OBSTACLE_KEY,
+    POLICY_KEY,
+    REGISTRATION_KEY,
+)
+from topnav.transport.dataflow import with_params
 
 STAGES = {
     FRAME_KEY: "frame",
@@ -69,7 +70,7 @@ def stage_latencies(recording: str | Path) -> dict[str, Any]:
     """Per-stage latency statistics (ms) from a repeat recording."""
     import msgpack
 
-    from topnav.recording import iter_messages
+    from topnav.transport.recording import iter_messages
 
     stamps: dict[str, dict[int, int]] = defaultdict(dict)
     own: dict[str, dict[int, float]] = defaultdict(dict)  # stage_ms the operators measured
@@ -132,7 +133,7 @@ def measure(flow: Any, configs: list[Config], scene: str, route: str, work: Path
         progress(f"repeat {name} with {config.label} ({i + 1} of {len(configs)})")
         embedding = {} if config.runtime == "auto" else {"runtime": config.runtime}
         # A configuration's fields are the registration operator's parameters of those names.
-        run_flow = flow.with_params(registration=dataclasses.asdict(config), embedding=embedding)
+        run_flow = with_params(flow, registration=dataclasses.asdict(config), embedding=embedding)
         result = repeat(run_flow, scene, Path(memory), seed=seed,
                         recording=work / f"repeat-{name}-{i}.mcap", progress=progress)
         stages = stage_latencies(result["recording"])

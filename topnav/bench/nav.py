@@ -35,6 +35,7 @@ from topnav.cli.common import (
     write_run_video,
 )
 from topnav.progress import Progress
+from topnav.transport.dataflow import with_params
 
 SUCCESS_M = 0.25
 PAPER_TABLE = {  # the paper's Table 2: goal distance (m), trajectory (m), recovery
@@ -122,9 +123,9 @@ def random_suite(flow: Any, out: Path, seed: int, count: int, task_seed: int,
     import networkx as nx
 
     from topnav.files import atomic_write_bytes
+    from topnav.mapping.topomap import TopologicalMap
     from topnav.scenarios import SCENE_MAPS, teach_scene
     from topnav.tasks import navigate
-    from topnav.topomap import TopologicalMap
 
     rng = np.random.default_rng(task_seed)
     scenes = list(SCENE_MAPS)
@@ -161,7 +162,7 @@ def random_suite(flow: Any, out: Path, seed: int, count: int, task_seed: int,
                 continue
         t0 = time.monotonic()
         recording = out / f"random-{k}-{scene}.mcap"
-        result = navigate(flow.with_params(planner={"eps_nav": spec.eps_nav}), scene,
+        result = navigate(with_params(flow, planner={"eps_nav": spec.eps_nav}), scene,
                           Path(summary["map"]), goal, start, seed=seed,
                           recording=recording, progress=progress)
         result.pop("trajectory")

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from topnav.cli.common import add_dataflow_args, add_progress_args, load_flow, progress_of
+from topnav.transport.dataflow import with_params
 
 
 def render_views(scene: str, count: int) -> tuple[list[Any], np.ndarray]:
@@ -55,7 +56,7 @@ def render_views(scene: str, count: int) -> tuple[list[Any], np.ndarray]:
 def held(path: Path) -> dict[str, set[int]]:
     """``seq`` of every message of the recording (all segments), per topic suffix; repeats
     counted under ``"_repeated"``."""
-    from topnav.recording import iter_messages, peek_header, segments
+    from topnav.transport.recording import iter_messages, peek_header, segments
 
     out: dict[str, set[int]] = {}
     repeated = 0
@@ -90,9 +91,9 @@ def main(argv: list[str]) -> int:
               file=sys.stderr)
         return 2
     progress = progress_of(args)
-    from topnav.bus import COMMAND_KEY, FRAME_KEY, declare_publisher, encode, open_session
-    from topnav.dataflow import Supervisor
     from topnav.tasks import supervise_until
+    from topnav.transport.bus import COMMAND_KEY, FRAME_KEY, declare_publisher, encode, open_session
+    from topnav.transport.dataflow import Supervisor
 
     flow = load_flow(args, private=True)
     progress(f"bench recorder: rendering {args.views} views of {args.scene}")
@@ -103,7 +104,7 @@ def main(argv: list[str]) -> int:
         recording = folder / "bench-recorder.mcap"
         for old in [recording, *folder.glob("bench-recorder.seg*.mcap")]:
             old.unlink(missing_ok=True)
-        flow = flow.with_params(recorder={"out": str(recording)})
+        flow = with_params(flow, recorder={"out": str(recording)})
         total = round(args.rate * args.minutes * 60)
         period = 1.0 / args.rate
         publish_s: list[float] = []
@@ -150,7 +151,7 @@ def main(argv: list[str]) -> int:
         repeated = got.pop("_repeated").pop()
         published = {FRAME_KEY: total, COMMAND_KEY: total}
         lost = sum(len(set(range(total)) - got.get(name, set())) for name in published)
-        from topnav.recording import segments, summarize
+        from topnav.transport.recording import segments, summarize
 
         parts = segments(recording)
         end = summarize(parts[-1])["metadata"].get("topnav.end", {})

@@ -101,9 +101,9 @@ def run(pairs_n: int, seed: int, backends: list[str | Config], scenes: list[str]
     ``reference``, each robust entry says how far its errors are from the reference's
     (``vs_reference``: the signed differences of the median and p90 translation errors and of
     the median rotation error)."""
-    from topnav import geometry
-    from topnav.features import make_backend
-    from topnav.registration import DEFAULTS, MODES, relative_pose
+    from topnav.perception import geometry
+    from topnav.perception.backends import make_backend
+    from topnav.perception.registration import DEFAULTS, MODES, relative_pose
     from topnav.sim import camera_pose_world, make_env
 
     rng = np.random.default_rng(seed)
@@ -221,7 +221,7 @@ def run(pairs_n: int, seed: int, backends: list[str | Config], scenes: list[str]
 
 
 def main(argv: list[str]) -> int:
-    from topnav.features import BACKENDS
+    from topnav.perception.backends import BACKENDS
     from topnav.sim import SCENES
 
     parser = argparse.ArgumentParser(prog="topnav bench registration", description=__doc__,
@@ -239,7 +239,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--backend-config", type=json.loads, default={},
                         help='JSON {backend: {key: value}}, e.g. {"sift": {"ratio": 0.7}}')
     parser.add_argument("--registration-config", type=json.loads, default={},
-                        help='JSON {key: value} for topnav.registration, e.g. '
+                        help='JSON {key: value} for topnav.perception.registration, e.g. '
                              '{"inlier_threshold_m": 0.03}')
     parser.add_argument("--threads", type=int, default=0,
                         help="torch intra-op threads (0: torch's default)")

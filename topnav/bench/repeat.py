@@ -70,9 +70,9 @@ def main(argv: list[str]) -> int:
     add_dataflow_args(parser, private=True)
     add_progress_args(parser)
     args = parser.parse_args(argv)
-    from topnav.plots import plot_goal_distances
     from topnav.scenarios import SCENE_MAPS
     from topnav.tasks import teach_and_repeat
+    from topnav.viewers.plots import plot_goal_distances
 
     flow = load_flow(args, private=True)
     progress = progress_of(args)

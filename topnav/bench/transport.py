@@ -42,8 +42,8 @@ def echo(endpoint: str) -> int:
     (a liveliness token, as operators are) once it subscribes."""
     import threading
 
-    from topnav.bus import FRAME_KEY, decode, encode, open_session
-    from topnav.runtime import alive_key
+    from topnav.transport.bus import FRAME_KEY, decode, encode, open_session
+    from topnav.transport.runtime import alive_key
 
     session = open_session(connect=[endpoint], listen=[], shared_memory=False)
     ack = session.declare_publisher(f"{PREFIX}/{ACK_KEY}")
@@ -69,8 +69,8 @@ def measure(endpoint: str, far: list[str], frame: dict[str, Any],
     command line."""
     import queue
 
-    from topnav.bus import FRAME_KEY, declare_publisher, decode, encode, open_session
-    from topnav.runtime import wait_alive
+    from topnav.transport.bus import FRAME_KEY, declare_publisher, decode, encode, open_session
+    from topnav.transport.runtime import wait_alive
 
     session = open_session(connect=[], listen=[endpoint], shared_memory=False)
     proc = subprocess.Popen([*far, "--echo", endpoint], stdin=subprocess.PIPE, text=True)
@@ -139,8 +139,8 @@ def main(argv: list[str]) -> int:
         return 2
     progress = progress_of(args)
     from topnav.bench.netns import NetnsUnavailable, veth_host
-    from topnav.bus import free_loopback_endpoint
     from topnav.sim import make_env
+    from topnav.transport.bus import free_loopback_endpoint
 
     with make_env("room", 0) as env:
         obs = env.reset(next(iter(env.routes.values())).start)

@@ -11,9 +11,12 @@ import importlib
 import signal
 import sys
 
+from topnav import __version__
+from topnav.cli.bench import BENCHES
+
 COMMANDS: dict[str, str] = {
     "sim": "the pybullet world: list scenes, draw them",
-    "bench": "benchmarks that print JSON (sim, features, registration, embedding, loop)",
+    "bench": f"benchmarks that print JSON ({', '.join(BENCHES)})",
     "run": "start the operators of a dataflow file",
     "info": "summarise an MCAP recording",
     "play": "republish an MCAP recording on Zenoh (or serve it to Foxglove: --foxglove)",
@@ -34,7 +37,7 @@ COMMANDS: dict[str, str] = {
 
 def _usage() -> str:
     width = max(map(len, COMMANDS))
-    lines = ["usage: topnav COMMAND [ARGS]", "", "commands:"]
+    lines = ["usage: topnav [--version] COMMAND [ARGS]", "", "commands:"]
     lines += [f"  {name:<{width}}  {text}" for name, text in COMMANDS.items()]
     lines += ["", "`topnav COMMAND --help` for a command's options."]
     return "\n".join(lines)
@@ -43,12 +46,13 @@ def _usage() -> str:
 # Errors that say what is wrong with a file or an argument the user gave: one line, exit 2,
 # whichever command meets them (module, class; looked up only in modules already loaded).
 USER_ERRORS = (
-    ("topnav.dataflow", "DataflowError"), ("topnav.dataflow", "SupervisorError"),
-    ("topnav.runtime", "ParameterError"), ("topnav.memory", "MemoryFileError"),
-    ("topnav.topomap", "MapFileError"), ("topnav.policy", "ModelFileError"),
-    ("topnav.policy", "DatasetError"), ("topnav.recording", "RecordingError"),
-    ("topnav.tasks", "TaskError"), ("topnav.embedding", "EmbedderUnavailable"),
-    ("topnav.video", "VideoError"),
+    ("topnav.transport.dataflow", "DataflowError"),
+    ("topnav.transport.dataflow", "SupervisorError"),
+    ("topnav.transport.runtime", "ParameterError"), ("topnav.mapping.memory", "MemoryFileError"),
+    ("topnav.mapping.topomap", "MapFileError"), ("topnav.navigation.policy", "ModelFileError"),
+    ("topnav.navigation.policy", "DatasetError"), ("topnav.transport.recording", "RecordingError"),
+    ("topnav.tasks", "TaskError"), ("topnav.perception.embedding", "EmbedderUnavailable"),
+    ("topnav.viewers.video", "VideoError"),
 )
 
 
@@ -65,6 +69,9 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
         print(_usage())
+        return 0
+    if argv[0] == "--version":
+        print(f"topnav {__version__}")
         return 0
     name, rest = argv[0], argv[1:]
     if name not in COMMANDS:

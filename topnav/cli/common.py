@@ -10,6 +10,7 @@ import uuid
 from typing import Any
 
 from topnav.progress import Progress
+from topnav.transport.dataflow import with_overrides
 
 
 def add_progress_args(parser: argparse.ArgumentParser) -> None:
@@ -43,15 +44,15 @@ def load_flow(args: argparse.Namespace, private: bool = False) -> Any:
     """The dataflow file with ``--set`` and ``--endpoint`` applied. ``private`` (benches,
     replays): without ``--endpoint`` a free loopback port, and a robot name of its own, so
     that nothing is shared with a user's run on this host."""
-    from topnav.bus import free_loopback_endpoint
-    from topnav.dataflow import load_dataflow
+    from topnav.transport.bus import free_loopback_endpoint
+    from topnav.transport.dataflow import load_dataflow
 
     endpoint = args.endpoint or (free_loopback_endpoint() if private else None)
     robot = [f"robot=private-{uuid.uuid4().hex[:8]}"] if private and not any(
         s.startswith("robot=") for s in args.set) else []
     overrides = [*robot, *args.set, *([f"zenoh.endpoint={endpoint}"] if endpoint else [])]
     flow = load_dataflow(args.dataflow)
-    return flow.with_overrides(overrides) if overrides else flow
+    return with_overrides(flow, overrides) if overrides else flow
 
 
 def parse_pose(text: str) -> tuple[float, float, float]:
@@ -70,7 +71,7 @@ def add_video_args(parser: argparse.ArgumentParser) -> None:
 
 def write_run_video(recording: Any, progress: Progress) -> str:
     """``--video``: the MP4 of a recorded run, beside it; what it left out goes to stderr."""
-    from topnav.video import write_video
+    from topnav.viewers.video import write_video
 
     result = write_video(recording, recording.with_suffix(".mp4"), progress=progress)
     warn_left_out(result)
@@ -78,7 +79,8 @@ def write_run_video(recording: Any, progress: Progress) -> str:
 
 
 def warn_left_out(video: dict[str, Any]) -> None:
-    """One stderr line per part of a video that :func:`topnav.video.write_video` left out."""
+    """One stderr line per part of a video that :func:`topnav.viewers.video.write_video` left
+    out."""
     for what in video["left_out"]:
         print(f"topnav video: left out {what}", file=sys.stderr)
 
@@ -86,7 +88,7 @@ def warn_left_out(video: dict[str, Any]) -> None:
 def stop_on_signals() -> threading.Event:
     """An event that SIGINT and SIGTERM set: how a command that runs until stopped ends
     cleanly (its sessions closed, its files finished)."""
-    from topnav.runtime import set_on_signals
+    from topnav.transport.runtime import set_on_signals
 
     return set_on_signals(threading.Event())
 

@@ -21,7 +21,7 @@ from topnav.cli.common import (
     progress_of,
     write_run_video,
 )
-from topnav.features import DEFAULT_BACKEND
+from topnav.perception.backends import DEFAULT_BACKEND
 
 
 def main(argv: list[str]) -> int:

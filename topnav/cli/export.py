@@ -1,7 +1,7 @@
 """`topnav export FILE.mcap --foxglove OUT.mcap`: a recording for the Foxglove app.
 
 OUT holds the Foxglove topics (camera images, depth, calibration, transforms, the map as a
-3D scene, plots, the planner's log; topnav.foxglove_view) and every recorded channel copied
+3D scene, plots, the planner's log; topnav.viewers.foxglove_view) and every recorded channel copied
 as it was, so nothing is lost. The map is the one the recorded run served (its dataflow
 metadata), when that folder is here; ``--map`` names another. OUT is written to OUT.part and
 renamed when complete.
@@ -29,7 +29,7 @@ def main(argv: list[str]) -> int:
     if args.foxglove == args.file:
         return fail("topnav export", f"{args.foxglove}: the output would overwrite the input")
 
-    from topnav.foxglove_view import export
+    from topnav.viewers.foxglove_view import export
 
     result = export(args.file, args.foxglove, map_dir=args.map, compressed=args.jpeg)
     if args.json:

@@ -1,7 +1,7 @@
 """`topnav info FILE.mcap [--json]`: what a recording holds.
 
 A recording a restarted recorder continued has segments (``FILE.seg1.mcap``, ... before
-``FILE.mcap``, topnav.recording.segments): each is summarised, then the total; ``--json``
+``FILE.mcap``, topnav.transport.recording.segments): each is summarised, then the total; ``--json``
 then prints ``{"segments": [...], "message_count": n}``.
 """
 
@@ -13,7 +13,7 @@ import sys
 import time
 from typing import Any
 
-from topnav.recording import RecordingError, segments, summarize
+from topnav.transport.recording import RecordingError, segments, summarize
 
 
 def _utc(ns: int | None) -> str:
@@ -56,7 +56,7 @@ def _losses(info: dict[str, Any]) -> list[str]:
 
 
 def format_table(info: dict[str, Any]) -> str:
-    """The human-readable summary of :func:`topnav.recording.summarize`'s result."""
+    """The human-readable summary of :func:`topnav.transport.recording.summarize`'s result."""
     if info["finalized"]:
         status = "finalized"
     else:

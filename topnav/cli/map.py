@@ -9,8 +9,8 @@ from pathlib import Path
 from typing import Any
 
 from topnav.cli.common import add_progress_args, fail, progress_of
-from topnav.features import BACKENDS, DEFAULT_BACKEND
 from topnav.params import EPS_LATERAL, EPS_SELECT, EPS_VISUAL, EPS_Z_M
+from topnav.perception.backends import BACKENDS, DEFAULT_BACKEND
 
 
 def format_info(info: dict[str, Any]) -> str:
@@ -50,10 +50,10 @@ def main(argv: list[str]) -> int:
     show.add_argument("--seed", type=int, default=0)
     show.add_argument("--out", type=Path, required=True, help="PNG file to write")
     args = parser.parse_args(argv)
-    from topnav.memory import MemoryFileError
-    from topnav.recording import RecordingError
+    from topnav.mapping.memory import MemoryFileError
+    from topnav.mapping.topomap import MapFileError, TopologicalMap
     from topnav.tasks import TaskError, build_map
-    from topnav.topomap import MapFileError, TopologicalMap
+    from topnav.transport.recording import RecordingError
 
     command = f"topnav map {args.action}"
     try:
@@ -73,8 +73,8 @@ def main(argv: list[str]) -> int:
             summary = topo.summary()
             print(json.dumps(summary) if args.json else format_info(summary))
             return 0
-        from topnav.plots import plot_topological_map
         from topnav.sim import SCENES
+        from topnav.viewers.plots import plot_topological_map
 
         if args.env not in SCENES:
             return fail(command, f"--env {args.env!r}: expected one of {', '.join(SCENES)}")

@@ -8,8 +8,8 @@ import sys
 from pathlib import Path
 
 from topnav.cli.common import add_progress_args, progress_of
-from topnav.features import DEFAULT_BACKEND
 from topnav.params import EPS_SELECT
+from topnav.perception.backends import DEFAULT_BACKEND
 
 
 def main(argv: list[str]) -> int:

@@ -60,10 +60,10 @@ def main(argv: list[str]) -> int:
     add_dataflow_args(parser)
     add_progress_args(parser)
     args = parser.parse_args(argv)
-    from topnav.plots import plot_navigation
+    from topnav.mapping.topomap import MapFileError, TopologicalMap
     from topnav.sim import SCENES
     from topnav.tasks import TaskError, navigate
-    from topnav.topomap import MapFileError, TopologicalMap
+    from topnav.viewers.plots import plot_navigation
 
     command = "topnav navigate"
     progress = progress_of(args)

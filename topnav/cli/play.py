@@ -6,7 +6,7 @@ replayed frames would mix with a live run's. ``--prefix`` replays under another 
 
 ``--foxglove`` serves the recording to the Foxglove app instead (a WebSocket server on
 127.0.0.1, ``--port``), with the app's playback controls: play, pause, seek and speed
-(topnav.foxglove_view.RecordingPlayer). Nothing goes on Zenoh then.
+(topnav.viewers.foxglove_view.RecordingPlayer). Nothing goes on Zenoh then.
 """
 
 from __future__ import annotations
@@ -15,10 +15,10 @@ import argparse
 import json
 import sys
 
-from topnav.bus import DEFAULT_ENDPOINT, open_session
 from topnav.cli.common import stop_on_signals
-from topnav.recording import RecordingError, play, summarize
-from topnav.runtime import live_operators
+from topnav.transport.bus import DEFAULT_ENDPOINT, open_session
+from topnav.transport.recording import RecordingError, play, summarize
+from topnav.transport.runtime import live_operators
 
 
 def recorded_prefix(info: dict) -> str | None:
@@ -33,7 +33,7 @@ def recorded_prefix(info: dict) -> str | None:
 
 def serve_foxglove(args: argparse.Namespace) -> int:
     """``--foxglove``: serve the recording until Ctrl-C."""
-    from topnav.foxglove_view import RecordingPlayer
+    from topnav.viewers.foxglove_view import RecordingPlayer
 
     if not 0 <= args.port <= 65535:
         print(f"topnav play: --port {args.port}: expected 0..65535", file=sys.stderr)

@@ -49,8 +49,8 @@ def main(argv: list[str]) -> int:
     add_dataflow_args(parser)
     add_progress_args(parser)
     args = parser.parse_args(argv)
-    from topnav.plots import plot_run
     from topnav.tasks import repeat
+    from topnav.viewers.plots import plot_run
 
     recording = args.recording or Path(
         f"recordings/repeat-{args.env}-{time.strftime('%Y%m%d-%H%M%S')}.mcap")

@@ -17,7 +17,7 @@ import logging
 import sys
 
 from topnav.cli.common import stop_on_signals
-from topnav.dataflow import (
+from topnav.transport.dataflow import (
     DEFAULT_MACHINE,
     DataflowError,
     Supervisor,

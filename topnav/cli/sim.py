@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from topnav.plots import plot_floor_plan, save_figure
 from topnav.progress import QUIET, Progress
+from topnav.viewers.plots import plot_floor_plan, save_figure
 
 
 def _list(args: argparse.Namespace) -> int:

@@ -81,7 +81,7 @@ def reproduce_command(args: argparse.Namespace) -> str:
 def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
     from topnav.files import atomic_write_bytes, sha256_file
-    from topnav.policy import DatasetError, load_dataset, plot_confusion, train_policy
+    from topnav.navigation.policy import DatasetError, load_dataset, plot_confusion, train_policy
 
     try:
         X, y = load_dataset(args.data)

@@ -28,7 +28,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
     add_progress_args(parser)
     args = parser.parse_args(argv)
-    from topnav.video import write_video
+    from topnav.viewers.video import write_video
 
     progress = progress_of(args)
     result = write_video(args.file, args.out or args.file.with_suffix(".mp4"), fps=args.fps,

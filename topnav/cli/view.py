@@ -1,7 +1,7 @@
 """`topnav view`: a live Foxglove WebSocket server on 127.0.0.1 showing a running dataflow.
 
 It subscribes to everything under the robot's prefix like any other Zenoh client and never
-slows the loop: Zenoh's callback only keeps the newest camera frame (topnav.foxglove_view.
+slows the loop: Zenoh's callback only keeps the newest camera frame (topnav.viewers.foxglove_view.
 LiveBridge), and conversion runs on its own thread, so a slow viewer loses frames, the robot
 never waits. Open it in the Foxglove app: "Open connection", ws://127.0.0.1:PORT, and load
 docs/foxglove-layout.json.
@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import argparse
 
-from topnav.bus import DEFAULT_ENDPOINT, DEFAULT_ROBOT, open_session, prefix_for
 from topnav.cli.common import add_progress_args, fail, progress_of, stop_on_signals
+from topnav.transport.bus import DEFAULT_ENDPOINT, DEFAULT_ROBOT, open_session, prefix_for
 
 
 def main(argv: list[str]) -> int:
@@ -41,7 +41,7 @@ def main(argv: list[str]) -> int:
 
     import foxglove
 
-    from topnav.foxglove_view import FoxgloveView, LiveBridge, layout_from_folder
+    from topnav.viewers.foxglove_view import FoxgloveView, LiveBridge, layout_from_folder
 
     folder = layout_from_folder(args.map) if args.map else None  # MapFileError: one line
     context = foxglove.Context()

@@ -31,7 +31,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
-from topnav.bus import (
+from topnav.transport.bus import (
     DEFAULT_ENDPOINT,
     DROP_LOG_INTERVAL_S,
     Inbox,
@@ -58,7 +58,7 @@ class SetupError(RuntimeError):
 
 
 # The run id the hub's supervisor gives the operators it starts: they stamp what they publish
-# with it and take only messages of that run (topnav.bus.Inbox).
+# with it and take only messages of that run (topnav.transport.bus.Inbox).
 RUN_ENV = "TOPNAV_RUN"
 # When the run began (Unix seconds): a restarted operator names its files as its first start did.
 STARTED_ENV = "TOPNAV_STARTED"
@@ -180,7 +180,8 @@ class OperatorContext:
         return f"{self.prefix}/{name}"
 
     def inbox(self, name: str, kind: str, **options: Any) -> Inbox:
-        """Subscribe to ``prefix/name`` (see :class:`topnav.bus.Inbox`), this run's messages
+        """Subscribe to ``prefix/name`` (see :class:`topnav.transport.bus.Inbox`), this run's
+        messages
         only; counted in stats."""
         inbox = Inbox(self.session, self.key(name), kind, run=self.run or None, **options)
         self._inboxes.append(inbox)

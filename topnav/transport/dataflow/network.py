@@ -6,8 +6,8 @@ from __future__ import annotations
 import ipaddress
 import re
 
-from topnav.dataflow.config import Dataflow, DataflowError
-from topnav.dataflow.table import OPERATORS
+from topnav.transport.dataflow.config import Dataflow, DataflowError
+from topnav.transport.dataflow.table import OPERATORS
 
 _PROTOCOLS = ("tcp", "tls", "quic")
 _SECURE = ("tls", "quic")

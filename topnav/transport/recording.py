@@ -5,7 +5,7 @@ A recording holds every sample the recorder saw, payload bytes unchanged:
 - one channel per key expression (topic = the full key expression), message
   encoding ``msgpack``;
 - the channel's schema is named after the codec schema (``topnav.RGBD``, ...,
-  see :data:`topnav.bus.SCHEMAS`), chosen by the key's suffix (``camera/rgbd``)
+  see :data:`topnav.transport.bus.SCHEMAS`), chosen by the key's suffix (``camera/rgbd``)
   or else by the payload's ``kind``; its encoding is ``jsonschema`` and its data
   a JSON Schema of the msgpack map (arrays are maps ``{dtype, shape, data}``,
   ``data`` raw little-endian bytes). A key no schema knows gets a schema-less
@@ -31,7 +31,7 @@ restarted operator) first keeps that part as the segment ``PATH`` with ``.segN``
 ``.mcap`` (:func:`crashed_segment`), never truncating it; :func:`segments` lists a
 recording's segments and ``topnav info`` reads them all. What the killed writer had not
 written yet, and what was published while it was down, the restarted recorder reads back
-from the publishers' histories (:class:`topnav.bus.HistorySubscriber`), skipping what the
+from the publishers' histories (:class:`topnav.transport.bus.HistorySubscriber`), skipping what the
 kept segments hold (:func:`recorded_publications`).
 """
 
@@ -58,7 +58,7 @@ from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
-from topnav import bus
+from topnav.transport import bus
 
 log = logging.getLogger("topnav.recording")
 

@@ -2,7 +2,7 @@
 
 ``relative_pose`` matches the observed frame's features (source) with the keyframe's (target),
 back-projects the matches with K and each frame's depth, and fits ``T_key_obs``
-(``p_key = R @ p_obs + t``, see :mod:`topnav.geometry` for the conventions):
+(``p_key = R @ p_obs + t``, see :mod:`topnav.perception.geometry` for the conventions):
 
 - ``mode="paper"``: Algorithm A1 exactly, one Kabsch/SVD fit on every match with valid depth in
   both frames, RMSE over those matches.
@@ -20,8 +20,9 @@ from typing import Any
 
 import numpy as np
 
-from topnav import geometry
-from topnav.features import DEFAULT_BACKEND, FeatureBackend, Features, make_backend
+from topnav.perception import geometry
+from topnav.perception.backends import DEFAULT_BACKEND, make_backend
+from topnav.perception.features import FeatureBackend, Features
 
 MODES: tuple[str, ...] = ("paper", "robust")
 

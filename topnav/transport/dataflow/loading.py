@@ -16,8 +16,8 @@ from typing import Any
 
 import yaml
 
-from topnav.bus import DEFAULT_ROBOT, prefix_for
-from topnav.dataflow.config import (
+from topnav.transport.bus import DEFAULT_ROBOT, prefix_for
+from topnav.transport.dataflow.config import (
     DEFAULT_MACHINE,
     Dataflow,
     DataflowError,
@@ -25,9 +25,9 @@ from topnav.dataflow.config import (
     OperatorConfig,
     SupervisorPolicy,
 )
-from topnav.dataflow.network import is_loopback, validate
-from topnav.dataflow.table import OPERATOR_PACKAGE, OPERATORS
-from topnav.runtime import (
+from topnav.transport.dataflow.network import is_loopback, validate
+from topnav.transport.dataflow.table import OPERATOR_PACKAGE, OPERATORS
+from topnav.transport.runtime import (
     ParameterError,
     coerce_param,
     parse_set,
@@ -98,6 +98,24 @@ def load_dataflow(
         raise DataflowError(path, [f"expected a mapping at the top, got {type(raw).__name__}"])
     raw, where = _apply_overrides(raw, {}, overrides or {}, path)
     return _build(raw, path, check_modules, where)
+
+
+def with_overrides(flow: Dataflow, overrides: Mapping[str, Any] | Iterable[str]) -> Dataflow:
+    """A copy of ``flow`` with ``OP.PARAM``, ``robot``, ``zenoh.KEY`` or ``supervisor.KEY``
+    set (a mapping, or ``--set`` texts ``"key=value"``), checked as the file is."""
+    raw, where = _apply_overrides(flow.raw, flow.overridden, overrides, flow.path)
+    return _build(raw, flow.path, flow.check_modules, where)
+
+
+def with_params(flow: Dataflow, **by_operator: Mapping[str, Any]) -> Dataflow:
+    """A copy of ``flow`` with parameters set per operator.
+
+    ``with_params(df, camera={"scene": "castle"}, map={"path": "memories/x"})``
+    """
+    return with_overrides(flow, {
+        f"{op}.{name}": value
+        for op, values in by_operator.items() for name, value in values.items()
+    })
 
 
 def _apply_overrides(
@@ -384,8 +402,8 @@ def _parse_operator(
         if kind in entry:
             if spec is not None and module == f"{OPERATOR_PACKAGE}.{name}":
                 problems.append(f"{where}.{kind}: the keys of operator {name!r} come from "
-                                "topnav.dataflow.OPERATORS; only an operator with module: "
-                                "declares its own")
+                                "topnav.transport.dataflow.OPERATORS; only an operator with "
+                                "module: declares its own")
             keys[kind] = _key_list(entry[kind], f"{where}.{kind}", problems)
         else:
             keys[kind] = getattr(spec, kind) if spec is not None else ()
@@ -477,3 +495,13 @@ def _module_params(module: str) -> tuple[dict[str, Any], tuple[str, ...]] | str:
         else:
             result = _PARAMS_CACHE[module] = (params, required)
     return result
+
+
+def operator_defaults(name: str) -> dict[str, Any]:
+    """The parameter defaults (``PARAMS``) of the built-in operator ``name``; DataflowError
+    when its module cannot be read. For readers of a recorded run (the video), whose file
+    names only the parameters it set."""
+    loaded = _module_params(f"{OPERATOR_PACKAGE}.{name}")
+    if isinstance(loaded, str):
+        raise DataflowError(f"{OPERATOR_PACKAGE}.{name}", [loaded])
+    return dict(loaded[0])

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import json
 import sys
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from topnav.bus import TlsFiles, prefix_for
+from topnav.transport.bus import TlsFiles, prefix_for
 
 DEFAULT_MACHINE = "local"
 DEFAULT_LISTEN = ("tcp/127.0.0.1:0",)
@@ -107,23 +107,6 @@ class Dataflow:
     def key(self, name: str) -> str:
         """The full key expression of ``name`` (relative to the prefix)."""
         return f"{self.prefix}/{name}"
-
-    def with_overrides(self, overrides: Mapping[str, Any] | Iterable[str]) -> Dataflow:
-        """A copy with ``OP.PARAM``, ``robot``, ``zenoh.KEY`` or ``supervisor.KEY`` set."""
-        from topnav.dataflow.loading import _apply_overrides, _build
-
-        raw, where = _apply_overrides(self.raw, self.overridden, overrides, self.path)
-        return _build(raw, self.path, self.check_modules, where)
-
-    def with_params(self, **by_operator: Mapping[str, Any]) -> Dataflow:
-        """A copy with parameters set per operator.
-
-        ``df.with_params(camera={"scene": "castle"}, map={"path": "memories/x"})``
-        """
-        return self.with_overrides({
-            f"{op}.{name}": value
-            for op, values in by_operator.items() for name, value in values.items()
-        })
 
     def listen_for(self, machine: str) -> tuple[str, ...]:
         return self.listen.get(machine, DEFAULT_LISTEN)

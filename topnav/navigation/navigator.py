@@ -89,9 +89,9 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
-from topnav import geometry
+from topnav.navigation.routing import remove_edge, replan
 from topnav.params import ALL_ACTIONS, D_STEP_M, EPS_NAV, THETA_STEP_DEG
-from topnav.routing import remove_edge, replan
+from topnav.perception import geometry
 
 # On the last keyframe, a registration this close (m) finishes where the policy turns: a turn
 # in place brings the robot no closer (within FINISH_RADIUS_M it may turn to line up first).

@@ -4,7 +4,7 @@ Someone who knows where the robot is (the ground-truth expert, or a human at the
 keyboard) labels every frame with the action that brings the robot to the active keyframe
 of the visual memory: ``forward``, ``left``, ``right``, or ``update`` once it is reached.
 Each labelled frame with an ok registration becomes a navigator training row
-(:func:`topnav.policy.dataset_row`); ``update`` moves on to the next keyframe, and on the
+(:func:`topnav.navigation.policy.dataset_row`); ``update`` moves on to the next keyframe, and on the
 last one it is ``finish``. A human may also ``finish`` early.
 
 Exploration (expert only): with probability ``explore`` a random turn is executed instead
@@ -20,9 +20,9 @@ from typing import Any
 
 import numpy as np
 
-from topnav import geometry
+from topnav.navigation.policy import dataset_row
 from topnav.params import ALL_ACTIONS
-from topnav.policy import dataset_row
+from topnav.perception import geometry
 
 MOTIONS = ("forward", "left", "right")
 

@@ -1,12 +1,13 @@
 """One navigation task, start to goal, as a pure state machine: localize (A4), plan (Dijkstra),
-follow and recover (A5, :class:`topnav.navigator.Navigator`), and relocalize when recovery
+follow and recover (A5, :class:`topnav.navigation.navigator.Navigator`), and relocalize when
+recovery
 runs out.
 
 The caller (the planner operator) feeds it one frame at a time. While :attr:`Mission.localizing`
 it asks :meth:`candidates` which keyframes to register the frame against and hands the
 resulting poses to :meth:`localized`; otherwise it registers against
 :attr:`active_keyframe` and calls :meth:`step` with the frame's inputs. Both return a
-:class:`~topnav.navigator.Decision`. No I/O, no clock.
+:class:`~topnav.navigation.navigator.Decision`. No I/O, no clock.
 
 Two settings:
 
@@ -28,9 +29,10 @@ failed on excluded) and replans on the edited graph from there, at most
 ``max_relocalizations`` times. Among the frontal
 keyframes of least cost (A4) it takes the cheapest one from which the goal is still
 reachable. A keyframe beyond A3's unicycle limit, ``lateral > max_lateral_ratio * ahead +
-d_step`` (``eps_lateral``; None: A4's cost alone, see topnav.localize), costs
+d_step`` (``eps_lateral``; None: A4's cost alone, see topnav.navigation.localize), costs
 ``accept_cost`` more: it is taken only after looking around, when nothing drivable showed
-up. A goal the robot has passed (:func:`topnav.navigator.passed_goal`) is not a localization.
+up. A goal the robot has passed (:func:`topnav.navigation.navigator.passed_goal`) is not a
+localization.
 The robot never moves forward without a registration to follow.
 """
 
@@ -43,15 +45,14 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
-from topnav import geometry
-from topnav.localize import (
+from topnav.navigation.localize import (
     LOCALIZE_ACCEPT_COST,
     LOCALIZE_TOP_K,
     TIE,
     candidate_keyframes,
     localization_costs,
 )
-from topnav.navigator import (
+from topnav.navigation.navigator import (
     FINISH_RADIUS_M,
     FULL_TURN,
     NO_MOTION,
@@ -60,8 +61,9 @@ from topnav.navigator import (
     Navigator,
     passed_goal,
 )
+from topnav.navigation.routing import replan
 from topnav.params import EPS_LATERAL, EPS_NAV
-from topnav.routing import replan
+from topnav.perception import geometry
 
 SEARCH_TURN = "left"
 # A keyframe this close to the straight line ahead (m, either side) is reached through the

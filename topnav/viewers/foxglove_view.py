@@ -1,6 +1,7 @@
 """What the robot sees, in Foxglove: topnav's messages as Foxglove schemas, one topic layout.
 
-:class:`FoxgloveView` turns decoded messages (``topnav.bus.decode``) into Foxglove messages on
+:class:`FoxgloveView` turns decoded messages (``topnav.transport.bus.decode``) into Foxglove
+messages on
 the channels of one ``foxglove.Context``. Three uses share it: the live bridge
 (:class:`LiveBridge`, ``topnav view``), the offline export (:func:`export`, ``topnav export
 --foxglove``) and the recording player (:class:`RecordingPlayer`, ``topnav play --foxglove``).
@@ -56,12 +57,18 @@ from foxglove.websocket import (
     ServerListener,
 )
 
-from topnav import bus
-from topnav.embedding import cosine_similarity
-from topnav.events import describe_event
 from topnav.files import atomic_output
-from topnav.geometry import ahead_and_lateral, matrix_from_quat, quat_from_matrix, yaw_from_matrix
-from topnav.recording import (
+from topnav.navigation.events import describe_event
+from topnav.perception.embedding import cosine_similarity
+from topnav.perception.geometry import (
+    ahead_and_lateral,
+    matrix_from_quat,
+    quat_from_matrix,
+    yaw_from_matrix,
+)
+from topnav.sim.world import OBSTACLE_HEIGHT_M, OBSTACLE_SIZE_M, camera_pose_world
+from topnav.transport import bus
+from topnav.transport.recording import (
     MESSAGE_ENCODING,
     SCHEMA_ENCODING,
     RecordingError,
@@ -72,7 +79,6 @@ from topnav.recording import (
     schema_json,
     summarize,
 )
-from topnav.sim.world import OBSTACLE_HEIGHT_M, OBSTACLE_SIZE_M, camera_pose_world
 
 log = logging.getLogger("topnav.foxglove_view")
 
@@ -162,7 +168,7 @@ def layout_from_folder(path: str | os.PathLike[str], route: bool = False) -> Map
     """The layout of a map (or memory) folder on disk, as the map operator serves it (a map
     folder served as a route is its memory): its graph, embeddings, and ground-truth node
     poses where it has them."""
-    from topnav.topomap import load_keyframes
+    from topnav.mapping.topomap import load_keyframes
 
     keyframes, topo_graph = load_keyframes(path, route)
     if topo_graph is not None:

@@ -222,7 +222,7 @@ def map_name(path: str) -> str:
 # --------------------------------------------------------------------------- key expressions
 
 # Every key under a robot's prefix, named once: the schemas, the operator table
-# (topnav.dataflow.OPERATORS), the operators and the tasks use these names.
+# (topnav.transport.dataflow.OPERATORS), the operators and the tasks use these names.
 FRAME_KEY = "camera/rgbd"
 EMBEDDING_KEY = "perception/embedding"
 REGISTRATION_KEY = "perception/registration"

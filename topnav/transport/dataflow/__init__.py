@@ -66,7 +66,7 @@ SIGKILL. An operator whose spec says ``terminal`` (teleop) keeps the
 launcher's stdin.
 """
 
-from topnav.dataflow.config import (
+from topnav.transport.dataflow.config import (
     DEFAULT_LISTEN,
     DEFAULT_MACHINE,
     Dataflow,
@@ -76,14 +76,14 @@ from topnav.dataflow.config import (
     SupervisorError,
     SupervisorPolicy,
 )
-from topnav.dataflow.loading import load_dataflow
-from topnav.dataflow.network import parse_endpoint, validate
-from topnav.dataflow.supervisor import Supervisor, SupervisorEvent, format_table
-from topnav.dataflow.table import OPERATOR_PACKAGE, OPERATORS, OperatorSpec
+from topnav.transport.dataflow.loading import load_dataflow, with_overrides, with_params
+from topnav.transport.dataflow.network import parse_endpoint, validate
+from topnav.transport.dataflow.supervisor import Supervisor, SupervisorEvent, format_table
+from topnav.transport.dataflow.table import OPERATOR_PACKAGE, OPERATORS, OperatorSpec
 
 __all__ = [
     "DEFAULT_LISTEN", "DEFAULT_MACHINE", "OPERATORS", "OPERATOR_PACKAGE", "Dataflow",
     "DataflowError", "Machine", "OperatorConfig", "OperatorSpec", "Supervisor",
     "SupervisorError", "SupervisorEvent", "SupervisorPolicy", "format_table", "load_dataflow",
-    "parse_endpoint", "validate",
+    "parse_endpoint", "validate", "with_overrides", "with_params",
 ]

@@ -7,7 +7,8 @@ means "from keyframe i the robot can drive to keyframe j". For every ordered pai
    registered (the expensive step);
 2. ``relative_pose_fn(i, j)`` returns the pose of keyframe ``j`` seen from keyframe ``i``: the
    registration with keyframe i as the *observed* frame and keyframe j as the *keyframe*, i.e.
-   ``T_j_i`` in the ``T_key_obs`` convention of topnav.geometry. Its ``ahead`` is how far j lies
+   ``T_j_i`` in the ``T_key_obs`` convention of topnav.perception.geometry. Its ``ahead`` is how
+   far j lies
    in front of i and ``lateral`` the rest of the offset. With ``symmetric=True`` each unordered
    pair is registered once and ``T_i_j`` is the inverse of ``T_j_i`` (half the registrations;
    A3 literally registers both orders);
@@ -43,7 +44,7 @@ import networkx as nx
 import numpy as np
 
 from topnav.files import PathLike, atomic_write_bytes
-from topnav.memory import MemoryFileError, VisualMemory
+from topnav.mapping.memory import MemoryFileError, VisualMemory
 from topnav.params import EPS_LATERAL, EPS_VISUAL, EPS_Z_M
 
 MAP_FORMAT = "topnav.topomap.v2"

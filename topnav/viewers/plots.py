@@ -126,7 +126,7 @@ def plot_run(scene: str, seed: int, memory: str | Path, trajectory: Any, path: s
     """A repeat run on the floor plan: the taught keyframes, the driven trajectory, the goal."""
     import matplotlib.pyplot as plt
 
-    from topnav.memory import VisualMemory
+    from topnav.mapping.memory import VisualMemory
     from topnav.sim import build_scene
 
     spec = build_scene(scene, seed)

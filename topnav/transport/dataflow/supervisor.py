@@ -16,8 +16,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from topnav.dataflow.config import DEFAULT_MACHINE, Dataflow, OperatorConfig, SupervisorError
-from topnav.runtime import (
+from topnav.transport.dataflow.config import (
+    DEFAULT_MACHINE,
+    Dataflow,
+    OperatorConfig,
+    SupervisorError,
+)
+from topnav.transport.runtime import (
     RUN_ENV,
     SETUP_EXIT,
     STARTED_ENV,
@@ -177,7 +182,7 @@ class Supervisor:
                 raise SupervisorError("supervisor already started")
             self._started = True
             if self.host_hub:
-                from topnav.bus import open_session
+                from topnav.transport.bus import open_session
 
                 try:
                     self._hub = open_session(connect=[], listen=[self.dataflow.endpoint],

@@ -142,7 +142,7 @@ class VisualMemory:
     # ------------------------------------------------------------------ features
 
     def set_keyframe_features(self, backend: str, features: list[Any]) -> None:
-        """Cache one ``topnav.features.Features`` per keyframe for ``backend``."""
+        """Cache one ``topnav.perception.features.Features`` per keyframe for ``backend``."""
         if len(features) != len(self):
             raise ValueError(
                 f"set_keyframe_features: {len(features)} feature sets for {len(self)} keyframes"
@@ -158,7 +158,7 @@ class VisualMemory:
         arrays = self.features.get(backend)
         if arrays is None:
             return None
-        from topnav.features import Features  # lazy: features pulls in OpenCV and torch
+        from topnav.perception.features import Features  # lazy: features pulls in OpenCV and torch
 
         return [Features.from_arrays(arrays, f"{i}/") for i in range(len(self))]
 

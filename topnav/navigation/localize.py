@@ -1,7 +1,7 @@
 """Localization and initial positioning (paper section 4.3.1, Algorithm A4).
 
 Given the relative pose of the current observation to each keyframe (``T_key_obs``, see
-topnav.geometry), the robot is placed at the closest *frontal* keyframe:
+topnav.perception.geometry), the robot is placed at the closest *frontal* keyframe:
 
 - only registrations with ``ok`` count (a failed one carries no pose);
 - frontal: the keyframe lies in front of the robot, ``ahead > min_ahead_m``. Algorithm A4 tests
@@ -45,7 +45,7 @@ ON_KEYFRAME_M = D_STEP_M / 2
 # Keyframes registered per localization in the default mode: `topnav bench localize` picks it.
 LOCALIZE_TOP_K = 6
 # A localization this cheap (cost C below: about 1 m and 40 deg) is taken at once; a dearer
-# one only after looking around (topnav.mission): from a kidnapped start the cheapest
+# one only after looking around (topnav.navigation.mission): from a kidnapped start the cheapest
 # frontal keyframe at the first heading is often metres away, and one near the robot
 # lies behind it.
 LOCALIZE_ACCEPT_COST = 8.0
@@ -64,7 +64,7 @@ def candidate_keyframes(
     is no larger; ``exclude`` (keyframes known to fail, e.g. the one just given up on)
     never counts.
     """
-    from topnav.embedding import cosine_similarity
+    from topnav.perception.embedding import cosine_similarity
 
     emb = np.asarray(keyframe_embeddings)
     if emb.ndim != 2 or len(emb) == 0:

@@ -35,7 +35,8 @@ from topnav.params import IMAGE_SIZE
 
 EMBEDDERS: tuple[str, ...] = ("efficientnet-lite0", "resnet50")
 
-# How the network runs (topnav.inference). fp32, not auto: bf16 embeddings fall to cosine 0.9987
+# How the network runs (topnav.perception.inference). fp32, not auto: bf16 embeddings fall to
+# cosine 0.9987
 # of the float32 ones on room frames, and the similarity thresholds are read to 0.01.
 RUNTIME = "auto"
 PRECISION = "fp32"
@@ -76,8 +77,8 @@ class Embedder:
     ) -> None:
         import torch
 
-        from topnav.features import torch_device
-        from topnav.inference import CompiledModel, resolve_runtime
+        from topnav.perception.features import torch_device
+        from topnav.perception.inference import CompiledModel, resolve_runtime
 
         if batch_size < 1:
             raise ValueError(f"embedder batch_size must be >= 1, got {batch_size}")
@@ -252,7 +253,8 @@ def make_embedder(
     threads: int | None = None,
 ) -> Embedder:
     """Build the embedder ``name`` (one of :data:`EMBEDDERS`) on ``device``, run by
-    ``runtime`` at ``precision`` (see :mod:`topnav.inference`; ``threads`` is the runtime's).
+    ``runtime`` at ``precision`` (see :mod:`topnav.perception.inference`; ``threads`` is the
+    runtime's).
 
     ``weights`` is an explicit path to a state dict; by default the packaged or
     cached weights are used. Raises :class:`EmbedderUnavailable` with what to

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from topnav.bus import (
+from topnav.transport.bus import (
     COMMAND_KEY,
     EMBEDDING_KEY,
     EVENT_KEY,

@@ -19,11 +19,16 @@ from typing import Any
 import cv2
 import numpy as np
 
-from topnav import bus
-from topnav.events import event_text
 from topnav.files import atomic_output, atomic_write_bytes
+from topnav.navigation.events import event_text
 from topnav.progress import QUIET, Progress
-from topnav.recording import iter_messages, recorded_dataflow, recorded_folder, recorded_frames
+from topnav.transport import bus
+from topnav.transport.recording import (
+    iter_messages,
+    recorded_dataflow,
+    recorded_folder,
+    recorded_frames,
+)
 
 VIEW_PX = 384  # the camera and keyframe views, scaled up from 256 px
 CAPTION_PX = 52
@@ -92,7 +97,7 @@ class TopDown:
                  height_px: int = VIEW_PX) -> None:
         import matplotlib.pyplot as plt
 
-        from topnav.plots import (
+        from topnav.viewers.plots import (
             draw_floor_plan,
             draw_keyframes,
             draw_scene_edits,
@@ -215,11 +220,11 @@ class _Matcher:
     """The run's registration (backend, mode, seed), recomputed to draw its inliers."""
 
     def __init__(self, params: dict[str, Any], keyframes: Any) -> None:
-        from topnav.operators.registration import PARAMS
-        from topnav.registration import Registrar
-        from topnav.runtime import resolve_params
+        from topnav.perception.registration import Registrar
+        from topnav.transport.dataflow.loading import operator_defaults
+        from topnav.transport.runtime import resolve_params
 
-        p = resolve_params("registration", PARAMS, params)
+        p = resolve_params("registration", operator_defaults("registration"), params)
         self.backend = p["backend"]
         self.registrar = Registrar(p["backend"], mode=p["mode"], seed=p["seed"])
         self.keyframes = keyframes
@@ -258,8 +263,8 @@ def _scene_panel(camera: dict[str, Any], planner: dict[str, Any], graph: Any, ke
 
 def _keyframes(described: dict[str, Any], recording: Path,
                left_out: list[str]) -> tuple[Any, Any]:
-    from topnav.memory import MemoryFileError
-    from topnav.topomap import MapFileError, load_keyframes
+    from topnav.mapping.memory import MemoryFileError
+    from topnav.mapping.topomap import MapFileError, load_keyframes
 
     if "camera" not in described["operators"]:
         return None, None  # no metadata: said once by the caller
@@ -373,7 +378,7 @@ def _frame(step: Step, frame: dict[str, Any], keyframes: Any, matcher: _Matcher 
         if keyframes.poses_gt is not None:
             target = keyframes.poses_gt[step.keyframe]
         if step.embedding is not None:
-            from topnav.embedding import cosine_similarity
+            from topnav.perception.embedding import cosine_similarity
 
             similarity = float(cosine_similarity(step.embedding,
                                                  keyframes.embeddings[step.keyframe]))
