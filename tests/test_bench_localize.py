@@ -7,6 +7,7 @@ import json
 import pytest
 
 from topnav.bench.localize import main
+from topnav.perception.cpu import ISA_FLAGS
 
 
 def test_tiny_run_prints_the_acceptance_json(capsys: pytest.CaptureFixture[str]) -> None:
@@ -24,6 +25,9 @@ def test_tiny_run_prints_the_acceptance_json(capsys: pytest.CaptureFixture[str])
         for rate in ("correct_rate", "within_0_5m_rate", "none_rate"):
             assert 0.0 <= mode[rate] <= 1.0
     assert out["paper"]["correct_rate"] == 1.0  # the paper mode is the reference
+    # Every bench names the machine it ran on.
+    assert out["machine"]["cores"] >= 1 and out["machine"]["cpu"]
+    assert set(out["machine"]["isa"]) <= set(ISA_FLAGS)
 
 
 def test_map_is_every_frame_over_the_passes_then_duplicates() -> None:

@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from topnav.bench import with_machine
 from topnav.params import D_STEP_M, THETA_STEP_RAD
 from topnav.progress import Progress
 
@@ -254,7 +255,7 @@ def main(argv: list[str]) -> int:
         "wall_s": time.perf_counter() - start,
     }
     if args.json:
-        print(json.dumps(report))
+        print(json.dumps(with_machine(report)))
     else:
         print(f"{embedder.name} ({embedder.runtime}, {embedder.precision}, {args.threads} "
               f"thread(s)): {report['ms_per_image_batch1']:.1f} ms per image, cosine to eager "

@@ -31,6 +31,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from topnav.bench import with_machine
 from topnav.cli.common import add_dataflow_args, add_progress_args, load_flow, progress_of
 from topnav.progress import Progress
 from topnav.transport.dataflow import with_params
@@ -200,6 +201,7 @@ def main(argv: list[str]) -> int:
         bar.update()
     bar.close()
     report = {"faults": rows}
+    report = with_machine(report)
     print(json.dumps(report) if args.json else json.dumps(report, indent=2))
     return 0
 

@@ -63,6 +63,7 @@ from typing import Any
 
 import numpy as np
 
+from topnav.bench import with_machine
 from topnav.perception.infotheory import success_probability, table1_scores
 from topnav.progress import Progress
 from topnav.viewers.plots import save_figure
@@ -466,7 +467,7 @@ def main(argv: list[str]) -> int:
         "wall_s": time.perf_counter() - start,
     }
     if args.json:
-        print(json.dumps(report))
+        print(json.dumps(with_machine(report)))
     else:
         for name, r in results.items():
             print(f"{name:15s} H_conf {r['H_conf']:.3f}  I(S;Z) {r['I_SZ']:.4f}  "

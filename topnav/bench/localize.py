@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from topnav.bench import with_machine
 from topnav.cli.common import add_progress_args, progress_of
 from topnav.navigation.localize import LOCALIZE_TOP_K
 from topnav.perception.backends import DEFAULT_BACKEND
@@ -277,7 +278,7 @@ def main(argv: list[str]) -> int:
     out = run(args.keyframes, args.queries, args.k, sweep, args.scene, args.seed, args.backend,
               progress_of(args))
     if args.json:
-        print(json.dumps(out))
+        print(json.dumps(with_machine(out)))
         return 0
     print(f"localization in {out['scene']} against {out['keyframes']} keyframes "
           f"({out['distinct_keyframes']} distinct), {out['queries']} queries, {out['backend']}, "

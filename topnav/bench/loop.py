@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from topnav.bench import with_machine
 from topnav.bench.configs import Config, add_config_args, configs_from_args
 from topnav.cli.common import (
     add_dataflow_args,
@@ -184,7 +185,7 @@ def main(argv: list[str]) -> int:
         rows = measure(flow, configs, args.env, args.route, work, args.seed, args.eps_select,
                        progress_of(args))
     report = {"scene": args.env, "route": args.route, "configurations": rows}
-    print(json.dumps(report) if args.json else
+    print(json.dumps(with_machine(report)) if args.json else
           f"{args.env}/{args.route}, median (p90) ms per stage\n{table(rows)}")
     return 0
 

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from topnav.bench import with_machine
 from topnav.cli.common import (
     add_dataflow_args,
     add_progress_args,
@@ -221,6 +222,7 @@ def main(argv: list[str]) -> int:
     else:
         report = random_suite(flow, args.out, args.seed, args.tasks, args.task_seed,
                               args.max_path, progress_of(args), args.resume, args.video)
+    report = with_machine(report)
     print(json.dumps(report) if args.json else json.dumps(report, indent=2))
     return 0
 

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from topnav.bench import with_machine
 from topnav.cli.common import add_dataflow_args, add_progress_args, load_flow, progress_of
 from topnav.transport.dataflow import with_params
 
@@ -171,7 +172,7 @@ def main(argv: list[str]) -> int:
         "recorded_mb_per_s": round(size / 1e6 / elapsed, 2),
     }
     if args.json:
-        print(json.dumps(report))
+        print(json.dumps(with_machine(report)))
     else:
         print(f"published {total} frames at {report['achieved_rate_hz']} Hz over "
               f"{elapsed:.0f} s; lost {lost}, repeated {repeated}, dropped "

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from topnav.bench import with_machine
 from topnav.bench.configs import Config, add_config_args, configs_from_args
 from topnav.progress import Progress
 
@@ -256,7 +257,7 @@ def main(argv: list[str]) -> int:
     out = run(args.pairs, args.seed, configs, scenes, args.env_seed, args.backend_config,
               args.registration_config, None if args.no_reference else REFERENCE)
     if args.json:
-        print(json.dumps(out))
+        print(json.dumps(with_machine(out)))
     else:
         for name, modes in out["backends"].items():
             for mode in ("paper", "robust"):

@@ -17,6 +17,7 @@ import sys
 import time
 from pathlib import Path
 
+from topnav.bench import with_machine
 from topnav.cli.common import (
     add_dataflow_args,
     add_progress_args,
@@ -105,6 +106,7 @@ def main(argv: list[str]) -> int:
               "within_target": sum(r["finished"] and r["goal_distance_m"] <= TARGET_M
                                    for r in rows),
               "target_m": TARGET_M, "count": len(rows), "png": str(png)}
+    report = with_machine(report)
     print(json.dumps(report) if args.json else json.dumps(report, indent=2))
     return 0
 

@@ -18,6 +18,7 @@ import time
 
 import numpy as np
 
+from topnav.bench import with_machine
 from topnav.progress import QUIET, Progress
 
 NEAR_WALL_M = 0.4  # a frame whose centre sees a surface this close shows little texture
@@ -96,7 +97,7 @@ def main(argv: list[str]) -> int:
            "all": {"frames": int(len(c)), "sift_median": float(np.median(c)),
                    "sift_frac_ge_120": round(float(np.mean(c >= 120)), 4)}}
     if args.json:
-        print(json.dumps(out))
+        print(json.dumps(with_machine(out)))
     else:
         for name, r in scenes.items():
             print(f"{name:<10} {r['frames']:5d} frames  render {r['render_ms_median']:6.2f} ms "

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from topnav.bench import with_machine
 from topnav.cli.common import add_progress_args, progress_of
 
 SETTINGS: dict[str, dict[str, str]] = {
@@ -167,7 +168,7 @@ def main(argv: list[str]) -> int:
     report = {"frame": "256x256 RGB-D, room", "repeats": args.repeats, "links": links,
               **({"skipped": skipped} if skipped else {})}
     if args.json:
-        print(json.dumps(report))
+        print(json.dumps(with_machine(report)))
     else:
         for row in links:
             print(f"{row['link']:<18} {row['codec']:<22} {row['bytes'] / 1e3:7.1f} kB  encode "
