@@ -15,7 +15,13 @@ import time
 
 import numpy as np
 
-from topnav.perception.backends import DEFAULT_BACKEND, LEARNED, backend_settings
+from topnav.perception.backends import (
+    DEFAULT_BACKEND,
+    LEARNED,
+    backend_settings,
+    describe_backend,
+    resolve_backend,
+)
 from topnav.transport.bus import (
     FRAME_KEY,
     KEYFRAME_KEY,
@@ -49,6 +55,7 @@ def finite_rmse(pose) -> float:
 def backend_config(p: dict) -> dict | None:
     """The operator's settings that its backend takes; SetupError for one it does not."""
     try:
+        p = {**p, "backend": resolve_backend(p["backend"], p["device"])}
         settings = backend_settings(p["backend"], p["runtime"], p["precision"],
                                     p["max_keypoints"], p["device"], p["depth_confidence"])
     except ValueError as exc:
@@ -72,6 +79,10 @@ def main(argv: list[str] | None = None) -> int:
                                   backend_config=backend_config(p))
         except (ValueError, OSError, RuntimeError) as exc:
             raise SetupError(f"registration: {exc}") from None
+        backend = registrar.backend
+        # One line at start (the run's log); each registration names its backend (the record).
+        log.info("registration: %s", describe_backend(p["backend"], p["runtime"],
+                                                      p["precision"], p["device"]))
         keyframes: dict[tuple[str, int], tuple] = {}
 
         def keyframe(memory: str, kid: int) -> tuple:
@@ -129,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
                 REGISTRATION_KEY, "topnav.Registration", seq=seq, answers=frame,
                 keyframe=ids[0], t=pose.t, q=pose.q, rmse=finite_rmse(pose),
                 matches=pose.matches, inliers=pose.inliers, ok=pose.ok, reason=pose.reason,
-                stage_ms={k: 1000.0 * v for k, v in timings.items()})
+                stage_ms={k: 1000.0 * v for k, v in timings.items()}, backend=backend.name)
             requests.answered(req, REGISTRATION_KEY, payload)
     return 0
 

@@ -15,6 +15,17 @@ from topnav.perception import backends as B
 from topnav.perception import features as F
 
 SHIFT = (6.0, 4.0)  # pixels (du, dv) between the two images of the pair
+# (pixels, share): a match follows the shift within that distance, for more than that share of
+# the matches. XFeat's keypoints are integer pixels of its heatmap, 1-2 px off here (the
+# others' within 1 px), and its own mutual-nearest matcher has no LighterGlue to reject the
+# wrong ones.
+FOLLOWS_SHIFT = {"xfeat+lighterglue": (3.0, 0.9), "xfeat": (3.0, 0.7)}
+
+
+def follow_shift(name: str, ua: np.ndarray, ub: np.ndarray) -> tuple[float, float]:
+    """(share of the matches that follow the shift, the share needed) for backend ``name``."""
+    px, share = FOLLOWS_SHIFT.get(name, (2.0, 0.9))
+    return float(np.mean(np.linalg.norm(ub - ua - np.array(SHIFT), axis=1) < px)), share
 
 
 def textured_image(seed: int = 0, size: int = 256) -> np.ndarray:
@@ -63,8 +74,8 @@ def test_backend_extracts_and_matches(name: str, backends, pair) -> None:
     assert len(m) >= 50
     assert m.scores.dtype == np.float32 and np.all((m.scores >= 0) & (m.scores <= 1))
     ua, ub = m.points(fa, fb)
-    correct = np.linalg.norm(ub - ua - np.array(SHIFT), axis=1) < 2.0
-    assert correct.mean() > 0.9, f"{name}: {correct.mean():.2f} of matches follow the shift"
+    correct, needed = follow_shift(name, ua, ub)
+    assert correct > needed, f"{name}: {correct:.2f} of matches follow the shift"
 
 
 @pytest.mark.parametrize("name", B.LEARNED)
@@ -198,14 +209,15 @@ def test_learned_backends_load_offline_without_torchvision(tmp_path: Path) -> No
 def test_learned_precision_and_runtime_settings(name, backends, pair) -> None:
     auto = backends[name]
     assert auto.precision in ("fp32", "bf16")
-    assert auto.runtime == {"disk+lightglue": "openvino", "aliked+lightglue": "torch"}[name]
+    assert auto.runtime == {"disk+lightglue": "openvino", "aliked+lightglue": "torch",
+                            "xfeat+lighterglue": "openvino", "xfeat": "openvino"}[name]
     fp32 = B.make_backend(name, {"precision": "fp32", "runtime": "torch"})
     assert fp32.precision == "fp32" and fp32.runtime == "torch"
     fa, fb = fp32.extract(pair[0]), fp32.extract(pair[1])
     assert fa.descriptors.dtype == np.float32
     m = fp32.match(fa, fb)
-    ua, ub = m.points(fa, fb)
-    assert np.mean(np.linalg.norm(ub - ua - np.array(SHIFT), axis=1) < 2.0) > 0.9
+    correct, needed = follow_shift(name, *m.points(fa, fb))
+    assert correct > needed
     # Features of one precision match with the other's model: both store float32.
     assert len(auto.match(fa, auto.extract(pair[1]))) >= 50
     with pytest.raises(ValueError, match="precision"):

@@ -31,10 +31,11 @@ from topnav.params import (
     EPS_Z_M,
     THETA_STEP_RAD,
 )
-from topnav.perception.backends import DEFAULT_BACKEND
+from topnav.perception.backends import AUTO, DEFAULT_BACKEND, describe_backend, resolve_backend
 from topnav.progress import QUIET, Progress, advance
 from topnav.transport.bus import EVENT_KEY, FRAME_KEY, Inbox, map_name, open_session
-from topnav.transport.dataflow import Dataflow, Supervisor, with_params
+from topnav.transport.dataflow import DEFAULT_MACHINE, Dataflow, Supervisor, with_params
+from topnav.transport.dataflow.loading import operator_defaults
 from topnav.transport.recording import recorded_frames
 from topnav.transport.runtime import alive_key
 
@@ -175,7 +176,8 @@ def memory_from_recording(recording: Path, eps_select: float = EPS_SELECT,
         K_cam=frames[0]["K"], embeddings=embeddings, eps_select=eps_select,
         poses_gt=np.stack([f["pose_gt"] for f in frames]),
         meta={"embedder": model.name, "source": str(recording)})
-    for name in backends:
+    # "auto" caches the features of the backend it chooses here, under that backend's name.
+    for name in dict.fromkeys(resolve_backend(b) for b in backends):
         memory.set_keyframe_features(name, keyframe_features(make_backend(name), memory.rgb,
                                                              f"memory: {name} features",
                                                              progress))
@@ -229,6 +231,7 @@ def build_map(sources: list[Path], out: Path, eps_select: float = EPS_SELECT,
     from topnav.perception.registration import Registrar
 
     t0 = time.monotonic()
+    backend = resolve_backend(backend)
     registrar = Registrar(make_backend(backend), mode=mode)
     memories = []
     for src in sources:
@@ -281,6 +284,18 @@ def _events(session: Any, flow: Dataflow) -> tuple[queue.Queue, Inbox]:
     return events, Inbox(session, flow.key(EVENT_KEY), "topnav.Event", on_message=events.put)
 
 
+def registration_text(flow: Dataflow) -> str:
+    """How the flow's registration runs (``auto`` resolved), as one line for people: on this
+    machine's CPU, unless the file puts the operator on another machine."""
+    from topnav.transport.runtime import resolve_params
+
+    p = resolve_params("registration", operator_defaults("registration"),
+                       flow.operators["registration"].params)
+    if flow.operators["registration"].machine != DEFAULT_MACHINE and p["backend"] == AUTO:
+        return f"auto, chosen on machine {flow.operators['registration'].machine}"
+    return describe_backend(p["backend"], p["runtime"], p["precision"], p["device"])
+
+
 def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
                  start: tuple[float, float, float], recording: Path | None,
                  log_dir: Path, timeout_s: float, progress: Progress, map_path: Path,
@@ -310,6 +325,7 @@ def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
         operators = [*operators, "recorder"]
         camera["wait_for"] = [*operators, OBSERVER]
     flow = with_params(flow, **params)
+    progress(f"{what}: registration {registration_text(flow)}")
     with running(flow, [*operators, "camera"], log_dir, run) as (sup, session):
         events, inbox = _events(session, flow)
         traj = Trajectory(session, flow, run)
@@ -531,7 +547,8 @@ def teach_and_repeat(flow: Dataflow, scene: str, route: str, out: Path, seed: in
     """
     from topnav.viewers.plots import plot_run
 
-    backend = flow.operators["registration"].params.get("backend", DEFAULT_BACKEND)
+    backend = resolve_backend(flow.operators["registration"].params.get("backend",
+                                                                        DEFAULT_BACKEND))
     name = f"{scene}-{route}"
     progress(f"teach {name}: the scripted expert drives, the recorder records")
     taught = teach(flow, scene, route, out / f"teach-{name}.mcap", seed=seed, progress=progress)

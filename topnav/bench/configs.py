@@ -16,7 +16,14 @@ import argparse
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from topnav.perception.backends import BACKENDS, DEFAULT_BACKEND, LEARNED, backend_settings
+from topnav.perception.backends import (
+    AUTO,
+    BACKENDS,
+    DEFAULT_BACKEND,
+    LEARNED,
+    backend_settings,
+    resolve_backend,
+)
 from topnav.perception.inference import PRECISIONS, RUNTIMES
 
 
@@ -30,8 +37,9 @@ class Config:
 
     @property
     def label(self) -> str:
-        parts = [self.backend]
-        if self.backend in LEARNED:
+        resolved = resolve_backend(self.backend)
+        parts = [f"auto: {resolved}" if self.backend == AUTO else self.backend]
+        if resolved in LEARNED:
             parts += [self.runtime, self.precision]
         if self.max_keypoints:
             parts.append(f"{self.max_keypoints} kp")
@@ -52,7 +60,8 @@ class Config:
 
 def add_config_args(parser: argparse.ArgumentParser, backends: str = DEFAULT_BACKEND) -> None:
     parser.add_argument("--backend", "--backends", dest="backend", default=backends,
-                        help=f"comma-separated feature backends, of {', '.join(BACKENDS)}")
+                        help=f"comma-separated feature backends, of {AUTO} (the one this "
+                             f"machine gets), {', '.join(BACKENDS)}")
     parser.add_argument("--runtime", default="auto",
                         help=f"comma-separated runtimes, of {', '.join(RUNTIMES)}")
     parser.add_argument("--precision", default="auto",
@@ -72,9 +81,9 @@ def parse_config(text: str) -> Config:
     """``"disk+lightglue,runtime=torch,max_keypoints=512"`` -> a Config; ValueError naming the
     part that is wrong."""
     backend, *settings = [part.strip() for part in text.split(",")]
-    if backend not in BACKENDS:
+    if backend not in (AUTO, *BACKENDS):
         raise ValueError(f"--config {text!r}: backend {backend!r} is not one of "
-                         f"{', '.join(BACKENDS)}")
+                         f"{AUTO}, {', '.join(BACKENDS)}")
     values: dict[str, Any] = {}
     allowed = {"runtime": RUNTIMES, "precision": PRECISIONS, "max_keypoints": None,
                "depth_confidence": None}
@@ -151,8 +160,8 @@ def configs_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace,
         except ValueError as exc:
             parser.error(f"{option} {text!r}: {exc}")
     counts, confidences = numbers["max_keypoints"], numbers["depth_confidence"]
-    for backend in _items(parser, "--backend", args.backend, BACKENDS):
-        learned = backend in LEARNED
+    for backend in _items(parser, "--backend", args.backend, (AUTO, *BACKENDS)):
+        learned = resolve_backend(backend) in LEARNED
         for runtime in _items(parser, "--runtime", args.runtime, RUNTIMES) if learned else ["auto"]:
             for precision in (_items(parser, "--precision", args.precision, PRECISIONS)
                               if learned else ["auto"]):

@@ -242,7 +242,7 @@ def _mode_lines(name: str, s: dict[str, Any]) -> list[str]:
 
 
 def main(argv: list[str]) -> int:
-    from topnav.perception.backends import BACKENDS
+    from topnav.perception.backends import AUTO, BACKENDS, resolve_backend
     from topnav.sim import SCENES
 
     parser = argparse.ArgumentParser(prog="topnav bench localize", description=__doc__,
@@ -258,7 +258,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--scene", default="castle", help=f"one of {', '.join(SCENES)}")
     parser.add_argument("--seed", type=int, default=0, help="scene variant and query draw")
     parser.add_argument("--backend", default=DEFAULT_BACKEND,
-                        help=f"registration backend, one of {', '.join(BACKENDS)}")
+                        help=f"registration backend, one of {AUTO}, {', '.join(BACKENDS)}")
     parser.add_argument("--threads", type=int, default=0,
                         help="torch intra-op threads (0: torch's default)")
     add_progress_args(parser)
@@ -269,13 +269,14 @@ def main(argv: list[str]) -> int:
         parser.error(f"--sweep {args.sweep!r}: expected comma-separated integers")
     if args.keyframes < 1 or args.queries < 1 or args.k < 1 or any(v < 1 for v in sweep):
         parser.error("--keyframes, --queries, --k and --sweep values must be >= 1")
-    if args.scene not in SCENES or args.backend not in BACKENDS:
+    if args.scene not in SCENES or args.backend not in (AUTO, *BACKENDS):
         parser.error(f"unknown scene {args.scene!r} or backend {args.backend!r}")
     if args.threads:
         import torch
 
         torch.set_num_threads(args.threads)
-    out = run(args.keyframes, args.queries, args.k, sweep, args.scene, args.seed, args.backend,
+    out = run(args.keyframes, args.queries, args.k, sweep, args.scene, args.seed,
+              resolve_backend(args.backend),
               progress_of(args))
     if args.json:
         print(json.dumps(with_machine(out)))

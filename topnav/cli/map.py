@@ -10,7 +10,7 @@ from typing import Any
 
 from topnav.cli.common import add_progress_args, fail, progress_of
 from topnav.params import EPS_LATERAL, EPS_SELECT, EPS_VISUAL, EPS_Z_M
-from topnav.perception.backends import BACKENDS, DEFAULT_BACKEND
+from topnav.perception.backends import AUTO, BACKENDS, DEFAULT_BACKEND
 
 
 def format_info(info: dict[str, Any]) -> str:
@@ -38,7 +38,7 @@ def main(argv: list[str]) -> int:
                        help=f"how far ahead an edge's end must lie, m (default {EPS_Z_M})")
     build.add_argument("--eps-lateral", type=float, default=EPS_LATERAL,
                        help=f"largest lateral / ahead ratio (default {EPS_LATERAL})")
-    build.add_argument("--backend", default=DEFAULT_BACKEND, choices=BACKENDS)
+    build.add_argument("--backend", default=DEFAULT_BACKEND, choices=(AUTO, *BACKENDS))
     build.add_argument("--json", action="store_true")
     add_progress_args(build)
     info = sub.add_parser("info", help="what a map holds")

@@ -2,24 +2,35 @@
 factory that builds them (:func:`make_backend`).
 
 The interface and OpenCV's backends live in :mod:`topnav.perception.features`, the learned
-ones in :mod:`topnav.perception.lightglue_backends`; both take the whole configuration this
-module fills in, so neither imports the other's registry.
+ones in :mod:`topnav.perception.lightglue_backends` (DISK, ALIKED) and
+:mod:`topnav.perception.xfeat_backends` (XFeat); all take the whole configuration this module
+fills in, so none imports the registry.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+from topnav.perception.cpu import machine, native_bf16
 from topnav.perception.features import FeatureBackend, OpenCVBackend
 
 BACKENDS: tuple[str, ...] = ("orb", "sift", "akaze", "brisk", "disk+lightglue",
-                             "aliked+lightglue")
-# The learned ones (topnav.perception.lightglue_backends): a runtime, a precision, a device.
-LEARNED: tuple[str, ...] = ("disk+lightglue", "aliked+lightglue")
-# The paper's matcher (LightGlue, section 5.1), on DISK keypoints: registration's default.
-# ALIKED was a little more accurate on the registration bench and as fast, but lost two of
-# the seven repeat routes (README, "Perception speed").
-DEFAULT_BACKEND = "disk+lightglue"
+                             "aliked+lightglue", "xfeat+lighterglue", "xfeat")
+# The learned ones (topnav.perception.lightglue_backends, .xfeat_backends): a runtime, a
+# precision, a device.
+LEARNED: tuple[str, ...] = ("disk+lightglue", "aliked+lightglue", "xfeat+lighterglue", "xfeat")
+XFEAT: tuple[str, ...] = ("xfeat+lighterglue", "xfeat")
+# Registration's default: the learned backend that fits this machine (choose_backend).
+AUTO = "auto"
+DEFAULT_BACKEND = AUTO
+# Where the CPU computes bf16 natively (AMX, AVX512-BF16) or on a GPU: the paper's matcher
+# (LightGlue, section 5.1) on DISK keypoints, 124 ms a step on an AMX CPU. ALIKED was a
+# little more accurate on the registration bench and as fast, but lost two of the seven
+# repeat routes (README, "Perception speed").
+BF16_BACKEND = "disk+lightglue"
+# Elsewhere (AVX2 alone: most laptops and cloud CPUs): XFeat + LighterGlue, made for CPUs;
+# DISK's U-Net in fp32 took 420-550 ms a frame on a 2-core AVX2 EPYC (README).
+AVX2_BACKEND = "xfeat+lighterglue"
 
 # Default configuration of each backend; `make_backend(name, config)` overrides keys.
 DEFAULTS: dict[str, dict[str, Any]] = {
@@ -62,7 +73,75 @@ DEFAULTS["aliked+lightglue"] = {
     "aliked_weights": None,  # explicit path to aliked-n16.pth / aliked-n32.pth
     "lightglue_weights": None,  # explicit path to aliked_lightglue.pth
 }
+DEFAULTS["xfeat+lighterglue"] = {
+    # 512: 1024 was more accurate on 200 bench pairs (0.006 against 0.007 m median) but
+    # LighterGlue took twice as long.
+    "max_keypoints": 512,
+    "detection_threshold": 0.05,  # XFeat's own: the keypoint heatmap value to exceed
+    # XFeat's backbone: "auto" is openvino on the CPU (faster than torch and onnx here).
+    "runtime": "auto",
+    "precision": "auto",  # "auto" is bf16 where the CPU has it natively, else fp32
+    "filter_threshold": 0.1,  # LighterGlue's match-score threshold (XFeat's min_conf)
+    # Early stop and point pruning at 0.95 (XFeat turns the early stop off): as accurate on
+    # 200 bench pairs as neither (0.0070 against 0.0071 m median), LighterGlue a third faster.
+    "depth_confidence": 0.95,
+    "width_confidence": 0.95,
+    "xfeat_weights": None,  # explicit path to xfeat.pt
+    "lighterglue_weights": None,  # explicit path to xfeat-lighterglue.pt
+    "threads": None,  # torch.set_num_threads when set
+    "device": "cpu",  # or "cuda"
+}
+# XFeat's own matcher: mutual nearest neighbours, no LighterGlue.
+DEFAULTS["xfeat"] = {
+    **{k: v for k, v in DEFAULTS["xfeat+lighterglue"].items()
+       if k not in ("filter_threshold", "depth_confidence", "width_confidence",
+                    "lighterglue_weights")},
+    # 1024: matching them costs little, and on 200 bench pairs the median error fell from
+    # 0.008 to 0.0065 m (p90 0.029 to 0.023 m).
+    "max_keypoints": 1024,
+    # A match's cosine similarity must exceed it. XFeat.match's 0.82 dropped matches RANSAC
+    # needed (p90 0.037 against 0.029 m at 512 keypoints); 0.7 kept as many as no threshold.
+    "min_cossim": 0.7,
+}
 
+
+
+def choose_backend(device: str = "cpu", isa: list[str] | None = None) -> str:
+    """The backend ``auto`` means on ``device``: BF16_BACKEND on a GPU or a CPU whose ``isa``
+    (default: this one's, :func:`topnav.perception.cpu.machine`) has native bf16, else
+    AVX2_BACKEND."""
+    if not str(device).startswith("cpu"):
+        return BF16_BACKEND
+    return BF16_BACKEND if native_bf16(machine()["isa"] if isa is None else isa) else AVX2_BACKEND
+
+
+def resolve_backend(name: str, device: str = "cpu") -> str:
+    """``name``, or the backend ``auto`` chooses on ``device``; ValueError for an unknown one."""
+    if name == AUTO:
+        return choose_backend(device)
+    if name not in BACKENDS:
+        raise ValueError(f"unknown feature backend {name!r}; one of {AUTO}, {', '.join(BACKENDS)}")
+    return name
+
+
+def describe_backend(name: str, runtime: str = "auto", precision: str = "auto",
+                     device: str = "cpu") -> str:
+    """One line on how ``name`` runs here: ``xfeat+lighterglue (auto on AMD EPYC: avx2, fma),
+    runtime openvino, precision fp32``; ValueError for a setting that cannot run."""
+    backend = resolve_backend(name, device)
+    cpu = machine()
+    why = (f" (auto on {cpu['cpu']}: {', '.join(cpu['isa']) or 'no AVX2'}"
+           f"{'' if str(device).startswith('cpu') else ', device ' + device})"
+           if name == AUTO else "")
+    if backend not in LEARNED:
+        return f"{backend}{why}, OpenCV on the CPU"
+    from topnav.perception.inference import resolve_precision, resolve_runtime
+
+    runtime = resolve_runtime(DEFAULTS[backend]["runtime"] if runtime == "auto" else runtime,
+                              device)
+    precision = resolve_precision(
+        DEFAULTS[backend]["precision"] if precision == "auto" else precision, runtime, device)
+    return f"{backend}{why}, runtime {runtime}, precision {precision}"
 
 
 def backend_settings(backend: str, runtime: str = "auto", precision: str = "auto",
@@ -70,7 +149,9 @@ def backend_settings(backend: str, runtime: str = "auto", precision: str = "auto
                      depth_confidence: float = 0.0) -> dict[str, Any]:
     """The :func:`make_backend` config of ``backend`` run this way ("auto", 0 and "cpu" leave
     the backend's defaults; ``depth_confidence`` is LightGlue's early stop, -1 disables it);
-    ValueError for a setting an OpenCV backend has no, or a confidence out of range."""
+    ValueError for a setting the backend has no (OpenCV's: runtime, precision, device and
+    LightGlue's; ``xfeat``'s: LightGlue's), or a confidence out of range."""
+    backend = resolve_backend(backend, device)
     settings: dict[str, Any] = {k: v for k, v in (("runtime", runtime), ("precision", precision))
                                 if v != "auto"}
     if device != "cpu":
@@ -83,21 +164,28 @@ def backend_settings(backend: str, runtime: str = "auto", precision: str = "auto
     if backend not in LEARNED and settings:
         raise ValueError(f"{', '.join(sorted(settings))}: backend {backend} is OpenCV's, on "
                          "the CPU, with no such setting")
+    if "depth_confidence" in settings and "depth_confidence" not in DEFAULTS[backend]:
+        raise ValueError(f"depth_confidence: backend {backend} matches without LightGlue, "
+                         "with no such setting")
     if max_keypoints:
         settings["max_keypoints"] = int(max_keypoints)
     return settings
 
 
 def make_backend(name: str, config: dict[str, Any] | None = None) -> FeatureBackend:
-    """A feature backend by name (one of BACKENDS); config overrides its DEFAULTS."""
-    if name not in BACKENDS:
-        raise ValueError(f"unknown feature backend {name!r}; one of {', '.join(BACKENDS)}")
+    """A feature backend by name (one of BACKENDS, or ``auto``: :func:`choose_backend`);
+    config overrides its DEFAULTS."""
+    name = resolve_backend(name, str((config or {}).get("device", "cpu")))
     unknown = set(config or {}) - set(DEFAULTS[name])
     if unknown:
         raise ValueError(
             f"unknown config keys for {name}: {sorted(unknown)}; known: {sorted(DEFAULTS[name])}"
         )
     full = {**DEFAULTS[name], **(config or {})}
+    if name in XFEAT:
+        from topnav.perception.xfeat_backends import XFeatBackend
+
+        return XFeatBackend(name, full)
     if name in LEARNED:
         from topnav.perception.lightglue_backends import LightGlueBackend
 

@@ -322,6 +322,8 @@ SCHEMAS: dict[str, Schema] = {
             "reason": Field(str),
             # {"extraction", "matching", "fit": ms} of this frame (`topnav bench loop`)
             "stage_ms": Field(dict, optional=True),
+            # the feature backend that made it (registration.backend "auto" resolved)
+            "backend": Field(str, optional=True),
         }),
         Schema("topnav.PolicyAction", POLICY_KEY, {
             # No proposal (None) when the registration it answers failed.

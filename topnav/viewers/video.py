@@ -219,14 +219,17 @@ def caption(step: Step, similarity: float | None, recoveries: int, width: int) -
 class _Matcher:
     """The run's registration (backend, mode, seed), recomputed to draw its inliers."""
 
-    def __init__(self, params: dict[str, Any], keyframes: Any) -> None:
+    def __init__(self, params: dict[str, Any], keyframes: Any, used: str | None = None) -> None:
+        """``used``: the backend the run's registrations name (``auto`` as it resolved on
+        the run's machine); else the run's parameter, resolved here."""
+        from topnav.perception.backends import resolve_backend
         from topnav.perception.registration import Registrar
         from topnav.transport.dataflow.loading import operator_defaults
         from topnav.transport.runtime import resolve_params
 
         p = resolve_params("registration", operator_defaults("registration"), params)
-        self.backend = p["backend"]
-        self.registrar = Registrar(p["backend"], mode=p["mode"], seed=p["seed"])
+        self.backend = used or resolve_backend(p["backend"], p["device"])
+        self.registrar = Registrar(self.backend, mode=p["mode"], seed=p["seed"])
         self.keyframes = keyframes
         self._cached = keyframes.keyframe_features(self.backend) or [None] * len(keyframes)
 
@@ -319,7 +322,9 @@ def write_video(recording: str | os.PathLike[str], out: str | os.PathLike[str],
     matcher = None
     if keyframes is not None and "registration" in ops:
         try:
-            matcher = _Matcher(ops["registration"].get("params", {}), keyframes)
+            used = next((s.registration["backend"] for s in steps
+                         if s.registration and s.registration.get("backend")), None)
+            matcher = _Matcher(ops["registration"].get("params", {}), keyframes, used)
         except (ValueError, OSError, RuntimeError) as exc:
             left_out.append(f"inlier matches: the run's registration backend does not load "
                             f"here ({exc})")
