@@ -45,7 +45,8 @@ operators:
     params: {model: efficientnet-lite0}
   registration:
     machine: local
-    params: {backend: disk+lightglue, mode: robust}   # or aliked+lightglue, or sift
+    params: {backend: auto, mode: robust}   # auto: the learned backend this CPU runs fastest
+                                            # (topnav.perception.backends); or sift, xfeat, ...
   policy:
     machine: local
     params: {model: models/navigator.npz}
@@ -57,6 +58,8 @@ operators:
   planner:
     machine: local
     params: {}                      # goal: a map's node (`topnav navigate --goal` sets it)
+    # Its inputs' deadline follows their measured latency: deadline_factor (3) x the median,
+    # within deadline_floor_s (0.5) .. deadline_ceiling_s (1.2); see operators/planner.py.
   recorder:
     machine: local
     params: {out: recordings/run.mcap}

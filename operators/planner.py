@@ -1,16 +1,24 @@
 """planner: the control loop's decision point, lock-step by frame ``seq``.
 
-Per frame it gathers (under one ``deadline_s`` for them all) the frame's embedding,
+Per frame it gathers (under one deadline for them all) the frame's embedding,
 registration, policy proposal and obstacle report, asks the mission state machine
 (topnav.navigation.mission: localization, Dijkstra, the A5 navigator, relocalization) what to do,
 and
 publishes ``planner/keyframe`` for the next frame, then ``cmd/action`` and ``planner/event``.
 
+**Deadlines.** Each kind of wait (a navigation frame's inputs, a localizing frame's, the
+next frame, a retrace's) has its own deadline, which follows how long that wait took on the
+last ``deadline_window`` frames (topnav.navigation.deadline): ``deadline_factor`` times the
+median, within ``deadline_floor_s`` .. ``deadline_ceiling_s``; the ceiling until a few were
+measured, ``deadline_first_s`` for the first (warm-ups). A slow operator is waited for; a
+stalled one is late after at most the ceiling.
+
 **Stale inputs.** An input (or the next frame) that misses the deadline makes the loop
-stale: a ``stale`` event names what is late, no command at all is sent (the robot stays
-where it is), and the request is sent again every ``deadline_s`` (a restarted registration
-needs it; the camera re-sends its frame by itself), until the inputs arrive (a ``resumed``
-event, and the loop goes on where it was) or ``stale_timeout_s`` has passed (``stopped``).
+stale: a ``stale`` event names what is late and the deadline it missed, no command at all is
+sent (the robot stays where it is), and the request is sent again every deadline (a
+restarted registration needs it; the camera re-sends its frame by itself), until the inputs
+arrive (a ``resumed`` event, and the loop goes on where it was) or ``stale_timeout_s`` has
+passed (``stopped``).
 
 The planner exits 0 once its task finished, ``STOPPED_EXIT`` after a stop (the supervisor
 restarts it then, as any operator that did not finish its job; Ctrl-C / SIGTERM exit 0).
@@ -34,8 +42,10 @@ import functools
 import logging
 import sys
 import time
+from collections import defaultdict
 from typing import Any
 
+from topnav.navigation.deadline import LatencyDeadline
 from topnav.navigation.events import describe_event
 from topnav.navigation.localize import LOCALIZE_ACCEPT_COST, LOCALIZE_TOP_K
 from topnav.navigation.navigator import NO_MOTION
@@ -77,7 +87,18 @@ PARAMS = {
     "driver": "navigator",  # "expert" / "teleop": path retracing (ground truth / human)
     "dataset": "",
     "eps_nav": EPS_NAV,
-    "deadline_s": 0.5,  # per frame, for all its inputs (the step period is about 0.2 s)
+    # Deadlines (see the module text). DISK + LightGlue takes 450-650 ms a step on two cores,
+    # and a step whose keyframe is new to the registration extracts twice: 3 x the median
+    # covers that and some CPU contention. The ceiling, about twice its slowest healthy
+    # step, is what a stall costs at most before it is reported (the next frame takes under
+    # 0.1 s, so within 1.5 s of the stall). The floor keeps the fast waits (the camera's
+    # frame, SIFT) from calling a scheduling hiccup stale. The first wait includes models'
+    # first inference and keyframe fetches (DISK's first extraction: 2.1 s, then 0.9 s).
+    "deadline_factor": 3.0,
+    "deadline_floor_s": 0.5,
+    "deadline_ceiling_s": 1.2,
+    "deadline_first_s": 10.0,
+    "deadline_window": 15,  # frames; about 10 s of a DISK + LightGlue run
     "stale_timeout_s": 60.0,  # stale this long: stop
     "label_timeout_s": 600.0,  # teleop driver: the most a human may take over one label
     "startup_timeout_s": 120.0,
@@ -193,6 +214,7 @@ def main(argv: list[str] | None = None) -> int:
             if not 0 <= p["goal"] < len(embeddings):
                 raise SetupError(f"planner: goal {p['goal']} is not a node of map {name!r} "
                                  f"(0..{len(embeddings) - 1})")
+        waits = deadlines(p)
         checks = map_checks(len(embeddings), embeddings.shape[1])
         box = {k: ctx.inbox(key, kind, check=checks.get(k)) for k, key, kind in (
             ("frame", FRAME_KEY, "topnav.RGBD"),
@@ -232,13 +254,13 @@ def main(argv: list[str] | None = None) -> int:
             # A run already going (this planner was restarted): the operators answered this
             # frame before, so ask for a fresh one (no motion), which every operator answers.
             command(ctx, seq, NO_MOTION)
-            if not next_frame(ctx, box, seq, event, NO_MOTION):
+            if not next_frame(ctx, box, waits, seq, event, NO_MOTION):
                 return 0 if ctx.stop.is_set() else STOPPED_EXIT
             seq += 1
         if p["driver"] == "navigator":
-            navigate(ctx, box, embeddings, graph, seq, event, ask)
+            navigate(ctx, box, waits, embeddings, graph, seq, event, ask)
         else:
-            retrace(ctx, box, len(embeddings), seq, event, ask)
+            retrace(ctx, box, waits, len(embeddings), seq, event, ask)
         return 0 if outcome["finished"] or ctx.stop.is_set() else STOPPED_EXIT
 
 
@@ -250,42 +272,69 @@ def command(ctx: OperatorContext, seq: int, action: str) -> None:
 NAVIGATION_INPUTS = ("registration", "embedding", "policy", "obstacle", "frame")
 LOCALIZING_INPUTS = ("embedding", "obstacle", "frame")
 
+Waits = defaultdict[tuple[str, ...], LatencyDeadline]
 
-def frame_inputs(ctx: OperatorContext, box: dict[str, Any], names: tuple[str, ...], seq: int,
-                 event: Any, again: Any) -> dict[str, Any] | None:
-    """Frame ``seq``'s messages from ``names`` under one deadline. Any late: stale (see the
-    module text), calling ``again()`` (the request, sent once more) every ``deadline_s``;
-    None (after a ``stopped`` event) once stale for ``stale_timeout_s``."""
+
+def deadlines(p: dict[str, Any]) -> Waits:
+    """A deadline per kind of wait (its inputs' names), from the planner's parameters;
+    SetupError for parameters no deadline can have."""
+    make = functools.partial(LatencyDeadline, p["deadline_factor"], p["deadline_floor_s"],
+                             p["deadline_ceiling_s"], p["deadline_first_s"],
+                             p["deadline_window"])
+    try:
+        make()
+    except ValueError as exc:
+        raise SetupError(f"planner: {exc}") from None
+    return defaultdict(make)
+
+
+def frame_inputs(ctx: OperatorContext, box: dict[str, Any], waits: Waits,
+                 names: tuple[str, ...], seq: int, event: Any,
+                 again: Any) -> dict[str, Any] | None:
+    """Frame ``seq``'s messages from ``names`` under one deadline, ``waits[names]``, which
+    learns how long they took. Any late: stale (see the module text), calling ``again()``
+    (the request, sent once more) every deadline; None (after a ``stopped`` event) once
+    stale for ``stale_timeout_s``."""
     p = ctx.params
-    got = gather({k: box[k] for k in names}, seq, p["deadline_s"], ctx.stop)
+    wait = waits[names]
+    deadline_s = wait.deadline_s
+    started = time.monotonic()
+    got = gather({k: box[k] for k in names}, seq, deadline_s, ctx.stop)
     late = [k for k, v in got.items() if v is None]
     if not late:
+        wait.observe(time.monotonic() - started)
         return got
     since = time.monotonic()
-    event(seq, "stale", inputs=late, deadline_s=p["deadline_s"])
+    median = wait.median_s
+    event(seq, "stale", inputs=late, deadline_s=round(deadline_s, 3),
+          median_s=None if median is None else round(median, 3))
     while not ctx.stop.is_set() and time.monotonic() - since < p["stale_timeout_s"]:
         again()
-        more = gather({k: box[k] for k in late}, seq, p["deadline_s"], ctx.stop)
+        more = gather({k: box[k] for k in late}, seq, deadline_s, ctx.stop)
         got.update({k: v for k, v in more.items() if v is not None})
         late = [k for k in late if got[k] is None]
         if not late:
-            event(seq, "resumed", after_s=round(time.monotonic() - since, 3))
+            now = time.monotonic()
+            # A stall is learnt too: one in the window leaves the median where it was, and an
+            # operator that got slower for good (a busier CPU) stops being stale every step.
+            wait.observe(now - started)
+            event(seq, "resumed", after_s=round(now - since, 3))
             return got
     event(seq, "stopped", reason=f"{', '.join(late)} of frame {seq} stale for "
                                  f"{p['stale_timeout_s']:g} s")
     return None
 
 
-def next_frame(ctx: OperatorContext, box: dict[str, Any], seq: int, event: Any,
+def next_frame(ctx: OperatorContext, box: dict[str, Any], waits: Waits, seq: int, event: Any,
                action: str) -> bool:
     """Wait for frame ``seq + 1``, the camera's answer to ``action`` (sent again while
     stale: the camera takes a command for its current frame only, so a repeat is harmless)."""
-    return frame_inputs(ctx, box, ("next",), seq + 1, event,
+    return frame_inputs(ctx, box, waits, ("next",), seq + 1, event,
                         functools.partial(command, ctx, seq, action)) is not None
 
 
-def held_for_fault(ctx: OperatorContext, box: dict[str, Any], watch: Any, frame: dict[str, Any],
-                   seq: int, event: Any) -> str:
+def held_for_fault(ctx: OperatorContext, box: dict[str, Any], waits: Waits, watch: Any,
+                   frame: dict[str, Any], seq: int, event: Any) -> str:
     """``go`` for a good camera frame (after faulty ones, with a ``resumed`` event); ``held``
     for a faulty one (topnav.perception.sensors: no motion, and the next frame came); ``end`` once
     the
@@ -302,11 +351,11 @@ def held_for_fault(ctx: OperatorContext, box: dict[str, Any], watch: Any, frame:
         event(seq, "stopped", reason=f"{fault} for {watch.faulty} frames")
         return "end"
     command(ctx, seq, NO_MOTION)
-    return "held" if next_frame(ctx, box, seq, event, NO_MOTION) else "end"
+    return "held" if next_frame(ctx, box, waits, seq, event, NO_MOTION) else "end"
 
 
-def navigate(ctx: OperatorContext, box: dict[str, Any], embeddings: Any, graph: Any,
-             seq: int, event: Any, ask: Any) -> None:
+def navigate(ctx: OperatorContext, box: dict[str, Any], waits: Waits, embeddings: Any,
+             graph: Any, seq: int, event: Any, ask: Any) -> None:
     """The autonomous loop (A4 + A5) until the mission finishes or stops."""
     from topnav.navigation.mission import Mission
     from topnav.navigation.navigator import FrameInputs
@@ -327,12 +376,13 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], embeddings: Any, graph: 
         active = mission.active_keyframe
         if not localizing:
             ask(seq, active)
-        got = frame_inputs(ctx, box, LOCALIZING_INPUTS if localizing else NAVIGATION_INPUTS,
+        got = frame_inputs(ctx, box, waits,
+                           LOCALIZING_INPUTS if localizing else NAVIGATION_INPUTS,
                            seq, event, (lambda: None) if localizing else
                            functools.partial(ask, seq, active))
         if got is None:
             return
-        state = held_for_fault(ctx, box, watch, got["frame"], seq, event)
+        state = held_for_fault(ctx, box, waits, watch, got["frame"], seq, event)
         if state == "end":
             return
         if state == "held":
@@ -370,14 +420,14 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], embeddings: Any, graph: 
                   path_final=mission.path, removed_edges=mission.removed_edges)
             return
         command(ctx, seq, decision.command)
-        if not next_frame(ctx, box, seq, event, decision.command):
+        if not next_frame(ctx, box, waits, seq, event, decision.command):
             return
         seq += 1
     event(seq, "stopped", reason=f"max_steps {p['max_steps']} reached")
 
 
-def retrace(ctx: OperatorContext, box: dict[str, Any], keyframes: int, seq: int, event: Any,
-            ask: Any) -> None:
+def retrace(ctx: OperatorContext, box: dict[str, Any], waits: Waits, keyframes: int, seq: int,
+            event: Any, ask: Any) -> None:
     """Manual path retracing (4.1.3): each frame's label (the expert's or a human's, over the
     bus) is executed and becomes a training row with the frame's registration."""
     from topnav.navigation.policy import write_dataset
@@ -393,7 +443,7 @@ def retrace(ctx: OperatorContext, box: dict[str, Any], keyframes: int, seq: int,
             ask(seq, active)
             # The expert labels each frame at once (its label is an input like the others);
             # a human takes up to label_timeout_s.
-            got = frame_inputs(ctx, box, ("registration",) if human else
+            got = frame_inputs(ctx, box, waits, ("registration",) if human else
                                ("registration", "label"), seq, event,
                                functools.partial(ask, seq, active))
             if got is None:
@@ -417,9 +467,9 @@ def retrace(ctx: OperatorContext, box: dict[str, Any], keyframes: int, seq: int,
                 return
             if not human:
                 command(ctx, seq, out.command)
-                if not next_frame(ctx, box, seq, event, out.command):
+                if not next_frame(ctx, box, waits, seq, event, out.command):
                     return
-            elif not frame_inputs(ctx, box, ("next",), seq + 1, event, lambda: None):
+            elif not frame_inputs(ctx, box, waits, ("next",), seq + 1, event, lambda: None):
                 return  # the human's command went to the camera directly
             seq += 1
         event(seq, "stopped", reason=f"max_steps {p['max_steps']} reached")

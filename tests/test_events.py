@@ -34,8 +34,9 @@ EXAMPLES = {
                   "path_final": [3, 17], "removed_edges": [[4, 9]]},
                  ["finished at keyframe 17"]),
     "stopped": ({"reason": "max_steps 3000 reached"}, ["stopped: max_steps 3000 reached"]),
-    "stale": ({"inputs": ["registration", "policy"], "deadline_s": 0.5},
-              ["waiting (no motion): registration, policy late", "0.5 s"]),
+    "stale": ({"inputs": ["registration", "policy"], "deadline_s": 1.2, "median_s": 0.548},
+              ["waiting (no motion): registration, policy late", "1.2 s deadline",
+               "usually 0.55 s"]),
     "resumed": ({"after_s": 2.3456}, ["inputs back after 2.3 s"]),
     "sensor_fault": ({"fault": "no contrast", "frames": 50},
                      ["holding still: no contrast (50 frames)"]),
@@ -72,6 +73,10 @@ def test_a_numpy_detail_and_the_other_resumed_and_a_failed_guide() -> None:
         {"seq": 1, "event": "resumed", "detail": {"after_frames": 4}})
     assert "not registered" in describe_event(
         {"seq": 1, "event": "guide", "detail": {"keyframe": 2, "ok": False}})
+    # A first wait has no latency measured yet: the deadline alone.
+    assert describe_event({"seq": 0, "event": "stale", "detail": {
+        "inputs": ["obstacle"], "deadline_s": 10.0, "median_s": None}}) == (
+        "step 0  waiting (no motion): obstacle late over the 10 s deadline")
 
 
 def test_an_event_without_the_detail_its_kind_carries_is_shown_as_it_is() -> None:

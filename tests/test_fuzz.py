@@ -182,7 +182,7 @@ def test_the_planner_survives_every_input_fuzzed(hub, tmp_path: Path):
     # valid pair that follows gets its localization request.
     topo = tiny_map(tmp_path)
     served = hub.start_operator("map", PREFIX, {"path": str(tmp_path / "tiny map")})
-    planner = hub.start_operator("planner", PREFIX, {"goal": 4, "deadline_s": 0.2,
+    planner = hub.start_operator("planner", PREFIX, {"goal": 4, "deadline_first_s": 0.2,
                                                     "stale_timeout_s": 600.0})
     asked: queue.Queue = queue.Queue()
     requests = Inbox(hub.session, f"{PREFIX}/planner/keyframe", "topnav.Keyframe",

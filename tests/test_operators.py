@@ -389,7 +389,8 @@ def test_a_late_input_holds_the_planner_still_until_it_comes(hub, frame, tmp_pat
     topo = tiny_map(tmp_path)
     events, said, inboxes = watch_planner(hub)
     served = hub.start_operator("map", PREFIX, {"path": str(tmp_path / "tiny map")})
-    planner = hub.start_operator("planner", PREFIX, {"goal": 4, "deadline_s": 0.2,
+    # Frame 0 is the planner's first wait: deadline_first_s is its deadline.
+    planner = hub.start_operator("planner", PREFIX, {"goal": 4, "deadline_first_s": 0.2,
                                                     "stale_timeout_s": 30.0})
     try:
         hub.put(f"{PREFIX}/camera/rgbd", rgbd(frame, 0))
@@ -406,6 +407,8 @@ def test_a_late_input_holds_the_planner_still_until_it_comes(hub, frame, tmp_pat
         stale: list[dict] = []
         assert wait_until(lambda: stale.append(seen("stale")) or stale[-1] is not None, 30.0)
         assert stale[-1]["detail"]["inputs"] == ["obstacle"]
+        assert stale[-1]["detail"]["deadline_s"] == 0.2  # the one missed, nothing measured yet
+        assert stale[-1]["detail"]["median_s"] is None
         time.sleep(1.0)  # five deadlines: still nothing asked, nothing driven
         assert said.empty() and planner.poll() is None
         hub.put(f"{PREFIX}/watchdog/obstacle", encode(

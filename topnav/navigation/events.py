@@ -50,8 +50,10 @@ def _text(what: str, d: dict[str, Any]) -> str:
     if what == "stopped":
         return f"stopped: {d.get('reason', '?')}"
     if what == "stale":
+        usual = (f" (usually {d['median_s']:.2f} s)"
+                 if isinstance(d.get("median_s"), (int, float)) else "")
         return (f"waiting (no motion): {', '.join(d['inputs'])} late over the "
-                f"{d['deadline_s']:g} s deadline")
+                f"{d['deadline_s']:g} s deadline{usual}")
     if what == "resumed":
         return (f"inputs back after {d['after_s']:.1f} s: going on" if "after_s" in d
                 else f"the camera is good again after {d['after_frames']} frames")
