@@ -34,6 +34,18 @@ def test_the_map_holds_both_routes_and_edges_between_them(demo) -> None:
     assert topo.graph.graph["eps_visual"] == DEMO_MAP.eps_visual
 
 
+def test_the_demo_registers_with_the_backend_auto_chose_and_its_recording_says_so(
+        demo) -> None:
+    from topnav.perception.backends import resolve_backend
+    from topnav.transport.bus import decode
+
+    used = {decode(payload).get("backend") for _t, payload, _ in iter_messages(
+        demo["row"]["recording"], topics=["*/perception/registration"])}
+    assert used == {resolve_backend("auto")}
+    topo = TopologicalMap.load(demo["out"] / DEMO_MAP.scene / f"map-{DEMO_MAP.scene}")
+    assert topo.graph.graph["feature_backend"] == resolve_backend("auto")
+
+
 def test_an_obstacle_on_the_path_is_recovered_from(demo) -> None:
     row, detail = demo["row"], demo["row"]["detail"]
     causes = [r["cause"] for r in detail["recoveries"]]

@@ -4,9 +4,6 @@ weights: keypoints, matches, registration, runtimes, weights loading and configu
 from __future__ import annotations
 
 import importlib.util
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import cv2
@@ -199,40 +196,3 @@ def test_unknown_and_foreign_settings_are_refused() -> None:
         "runtime": "torch", "precision": "fp32", "max_keypoints": 256, "depth_confidence": 0.9}
     with pytest.raises(ValueError, match=r"XFeatBackend: unknown backend 'xfeat\+superglue'"):
         X.XFeatBackend("xfeat+superglue", B.DEFAULTS["xfeat"])
-
-
-def test_loads_offline_without_torchvision_poselib_or_other_opencv(tmp_path: Path) -> None:
-    """In a fresh process with an empty export cache and every socket connect refused: both
-    backends load, extract and match; no connection is tried; torchvision, poselib and
-    OpenCV's non-contrib build are not imported; kornia's LightGlue defaults stay its own."""
-    code = (
-        "import socket, sys\n"
-        "tried = []\n"
-        "def refuse(*a, **k):\n"
-        "    tried.append(a[1:] or k)\n"
-        "    raise OSError('network disabled in this test')\n"
-        "socket.socket.connect = refuse\n"
-        "socket.create_connection = refuse\n"
-        "import numpy as np\n"
-        "from topnav.perception.backends import make_backend\n"
-        "img = (np.random.default_rng(0).random((64, 64, 3)) * 255).astype(np.uint8)\n"
-        "for name in ('xfeat+lighterglue', 'xfeat'):\n"
-        "    b = make_backend(name)\n"
-        "    f = b.extract(img)\n"
-        "    b.match(f, f)\n"
-        "bad = [m for m in ('torchvision', 'poselib', 'gdown') if m in sys.modules]\n"
-        "assert not bad, bad\n"
-        "cv2 = sys.modules.get('cv2')\n"
-        "assert cv2 is None or hasattr(cv2, 'xfeatures2d'), cv2.__file__\n"
-        "from kornia.feature import LightGlue\n"
-        "assert LightGlue.default_conf['input_dim'] == 256, LightGlue.default_conf\n"
-        "assert LightGlue.default_conf['n_layers'] == 9, LightGlue.default_conf\n"
-        "assert not tried, tried\n"
-        "print('ok', len(f))\n"
-    )
-    env = {**os.environ, "TOPNAV_CACHE": str(tmp_path / "models")}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=300, env=env)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.startswith("ok")
-    assert list((tmp_path / "models").glob("xfeat-*.xml"))

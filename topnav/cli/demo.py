@@ -29,8 +29,9 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--seed", type=int, default=0, help="scene variant seed (default 0)")
     parser.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
     parser.add_argument("--backend", default=DEFAULT_BACKEND,
-                        help=f"registration backend (default {DEFAULT_BACKEND}; with sift "
-                             "the robot no longer gets past the obstacle)")
+                        help=f"registration backend (default {DEFAULT_BACKEND}: the learned one "
+                             "this CPU runs fastest; with sift or xfeat the robot no longer "
+                             "gets past the obstacle)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
     add_video_args(parser)
     add_dataflow_args(parser)

@@ -322,7 +322,7 @@ def write_video(recording: str | os.PathLike[str], out: str | os.PathLike[str],
     matcher = None
     if keyframes is not None and "registration" in ops:
         try:
-            used = next((s.registration["backend"] for s in steps
+            used = next((s.registration["backend"] for s in steps.values()
                          if s.registration and s.registration.get("backend")), None)
             matcher = _Matcher(ops["registration"].get("params", {}), keyframes, used)
         except (ValueError, OSError, RuntimeError) as exc:
