@@ -215,3 +215,17 @@ def test_a_recording_played_into_a_live_run_and_a_second_run_change_nothing(
     for what in ("initial_node", "path_initial", "path_final", "removed_edges"):
         assert row["detail"][what] == here["detail"][what], what
     assert abs(row["goal_distance_m"] - here["goal_distance_m"]) < 0.05
+
+
+def test_a_map_whose_memories_share_no_edge_says_they_are_not_joined(demo, tmp_path) -> None:
+    # The demo's two routes, with a visual threshold no pair between them passes.
+    recordings = sorted(str(p) for p in (demo["out"] / DEMO_MAP.scene).glob("teach-*.mcap"))
+    assert len(recordings) == 2
+    out = topnav("map", "build", *recordings, "--out", str(tmp_path / "apart"),
+                 "--eps-visual", "0.9999", "--eps-select", "0.94", "--backend", "sift",
+                 "--quiet")
+    assert out.returncode == 0, out.stderr
+    warned = [line for line in out.stderr.splitlines() if "not joined" in line]
+    assert len(warned) == 1 and "from memory 0 to 1" in warned[0], out.stderr
+    info = topnav("map", "info", str(tmp_path / "apart")).stdout
+    assert "joined      no" in info and "2 pieces" in info

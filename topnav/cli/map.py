@@ -20,7 +20,25 @@ def format_info(info: dict[str, Any]) -> str:
              "memories"]
     lines += [f"  nodes {m['first_node']:>4}-{m['last_node']:<4} {m['source']}"
               for m in info["memories"]]
+    shape = info["shape"]
+    largest = shape["component_sizes"][0] if shape["component_sizes"] else 0
+    pieces = shape["weak_components"]
+    lines.append(f"components  {shape['components']} strongly connected (largest {largest} "
+                 f"node{'' if largest == 1 else 's'}); {pieces} piece"
+                 f"{'' if pieces == 1 else 's'} in all")
+    lines += [f"  memory {e['from']} -> memory {e['to']}: {e['edges']} edges"
+              for e in shape["edges_between_memories"]]
     return "\n".join(lines)
+
+
+def not_joined(info: dict[str, Any]) -> str | None:
+    """Which memories of the map cannot reach which, in a few words; None when all can."""
+    pairs = info["shape"]["unreachable_memories"]
+    if not pairs:
+        return None
+    shown = ", ".join(f"from memory {a} to {b}" for a, b in pairs[:6])
+    return (f"no path {shown}{', ...' if len(pairs) > 6 else ''} (teach a route that links "
+            "them, or lower --eps-visual)")
 
 
 def main(argv: list[str]) -> int:
@@ -67,11 +85,19 @@ def main(argv: list[str]) -> int:
                                progress=progress_of(args))
             print(json.dumps(result) if args.json else
                   format_info(result) + f"\nwritten     {result['map']} in {result['wall_s']} s")
+            warning = not_joined(result)
+            if warning:
+                print(f"{command}: the memories are not joined: {warning}", file=sys.stderr)
             return 0
         topo = TopologicalMap.load(args.map)
         if args.action == "info":
             summary = topo.summary()
             print(json.dumps(summary) if args.json else format_info(summary))
+            warning = not_joined(summary)
+            if warning and not args.json:
+                print(f"joined      no: {warning}")
+            elif not args.json:
+                print("joined      yes: every memory reaches every other")
             return 0
         from topnav.sim import SCENES
         from topnav.viewers.plots import plot_topological_map

@@ -161,6 +161,35 @@ def add_teach_edges(G: nx.DiGraph, spans: Sequence[Mapping[str, int]],
     return added
 
 
+def map_shape(G: nx.DiGraph, spans: Sequence[Mapping[str, int]]) -> dict[str, Any]:
+    """How a map hangs together: its strongly connected components (largest first; a
+    one-way route is a chain of single nodes), its weakly connected ones (the pieces), the
+    edges from each memory to each other one, and which ordered pairs of memories have no
+    path from the first to the second (``joined``: none). ``spans`` are the memories'
+    ``first_node`` .. ``last_node``."""
+    memory = {n: m for m, s in enumerate(spans)
+              for n in range(int(s["first_node"]), int(s["last_node"]) + 1)}
+    sizes = sorted((len(c) for c in nx.strongly_connected_components(G)), reverse=True)
+    between: dict[tuple[int, int], int] = {}
+    for u, v in G.edges:
+        a, b = memory.get(u), memory.get(v)
+        if a is not None and b is not None and a != b:
+            between[a, b] = between.get(a, 0) + 1
+    reach: dict[int, set[int]] = {}
+    for m, s in enumerate(spans):
+        seen: set[int] = set()
+        for n in range(int(s["first_node"]), int(s["last_node"]) + 1):
+            if n not in seen:
+                seen |= nx.descendants(G, n) | {n}
+        reach[m] = {memory[n] for n in seen if n in memory}
+    unreachable = [[a, b] for a in reach for b in reach if a != b and b not in reach[a]]
+    return {"components": len(sizes), "component_sizes": sizes[:10],
+            "weak_components": nx.number_weakly_connected_components(G) if len(G) else 0,
+            "edges_between_memories": [{"from": a, "to": b, "edges": n}
+                                       for (a, b), n in sorted(between.items())],
+            "unreachable_memories": unreachable, "joined": not unreachable}
+
+
 def _jsonable(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         return value.tolist()
@@ -196,7 +225,8 @@ class TopologicalMap:
         return {"nodes": self.graph.number_of_nodes(), "edges": self.graph.number_of_edges(),
                 "memories": self.memories, "thresholds": thresholds,
                 "backend": self.graph.graph.get("feature_backend"),
-                "embedder": self.keyframes.meta.get("embedder")}
+                "embedder": self.keyframes.meta.get("embedder"),
+                "shape": map_shape(self.graph, self.memories)}
 
     def save(self, directory: PathLike) -> Path:
         """Write the keyframes, then ``graph.json`` naming their save; returns the directory."""
