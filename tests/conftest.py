@@ -13,6 +13,7 @@ from typing import Any
 
 import pytest
 
+from topnav.perception.backends import FAST_BACKEND
 from topnav.transport.bus import free_loopback_endpoint, open_session
 from topnav.transport.dataflow import with_overrides
 from topnav.transport.runtime import RUN_ENV, wait_alive
@@ -112,9 +113,11 @@ def demo(tmp_path_factory) -> dict:
     from topnav.scenarios import DEMO_TASK, run_task
     from topnav.transport.dataflow import load_dataflow
 
+    # The fastest backend that passes the demo: these tests are about the graph, not a backend.
     flow = with_overrides(load_dataflow(ROOT / "dataflow.yaml"), {
         "zenoh.endpoint": free_endpoint(),
         "policy.model": str(ROOT / "models" / "navigator.npz"),
+        "registration.backend": FAST_BACKEND,
     })
     out = tmp_path_factory.mktemp("demo")
     return {"out": out, "row": run_task(flow, DEMO_TASK, out)}

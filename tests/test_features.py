@@ -275,9 +275,10 @@ def test_backend_settings_leave_defaults_and_refuse_what_opencv_lacks() -> None:
 
 
 def test_auto_is_the_backend_the_cpu_runs_fastest() -> None:
-    """``auto``: DISK + LightGlue with native bf16 or on a GPU, XFeat + LighterGlue on AVX2
-    alone (README, "Perception speed"); resolved wherever a backend is named."""
-    assert B.choose_backend(isa=["avx2", "fma"]) == "xfeat+lighterglue"
+    """``auto``: per CPU class and device (README, "Perception speed": DISK + LightGlue
+    everywhere today, XFeat + LighterGlue lost repeat routes); resolved wherever a backend is
+    named."""
+    assert B.choose_backend(isa=["avx2", "fma"]) == B.AVX2_BACKEND
     assert B.choose_backend(isa=["avx2", "avx512f", "avx512_bf16"]) == "disk+lightglue"
     assert B.choose_backend(isa=["avx2", "amx_tile", "amx_bf16"]) == "disk+lightglue"
     assert B.choose_backend("cuda", isa=["avx2"]) == "disk+lightglue"

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from topnav.mapping.topomap import TopologicalMap
+from topnav.perception.backends import FAST_BACKEND
 from topnav.scenarios import DEMO_MAP, DEMO_TASK
 from topnav.transport.dataflow import with_overrides
 from topnav.transport.recording import iter_messages
@@ -34,16 +35,14 @@ def test_the_map_holds_both_routes_and_edges_between_them(demo) -> None:
     assert topo.graph.graph["eps_visual"] == DEMO_MAP.eps_visual
 
 
-def test_the_demo_registers_with_the_backend_auto_chose_and_its_recording_says_so(
-        demo) -> None:
-    from topnav.perception.backends import resolve_backend
+def test_the_demo_recording_and_map_name_the_backend_that_made_them(demo) -> None:
     from topnav.transport.bus import decode
 
     used = {decode(payload).get("backend") for _t, payload, _ in iter_messages(
         demo["row"]["recording"], topics=["*/perception/registration"])}
-    assert used == {resolve_backend("auto")}
+    assert used == {FAST_BACKEND}
     topo = TopologicalMap.load(demo["out"] / DEMO_MAP.scene / f"map-{DEMO_MAP.scene}")
-    assert topo.graph.graph["feature_backend"] == resolve_backend("auto")
+    assert topo.graph.graph["feature_backend"] == FAST_BACKEND
 
 
 def test_an_obstacle_on_the_path_is_recovered_from(demo) -> None:
@@ -135,7 +134,7 @@ def test_the_demo_run_replayed_differs_nowhere_and_a_stricter_eps_nav_shows_wher
     from topnav.transport.dataflow import load_dataflow
 
     flow = with_overrides(load_dataflow(ROOT / "dataflow.yaml"),
-        {"zenoh.endpoint": free_endpoint()})
+        {"zenoh.endpoint": free_endpoint(), "registration.backend": FAST_BACKEND})
     recording = Path(demo["row"]["recording"])
     same = replay(flow, recording)
     assert same["differences"] == [], same["differences"][:5]
@@ -175,7 +174,8 @@ def test_a_recording_played_into_a_live_run_and_a_second_run_change_nothing(
     endpoint = free_endpoint()
     flow = with_overrides(load_dataflow(ROOT / "dataflow.yaml"), {
         "zenoh.endpoint": endpoint, "robot": "live-test",
-        "policy.model": str(ROOT / "models" / "navigator.npz")})
+        "policy.model": str(ROOT / "models" / "navigator.npz"),
+        "registration.backend": FAST_BACKEND})
     (tmp_path / DEMO_MAP.scene).symlink_to(demo["out"] / DEMO_MAP.scene)
     seen: dict = {}
 

@@ -28,9 +28,15 @@ DEFAULT_BACKEND = AUTO
 # little more accurate on the registration bench and as fast, but lost two of the seven
 # repeat routes (README, "Perception speed").
 BF16_BACKEND = "disk+lightglue"
-# Elsewhere (AVX2 alone: most laptops and cloud CPUs): XFeat + LighterGlue, made for CPUs;
-# DISK's U-Net in fp32 took 420-550 ms a frame on a 2-core AVX2 EPYC (README).
-AVX2_BACKEND = "xfeat+lighterglue"
+# Elsewhere (AVX2 alone: most laptops and cloud CPUs) still DISK + LightGlue, in fp32. XFeat
+# + LighterGlue steps 3.6x faster there (104 against 386 ms on a 2-core AVX2 EPYC, 1.1x
+# SIFT) and passes the demo, but lost 3 of the 7 repeat routes (apartment/right and both
+# house routes, with 512 and with 1024 keypoints; DISK keeps 7 of 7): README, "Perception
+# speed". It is the fast choice to name (registration.backend), not yet the default.
+AVX2_BACKEND = "disk+lightglue"
+# The fastest backend that passes the demo (its obstacle and relocalizations) on an AVX2
+# CPU: what end-to-end tests that are not about a backend run with.
+FAST_BACKEND = "xfeat+lighterglue"
 
 # Default configuration of each backend; `make_backend(name, config)` overrides keys.
 DEFAULTS: dict[str, dict[str, Any]] = {
