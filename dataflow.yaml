@@ -45,8 +45,8 @@ operators:
     params: {model: efficientnet-lite0}
   registration:
     machine: local
-    params: {backend: auto, mode: robust}   # auto: the learned backend this CPU runs fastest
-                                            # (topnav.perception.backends); or sift, xfeat, ...
+    params: {backend: auto, mode: robust}   # auto: per CPU class (disk+lightglue today);
+                                            # xfeat+lighterglue is the fast one, or sift, ...
   policy:
     machine: local
     params: {model: models/navigator.npz}
