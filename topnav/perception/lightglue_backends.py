@@ -127,6 +127,13 @@ def _load_lightglue(features: str, path: Path, config: dict[str, Any]) -> Any:
         width_confidence=float(config["width_confidence"]),
     )
     state = torch.load(path, map_location="cpu", weights_only=True)
+    return load_lightglue_state(lightglue, state, f"{path} (LightGlue for {features})")
+
+
+def load_lightglue_state(lightglue: Any, state: dict[str, Any], what: str) -> Any:
+    """``lightglue`` (kornia's) with the weights ``state`` of cvg/LightGlue's layout (its
+    layer names renamed to kornia's), eval mode; ValueError naming ``what`` for weights that
+    do not fit."""
     for i in range(lightglue.conf.n_layers):
         state = {
             k.replace(f"self_attn.{i}.", f"transformers.{i}.self_attn.")
@@ -139,10 +146,8 @@ def _load_lightglue(features: str, path: Path, config: dict[str, Any]) -> Any:
     # confidence_thresholds is a buffer LightGlue derives itself; anything else must match.
     missing = [k for k in result.missing_keys if k != "confidence_thresholds"]
     if missing or result.unexpected_keys:
-        raise RuntimeError(
-            f"{path} does not fit kornia's LightGlue for {features}: missing {missing}, "
-            f"unexpected {result.unexpected_keys}"
-        )
+        raise ValueError(f"{what} does not fit kornia's LightGlue: missing {missing}, "
+                         f"unexpected {result.unexpected_keys}")
     return lightglue.eval()
 
 
