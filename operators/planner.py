@@ -3,8 +3,7 @@
 Per frame it gathers (under one deadline for them all) the frame's embedding,
 registration, policy proposal and obstacle report, asks the mission state machine
 (topnav.navigation.mission: localization, Dijkstra, the A5 navigator, relocalization) what to do,
-and
-publishes ``planner/keyframe`` for the next frame, then ``cmd/action`` and ``planner/event``.
+and publishes ``planner/keyframe`` for the next frame, then ``cmd/action`` and ``planner/event``.
 
 **Deadlines.** Each kind of wait (a navigation frame's inputs, a localizing frame's, the
 next frame, a retrace's) has its own deadline, which follows how long that wait took on the
@@ -337,8 +336,7 @@ def held_for_fault(ctx: OperatorContext, box: dict[str, Any], waits: Waits, watc
                    frame: dict[str, Any], seq: int, event: Any) -> str:
     """``go`` for a good camera frame (after faulty ones, with a ``resumed`` event); ``held``
     for a faulty one (topnav.perception.sensors: no motion, and the next frame came); ``end`` once
-    the
-    fault has lasted ``watch.max_frames`` or the next frame did not come (``stopped``)."""
+    the fault has lasted ``watch.max_frames`` or the next frame did not come (``stopped``)."""
     before = watch.faulty
     fault = watch.check(frame)
     if fault is None:

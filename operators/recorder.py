@@ -7,14 +7,12 @@
 fields (the default names the file by its start time). The file is written as
 ``PATH.part`` and renamed to ``PATH`` when SIGINT/SIGTERM finalises it; a killed
 recorder leaves ``PATH.part`` readable up to its last chunk (topnav/transport/recording.py).
-Restarted
-(by its supervisor), it keeps that part as a segment; every recorder first asks the publishers
-for what they still hold of the last ``history_s`` seconds: after a crash, what the killed one
-had not written yet and what was published while none ran (minus what the segments hold).
+Restarted (by its supervisor), it keeps that part as a segment; every recorder first asks the
+publishers for what they still hold of the last ``history_s`` seconds: after a crash, what the
+killed one had not written yet and what was published while none ran (minus what the segments hold).
 Zenoh's callback only queues a sample; a writer thread compresses and writes
 (topnav.transport.recording.QueuedRecorder), and what a full queue drops, or the bus never
-delivered, is
-counted into the file.
+delivered, is counted into the file.
 """
 
 from __future__ import annotations

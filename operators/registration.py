@@ -38,10 +38,10 @@ log = logging.getLogger("topnav.registration")
 # Two threads: registration is the loop's longest stage, and the embedding operator (one
 # thread) is done long before it. Measured on 2 cores, `topnav bench loop --env room`:
 # DISK + LightGlue registration median 267 ms with one thread, 200 ms with two.
-# runtime and precision go to a learned backend (topnav.perception.inference), max_keypoints to any
-# (0: the
-# backend's default), depth_confidence to LightGlue's early stop (0: the backend's default, -1:
-# none); device cuda runs a learned one on a GPU (the OpenCV backends are CPU).
+# runtime and precision go to a learned backend (topnav.perception.inference), max_keypoints
+# to any (0: the backend's default), depth_confidence to LightGlue's early stop (0: the
+# backend's default, -1: none); device cuda runs a learned one on a GPU (the OpenCV backends
+# are CPU).
 PARAMS = {"backend": DEFAULT_BACKEND, "mode": "robust", "seed": 0, "frame_timeout_s": 5.0,
           "threads": 2, "max_pending": 8, "device": "cpu", "runtime": "auto",
           "precision": "auto", "max_keypoints": 0, "depth_confidence": 0.0}

@@ -1,6 +1,5 @@
 """The planner's events as lines for people (topnav.navigation.events): one test per event kind,
-with
-the details the planner, navigator and mission put in them."""
+with the details the planner, navigator and mission put in them."""
 
 from __future__ import annotations
 

@@ -1,6 +1,5 @@
 """What the robot sees, in Foxglove (topnav.viewers.foxglove_view): `topnav view` on a real teach
-and
-navigate run, read by a client speaking the Foxglove WebSocket protocol; `topnav export
+and navigate run, read by a client speaking the Foxglove WebSocket protocol; `topnav export
 --foxglove` read back by the official MCAP reader; `topnav play --foxglove` seeking."""
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Optimised inference (topnav.perception.inference): the runtimes agree with eager float32,
-exports are
-cached by weights and rebuilt when damaged, and settings that cannot run are refused."""
+exports are cached by weights and rebuilt when damaged, and settings that cannot run are
+refused."""
 
 from __future__ import annotations
 

@@ -79,8 +79,8 @@ def write_run_video(recording: Any, progress: Progress) -> str:
 
 
 def warn_left_out(video: dict[str, Any]) -> None:
-    """One stderr line per part of a video that :func:`topnav.viewers.video.write_video` left
-    out."""
+    """One stderr line per part of a video that :func:`topnav.viewers.video.write_video`
+    left out."""
     for what in video["left_out"]:
         print(f"topnav video: left out {what}", file=sys.stderr)
 

@@ -8,10 +8,9 @@ means "from keyframe i the robot can drive to keyframe j". For every ordered pai
 2. ``relative_pose_fn(i, j)`` returns the pose of keyframe ``j`` seen from keyframe ``i``: the
    registration with keyframe i as the *observed* frame and keyframe j as the *keyframe*, i.e.
    ``T_j_i`` in the ``T_key_obs`` convention of topnav.perception.geometry. Its ``ahead`` is how
-   far j lies
-   in front of i and ``lateral`` the rest of the offset. With ``symmetric=True`` each unordered
-   pair is registered once and ``T_i_j`` is the inverse of ``T_j_i`` (half the registrations;
-   A3 literally registers both orders);
+   far j lies in front of i and ``lateral`` the rest of the offset. With ``symmetric=True``
+   each unordered pair is registered once and ``T_i_j`` is the inverse of ``T_j_i`` (half the
+   registrations; A3 literally registers both orders);
 3. geometric criteria (4.2.2): the registration is ok, ``ahead > eps_z`` (backward constraint)
    and ``lateral / ahead < eps_lateral`` (lateral constraint).
 

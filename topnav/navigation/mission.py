@@ -1,7 +1,6 @@
 """One navigation task, start to goal, as a pure state machine: localize (A4), plan (Dijkstra),
 follow and recover (A5, :class:`topnav.navigation.navigator.Navigator`), and relocalize when
-recovery
-runs out.
+recovery runs out.
 
 The caller (the planner operator) feeds it one frame at a time. While :attr:`Mission.localizing`
 it asks :meth:`candidates` which keyframes to register the frame against and hands the
@@ -32,8 +31,7 @@ reachable. A keyframe beyond A3's unicycle limit, ``lateral > max_lateral_ratio 
 d_step`` (``eps_lateral``; None: A4's cost alone, see topnav.navigation.localize), costs
 ``accept_cost`` more: it is taken only after looking around, when nothing drivable showed
 up. A goal the robot has passed (:func:`topnav.navigation.navigator.passed_goal`) is not a
-localization.
-The robot never moves forward without a registration to follow.
+localization. The robot never moves forward without a registration to follow.
 """
 
 from __future__ import annotations

@@ -4,8 +4,7 @@
   reference ``memory_index`` (kept in the file, not used for training). ``x, y, z`` is the
   translation ``t`` of ``T_key_obs`` and ``q`` its Hamilton quaternion (w first), exactly the
   vector of ``RelativePose.as_vector()`` (see topnav.perception.geometry for the convention).
-  ``finish``
-  rows mark the end of a retrace and are dropped on load (paper 4.1.3).
+  ``finish`` rows mark the end of a retrace and are dropped on load (paper 4.1.3).
 - Training: stratified 80/20 split with a seed, StandardScaler fitted on the training split
   only, MLPClassifier (100, 50) with max_iter 1500 over activation {tanh, relu} x solver
   {adam, sgd}; the grid point with the best weighted F1 on the test split is chosen (ties: the

@@ -36,8 +36,8 @@ from topnav.params import IMAGE_SIZE
 EMBEDDERS: tuple[str, ...] = ("efficientnet-lite0", "resnet50")
 
 # How the network runs (topnav.perception.inference). fp32, not auto: bf16 embeddings fall to
-# cosine 0.9987
-# of the float32 ones on room frames, and the similarity thresholds are read to 0.01.
+# cosine 0.9987 of the float32 ones on room frames, and the similarity thresholds are read
+# to 0.01.
 RUNTIME = "auto"
 PRECISION = "fp32"
 

@@ -10,8 +10,7 @@ Weights are found offline (:func:`find_lightglue_weights`), never downloaded: ko
 
 The extractor's dense network (DISK's U-Net, ALIKED's backbone) runs under the backend's
 ``runtime`` (:mod:`topnav.perception.inference`); keypoint selection, descriptor sampling and
-LightGlue
-run in torch, LightGlue at ``precision`` too (its early exit cannot be exported: under
+LightGlue run in torch, LightGlue at ``precision`` too (its early exit cannot be exported: under
 OpenVINO it ran slower than in torch, see the README's stage table).
 """
 

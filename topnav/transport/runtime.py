@@ -181,8 +181,7 @@ class OperatorContext:
 
     def inbox(self, name: str, kind: str, **options: Any) -> Inbox:
         """Subscribe to ``prefix/name`` (see :class:`topnav.transport.bus.Inbox`), this run's
-        messages
-        only; counted in stats."""
+        messages only; counted in stats."""
         inbox = Inbox(self.session, self.key(name), kind, run=self.run or None, **options)
         self._inboxes.append(inbox)
         return inbox

@@ -1,8 +1,7 @@
 """What the robot sees, in Foxglove: topnav's messages as Foxglove schemas, one topic layout.
 
 :class:`FoxgloveView` turns decoded messages (``topnav.transport.bus.decode``) into Foxglove
-messages on
-the channels of one ``foxglove.Context``. Three uses share it: the live bridge
+messages on the channels of one ``foxglove.Context``. Three uses share it: the live bridge
 (:class:`LiveBridge`, ``topnav view``), the offline export (:func:`export`, ``topnav export
 --foxglove``) and the recording player (:class:`RecordingPlayer`, ``topnav play --foxglove``).
 
