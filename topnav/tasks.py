@@ -35,7 +35,7 @@ from topnav.perception.backends import AUTO, DEFAULT_BACKEND, describe_backend, 
 from topnav.progress import QUIET, Progress, advance
 from topnav.transport.bus import EVENT_KEY, FRAME_KEY, Inbox, map_name, open_session
 from topnav.transport.dataflow import DEFAULT_MACHINE, Dataflow, Supervisor, with_params
-from topnav.transport.dataflow.loading import operator_defaults
+from topnav.transport.dataflow.loading import operator_params
 from topnav.transport.recording import recorded_frames
 from topnav.transport.runtime import alive_key
 
@@ -287,12 +287,10 @@ def _events(session: Any, flow: Dataflow) -> tuple[queue.Queue, Inbox]:
 def registration_text(flow: Dataflow) -> str:
     """How the flow's registration runs (``auto`` resolved), as one line for people: on this
     machine's CPU, unless the file puts the operator on another machine."""
-    from topnav.transport.runtime import resolve_params
-
-    p = resolve_params("registration", operator_defaults("registration"),
-                       flow.operators["registration"].params)
-    if flow.operators["registration"].machine != DEFAULT_MACHINE and p["backend"] == AUTO:
-        return f"auto, chosen on machine {flow.operators['registration'].machine}"
+    registration = flow.operators["registration"]
+    p = operator_params("registration", registration.params)
+    if registration.machine != DEFAULT_MACHINE and p["backend"] == AUTO:
+        return f"auto, chosen on machine {registration.machine}"
     return describe_backend(p["backend"], p["runtime"], p["precision"], p["device"])
 
 

@@ -224,10 +224,9 @@ class _Matcher:
         the run's machine); else the run's parameter, resolved here."""
         from topnav.perception.backends import resolve_backend
         from topnav.perception.registration import Registrar
-        from topnav.transport.dataflow.loading import operator_defaults
-        from topnav.transport.runtime import resolve_params
+        from topnav.transport.dataflow.loading import operator_params
 
-        p = resolve_params("registration", operator_defaults("registration"), params)
+        p = operator_params("registration", params)
         self.backend = used or resolve_backend(p["backend"], p["device"])
         self.registrar = Registrar(self.backend, mode=p["mode"], seed=p["seed"])
         self.keyframes = keyframes

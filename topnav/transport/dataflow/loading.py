@@ -31,6 +31,7 @@ from topnav.transport.runtime import (
     ParameterError,
     coerce_param,
     parse_set,
+    resolve_params,
 )
 
 VERSION = 1
@@ -497,11 +498,11 @@ def _module_params(module: str) -> tuple[dict[str, Any], tuple[str, ...]] | str:
     return result
 
 
-def operator_defaults(name: str) -> dict[str, Any]:
-    """The parameter defaults (``PARAMS``) of the built-in operator ``name``; DataflowError
-    when its module cannot be read. For readers of a recorded run (the video), whose file
-    names only the parameters it set."""
+def operator_params(name: str, given: Mapping[str, Any]) -> dict[str, Any]:
+    """The built-in operator ``name``'s parameters as it runs them: its defaults (``PARAMS``)
+    with ``given`` over them (what a dataflow file or a recording names: only what it set);
+    DataflowError when its module cannot be read, ParameterError for a name it does not take."""
     loaded = _module_params(f"{OPERATOR_PACKAGE}.{name}")
     if isinstance(loaded, str):
         raise DataflowError(f"{OPERATOR_PACKAGE}.{name}", [loaded])
-    return dict(loaded[0])
+    return resolve_params(name, loaded[0], given)
