@@ -45,8 +45,8 @@ operators:
     params: {model: efficientnet-lite0}
   registration:
     machine: local
-    params: {backend: auto, mode: robust}   # auto: per CPU class (disk+lightglue today);
-                                            # xfeat+lighterglue is the fast one, or sift, ...
+    params: {backend: auto, mode: robust}   # auto: per CPU class (xfeat+lighterglue without
+                                            # native bf16, disk+lightglue with it or a GPU)
   policy:
     machine: local
     params: {model: models/navigator.npz}
@@ -72,3 +72,7 @@ operators:
   recorded_camera:                  # `topnav replay`: a recording's frames in the camera's place
     machine: local
     autostart: false
+  ros2_bridge:                      # a ROS 2 robot in the camera's place (`navigate --ros2`);
+    machine: local                  # runs in .venv-ros2 (bash scripts/setup-ros2.sh)
+    autostart: false
+    params: {}                      # topics, speed limits: operators/ros2_bridge.py PARAMS

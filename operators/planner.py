@@ -105,6 +105,10 @@ PARAMS = {
     "deadline_ceiling_s": 1.2,
     "deadline_first_s": 10.0,
     "deadline_window": 15,  # frames; about 10 s of a DISK + LightGlue run
+    # The longest a commanded step takes to drive (s), added to the next frame's ceiling: 0
+    # for the sim camera, which moves at once; a ROS 2 base drives 0.25 m under speed and
+    # acceleration limits (ros2_bridge: about 1.3 s at 0.25 m/s, then it settles).
+    "motion_s": 0.0,
     "stale_timeout_s": 60.0,  # stale this long: stop
     "label_timeout_s": 600.0,  # teleop driver: the most a human may take over one label
     "startup_timeout_s": 120.0,
@@ -296,14 +300,20 @@ Waits = defaultdict[tuple[str, ...], LatencyDeadline]
 def deadlines(p: dict[str, Any]) -> Waits:
     """A deadline per kind of wait (its inputs' names), from the planner's parameters;
     SetupError for parameters no deadline can have."""
-    make = functools.partial(LatencyDeadline, p["deadline_factor"], p["deadline_floor_s"],
-                             p["deadline_ceiling_s"], p["deadline_first_s"],
-                             p["deadline_window"])
+    def make(motion_s: float = 0.0) -> LatencyDeadline:
+        return LatencyDeadline(p["deadline_factor"], p["deadline_floor_s"] + motion_s,
+                               p["deadline_ceiling_s"] + motion_s, p["deadline_first_s"],
+                               p["deadline_window"])
+
+    if not p["motion_s"] >= 0:
+        raise SetupError(f"planner: motion_s {p['motion_s']!r}: expected seconds >= 0")
     try:
         make()
     except ValueError as exc:
         raise SetupError(f"planner: {exc}") from None
-    return defaultdict(make)
+    waits: Waits = defaultdict(make)
+    waits[("next",)] = make(p["motion_s"])  # the frame after a command waits for the motion
+    return waits
 
 
 def frame_inputs(ctx: OperatorContext, box: dict[str, Any], waits: Waits,

@@ -1,9 +1,12 @@
 #!/usr/bin/env bash
-# Run the linters (ruff, the import contracts) and the whole test suite in .venv (made on
-# first use).
+# Run the linters (ruff, the import contracts) and the whole test suite: the base suite in
+# .venv, then the ROS 2 tests (tests/ros2: real rclpy nodes) in .venv-ros2 (both made on
+# first use). Arguments go to the base suite's pytest.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 .venv/bin/ruff check .
 bash scripts/lint-imports.sh
-exec .venv/bin/python -m pytest -q "$@"
+.venv/bin/python -m pytest -q "$@"
+bash scripts/setup-ros2.sh
+exec .venv-ros2/bin/python -m pytest -q tests/ros2

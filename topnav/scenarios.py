@@ -198,13 +198,14 @@ def start_pose(topo: Any, routes: tuple[str, ...], task: Task, seed: int
 
 def run_task(flow: Dataflow, task: Task, out: Path, seed: int = 0,
              progress: Progress = QUIET, spec: SceneMap | None = None,
-             stem: str | None = None) -> dict[str, Any]:
+             stem: str | None = None, robot: str = "sim") -> dict[str, Any]:
     """Teach the map (once) on scene variant ``seed``, then run ``task`` through the
     operator graph; returns the row of the paper's Table 2, the success and the navigation's
     details, and writes ``out/STEM.mcap`` and ``out/STEM.png``.
 
     ``spec``: the map (default: the demo's for the demo task, else the scene's SCENE_MAPS
-    entry); ``stem`` default ``taskN-SCENE``.
+    entry); ``stem`` default ``taskN-SCENE``; ``robot``: what navigates
+    (:data:`topnav.tasks.ROBOTS`; the teaching is always the sim camera's).
     """
     from topnav.mapping.topomap import TopologicalMap
     from topnav.tasks import navigate, repeat
@@ -235,7 +236,7 @@ def run_task(flow: Dataflow, task: Task, out: Path, seed: int = 0,
         reason = result["detail"].get("reason", "")
     else:
         result = navigate(task_flow, task.scene, Path(summary["map"]), goal, start, seed=seed,
-                          recording=recording, progress=progress, edits=edits)
+                          recording=recording, progress=progress, edits=edits, robot=robot)
         plot_navigation(task.scene, seed, topo.graph, result, png,
                         obstacles=edits["obstacles"], changes=edits["changes"],
                         title=f"task {task.number}: {task.scene}, {task.what}")

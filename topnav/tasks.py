@@ -332,20 +332,52 @@ def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
                  edits: dict[str, list[list[float]]] | None = None,
                  expert: dict[str, Any] | None = None, route: bool = False,
                  during: Callable[[Any, Any, list[dict[str, Any]]], None] | None = None,
-                 goal_xy: Any = None) -> tuple[list[dict[str, Any]], Trajectory]:
+                 goal_xy: Any = None, robot: str = "sim", ground_truth_topic: str = ""
+                 ) -> tuple[list[dict[str, Any]], Trajectory]:
     """Run ``operators`` (the map operator serving ``map_path`` besides, as one route with
     ``route``) until the planner finishes or stops; the planner's events of this run and the
     trajectory. ``during(supervisor, session, events)`` is called while it runs (a fault
     bench's hand). Progress: the events as lines, and a bar of the steps with the active
     node, the distance to ``goal_xy`` (ground truth, where the sim gives it) and the
-    recoveries so far."""
+    recoveries so far.
+
+    ``robot`` (:data:`ROBOTS`): ``sim``, the camera operator's pybullet world; ``ros2``, a
+    ROS 2 robot already running, through the ``ros2_bridge`` operator; ``ros2-sim``, the
+    ROS 2 sim robot (``topnav ros2 sim``) started here for this run on a ROS_DOMAIN_ID of
+    its own, its ground truth (``ground_truth_topic`` of a ROS 2 robot) scoring the run."""
+    if robot not in ROBOTS:
+        raise TaskError(f"robot {robot!r}: expected one of {', '.join(ROBOTS)}")
+    if robot == "ros2-sim":
+        from topnav.ros2 import environment as ros
+        from topnav.ros2 import topics
+
+        domain_id = ros.free_domain_id()
+        with ros.sim_robot(scene, seed, start, edits, domain_id, log_dir / "ros2-sim.log"), \
+                ros.domain(domain_id):
+            return _run_planner(flow, operators, scene, seed, start, recording, log_dir,
+                                timeout_s, progress, map_path, planner, what, edits, expert,
+                                route, during, goal_xy, robot="ros2",
+                                ground_truth_topic=topics.GROUND_TRUTH)
     run = uuid.uuid4().hex[:12]
     name = map_name(str(map_path))
     operators = ["map", *operators]
-    camera = {"scene": scene, "seed": seed, "start": list(start),
-              "wait_for": [*operators, OBSERVER], "state": str(log_dir / "camera-state.json"),
-              **(edits or {})}
-    params = {"camera": camera, "map": {"path": str(map_path), "name": name, "route": route},
+    state = {"wait_for": [*operators, OBSERVER], "state": str(log_dir / "camera-state.json")}
+    if robot == "sim":
+        source = "camera"
+        camera = {"scene": scene, "seed": seed, "start": list(start), **state, **(edits or {})}
+    else:
+        from topnav.ros2.motion import MotionLimits, step_duration_s
+
+        source = "ros2_bridge"
+        camera = {**state, "ground_truth_topic": ground_truth_topic}
+        bridge = flow.operators["ros2_bridge"].params
+        limits = MotionLimits(**{k: bridge[k] for k in ("max_linear", "max_angular",
+                                                        "linear_accel", "angular_accel")
+                                 if k in bridge})
+        # The frame after a command waits for the base to drive it: twice the step's ideal
+        # duration covers the slow creep onto the target and the settling.
+        planner = {"motion_s": round(2 * step_duration_s(limits), 2), **planner}
+    params = {source: camera, "map": {"path": str(map_path), "name": name, "route": route},
               "planner": {"map": name, **planner}}
     if expert is not None:
         params["expert"] = expert
@@ -355,7 +387,7 @@ def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
         camera["wait_for"] = [*operators, OBSERVER]
     flow = with_params(flow, **params)
     progress(f"{what}: registration {registration_text(flow)}")
-    with running(flow, [*operators, "camera"], log_dir, run) as (sup, session):
+    with running(flow, [*operators, source], log_dir, run) as (sup, session):
         events, inbox = _events(session, flow)
         traj = Trajectory(session, flow, run)
         ready = observer_ready(session, flow)
@@ -502,9 +534,10 @@ def navigate(flow: Dataflow, scene: str, map_dir: Path, goal: int,
              progress: Progress = QUIET,
              edits: dict[str, list[list[float]]] | None = None,
              during: Callable[[Any, Any, list[dict[str, Any]]], None] | None = None,
-             ) -> dict[str, Any]:
+             robot: str = "sim") -> dict[str, Any]:
     """Navigate the topological map to node ``goal`` from ``start`` (A4 + A5) and score it
-    against the goal keyframe's ground-truth pose (``during``: see :func:`_run_planner`)."""
+    against the goal keyframe's ground-truth pose (``during``, ``robot``: see
+    :func:`_run_planner`; a ROS 2 robot without ground truth is not scored)."""
     from topnav.mapping.topomap import TopologicalMap
 
     topo = TopologicalMap.load(map_dir)
@@ -518,7 +551,8 @@ def navigate(flow: Dataflow, scene: str, map_dir: Path, goal: int,
     events, traj = _run_planner(flow, NAVIGATION_OPERATORS, scene, seed, start, recording,
                                 log_dir, timeout_s, progress, map_dir, planner,
                                 f"navigate {scene}", edits, during=during,
-                                goal_xy=None if poses_gt is None else poses_gt[goal])
+                                goal_xy=None if poses_gt is None else poses_gt[goal],
+                                robot=robot)
     end = events[-1] if events else {"event": "none", "detail": {}}
     poses = traj.ordered()
     result: dict[str, Any] = {
@@ -579,6 +613,8 @@ def recoveries(events: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 NAVIGATION_OPERATORS = ["embedding", "registration", "policy", "watchdog", "planner"]
+# What a run drives (see _run_planner): the pybullet camera, a ROS 2 robot, the ROS 2 sim robot.
+ROBOTS = ("sim", "ros2", "ros2-sim")
 
 
 def teach_and_repeat(flow: Dataflow, scene: str, route: str, out: Path, seed: int = 0,

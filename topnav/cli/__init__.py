@@ -32,6 +32,7 @@ COMMANDS: dict[str, str] = {
     "repeat": "follow a visual memory autonomously",
     "map": "build, inspect and draw a topological map",
     "navigate": "localize on a map and drive to a goal node, replanning around trouble",
+    "ros2": "topnav on a ROS 2 robot: the bridge, a simulated robot (ros2 sim | bridge)",
     "demo": "the end-to-end demo of the README",
 }
 # A command whose name is a Python keyword lives in a module of another name.
@@ -56,6 +57,7 @@ USER_ERRORS = (
     ("topnav.navigation.policy", "DatasetError"), ("topnav.transport.recording", "RecordingError"),
     ("topnav.tasks", "TaskError"), ("topnav.perception.embedding", "EmbedderUnavailable"),
     ("topnav.viewers.video", "VideoError"), ("topnav.datasets.frames", "DatasetError"),
+    ("topnav.ros2.environment", "RosUnavailable"),
 )
 
 

@@ -48,7 +48,9 @@ def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="topnav navigate", description=__doc__)
     add_scene_args(parser)
     parser.add_argument("--map", type=Path, required=True, help="topological map folder")
-    parser.add_argument("--start", type=parse_pose, required=True, help="x,y,yaw (m, rad)")
+    parser.add_argument("--start", type=parse_pose, default=None,
+                        help="x,y,yaw (m, rad) of a simulated robot (required but with "
+                             "--robot ros2)")
     parser.add_argument("--goal", type=int, required=True, help="goal node id")
     parser.add_argument("--model", default=None, help="navigator model (default: dataflow's)")
     parser.add_argument("--max-steps", type=int, default=3000)
@@ -57,6 +59,10 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--png", type=Path, default=None,
                         help="top-down plot (default: beside the recording)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
+    parser.add_argument("--robot", default="sim", choices=("sim", "ros2", "ros2-sim"), help=(
+        "what drives: sim, the pybullet camera (default); ros2, a ROS 2 robot already "
+        "running, through the ros2_bridge operator (bash scripts/setup-ros2.sh); ros2-sim, "
+        "the ROS 2 sim robot (topnav ros2 sim) started for this run at --start"))
     add_scene_edit_args(parser)
     add_camera_change_args(parser)
     add_video_args(parser)
@@ -72,6 +78,11 @@ def main(argv: list[str]) -> int:
     progress = progress_of(args)
     if args.env not in SCENES:
         return fail(command, f"--env {args.env!r}: expected one of {', '.join(SCENES)}")
+    if args.start is None and args.robot != "ros2":
+        return fail(command, f"--start: required with --robot {args.robot}")
+    if args.robot == "ros2" and (args.obstacle or args.change):
+        return fail(command, "--obstacle / --change: a real robot's world is its own; "
+                             "expected them with --robot sim or ros2-sim only")
     try:
         topo = TopologicalMap.load(args.map)
         recording = args.recording or Path(
@@ -80,7 +91,8 @@ def main(argv: list[str]) -> int:
         result = navigate(flow, args.env, args.map, args.goal, args.start, seed=args.seed,
                           recording=recording, model=args.model, max_steps=args.max_steps,
                           progress=progress,
-                          edits={"obstacles": args.obstacle, "changes": args.change})
+                          edits={"obstacles": args.obstacle, "changes": args.change},
+                          robot=args.robot)
     except (MapFileError, TaskError) as exc:
         return fail(command, str(exc))
     # The goal or the camera, not the run, is wrong (stopped before moving): nothing to plot.

@@ -72,6 +72,9 @@ OPERATORS: dict[str, OperatorSpec] = {
     "recorded_camera": OperatorSpec(
         inputs=(COMMAND_KEY,), outputs=(FRAME_KEY,),
         summary="a recording's camera frames, lock-step, in the camera's place (topnav replay)"),
+    "ros2_bridge": OperatorSpec(
+        inputs=(COMMAND_KEY, EVENT_KEY, REGISTRATION_KEY), outputs=(FRAME_KEY,),
+        summary="a ROS 2 robot in the camera's place: its camera topics in, cmd_vel out"),
     "teleop": OperatorSpec(outputs=(COMMAND_KEY,), terminal=True,
                            summary="keyboard driving in a terminal"),
 }

@@ -1,0 +1,187 @@
+"""ros2_bridge: a ROS 2 robot in the camera's place (the node ``topnav_bridge``).
+
+Publishes ``camera/rgbd`` from the robot's colour, depth and CameraInfo topics (one frame per
+executed command, lock-step by ``seq``, as the camera operator) and executes ``cmd/action``
+on the base: ``forward`` / ``left`` / ``right`` closed loop on odometry (topnav/ros2/motion.py),
+the others standing. A step that makes no progress is reported ``blocked`` on its frame.
+The planner's events go to ``/topnav/event`` and ``/topnav/status``; a stop, a stale input or
+a sensor fault halts the base at once. Runs in ``.venv-ros2`` (re-executed there when
+started from the base environment). All the node's work: topnav/ros2/bridge.py.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import sys
+import time
+from typing import Any
+
+from topnav.navigation.events import describe_event
+from topnav.ros2 import topics
+from topnav.ros2.environment import RosUnavailable, run_under_ros
+from topnav.ros2.motion import MOVES, MotionLimits
+from topnav.transport.bus import (
+    COMMAND_KEY,
+    EVENT_KEY,
+    FRAME_KEY,
+    REGISTRATION_KEY,
+    MessageError,
+    check_codecs,
+)
+from topnav.transport.runtime import SetupError, operator_context, wait_alive
+
+log = logging.getLogger("topnav.ros2_bridge")
+LIMITS = MotionLimits()
+
+PARAMS = {
+    "colour_topic": topics.COLOUR,  # defaults: a RealSense on a TurtleBot-like base
+    "depth_topic": topics.DEPTH,
+    "camera_info_topic": topics.CAMERA_INFO,
+    "odom_topic": topics.ODOM,
+    "cmd_vel_topic": topics.CMD_VEL,
+    "stamped": False,  # TwistStamped on cmd_vel
+    "ground_truth_topic": "",  # a simulator's true pose: frames carry it for scoring only
+    # The base's limits (defaults: topnav.ros2.motion.MotionLimits)
+    "max_linear": LIMITS.max_linear,  # m/s
+    "max_angular": LIMITS.max_angular,  # rad/s
+    "linear_accel": LIMITS.linear_accel,  # m/s^2
+    "angular_accel": LIMITS.angular_accel,  # rad/s^2
+    "blocked_after_s": LIMITS.blocked_after_s,  # no progress for this long: blocked
+    "step_timeout_s": LIMITS.timeout_s,
+    "settle_s": topics.SETTLE_S,  # stopped this long before a step's frame is taken
+    "max_pair_dt_s": topics.MAX_PAIR_DT_S,  # colour and depth further apart: not a pair
+    "frame_timeout_s": 5.0,  # waiting longer for a frame is logged (and waited again)
+    "heartbeat_s": 0.5,
+    "resend_for_s": 60.0,
+    "wait_for": [],
+    "wait_timeout_s": 120.0,
+    "wire": {},
+    "state": "",  # accepted for the camera's place in a run; a real robot keeps its own pose
+}
+# Planner events after which the base must not move until told again.
+HALTING = ("stopped", "finished", "stale", "sensor_fault")
+
+
+def track(status: dict[str, Any], ev: dict[str, Any]) -> dict[str, Any]:
+    """The status fields a planner event changes."""
+    what, d = ev["event"], ev["detail"]
+    changes: dict[str, Any] = {}
+    if what == "started":
+        changes = {"state": "navigating", "goal": d.get("goal")}
+    elif what in ("localized", "replanned"):
+        changes = {"active_node": d.get("keyframe"), "path": list(d.get("path") or [])}
+    elif what == "keyframe":
+        changes = {"active_node": d.get("keyframe")}
+    elif what == "recovery":
+        changes = {"recoveries": status["recoveries"] + 1}
+    elif what in ("finished", "stopped", "stale", "resumed", "relocalizing"):
+        changes = {"state": {"resumed": "navigating"}.get(what, what)}
+    return changes
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        run_under_ros()
+    except RosUnavailable as exc:
+        print(f"ros2_bridge: {exc}", file=sys.stderr)
+        return 2
+    from topnav.ros2.bridge import BridgeConfig, BridgeNode, Spinner
+
+    with operator_context("ros2_bridge", PARAMS, argv) as ctx:
+        p = ctx.params
+        try:
+            wire = check_codecs("topnav.RGBD", p["wire"])
+            cfg = BridgeConfig(
+                colour_topic=p["colour_topic"], depth_topic=p["depth_topic"],
+                camera_info_topic=p["camera_info_topic"], odom_topic=p["odom_topic"],
+                cmd_vel_topic=p["cmd_vel_topic"], stamped=p["stamped"],
+                ground_truth_topic=p["ground_truth_topic"], settle_s=p["settle_s"],
+                max_pair_dt_s=p["max_pair_dt_s"],
+                limits=MotionLimits(max_linear=p["max_linear"], max_angular=p["max_angular"],
+                                    linear_accel=p["linear_accel"],
+                                    angular_accel=p["angular_accel"],
+                                    blocked_after_s=p["blocked_after_s"],
+                                    timeout_s=p["step_timeout_s"]))
+        except (MessageError, ValueError) as exc:
+            raise SetupError(f"ros2_bridge: {exc}") from None
+        spinner = Spinner(lambda: BridgeNode(cfg))
+        node = spinner.node
+
+        def on_event(ev: dict[str, Any]) -> None:
+            if ev["event"] in HALTING:
+                node.abort()
+            node.announce(describe_event(ev))
+            node.set_status(**track(node.status, ev))
+            if ev["event"] in ("stale", "sensor_fault"):
+                node.diagnose(ev["event"], "warn", describe_event(ev),
+                              **{k: v for k, v in ev["detail"].items() if k != "run"})
+
+        def on_registration(reg: dict[str, Any]) -> None:
+            node.status["active_distance_m"] = round(float(sum(v * v for v in reg["t"])) ** 0.5,
+                                                     3) if reg["ok"] else None
+
+        commands: queue.Queue = queue.Queue()
+        ctx.inbox(COMMAND_KEY, "topnav.Command", on_message=commands.put)
+        ctx.inbox(EVENT_KEY, "topnav.Event", on_message=on_event)
+        ctx.inbox(REGISTRATION_KEY, "topnav.Registration", on_message=on_registration)
+
+        def capture(after_ns: int):
+            while not ctx.stop.is_set():
+                frame = node.frame_after(after_ns, p["frame_timeout_s"], ctx.stop)
+                if frame is not None:
+                    return frame
+                log.warning("no colour + depth pair with CameraInfo from %s, %s, %s within "
+                            "%.0f s; waiting", cfg.colour_topic, cfg.depth_topic,
+                            cfg.camera_info_topic, p["frame_timeout_s"])
+            return None
+
+        def publish(seq: int, frame, action: str, blocked: bool) -> None:
+            ctx.publish(FRAME_KEY, "topnav.RGBD", seq=seq, rgb=frame.rgb, depth=frame.depth,
+                        K=frame.K, pose_gt=frame.pose_gt, blocked=blocked, action=action,
+                        codecs=wire)
+
+        try:
+            ctx.ready()
+            missing = wait_alive(ctx.session, ctx.prefix, list(p["wait_for"]),
+                                 p["wait_timeout_s"])
+            if missing:
+                log.warning("starting without %s (not up within %.0f s)", missing,
+                            p["wait_timeout_s"])
+            frame = capture(0)
+            if frame is None:
+                return 0
+            seq, last, blocked = 0, "reset", False
+            publish(seq, frame, last, blocked)
+            since = time.monotonic()
+            while not ctx.stop.is_set():
+                try:
+                    cmd = commands.get(timeout=p["heartbeat_s"])
+                except queue.Empty:
+                    if time.monotonic() - since < p["resend_for_s"]:
+                        publish(seq, frame, last, blocked)
+                    continue
+                if cmd["seq"] != seq:
+                    continue
+                if node.cancelled.is_set():
+                    log.info("frame %d: %s not executed (cancelled)", seq, cmd["action"])
+                    continue
+                blocked = node.execute(cmd["action"], ctx.stop) if cmd["action"] in MOVES \
+                    else False
+                ctx.stop.wait(cfg.settle_s)
+                frame = capture(node.now_ns())
+                if frame is None:
+                    break
+                seq, last = seq + 1, cmd["action"]
+                publish(seq, frame, last, blocked)
+                since = time.monotonic()
+                if blocked:
+                    log.warning("frame %d: %s blocked", seq, last)
+        finally:
+            node.halt()
+            spinner.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,129 @@
+"""The ros2_bridge operator on a Zenoh hub, in the camera's place, with the ROS 2 sim robot:
+a command over the bus is driven on the base and answered by the next frame; a planner stop
+halts it; a SIGKILLed bridge leaves the base to its own watchdog, and its restart sends zero
+velocity at once."""
+
+from __future__ import annotations
+
+import queue
+import signal
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile
+from std_msgs.msg import String
+
+from tests.conftest import stop, wait_until
+from topnav.ros2 import environment, topics
+from topnav.transport.bus import Inbox, encode
+
+PREFIX = "topnav/test-ros2-bridge"
+START = (1.2, 1.5, 0.0)
+PARAMS = {"ground_truth_topic": topics.GROUND_TRUTH, "heartbeat_s": 0.2}
+
+
+@pytest.fixture(scope="module")
+def robot(ros_domain, tmp_path_factory):
+    log = tmp_path_factory.mktemp("ros2") / "sim.log"
+    with environment.sim_robot("room", 0, START, None, ros_domain, log) as proc:
+        yield proc
+
+
+class Watch:
+    """cmd_vel and the true speed, seen from a node of this test, spun on demand."""
+
+    def __init__(self) -> None:
+        self.node = rclpy.create_node("watch")
+        self.cmd: list[tuple[float, float, float]] = []
+        self.speed: list[tuple[float, float]] = []
+        self.events: list[str] = []
+        self.node.create_subscription(Twist, topics.CMD_VEL, lambda m: self.cmd.append(
+            (time.monotonic(), m.linear.x, m.angular.z)), QoSProfile(depth=500))
+        self.node.create_subscription(Odometry, topics.GROUND_TRUTH, lambda m: self.speed.append(
+            (time.monotonic(), m.twist.twist.linear.x)), QoSProfile(depth=500))
+        self.node.create_subscription(String, topics.EVENT, lambda m: self.events.append(
+            m.data), QoSProfile(depth=50))
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+
+    def spin(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def until(self, cond, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.02)
+            if cond():
+                return True
+        return False
+
+
+def command(hub, seq: int, action: str) -> None:
+    hub.put(f"{PREFIX}/cmd/action", encode("topnav.Command", seq=seq, action=action,
+                                           source="test"))
+
+
+def test_a_command_over_the_bus_is_driven_and_answered_by_the_next_frame(hub, robot):
+    frames: queue.Queue = queue.Queue()
+    inbox = Inbox(hub.session, f"{PREFIX}/camera/rgbd", "topnav.RGBD", on_message=frames.put)
+    proc = hub.start_operator("ros2_bridge", PREFIX, PARAMS)
+    watch = Watch()
+    try:
+        first = frames.get(timeout=30)
+        assert first["seq"] == 0 and first["rgb"].shape == (256, 256, 3)
+        assert first["K"][0, 0] > 0 and first["pose_gt"] is not None
+        command(hub, 0, "forward")
+        assert wait_until(lambda: (inbox.latest or {}).get("seq") == 1, timeout=15)
+        moved = float(np.hypot(*(inbox.latest["pose_gt"][:2] - first["pose_gt"][:2])))
+        assert moved == pytest.approx(0.25, abs=0.02)
+        assert inbox.latest["action"] == "forward" and not inbox.latest["blocked"]
+        # A planner stop in the middle of a step: zero velocity within 0.3 s.
+        command(hub, 1, "forward")
+        assert watch.until(lambda: any(v > 0.1 for _, v, _ in watch.cmd), timeout=10)
+        stopped = time.monotonic()
+        hub.put(f"{PREFIX}/planner/event", encode("topnav.Event", seq=1, event="stopped",
+                                                  detail={"reason": "test"}))
+        assert watch.until(lambda: any(t > stopped and v == 0 and w == 0
+                                       for t, v, w in watch.cmd), timeout=2)
+        zero = next(t for t, v, w in watch.cmd if t > stopped and v == 0 and w == 0)
+        assert zero - stopped <= 0.3
+        assert watch.until(lambda: any("stopped" in e for e in watch.events), timeout=3)
+    finally:
+        stop(proc)
+        inbox.close()
+        watch.node.destroy_node()
+
+
+def test_a_killed_bridge_leaves_the_base_stopped_and_its_restart_sends_zero(hub, robot):
+    frames: queue.Queue = queue.Queue()
+    inbox = Inbox(hub.session, f"{PREFIX}/camera/rgbd", "topnav.RGBD", on_message=frames.put)
+    proc = hub.start_operator("ros2_bridge", PREFIX, PARAMS)
+    watch = Watch()
+    try:
+        frames.get(timeout=30)
+        command(hub, 0, "left")
+        assert watch.until(lambda: any(abs(w) > 0.1 for _, _, w in watch.cmd), timeout=10)
+        proc.send_signal(signal.SIGKILL)
+        killed = time.monotonic()
+        proc.wait(timeout=5)
+        watch.spin(1.0)
+        # The sim base's own watchdog: no cmd_vel for 0.5 s, it stops (one 20 ms tick late).
+        assert all(abs(v) < 1e-9 for t, v in watch.speed if t > killed + 0.6)
+        restarted = hub.start_operator("ros2_bridge", PREFIX, PARAMS)
+        try:
+            assert watch.until(lambda: any(t > killed + 1.0 and v == 0 and w == 0
+                                           for t, v, w in watch.cmd), timeout=30)
+        finally:
+            stop(restarted)
+    finally:
+        if proc.poll() is None:
+            stop(proc)
+        inbox.close()
+        watch.node.destroy_node()

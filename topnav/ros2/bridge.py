@@ -1,0 +1,331 @@
+"""The ``topnav_bridge`` node: a ROS 2 robot in the camera operator's place.
+
+In: colour and depth ``sensor_msgs/Image`` (paired by stamp within ``max_pair_dt_s``),
+``CameraInfo`` (K), ``nav_msgs/Odometry``; optionally a ground-truth ``Odometry`` that only
+scores a simulated run. Out: ``cmd_vel`` (``Twist``, or ``TwistStamped``); the navigation's
+state as ``/topnav/status`` (JSON, at 1 Hz and on every change) and ``/topnav/event`` (each
+planner event as its one-line text); ``/diagnostics`` for stale inputs, sensor faults and
+frames that cannot be read. ``/topnav/cancel`` (``std_srvs/Trigger``) stops the robot and
+executes no further command.
+
+:meth:`BridgeNode.execute` drives one discrete step closed loop on odometry
+(:class:`topnav.ros2.motion.StepMotion`), then stops, settles, and :meth:`frame_after`
+returns the first pair captured after it. Zero velocity is sent at once when a step ends,
+is aborted (:meth:`abort`: a planner stop, a stale input, a fault, a cancel) and when the
+node starts or closes.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Twist, TwistStamped
+from nav_msgs.msg import Odometry
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from sensor_msgs.msg import CameraInfo, Image
+from std_msgs.msg import Header, String
+from std_srvs.srv import Trigger
+
+from topnav.datasets.bag import camera_of, depth_image, planar_odometry
+from topnav.datasets.frames import DatasetError
+from topnav.ros2 import topics
+from topnav.ros2.messages import read_colour, stamp_ns, time_of, velocity_message
+from topnav.ros2.motion import MOVES, MotionLimits, StepMotion
+
+log = logging.getLogger("topnav.ros2.bridge")
+LEVELS = {"warn": DiagnosticStatus.WARN, "error": DiagnosticStatus.ERROR}
+STARTUP_ZERO_S = 2.0  # zero velocity at 20 Hz this long after the node starts
+
+
+@dataclass
+class BridgeConfig:
+    """The bridge's parameters (``ros2_bridge`` in the dataflow): topics, limits, timing."""
+
+    colour_topic: str = topics.COLOUR
+    depth_topic: str = topics.DEPTH
+    camera_info_topic: str = topics.CAMERA_INFO
+    odom_topic: str = topics.ODOM
+    cmd_vel_topic: str = topics.CMD_VEL
+    stamped: bool = False  # TwistStamped on cmd_vel (Nav2 from Kilted on)
+    ground_truth_topic: str = ""  # a simulator's true pose, for scoring only ("": none)
+    limits: MotionLimits = field(default_factory=MotionLimits)
+    control_hz: float = 30.0
+    settle_s: float = topics.SETTLE_S
+    max_pair_dt_s: float = topics.MAX_PAIR_DT_S
+    status_hz: float = 1.0
+
+
+@dataclass
+class Frame:
+    """One colour + depth pair with the camera's K, the odometry and truth at its time."""
+
+    stamp_ns: int
+    rgb: np.ndarray
+    depth: np.ndarray
+    K: np.ndarray
+    odom: tuple[float, float, float] | None
+    pose_gt: tuple[float, float, float] | None
+
+
+class BridgeNode(Node):
+    """The ROS 2 side of the bridge; the operator drives it (``operators/ros2_bridge.py``)."""
+
+    def __init__(self, cfg: BridgeConfig) -> None:
+        super().__init__("topnav_bridge")
+        self.cfg = cfg
+        self._lock = threading.Lock()
+        self._colour: deque[Image] = deque(maxlen=8)
+        self._depth: deque[Image] = deque(maxlen=8)
+        self._K: np.ndarray | None = None
+        self._odom: tuple[float, float, float] | None = None
+        self._truth: tuple[float, float, float] | None = None
+        self._abort = threading.Event()
+        self.cancelled = threading.Event()
+        self._complained: set[str] = set()
+        self.status: dict[str, Any] = {"state": "waiting", "active_node": None, "path": [],
+                                       "goal": None, "distance_m": None, "recoveries": 0}
+        sensor = qos_profile_sensor_data
+        self.create_subscription(Image, cfg.colour_topic, self._on_colour, sensor)
+        self.create_subscription(Image, cfg.depth_topic, self._on_depth, sensor)
+        self.create_subscription(CameraInfo, cfg.camera_info_topic, self._on_info,
+                                 QoSProfile(depth=5))
+        self.create_subscription(Odometry, cfg.odom_topic, self._on_odom, QoSProfile(depth=20))
+        if cfg.ground_truth_topic:
+            self.create_subscription(Odometry, cfg.ground_truth_topic, self._on_truth,
+                                     QoSProfile(depth=20))
+        self.cmd_pub = self.create_publisher(TwistStamped if cfg.stamped else Twist,
+                                             cfg.cmd_vel_topic, QoSProfile(depth=10))
+        self.status_pub = self.create_publisher(String, topics.STATUS, QoSProfile(depth=10))
+        self.event_pub = self.create_publisher(String, topics.EVENT, QoSProfile(depth=50))
+        self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
+                                              QoSProfile(depth=10))
+        self.create_service(Trigger, topics.CANCEL, self._on_cancel)
+        self.create_timer(1.0 / cfg.status_hz, self.publish_status)
+        # A bridge restarted mid-step must not leave the base moving: zero velocity now and
+        # for a while, until DDS has matched the base's subscription (one message sent
+        # before that reaches nobody).
+        self._started = time.monotonic()
+        self._startup_zero = self.create_timer(0.05, self._zero_while_starting)
+        self.halt()
+
+    def _zero_while_starting(self) -> None:
+        if time.monotonic() - self._started > STARTUP_ZERO_S:
+            self._startup_zero.cancel()
+            return
+        self.halt()
+
+    # ------------------------------------------------------------------ inputs
+
+    def _on_colour(self, msg: Image) -> None:
+        with self._lock:
+            self._colour.append(msg)
+
+    def _on_depth(self, msg: Image) -> None:
+        with self._lock:
+            self._depth.append(msg)
+
+    def _on_info(self, msg: CameraInfo) -> None:
+        try:
+            K, _ = camera_of(msg, self.cfg.camera_info_topic)
+        except DatasetError as exc:
+            self.complain("camera_info", str(exc))
+            return
+        with self._lock:
+            self._K = K
+
+    def _on_odom(self, msg: Odometry) -> None:
+        try:
+            pose = planar_odometry(msg, self.cfg.odom_topic)
+        except DatasetError as exc:
+            self.complain("odometry", str(exc))
+            return
+        with self._lock:
+            self._odom = pose
+
+    def _on_truth(self, msg: Odometry) -> None:
+        with self._lock:
+            self._truth = planar_odometry(msg, self.cfg.ground_truth_topic)
+
+    def _on_cancel(self, request: Any, response: Any) -> Any:
+        self.cancelled.set()
+        self.abort()
+        self.set_status(state="cancelled")
+        self.announce("cancelled: the robot stops; no further command is executed")
+        response.success, response.message = True, "topnav navigation cancelled"
+        return response
+
+    # ------------------------------------------------------------------ outputs
+
+    def announce(self, text: str) -> None:
+        """One line on ``/topnav/event`` and the log."""
+        log.info("%s", text)
+        self.event_pub.publish(String(data=text))
+
+    def complain(self, what: str, text: str) -> None:
+        """A bad input, once per kind until it reads again: one event line and a
+        diagnostic, never a crash."""
+        if what in self._complained:
+            return
+        self._complained.add(what)
+        log.warning("%s", text)
+        self.event_pub.publish(String(data=text))
+        self.diagnose(what, "error", text)
+
+    def diagnose(self, what: str, level: str, text: str, **values: Any) -> None:
+        """A ``DiagnosticArray`` of one status, ``level`` "warn" or "error"."""
+        status = DiagnosticStatus(level=LEVELS[level], name=f"topnav_bridge: {what}", message=text,
+                                  hardware_id="topnav",
+                                  values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+        self.diag_pub.publish(DiagnosticArray(
+            header=Header(stamp=time_of(self.get_clock().now().nanoseconds)), status=[status]))
+
+    def set_status(self, **changes: Any) -> None:
+        changed = any(self.status.get(k) != v for k, v in changes.items())
+        self.status.update(changes)
+        if changed:
+            self.publish_status()
+
+    def publish_status(self) -> None:
+        self.status_pub.publish(String(data=json.dumps(self.status, sort_keys=True)))
+
+    def send_velocity(self, linear: float, angular: float) -> None:
+        self.cmd_pub.publish(velocity_message(linear, angular, self.cfg.stamped,
+                                              self.get_clock().now().nanoseconds))
+
+    def halt(self) -> None:
+        """Zero velocity, now."""
+        self.send_velocity(0.0, 0.0)
+
+    def abort(self) -> None:
+        """End the step being driven, if any, with zero velocity at once."""
+        self._abort.set()
+        self.halt()
+
+    # ------------------------------------------------------------------ motion and frames
+
+    def odometry(self) -> tuple[float, float, float] | None:
+        with self._lock:
+            return self._odom
+
+    def execute(self, action: str, stop: threading.Event) -> bool:
+        """Drive ``action`` (forward / left / right) closed loop on odometry, then stop;
+        returns whether the robot was blocked (no progress; or no odometry). A step aborted
+        (:meth:`abort`, ``stop``) ends at once, not blocked."""
+        if action not in MOVES:
+            return False
+        self._startup_zero.cancel()  # the step's own commands from now on
+        self._abort.clear()
+        start = self.odometry()
+        if start is None:
+            self.complain("odometry", f"{self.cfg.odom_topic}: no odometry; a {action} step "
+                          "cannot be driven (reported blocked)")
+            return True
+        motion = StepMotion(action, start, time.monotonic(), self.cfg.limits)
+        period = 1.0 / self.cfg.control_hz
+        try:
+            while not (motion.ended or self._abort.is_set() or stop.is_set()):
+                linear, angular = motion.command(self.odometry(), time.monotonic())
+                self.send_velocity(linear, angular)
+                self._abort.wait(period)
+        finally:
+            self.halt()
+        if motion.timed_out:
+            self.announce(f"{action} did not end within {self.cfg.limits.timeout_s:g} s "
+                          f"({motion.progress:.3f} of {motion.target:.3f}): reported blocked")
+        return motion.blocked or motion.timed_out
+
+    def frame_after(self, after_ns: int, timeout_s: float, stop: threading.Event
+                    ) -> Frame | None:
+        """The first colour + depth pair stamped at or after ``after_ns`` (ROS time) with
+        a K to go with it, or None after ``timeout_s``. Frames that cannot be read are
+        complained about and skipped."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and not stop.is_set():
+            pair = self._pair(after_ns)
+            if pair is not None:
+                frame = self._read(*pair)
+                if frame is not None:
+                    return frame
+                after_ns = stamp_ns(pair[0].header) + 1
+            time.sleep(0.01)
+        return None
+
+    def now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def _pair(self, after_ns: int) -> tuple[Image, Image, np.ndarray] | None:
+        with self._lock:
+            # A run scored on ground truth takes no frame without it.
+            if self._K is None or (self.cfg.ground_truth_topic and self._truth is None):
+                return None
+            gap = self.cfg.max_pair_dt_s * 1e9
+            for colour in self._colour:
+                t = stamp_ns(colour.header)
+                if t < after_ns:
+                    continue
+                depth = min(self._depth, key=lambda d: abs(stamp_ns(d.header) - t), default=None)
+                if depth is not None and abs(stamp_ns(depth.header) - t) <= gap:
+                    return colour, depth, self._K
+        return None
+
+    def _read(self, colour: Image, depth: Image, K: np.ndarray) -> Frame | None:
+        try:
+            rgb = read_colour(colour, self.cfg.colour_topic)
+            metres = depth_image(depth, self.cfg.depth_topic)
+        except DatasetError as exc:
+            self.complain("image", str(exc))
+            return None
+        if rgb.shape[:2] != metres.shape:
+            self.complain("image", f"{self.cfg.depth_topic}: depth of {metres.shape[1]} x "
+                          f"{metres.shape[0]} beside colour of {rgb.shape[1]} x {rgb.shape[0]};"
+                          " expected depth registered to colour (aligned_depth_to_color)")
+            return None
+        self._complained.discard("image")
+        with self._lock:
+            odom, truth = self._odom, self._truth
+        return Frame(stamp_ns(colour.header), rgb, metres, K, odom, truth)
+
+
+class Spinner:
+    """rclpy initialised and a node spun on a thread of its own, until :meth:`close`."""
+
+    def __init__(self, node_factory: Any) -> None:
+        # Signals stay the operator's (its stop flag); rclpy already up is someone else's.
+        self._owns_rclpy = not rclpy.ok()
+        if self._owns_rclpy:
+            rclpy.init(signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        self.node = node_factory()
+        self._closing = False
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, name="rclpy", daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        while rclpy.ok() and not self._closing:
+            try:
+                self.executor.spin_once(timeout_sec=0.1)
+            except Exception:  # noqa: BLE001 - a shutdown mid-spin
+                if rclpy.ok():
+                    raise
+                return
+
+    def close(self) -> None:
+        self._closing = True
+        self.thread.join(timeout=2.0)
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        if self._owns_rclpy and rclpy.ok():
+            rclpy.shutdown()
+
