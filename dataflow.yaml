@@ -57,7 +57,8 @@ operators:
     params: {}                      # path: a map or memory folder (`navigate --map` sets it)
   planner:
     machine: local
-    params: {}                      # goal: a map's node (`topnav navigate --goal` sets it)
+    params: {}                      # goal: a map's node (`topnav navigate --goal` sets it);
+                                    # goals: true serves them from planner/goal (ROS 2)
     # Its inputs' deadline follows their measured latency: deadline_factor (3) x the median,
     # within deadline_floor_s (0.5) .. deadline_ceiling_s (1.2); see operators/planner.py.
   recorder:

@@ -11,18 +11,18 @@ last frame and pose.
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import os
-import queue
 import sys
 import time
 from pathlib import Path
 
 from topnav.files import atomic_write_bytes
 from topnav.params import HFOV_DEG
-from topnav.transport.bus import COMMAND_KEY, FRAME_KEY, MessageError, check_codecs
-from topnav.transport.runtime import SetupError, operator_context, wait_alive
+from topnav.transport.bus import FRAME_KEY, MessageError, check_codecs
+from topnav.transport.runtime import LockStep, SetupError, operator_context, wait_alive
 
 log = logging.getLogger("topnav.camera")
 
@@ -87,10 +87,10 @@ def main(argv: list[str] | None = None) -> int:
             start = env.routes[p["route"]].start
         else:
             start = next(iter(env.routes.values())).start
-        commands: queue.Queue = queue.Queue()
-        ctx.inbox(COMMAND_KEY, "topnav.Command", on_message=commands.put)
+        lockstep = LockStep(ctx)
 
         def publish(seq: int, obs, action: str, render_s: float) -> None:
+            lockstep.published(seq, functools.partial(publish, seq, obs, action, render_s))
             ctx.publish(FRAME_KEY, "topnav.RGBD", seq=seq, rgb=obs.rgb, depth=obs.depth,
                         K=env.intrinsics, pose_gt=obs.pose, blocked=obs.blocked, action=action,
                         stage_ms={"render": 1000.0 * render_s}, codecs=wire)
@@ -110,18 +110,9 @@ def main(argv: list[str] | None = None) -> int:
         obs = env.reset(pose)
         render_s = time.perf_counter() - started  # the sim's step and render of this frame
         publish(seq, obs, last, render_s)
-        since = time.monotonic()  # when the current frame was first published
         log.info("scene %s seed %d, start %s", p["scene"], p["seed"], start)
         try:
-            while not ctx.stop.is_set():
-                try:
-                    cmd = commands.get(timeout=p["heartbeat_s"])
-                except queue.Empty:
-                    if time.monotonic() - since < p["resend_for_s"]:
-                        publish(seq, obs, last, render_s)
-                    continue
-                if cmd["seq"] != seq:
-                    continue
+            for cmd in lockstep.commands(p["heartbeat_s"], p["resend_for_s"]):
                 started = time.perf_counter()
                 if cmd["action"] == "reset":
                     obs = env.reset(tuple(cmd["pose"]) if cmd["pose"] is not None else start)
@@ -130,7 +121,6 @@ def main(argv: list[str] | None = None) -> int:
                 render_s = time.perf_counter() - started
                 seq, last = seq + 1, cmd["action"]
                 publish(seq, obs, last, render_s)
-                since = time.monotonic()
                 if obs.blocked:
                     log.warning("frame %d: %s blocked at %s", seq, last, obs.pose.round(3).tolist())
         finally:

@@ -61,6 +61,7 @@ from topnav.transport.bus import (
     EMBEDDING_KEY,
     EVENT_KEY,
     FRAME_KEY,
+    GOAL_KEY,
     KEYFRAME_KEY,
     LABEL_KEY,
     LOCALIZATION_KEY,
@@ -82,6 +83,10 @@ STOPPED_EXIT = 3  # the task stopped short (the reason is on planner/event)
 PARAMS = {
     "map": "",  # name of the map on the bus (map/<name>/graph); "": the one that is served
     "goal": -1,  # a map's goal node; a memory's goal is its last keyframe
+    # Serve goals (a map only): wait for them on planner/goal (a ROS 2 robot's /topnav/goal,
+    # through the bridge); each navigates from where the robot is, a newer one or -1 ends
+    # the one going on, a goal the map has not is rejected (an event); until shut down.
+    "goals": False,
     "top_k": LOCALIZE_TOP_K,  # keyframes registered per localization; 0: all (paper A4)
     "max_relocalizations": 5,
     # A dearer localization is taken only after looking around (topnav.navigation.mission).
@@ -224,9 +229,11 @@ def main(argv: list[str] | None = None) -> int:
             if not p["localize"]:
                 raise SetupError(f"planner: localize false starts on a memory's first "
                                  f"keyframe, and {name!r} is a map (no first keyframe)")
-            if not 0 <= p["goal"] < len(embeddings):
+            if not p["goals"] and not 0 <= p["goal"] < len(embeddings):
                 raise SetupError(f"planner: goal {p['goal']} is not a node of map {name!r} "
                                  f"(0..{len(embeddings) - 1})")
+        elif p["goals"]:
+            raise SetupError(f"planner: goals are a map's nodes, and {name!r} is a memory")
         waits = deadlines(p)
         checks = map_checks(len(embeddings), embeddings.shape[1])
         box = {k: ctx.inbox(key, kind, check=checks.get(k)) for k, key, kind in (
@@ -240,6 +247,8 @@ def main(argv: list[str] | None = None) -> int:
         box["next"] = box["frame"]  # the frame after a command (next_frame)
         if p["driver"] in LABEL_KEYS:
             box["label"] = ctx.inbox(*LABEL_KEYS[p["driver"]])
+        if p["goals"]:
+            box["goal"] = ctx.inbox(GOAL_KEY, "topnav.Goal")
         ctx.ready()
 
         outcome = {"finished": False}
@@ -269,6 +278,9 @@ def main(argv: list[str] | None = None) -> int:
             return STOPPED_EXIT
         if changed is not None:
             log.warning("%s; allow_camera_change: going on", changed)
+        if p["goals"]:
+            serve_goals(ctx, box, waits, name, embeddings, graph, event, ask)
+            return 0
         event(seq, "started", memory=name, keyframes=len(embeddings), driver=p["driver"],
               **({"goal": p["goal"]} if graph is not None else {}),
               **({"camera_change": changed} if changed is not None else {}))
@@ -280,10 +292,46 @@ def main(argv: list[str] | None = None) -> int:
                 return 0 if ctx.stop.is_set() else STOPPED_EXIT
             seq += 1
         if p["driver"] == "navigator":
-            navigate(ctx, box, waits, embeddings, graph, seq, event, ask)
+            navigate(ctx, box, waits, embeddings, graph, seq, event, ask,
+                     p["goal"] if graph is not None else len(embeddings) - 1)
         else:
             retrace(ctx, box, waits, len(embeddings), seq, event, ask)
         return 0 if outcome["finished"] or ctx.stop.is_set() else STOPPED_EXIT
+
+
+def serve_goals(ctx: OperatorContext, box: dict[str, Any], waits: Waits, name: str,
+                embeddings: Any, graph: Any, event: Any, ask: Any) -> None:
+    """Goals from ``planner/goal``, one navigation each, until shut down (``goals``)."""
+    nodes = len(embeddings)
+    taken = None  # the seq of the last goal message acted on
+    event(box["frame"].latest["seq"], "waiting", reason=f"map {name} of {nodes} nodes")
+    while not ctx.stop.is_set():
+        msg = box["goal"].wait_new(taken, timeout=0.5, stop=ctx.stop)
+        if msg is None:
+            continue
+        taken = msg["seq"]
+        seq, goal = box["frame"].latest["seq"], msg["goal"]
+        if goal == -1:
+            continue  # a cancel with nothing going on
+        if not 0 <= goal < nodes:
+            event(seq, "goal_rejected", goal=goal,
+                  reason=f"not a node of map {name!r} (0..{nodes - 1})")
+            continue
+        # A frame from where the robot is now, which every operator answers afresh.
+        command(ctx, seq, NO_MOTION)
+        if not next_frame(ctx, box, waits, seq, event, NO_MOTION):
+            return
+        seq += 1
+        event(seq, "started", memory=name, keyframes=nodes, driver="navigator", goal=goal)
+
+        def interrupted(started: int = taken) -> str | None:
+            latest = box["goal"].latest
+            if latest is None or latest["seq"] == started:
+                return None
+            return "cancelled" if latest["goal"] == -1 else f"a new goal, {latest['goal']}"
+
+        navigate(ctx, box, waits, embeddings, graph, seq, event, ask, goal, interrupted)
+        event(box["frame"].latest["seq"], "waiting", reason="the last goal ended")
 
 
 def command(ctx: OperatorContext, seq: int, action: str) -> None:
@@ -382,15 +430,16 @@ def held_for_fault(ctx: OperatorContext, box: dict[str, Any], waits: Waits, watc
 
 
 def navigate(ctx: OperatorContext, box: dict[str, Any], waits: Waits, embeddings: Any,
-             graph: Any, seq: int, event: Any, ask: Any) -> None:
-    """The autonomous loop (A4 + A5) until the mission finishes or stops."""
+             graph: Any, seq: int, event: Any, ask: Any, goal: int,
+             interrupted: Any = None) -> None:
+    """The autonomous loop (A4 + A5) to ``goal`` until the mission finishes or stops, or
+    ``interrupted()`` gives a reason to stop (a goal served: cancelled, or a newer one)."""
     from topnav.navigation.mission import Mission
     from topnav.navigation.navigator import FrameInputs
     from topnav.perception.embedding import cosine_similarity
     from topnav.perception.sensors import SensorWatch
 
     p = ctx.params
-    goal = p["goal"] if graph is not None else len(embeddings) - 1
     mission = Mission(embeddings, goal, graph=graph,
                       route=None if graph is not None else range(len(embeddings)),
                       eps_nav=p["eps_nav"], top_k=p["top_k"],
@@ -399,6 +448,10 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], waits: Waits, embeddings
                       navigator_options={"low_similarity_frames": p["low_similarity_frames"]})
     watch = SensorWatch(p["max_fault_frames"])
     for _ in range(p["max_steps"]):
+        why = interrupted() if interrupted is not None else None
+        if why:
+            event(seq, "stopped", reason=why, cause="goal")
+            return
         localizing = mission.localizing
         active = mission.active_keyframe
         if not localizing:

@@ -9,12 +9,12 @@ publishes nothing more.
 
 from __future__ import annotations
 
+import functools
 import logging
-import queue
 import sys
 
-from topnav.transport.bus import COMMAND_KEY, FRAME_KEY
-from topnav.transport.runtime import operator_context, wait_alive
+from topnav.transport.bus import FRAME_KEY
+from topnav.transport.runtime import LockStep, operator_context, wait_alive
 
 log = logging.getLogger("topnav.recorded_camera")
 
@@ -38,8 +38,7 @@ def main(argv: list[str] | None = None) -> int:
         if not frames:
             log.error("recording %r holds no camera frames", p["recording"])
             return 2
-        commands: queue.Queue = queue.Queue()
-        ctx.inbox(COMMAND_KEY, "topnav.Command", on_message=commands.put)
+        lockstep = LockStep(ctx)
         ctx.ready()
         missing = wait_alive(ctx.session, ctx.prefix, list(p["wait_for"]), p["wait_timeout_s"])
         if missing:
@@ -47,25 +46,21 @@ def main(argv: list[str] | None = None) -> int:
         log.info("%d frames of %s", len(frames), p["recording"])
         index = 0
 
-        def publish() -> None:
+        def publish(index: int) -> None:
+            # The first frame is re-sent until answered (the run's operators come up);
+            # later ones never (a replay's planner answers each at once).
+            lockstep.published(frames[index]["seq"],
+                               functools.partial(publish, 0) if index == 0 else lambda: None)
             ctx.publish(FRAME_KEY, "topnav.RGBD", **frames[index])
 
-        publish()
-        while not ctx.stop.is_set():
-            try:
-                cmd = commands.get(timeout=p["heartbeat_s"])
-            except queue.Empty:
-                if index == 0:
-                    publish()
-                continue
-            if cmd["seq"] != frames[index]["seq"]:
-                continue
+        publish(index)
+        for cmd in lockstep.commands(p["heartbeat_s"]):
             index += 1
             if index == len(frames):
                 log.info("the recording's last frame (seq %d) was answered", cmd["seq"])
                 ctx.stop.wait()
                 break
-            publish()
+            publish(index)
     return 0
 
 

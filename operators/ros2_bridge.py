@@ -5,16 +5,17 @@ executed command, lock-step by ``seq``, as the camera operator) and executes ``c
 on the base: ``forward`` / ``left`` / ``right`` closed loop on odometry (topnav/ros2/motion.py),
 the others standing. A step that makes no progress is reported ``blocked`` on its frame.
 The planner's events go to ``/topnav/event`` and ``/topnav/status``; a stop, a stale input or
-a sensor fault halts the base at once. Runs in ``.venv-ros2`` (re-executed there when
-started from the base environment). All the node's work: topnav/ros2/bridge.py.
+a sensor fault halts the base at once. ``/topnav/goal`` and ``/topnav/cancel`` become
+``planner/goal`` messages (a planner with ``goals`` serves them). Runs in ``.venv-ros2``
+(re-executed there when started from the base environment). All the node's work:
+topnav/ros2/bridge.py.
 """
 
 from __future__ import annotations
 
+import functools
 import logging
-import queue
 import sys
-import time
 from typing import Any
 
 from topnav.navigation.events import describe_event
@@ -22,14 +23,14 @@ from topnav.ros2 import topics
 from topnav.ros2.environment import RosUnavailable, run_under_ros
 from topnav.ros2.motion import MOVES, MotionLimits
 from topnav.transport.bus import (
-    COMMAND_KEY,
     EVENT_KEY,
     FRAME_KEY,
+    GOAL_KEY,
     REGISTRATION_KEY,
     MessageError,
     check_codecs,
 )
-from topnav.transport.runtime import SetupError, operator_context, wait_alive
+from topnav.transport.runtime import LockStep, SetupError, operator_context, wait_alive
 
 log = logging.getLogger("topnav.ros2_bridge")
 LIMITS = MotionLimits()
@@ -42,6 +43,7 @@ PARAMS = {
     "cmd_vel_topic": topics.CMD_VEL,
     "stamped": False,  # TwistStamped on cmd_vel
     "ground_truth_topic": "",  # a simulator's true pose: frames carry it for scoring only
+    "map_path": "",  # the map folder navigated: drawn on /topnav/map where it has poses
     # The base's limits (defaults: topnav.ros2.motion.MotionLimits)
     "max_linear": LIMITS.max_linear,  # m/s
     "max_angular": LIMITS.max_angular,  # rad/s
@@ -75,7 +77,7 @@ def track(status: dict[str, Any], ev: dict[str, Any]) -> dict[str, Any]:
         changes = {"active_node": d.get("keyframe")}
     elif what == "recovery":
         changes = {"recoveries": status["recoveries"] + 1}
-    elif what in ("finished", "stopped", "stale", "resumed", "relocalizing"):
+    elif what in ("finished", "stopped", "stale", "resumed", "relocalizing", "waiting"):
         changes = {"state": {"resumed": "navigating"}.get(what, what)}
     return changes
 
@@ -96,7 +98,8 @@ def main(argv: list[str] | None = None) -> int:
                 colour_topic=p["colour_topic"], depth_topic=p["depth_topic"],
                 camera_info_topic=p["camera_info_topic"], odom_topic=p["odom_topic"],
                 cmd_vel_topic=p["cmd_vel_topic"], stamped=p["stamped"],
-                ground_truth_topic=p["ground_truth_topic"], settle_s=p["settle_s"],
+                ground_truth_topic=p["ground_truth_topic"], map_path=p["map_path"],
+                settle_s=p["settle_s"],
                 max_pair_dt_s=p["max_pair_dt_s"],
                 limits=MotionLimits(max_linear=p["max_linear"], max_angular=p["max_angular"],
                                     linear_accel=p["linear_accel"],
@@ -121,8 +124,14 @@ def main(argv: list[str] | None = None) -> int:
             node.status["active_distance_m"] = round(float(sum(v * v for v in reg["t"])) ** 0.5,
                                                      3) if reg["ok"] else None
 
-        commands: queue.Queue = queue.Queue()
-        ctx.inbox(COMMAND_KEY, "topnav.Command", on_message=commands.put)
+        goals = {"seq": 0}
+
+        def on_goal(goal: int) -> None:
+            goals["seq"] += 1
+            ctx.publish(GOAL_KEY, "topnav.Goal", seq=goals["seq"], goal=goal, source="ros2")
+
+        node.on_goal = on_goal
+        lockstep = LockStep(ctx)
         ctx.inbox(EVENT_KEY, "topnav.Event", on_message=on_event)
         ctx.inbox(REGISTRATION_KEY, "topnav.Registration", on_message=on_registration)
 
@@ -137,6 +146,7 @@ def main(argv: list[str] | None = None) -> int:
             return None
 
         def publish(seq: int, frame, action: str, blocked: bool) -> None:
+            lockstep.published(seq, functools.partial(publish, seq, frame, action, blocked))
             ctx.publish(FRAME_KEY, "topnav.RGBD", seq=seq, rgb=frame.rgb, depth=frame.depth,
                         K=frame.K, pose_gt=frame.pose_gt, blocked=blocked, action=action,
                         codecs=wire)
@@ -153,16 +163,7 @@ def main(argv: list[str] | None = None) -> int:
                 return 0
             seq, last, blocked = 0, "reset", False
             publish(seq, frame, last, blocked)
-            since = time.monotonic()
-            while not ctx.stop.is_set():
-                try:
-                    cmd = commands.get(timeout=p["heartbeat_s"])
-                except queue.Empty:
-                    if time.monotonic() - since < p["resend_for_s"]:
-                        publish(seq, frame, last, blocked)
-                    continue
-                if cmd["seq"] != seq:
-                    continue
+            for cmd in lockstep.commands(p["heartbeat_s"], p["resend_for_s"]):
                 if node.cancelled.is_set():
                     log.info("frame %d: %s not executed (cancelled)", seq, cmd["action"])
                     continue
@@ -174,7 +175,6 @@ def main(argv: list[str] | None = None) -> int:
                     break
                 seq, last = seq + 1, cmd["action"]
                 publish(seq, frame, last, blocked)
-                since = time.monotonic()
                 if blocked:
                     log.warning("frame %d: %s blocked", seq, last)
         finally:

@@ -101,7 +101,8 @@ def test_a_kidnapped_draw_is_near_its_node_and_deterministic(topo) -> None:
 def test_resume_keeps_the_same_task_and_runs_another(tmp_path: Path, monkeypatch) -> None:
     ran = []
 
-    def run_task(flow, task, out, seed, progress, spec, stem):
+    def run_task(flow, task, out, seed, progress, spec, stem, robot, teach_robot):
+        assert (robot, teach_robot) == ("sim", "sim")
         ran.append(stem)
         return {"success": True, "finished": True, "goal_distance_m": 0.1,
                 "trajectory_m": 2.0, "recovery": "none", "reason": "", "recording":

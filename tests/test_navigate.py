@@ -317,3 +317,46 @@ def test_map_build_without_eps_visual_chooses_it_from_the_memories(demo, tmp_pat
     info = topnav("map", "info", str(tmp_path / "auto")).stdout
     assert f"eps_visual  {choice['eps_visual']:g} chosen from the memories" in info
     assert "precision   0.80 " in info
+
+
+def test_a_planner_serving_goals_rejects_a_node_the_map_has_not_then_reaches_one(
+        demo, tmp_path) -> None:
+    # The ROS 2 robot's way (goals on /topnav/goal, through the bridge), with the sim camera:
+    # the planner waits, rejects a node the map does not have, navigates to the next goal.
+    from conftest import free_endpoint
+
+    from topnav.tasks import serve_goals
+    from topnav.transport.bus import GOAL_KEY, encode
+    from topnav.transport.dataflow import load_dataflow
+
+    map_dir = demo["out"] / "room" / "map-room"
+    topo = TopologicalMap.load(map_dir)
+    goal = demo["row"]["goal"]
+    x, y, yaw = topo.keyframes.poses_gt[goal]
+    start = (x - 0.5 * np.cos(yaw), y - 0.5 * np.sin(yaw), yaw)  # two steps short of it
+    flow = with_overrides(load_dataflow(ROOT / "dataflow.yaml"), {
+        "zenoh.endpoint": free_endpoint(), "registration.backend": FAST_BACKEND,
+        "policy.model": str(ROOT / "models" / "navigator.npz")})
+    sent: list[int] = []
+
+    def until(session, events) -> bool:
+        names = [e["event"] for e in events]
+        send = (len(topo) + 5 if "waiting" in names and not sent else
+                goal if "goal_rejected" in names and len(sent) == 1 else None)
+        if send is not None:
+            sent.append(send)
+            # As the bridge would: of the run the planner is in (its events say which).
+            session.put(flow.key(GOAL_KEY), encode("topnav.Goal", seq=len(sent), goal=send,
+                                                   source="test", run=events[0]["detail"]["run"]))
+        # The navigation has ended, and the planner waits for the next goal.
+        return ("finished" in names or "stopped" in names) and names[-1] == "waiting"
+
+    events = serve_goals(flow, map_dir, robot="sim", scene=DEMO_MAP.scene, start=start,
+                         until=until, timeout_s=300)
+    rejected = [e for e in events if e["event"] == "goal_rejected"]
+    assert [e["detail"]["reason"] for e in rejected] == [
+        f"not a node of map 'map-room' (0..{len(topo) - 1})"]
+    started = [e for e in events if e["event"] == "started"]
+    assert [e["detail"]["goal"] for e in started] == [goal]
+    ends = [e for e in events if e["event"] in ("finished", "stopped")]
+    assert [(e["event"], e["detail"].get("keyframe")) for e in ends] == [("finished", goal)]

@@ -123,9 +123,10 @@ def scene_folder(out: Path, name: str, seed: int = 0) -> Path:
 
 
 def teach_scene(flow: Dataflow, spec: SceneMap, out: Path, seed: int = 0,
-                progress: Progress = QUIET) -> dict[str, Any]:
+                progress: Progress = QUIET, robot: str = "sim") -> dict[str, Any]:
     """Teach every route of ``spec`` and build its memories and map under ``out`` (reusing
-    what a previous call left there); returns the map's summary plus teach frames."""
+    what a previous call left there); returns the map's summary plus teach frames.
+    ``robot``: what the scripted expert drives (:data:`topnav.tasks.ROBOTS`)."""
     from topnav.mapping.topomap import MapFileError, TopologicalMap
     from topnav.tasks import build_map, teach
 
@@ -136,7 +137,8 @@ def teach_scene(flow: Dataflow, spec: SceneMap, out: Path, seed: int = 0,
         if not rec.exists():
             progress(f"teach {spec.scene}/{route}: the scripted expert drives, the recorder "
                      "records")
-            frames += teach(flow, spec.scene, route, rec, seed=seed, progress=progress)["frames"]
+            frames += teach(flow, spec.scene, route, rec, seed=seed, progress=progress,
+                            robot=robot)["frames"]
         else:
             from topnav.transport.recording import recorded_frames
 
@@ -198,14 +200,16 @@ def start_pose(topo: Any, routes: tuple[str, ...], task: Task, seed: int
 
 def run_task(flow: Dataflow, task: Task, out: Path, seed: int = 0,
              progress: Progress = QUIET, spec: SceneMap | None = None,
-             stem: str | None = None, robot: str = "sim") -> dict[str, Any]:
+             stem: str | None = None, robot: str = "sim", teach_robot: str = "sim"
+             ) -> dict[str, Any]:
     """Teach the map (once) on scene variant ``seed``, then run ``task`` through the
     operator graph; returns the row of the paper's Table 2, the success and the navigation's
     details, and writes ``out/STEM.mcap`` and ``out/STEM.png``.
 
     ``spec``: the map (default: the demo's for the demo task, else the scene's SCENE_MAPS
-    entry); ``stem`` default ``taskN-SCENE``; ``robot``: what navigates
-    (:data:`topnav.tasks.ROBOTS`; the teaching is always the sim camera's).
+    entry); ``stem`` default ``taskN-SCENE``; ``robot``, ``teach_robot``: what navigates and
+    what is taught (:data:`topnav.tasks.ROBOTS`; a scene taught through ROS 2 is kept apart,
+    in ``SCENE-ros2``).
     """
     from topnav.mapping.topomap import TopologicalMap
     from topnav.tasks import navigate, repeat
@@ -213,12 +217,14 @@ def run_task(flow: Dataflow, task: Task, out: Path, seed: int = 0,
 
     if spec is None:
         spec = DEMO_MAP if task == DEMO_TASK else SCENE_MAPS[task.scene]
+    taught = "" if teach_robot == "sim" else "-ros2"
     if task.repeat:
         spec = replace(spec, routes=(str(task.start[0]),))
-        scene_dir = scene_folder(out, f"{task.scene}-{task.start[0]}", seed)
+        scene_dir = scene_folder(out, f"{task.scene}-{task.start[0]}{taught}", seed)
     else:
-        scene_dir = scene_folder(out, task.scene, seed)
-    summary = teach_scene(flow, spec, scene_dir, seed=seed, progress=progress)
+        scene_dir = scene_folder(out, f"{task.scene}{taught}", seed)
+    summary = teach_scene(flow, spec, scene_dir, seed=seed, progress=progress,
+                          robot=teach_robot)
     topo = TopologicalMap.load(summary["map"])
     goal = node_of(topo, spec.routes, task.goal)
     start = start_pose(topo, spec.routes, task, seed)

@@ -12,6 +12,7 @@ Building a visual memory from a recording is offline work over MCAP
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import time
 import uuid
@@ -124,30 +125,33 @@ def supervise_until(sup: Any, done: Callable[[], bool], timeout_s: float, what: 
 
 def teach(flow: Dataflow, scene: str, route: str, out: Path, seed: int = 0,
           teleop: bool = False, timeout_s: float = 1800.0,
-          progress: Progress = QUIET) -> dict[str, Any]:
-    """Drive ``route`` (scripted expert, or a human with ``teleop``) and record it to ``out``."""
+          progress: Progress = QUIET, robot: str = "sim") -> dict[str, Any]:
+    """Drive ``route`` (scripted expert, or a human with ``teleop``) and record it to ``out``;
+    ``robot``: what is driven (:func:`robot_source`; the expert steers by ground truth, so a
+    ROS 2 robot is taught with ``ros2-sim``)."""
     driver = "teleop" if teleop else "expert"
-    flow = with_params(flow,
-        camera={"scene": scene, "seed": seed, "route": route,
-                "wait_for": ["recorder", driver, OBSERVER]},
-        recorder={"out": str(out)},
-        **({} if teleop else {"expert": {"scene": scene, "seed": seed, "route": route}}),
-    )
     out.parent.mkdir(parents=True, exist_ok=True)
-    with running(flow, ["recorder", driver, "camera"], out.parent / "logs") as (sup, session):
-        traj = Trajectory(session, flow)
-        ready = observer_ready(session, flow)
-        with progress.bar(f"teach {scene}/{route}", unit="frame") as bar:
+    log_dir = out.parent / "logs"
+    with robot_source(flow, robot, scene, seed, None, None, log_dir, route) as (source, camera):
+        flow = with_params(flow,
+            **{source: {**camera, "wait_for": ["recorder", driver, OBSERVER]}},
+            recorder={"out": str(out)},
+            **({} if teleop else {"expert": {"scene": scene, "seed": seed, "route": route}}),
+        )
+        with running(flow, ["recorder", driver, source], log_dir) as (sup, session):
+            traj = Trajectory(session, flow)
+            ready = observer_ready(session, flow)
+            with progress.bar(f"teach {scene}/{route}", unit="frame") as bar:
 
-            def finished() -> bool:
-                if len(traj.poses) != bar.n:
-                    advance(bar, len(traj.poses), m=f"{traj.length_m():.1f}")
-                return "finish" in traj.actions.values()
+                def finished() -> bool:
+                    if len(traj.poses) != bar.n:
+                        advance(bar, len(traj.poses), m=f"{traj.length_m():.1f}")
+                    return "finish" in traj.actions.values()
 
-            supervise_until(sup, finished, timeout_s, f"teach {scene}/{route}")
-        ready.undeclare()
-        time.sleep(0.5)  # let the recorder write the last frame
-        traj.close()
+                supervise_until(sup, finished, timeout_s, f"teach {scene}/{route}")
+            ready.undeclare()
+            time.sleep(0.5)  # let the recorder write the last frame
+            traj.close()
     return {"recording": str(out), "frames": len(traj.poses), "blocked": traj.blocked,
             "trajectory_m": round(traj.length_m(), 3)}
 
@@ -325,6 +329,56 @@ def registration_text(flow: Dataflow) -> str:
     return describe_backend(p["backend"], p["runtime"], p["precision"], p["device"])
 
 
+# What a run drives (see robot_source): the pybullet camera, a ROS 2 robot, the ROS 2 sim robot.
+ROBOTS = ("sim", "ros2", "ros2-sim")
+
+
+@contextmanager
+def robot_source(flow: Dataflow, robot: str, scene: str, seed: int,
+                 start: tuple[float, float, float] | None,
+                 edits: dict[str, list[list[float]]] | None, log_dir: Path,
+                 route: str | None = None) -> Iterator[tuple[str, dict[str, Any]]]:
+    """The operator that gives a run its frames and executes its commands, and its
+    parameters, for ``robot`` (:data:`ROBOTS`): ``sim``, the camera operator's pybullet
+    world at ``start`` (or ``route``'s start); ``ros2``, a ROS 2 robot already running,
+    through the ``ros2_bridge`` operator; ``ros2-sim``, the ROS 2 sim robot (``topnav ros2
+    sim``) started here for the run at that pose, on a ROS_DOMAIN_ID of its own (which the
+    run's operators inherit), its ground truth scoring the run."""
+    if robot not in ROBOTS:
+        raise TaskError(f"robot {robot!r}: expected one of {', '.join(ROBOTS)}")
+    if robot == "sim":
+        where = {"route": route} if start is None else {"start": list(start)}
+        yield "camera", {"scene": scene, "seed": seed, **where, **(edits or {})}
+        return
+    if robot == "ros2":
+        yield "ros2_bridge", {"ground_truth_topic": ""}
+        return
+    from topnav.ros2 import environment as ros
+    from topnav.ros2 import topics
+
+    if start is None:
+        from topnav.sim import build_scene
+
+        start = build_scene(scene, seed).routes[route].start
+    domain_id = ros.free_domain_id()
+    with ros.sim_robot(scene, seed, start, edits, domain_id, log_dir / "ros2-sim.log"), \
+            ros.domain(domain_id):
+        yield "ros2_bridge", {"ground_truth_topic": topics.GROUND_TRUTH}
+
+
+def bridge_motion_s(flow: Dataflow) -> float:
+    """How long the frame after a command may take beyond the usual deadline on a ROS 2
+    base (the planner's ``motion_s``): twice a step's ideal drive under the bridge's limits,
+    for the slow creep onto the target and the settling."""
+    from topnav.ros2.motion import MotionLimits, step_duration_s
+
+    bridge = flow.operators["ros2_bridge"].params
+    limits = MotionLimits(**{k: bridge[k] for k in ("max_linear", "max_angular",
+                                                    "linear_accel", "angular_accel")
+                             if k in bridge})
+    return round(2 * step_duration_s(limits), 2)
+
+
 def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
                  start: tuple[float, float, float], recording: Path | None,
                  log_dir: Path, timeout_s: float, progress: Progress, map_path: Path,
@@ -332,7 +386,7 @@ def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
                  edits: dict[str, list[list[float]]] | None = None,
                  expert: dict[str, Any] | None = None, route: bool = False,
                  during: Callable[[Any, Any, list[dict[str, Any]]], None] | None = None,
-                 goal_xy: Any = None, robot: str = "sim", ground_truth_topic: str = ""
+                 goal_xy: Any = None, robot: str = "sim"
                  ) -> tuple[list[dict[str, Any]], Trajectory]:
     """Run ``operators`` (the map operator serving ``map_path`` besides, as one route with
     ``route``) until the planner finishes or stops; the planner's events of this run and the
@@ -341,42 +395,26 @@ def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
     node, the distance to ``goal_xy`` (ground truth, where the sim gives it) and the
     recoveries so far.
 
-    ``robot`` (:data:`ROBOTS`): ``sim``, the camera operator's pybullet world; ``ros2``, a
-    ROS 2 robot already running, through the ``ros2_bridge`` operator; ``ros2-sim``, the
-    ROS 2 sim robot (``topnav ros2 sim``) started here for this run on a ROS_DOMAIN_ID of
-    its own, its ground truth (``ground_truth_topic`` of a ROS 2 robot) scoring the run."""
-    if robot not in ROBOTS:
-        raise TaskError(f"robot {robot!r}: expected one of {', '.join(ROBOTS)}")
-    if robot == "ros2-sim":
-        from topnav.ros2 import environment as ros
-        from topnav.ros2 import topics
+    ``robot``: what drives (:func:`robot_source`)."""
+    with robot_source(flow, robot, scene, seed, start, edits, log_dir) as (source, camera):
+        return _run_source(flow, operators, source, camera, recording, log_dir, timeout_s,
+                           progress, map_path, planner, what, expert, route, during, goal_xy)
 
-        domain_id = ros.free_domain_id()
-        with ros.sim_robot(scene, seed, start, edits, domain_id, log_dir / "ros2-sim.log"), \
-                ros.domain(domain_id):
-            return _run_planner(flow, operators, scene, seed, start, recording, log_dir,
-                                timeout_s, progress, map_path, planner, what, edits, expert,
-                                route, during, goal_xy, robot="ros2",
-                                ground_truth_topic=topics.GROUND_TRUTH)
+
+def _run_source(flow: Dataflow, operators: list[str], source: str, camera: dict[str, Any],
+                recording: Path | None, log_dir: Path, timeout_s: float, progress: Progress,
+                map_path: Path, planner: dict[str, Any], what: str,
+                expert: dict[str, Any] | None, route: bool,
+                during: Callable[[Any, Any, list[dict[str, Any]]], None] | None,
+                goal_xy: Any) -> tuple[list[dict[str, Any]], Trajectory]:
     run = uuid.uuid4().hex[:12]
     name = map_name(str(map_path))
     operators = ["map", *operators]
-    state = {"wait_for": [*operators, OBSERVER], "state": str(log_dir / "camera-state.json")}
-    if robot == "sim":
-        source = "camera"
-        camera = {"scene": scene, "seed": seed, "start": list(start), **state, **(edits or {})}
-    else:
-        from topnav.ros2.motion import MotionLimits, step_duration_s
-
-        source = "ros2_bridge"
-        camera = {**state, "ground_truth_topic": ground_truth_topic}
-        bridge = flow.operators["ros2_bridge"].params
-        limits = MotionLimits(**{k: bridge[k] for k in ("max_linear", "max_angular",
-                                                        "linear_accel", "angular_accel")
-                                 if k in bridge})
-        # The frame after a command waits for the base to drive it: twice the step's ideal
-        # duration covers the slow creep onto the target and the settling.
-        planner = {"motion_s": round(2 * step_duration_s(limits), 2), **planner}
+    camera = {**camera, "wait_for": [*operators, OBSERVER],
+              "state": str(log_dir / "camera-state.json")}
+    if source == "ros2_bridge":
+        planner = {"motion_s": bridge_motion_s(flow), **planner}
+        camera["map_path"] = str(map_path)
     params = {source: camera, "map": {"path": str(map_path), "name": name, "route": route},
               "planner": {"map": name, **planner}}
     if expert is not None:
@@ -586,6 +624,50 @@ def navigate(flow: Dataflow, scene: str, map_dir: Path, goal: int,
     return result
 
 
+def serve_goals(flow: Dataflow, map_dir: Path, robot: str = "ros2", scene: str = "room",
+                seed: int = 0, start: tuple[float, float, float] | None = None,
+                recording: Path | None = None, progress: Progress = QUIET,
+                until: Callable[[Any, list[dict[str, Any]]], bool] | None = None,
+                timeout_s: float = math.inf) -> list[dict[str, Any]]:
+    """Navigate the map at ``map_dir`` to each goal that comes on ``planner/goal`` (a ROS 2
+    robot's ``/topnav/goal``, through the bridge), one after the other, until interrupted
+    (Ctrl-C) or ``until(session, events)`` is true; the planner's events. ``robot``,
+    ``scene``, ``seed``, ``start``: see :func:`robot_source`."""
+    name = map_name(str(map_dir))
+    log_dir = (recording.parent if recording is not None else Path(map_dir)) / "logs"
+    operators = ["map", *NAVIGATION_OPERATORS]
+    with robot_source(flow, robot, scene, seed, start, None, log_dir) as (source, camera):
+        planner = {"map": name, "goals": True}
+        if source == "ros2_bridge":
+            planner["motion_s"] = bridge_motion_s(flow)
+            camera = {**camera, "map_path": str(map_dir)}
+        params = {source: {**camera, "wait_for": [*operators, OBSERVER]}, "planner": planner,
+                  "map": {"path": str(map_dir), "name": name}}
+        if recording is not None:
+            params["recorder"] = {"out": str(recording)}
+            operators.append("recorder")
+            params[source]["wait_for"].append("recorder")
+        flow = with_params(flow, **params)
+        progress(f"serving goals on map {name}: registration {registration_text(flow)}")
+        seen: list[dict[str, Any]] = []
+        with running(flow, [*operators, source], log_dir) as (sup, session):
+            events, inbox = _events(session, flow)
+            ready = observer_ready(session, flow)
+
+            def done() -> bool:
+                while not events.empty():
+                    seen.append(events.get())
+                    progress(f"goals: {describe_event(seen[-1])}")
+                return until is not None and until(session, seen)
+
+            try:
+                supervise_until(sup, done, timeout_s, "serving goals")
+            finally:
+                ready.undeclare()
+                inbox.close()
+    return seen
+
+
 def removed_edges(events: list[dict[str, Any]]) -> list[list[int]]:
     """The edges the run removed and did not restore (``[from, to]``, in removal order)."""
     removed: list[list[int]] = []
@@ -613,8 +695,6 @@ def recoveries(events: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 NAVIGATION_OPERATORS = ["embedding", "registration", "policy", "watchdog", "planner"]
-# What a run drives (see _run_planner): the pybullet camera, a ROS 2 robot, the ROS 2 sim robot.
-ROBOTS = ("sim", "ros2", "ros2-sim")
 
 
 def teach_and_repeat(flow: Dataflow, scene: str, route: str, out: Path, seed: int = 0,

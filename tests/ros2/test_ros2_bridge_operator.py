@@ -127,3 +127,29 @@ def test_a_killed_bridge_leaves_the_base_stopped_and_its_restart_sends_zero(hub,
             stop(proc)
         inbox.close()
         watch.node.destroy_node()
+
+
+def test_goals_and_cancel_go_to_the_planner_over_the_bus(hub, robot):
+    from std_msgs.msg import UInt32
+    from std_srvs.srv import Trigger
+
+    goals: queue.Queue = queue.Queue()
+    inbox = Inbox(hub.session, f"{PREFIX}/planner/goal", "topnav.Goal", on_message=goals.put)
+    proc = hub.start_operator("ros2_bridge", PREFIX, PARAMS)
+    watch = Watch()
+    publisher = watch.node.create_publisher(UInt32, topics.GOAL, QoSProfile(depth=5))
+    client = watch.node.create_client(Trigger, topics.CANCEL)
+    try:
+        assert watch.until(lambda: publisher.get_subscription_count() > 0, timeout=15)
+        publisher.publish(UInt32(data=7))
+        watch.spin(0.2)
+        assert goals.get(timeout=5)["goal"] == 7
+        assert client.wait_for_service(timeout_sec=10)
+        future = client.call_async(Trigger.Request())
+        assert watch.until(future.done, timeout=10) and future.result().success
+        assert goals.get(timeout=5)["goal"] == -1
+        assert watch.until(lambda: any(e.startswith("cancelled") for e in watch.events), 5)
+    finally:
+        stop(proc)
+        inbox.close()
+        watch.node.destroy_node()

@@ -193,3 +193,16 @@ def test_no_socket_of_the_bridge_leaves_loopback(graph):
     local = [fields[4] for fields in mine]
     assert all(addr.startswith(("127.0.0.1:", "[::1]:", "[::ffff:127.0.0.1]:"))
                for addr in local), local
+
+
+def test_the_map_is_drawn_as_nodes_and_edges():
+    from builtin_interfaces.msg import Time
+
+    from topnav.ros2.bridge import map_markers
+
+    positions = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 2.0, 1.0]])
+    nodes, links = map_markers(positions, [(0, 1), (1, 2)], Time()).markers
+    assert [(p.x, p.y) for p in nodes.points] == [(0.0, 0.0), (1.0, 0.0), (1.0, 2.0)]
+    assert [(p.x, p.y) for p in links.points] == [(0.0, 0.0), (1.0, 0.0), (1.0, 0.0),
+                                                  (1.0, 2.0)]
+    assert nodes.header.frame_id == links.header.frame_id == "map"

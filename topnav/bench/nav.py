@@ -129,8 +129,8 @@ def outcome(row: dict[str, Any]) -> str:
 
 def run_suite_task(flow: Any, task: Any, spec: Any, seed: int, out: Path, stem: str,
                    row_file: Path, identity: dict[str, Any], progress: Progress,
-                   resume: bool = False, video: bool = False, robot: str = "sim"
-                   ) -> dict[str, Any]:
+                   resume: bool = False, video: bool = False, robot: str = "sim",
+                   teach_robot: str = "sim") -> dict[str, Any]:
     """One task of a suite (:func:`topnav.scenarios.run_task` on ``spec``, files
     ``out/STEM.*``), its row written to ``row_file``. With ``resume``, the row already there
     when it is of the same task (every item of ``identity`` equal; the row holds them)."""
@@ -147,7 +147,7 @@ def run_suite_task(flow: Any, task: Any, spec: Any, seed: int, out: Path, stem: 
             return kept
     t0 = time.monotonic()
     row = run_task(flow, task, out, seed=seed, progress=progress, spec=spec, stem=stem,
-                   robot=robot)
+                   robot=robot, teach_robot=teach_robot)
     row.pop("detail")
     row.update(identity)
     if video:
@@ -162,11 +162,13 @@ def run_suite_task(flow: Any, task: Any, spec: Any, seed: int, out: Path, stem: 
 
 def paper_suite(flow: Any, out: Path, seed: int, only: list[int] | None, thresholds: str,
                 progress: Progress, resume: bool = False,
-                video: bool = False, robot: str = "sim") -> dict[str, Any]:
+                video: bool = False, robot: str = "sim",
+                teach_robot: str = "sim") -> dict[str, Any]:
     from topnav.files import atomic_write_bytes
     from topnav.scenarios import PAPER_TASKS, SCENE_MAPS, with_thresholds
 
-    tag = variant_tag(seed, thresholds) + ("" if robot == "sim" else f"-{robot}")
+    tag = (variant_tag(seed, thresholds) + ("" if robot == "sim" else f"-{robot}")
+           + ("" if teach_robot == "sim" else "-taught-ros2"))
     tasks = [t for t in PAPER_TASKS if not only or t.number in only]
     with progress.bar("bench nav paper", total=len(tasks), unit="task", leave=True) as bar:
         for k, task in enumerate(tasks, start=1):
@@ -176,8 +178,9 @@ def paper_suite(flow: Any, out: Path, seed: int, only: list[int] | None, thresho
                            seed, out, f"task{task.number}-{task.scene}{tag}",
                            out / f"task{task.number}{tag}.json",
                            {"task": task.number, "env": task.scene, "seed": seed,
-                            "thresholds": thresholds, "robot": robot}, progress, resume, video,
-                           robot)
+                            "thresholds": thresholds, "robot": robot,
+                            "teach_robot": teach_robot}, progress, resume, video, robot,
+                           teach_robot)
             bar.update()
     # The table holds every task of the suite whose row is in ``out``: those just run and,
     # with --only, the others' rows from earlier runs into the same folder.
@@ -500,6 +503,9 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--ros2", action="store_true", help=(
         "paper suite: navigate through ROS 2, the ros2_bridge operator driving the ROS 2 sim "
         "robot (continuous motion, odometry noise); bash scripts/setup-ros2.sh first"))
+    parser.add_argument("--teach-ros2", action="store_true", help=(
+        "paper suite: teach the scenes through ROS 2 too (the scripted expert driving the "
+        "ROS 2 sim robot), their maps kept apart in SCENE-ros2"))
     parser.add_argument("--json", action="store_true")
     add_video_args(parser)
     add_dataflow_args(parser, private=True)
@@ -515,8 +521,10 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
             parser.error(f"--{dest.replace('_', '-')} {value}: expected at least {least}")
     if args.seed is not None and args.seed < 0:
         parser.error(f"--seed {args.seed}: expected a scene variant seed >= 0")
-    if args.ros2 and args.suite != "paper":
-        parser.error(f"--ros2: an option of --suite paper only, not {args.suite}")
+    for flag in ("ros2", "teach_ros2"):
+        if getattr(args, flag) and args.suite != "paper":
+            parser.error(f"--{flag.replace('_', '-')}: an option of --suite paper only, not "
+                         f"{args.suite}")
     defaults = {"seed": 0, "thresholds": TUNED, "task_seed": 0, "max_path": 30,
                 "seeds": VARIANT_SEEDS, "scenes": tuple(SCENE_MAPS),
                 "tasks": 40 if args.suite == "random" else TASKS_PER_VARIANT}
@@ -533,7 +541,8 @@ def main(argv: list[str]) -> int:
     progress = progress_of(args)
     if args.suite == "paper":
         report = paper_suite(flow, args.out, args.seed, args.only, args.thresholds, progress,
-                             args.resume, args.video, "ros2-sim" if args.ros2 else "sim")
+                             args.resume, args.video, "ros2-sim" if args.ros2 else "sim",
+                             "ros2-sim" if args.teach_ros2 else "sim")
     elif args.suite == "random":
         report = random_suite(flow, args.out, args.seed, args.tasks, args.task_seed,
                               args.max_path, args.thresholds, progress, args.resume,

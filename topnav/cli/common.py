@@ -135,6 +135,14 @@ def parse_box(text: str) -> list[float]:
     return values
 
 
+def add_robot_arg(parser: argparse.ArgumentParser) -> None:
+    """``--robot``: what a run drives (topnav.tasks.ROBOTS)."""
+    parser.add_argument("--robot", default="sim", choices=("sim", "ros2", "ros2-sim"), help=(
+        "sim: the pybullet camera (default); ros2: a ROS 2 robot already running, through "
+        "the ros2_bridge operator (bash scripts/setup-ros2.sh first); ros2-sim: the ROS 2 "
+        "sim robot (topnav ros2 sim), started for this run"))
+
+
 def add_scene_edit_args(parser: argparse.ArgumentParser) -> None:
     """``--obstacle`` and ``--change`` (repeatable): scene edits for the navigation runs."""
     parser.add_argument(

@@ -12,6 +12,7 @@ from topnav.cli.common import (
     add_camera_change_args,
     add_dataflow_args,
     add_progress_args,
+    add_robot_arg,
     add_scene_args,
     add_scene_edit_args,
     add_video_args,
@@ -59,10 +60,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--png", type=Path, default=None,
                         help="top-down plot (default: beside the recording)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
-    parser.add_argument("--robot", default="sim", choices=("sim", "ros2", "ros2-sim"), help=(
-        "what drives: sim, the pybullet camera (default); ros2, a ROS 2 robot already "
-        "running, through the ros2_bridge operator (bash scripts/setup-ros2.sh); ros2-sim, "
-        "the ROS 2 sim robot (topnav ros2 sim) started for this run at --start"))
+    add_robot_arg(parser)
     add_scene_edit_args(parser)
     add_camera_change_args(parser)
     add_video_args(parser)

@@ -2,8 +2,11 @@
 
   topnav ros2 sim --env room [--start x,y,yaw] [--odom-noise 0.01] [--obstacle X,Y]
       the pybullet world as a ROS 2 robot: camera topics, CameraInfo, odometry, cmd_vel
+  topnav ros2 navigate --map maps/NAME [--recording REC.mcap]
+      the navigation graph with the bridge in the camera's place, serving goals: each
+      std_msgs/UInt32 on /topnav/goal navigates to that node; /topnav/cancel ends it
   topnav ros2 bridge [--dataflow FILE] [--set ros2_bridge.KEY=VALUE]
-      the bridge operator alone, on the dataflow's hub (what `navigate --ros2` starts)
+      the bridge operator alone, on the dataflow's hub
 
 Both run in .venv-ros2 (re-executed there from the base environment) with Fast DDS kept
 on this machine's loopback (topnav/ros2/fastdds_loopback.xml; ROS_DOMAIN_ID as set).
@@ -14,10 +17,19 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from pathlib import Path
 
-from topnav.cli.common import add_dataflow_args, add_scene_edit_args, fail, load_flow, parse_pose
+from topnav.cli.common import (
+    add_dataflow_args,
+    add_progress_args,
+    add_scene_edit_args,
+    fail,
+    load_flow,
+    parse_pose,
+    progress_of,
+)
 
-USAGE = "usage: topnav ros2 {sim,bridge} [options]  (topnav ros2 sim --help)"
+USAGE = "usage: topnav ros2 {sim,navigate,bridge} [options]  (topnav ros2 sim --help)"
 
 
 def _sim(argv: list[str]) -> int:
@@ -63,6 +75,30 @@ def _sim(argv: list[str]) -> int:
     return run(cfg)
 
 
+def _navigate(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="topnav ros2 navigate", description=(
+        "Serve goals on a map: the navigation operators with the ROS 2 bridge in the "
+        "camera's place; each /topnav/goal (std_msgs/UInt32) navigates to that node, "
+        "/topnav/cancel ends it. Runs until Ctrl-C."))
+    parser.add_argument("--map", type=Path, required=True, help="topological map folder")
+    parser.add_argument("--recording", type=Path, default=None,
+                        help="MCAP file to record the bus to (default: none)")
+    add_dataflow_args(parser)
+    add_progress_args(parser)
+    args = parser.parse_args(argv)
+    from topnav.mapping.topomap import MapFileError, TopologicalMap
+    from topnav.tasks import serve_goals
+
+    command = "topnav ros2 navigate"
+    try:
+        TopologicalMap.load(args.map)
+    except MapFileError as exc:
+        return fail(command, str(exc))
+    serve_goals(load_flow(args), args.map, recording=args.recording,
+                progress=progress_of(args))
+    return 0
+
+
 def _bridge(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="topnav ros2 bridge", description=(
         "The ros2_bridge operator of a dataflow, alone: a ROS 2 robot in the camera's place."))
@@ -80,7 +116,7 @@ def main(argv: list[str]) -> int:
     if not argv or argv[0] in ("-h", "--help"):
         print(f"{USAGE}\n\n{__doc__}")
         return 0
-    sub = {"sim": _sim, "bridge": _bridge}.get(argv[0])
+    sub = {"sim": _sim, "navigate": _navigate, "bridge": _bridge}.get(argv[0])
     if sub is None:
         print(f"topnav ros2: unknown command {argv[0]!r}; {USAGE}", file=sys.stderr)
         return 2

@@ -69,6 +69,10 @@ def _text(what: str, d: dict[str, Any]) -> str:
                 else f"the camera is good again after {d['after_frames']} frames")
     if what == "sensor_fault":
         return f"holding still: {d['fault']} ({d['frames']} frames)"
+    if what == "waiting":
+        return f"waiting for a goal ({d['reason']})" if "reason" in d else "waiting for a goal"
+    if what == "goal_rejected":
+        return f"goal {d['goal']} rejected: {d['reason']}"
     if what == "guide":
         if not d.get("ok"):
             return f"keyframe {d['keyframe']}: not registered, turn to find it"

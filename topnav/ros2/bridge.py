@@ -5,8 +5,10 @@ In: colour and depth ``sensor_msgs/Image`` (paired by stamp within ``max_pair_dt
 scores a simulated run. Out: ``cmd_vel`` (``Twist``, or ``TwistStamped``); the navigation's
 state as ``/topnav/status`` (JSON, at 1 Hz and on every change) and ``/topnav/event`` (each
 planner event as its one-line text); ``/diagnostics`` for stale inputs, sensor faults and
-frames that cannot be read. ``/topnav/cancel`` (``std_srvs/Trigger``) stops the robot and
-executes no further command.
+frames that cannot be read. ``/topnav/goal`` (``std_msgs/UInt32``, a map node) is handed to
+the operator (a planner serving goals navigates to it); ``/topnav/cancel`` (``std_srvs/
+Trigger``) stops the robot, ends the navigation and executes no further command until a
+new goal.
 
 :meth:`BridgeNode.execute` drives one discrete step closed loop on odometry
 (:class:`topnav.ros2.motion.StepMotion`), then stops, settles, and :meth:`frame_after`
@@ -22,20 +24,22 @@ import logging
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Twist, TwistStamped
+from geometry_msgs.msg import Point, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image
-from std_msgs.msg import Header, String
+from std_msgs.msg import Header, String, UInt32
 from std_srvs.srv import Trigger
+from visualization_msgs.msg import Marker, MarkerArray
 
 from topnav.datasets.bag import camera_of, depth_image, planar_odometry
 from topnav.datasets.frames import DatasetError
@@ -60,6 +64,7 @@ class BridgeConfig:
     stamped: bool = False  # TwistStamped on cmd_vel (Nav2 from Kilted on)
     ground_truth_topic: str = ""  # a simulator's true pose, for scoring only ("": none)
     limits: MotionLimits = field(default_factory=MotionLimits)
+    map_path: str = ""  # the map folder navigated, drawn on /topnav/map where it has poses
     control_hz: float = 30.0
     settle_s: float = topics.SETTLE_S
     max_pair_dt_s: float = topics.MAX_PAIR_DT_S
@@ -111,6 +116,15 @@ class BridgeNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
                                               QoSProfile(depth=10))
         self.create_service(Trigger, topics.CANCEL, self._on_cancel)
+        # Latched: rviz or Foxglove opened later still get the map.
+        self.map_pub = self.create_publisher(
+            MarkerArray, topics.MAP_MARKERS,
+            QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        if cfg.map_path:
+            self.publish_map(cfg.map_path)
+        self.create_subscription(UInt32, topics.GOAL, self._on_goal, QoSProfile(depth=5))
+        # Who takes a goal (a map node; -1 cancels): the operator puts it on the topnav bus.
+        self.on_goal: Callable[[int], None] | None = None
         self.create_timer(1.0 / cfg.status_hz, self.publish_status)
         # A bridge restarted mid-step must not leave the base moving: zero velocity now and
         # for a while, until DDS has matched the base's subscription (one message sent
@@ -157,11 +171,19 @@ class BridgeNode(Node):
         with self._lock:
             self._truth = planar_odometry(msg, self.cfg.ground_truth_topic)
 
+    def _on_goal(self, msg: UInt32) -> None:
+        self.cancelled.clear()
+        self.announce(f"goal node {msg.data} received")
+        if self.on_goal is not None:
+            self.on_goal(int(msg.data))
+
     def _on_cancel(self, request: Any, response: Any) -> Any:
         self.cancelled.set()
         self.abort()
         self.set_status(state="cancelled")
         self.announce("cancelled: the robot stops; no further command is executed")
+        if self.on_goal is not None:
+            self.on_goal(-1)
         response.success, response.message = True, "topnav navigation cancelled"
         return response
 
@@ -189,6 +211,18 @@ class BridgeNode(Node):
                                   values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
         self.diag_pub.publish(DiagnosticArray(
             header=Header(stamp=time_of(self.get_clock().now().nanoseconds)), status=[status]))
+
+    def publish_map(self, path: str) -> None:
+        """The map's nodes and edges as a MarkerArray in the ``map`` frame, where the map
+        folder has node poses (a sim-taught map's ground truth); else nothing to draw."""
+        from topnav.viewers.foxglove_view import layout_from_folder
+
+        layout = layout_from_folder(path)
+        if not layout.metric:
+            log.info("map %s has no node poses: no markers", path)
+            return
+        self.map_pub.publish(map_markers(layout.positions, layout.edges,
+                                         time_of(self.get_clock().now().nanoseconds)))
 
     def set_status(self, **changes: Any) -> None:
         changed = any(self.status.get(k) != v for k, v in changes.items())
@@ -295,6 +329,27 @@ class BridgeNode(Node):
         with self._lock:
             odom, truth = self._odom, self._truth
         return Frame(stamp_ns(colour.header), rgb, metres, K, odom, truth)
+
+
+def map_markers(positions: np.ndarray, edges: list[tuple[int, int]], stamp: Any
+                ) -> MarkerArray:
+    """Nodes as a sphere list, edges as a line list, in the ``map`` frame."""
+    header = Header(stamp=stamp, frame_id="map")
+    nodes = Marker(header=header, ns="topnav_map", id=0, type=Marker.SPHERE_LIST,
+                   action=Marker.ADD)
+    nodes.scale.x = nodes.scale.y = nodes.scale.z = 0.12
+    nodes.color.r, nodes.color.g, nodes.color.b, nodes.color.a = 0.2, 0.5, 1.0, 1.0
+    nodes.pose.orientation.w = 1.0
+    links = Marker(header=header, ns="topnav_map", id=1, type=Marker.LINE_LIST,
+                   action=Marker.ADD)
+    links.scale.x = 0.02
+    links.color.r = links.color.g = links.color.b = 0.6
+    links.color.a = 0.8
+    links.pose.orientation.w = 1.0
+    points = [Point(x=float(x), y=float(y), z=0.0) for x, y, _ in positions]
+    nodes.points = points
+    links.points = [points[i] for edge in edges for i in edge]
+    return MarkerArray(markers=[nodes, links])
 
 
 class Spinner:

@@ -29,7 +29,7 @@ class MotionLimits:
     """Speed, acceleration and tolerance of a step (a TurtleBot-like base's defaults)."""
 
     max_linear: float = 0.25  # m/s
-    max_angular: float = 0.8  # rad/s
+    max_angular: float = 0.6  # rad/s
     linear_accel: float = 0.5  # m/s^2
     angular_accel: float = 2.0  # rad/s^2
     # Near the target the braking curve asks for almost nothing; a base ignores tiny speeds.

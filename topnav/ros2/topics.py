@@ -11,10 +11,12 @@ ODOM = "/odom"
 CMD_VEL = "/cmd_vel"
 # The sim robot's true pose, for scoring only (a real robot has none).
 GROUND_TRUTH = "/topnav_sim/ground_truth"
+GOAL = "/topnav/goal"
 STATUS = "/topnav/status"
 EVENT = "/topnav/event"
 CANCEL = "/topnav/cancel"
 DIAGNOSTICS = "/diagnostics"
+MAP_MARKERS = "/topnav/map"  # visualization_msgs/MarkerArray, latched
 
 SETTLE_S = 0.15  # after a step: stopped this long before its frame is taken
 MAX_PAIR_DT_S = 0.05  # colour and depth stamps further apart are not one frame

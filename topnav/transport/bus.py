@@ -233,6 +233,7 @@ KEYFRAME_KEY = "planner/keyframe"
 EVENT_KEY = "planner/event"
 COMMAND_KEY = "cmd/action"
 LABEL_KEY = "expert/label"
+GOAL_KEY = "planner/goal"  # goals for a planner that serves them (a ROS 2 robot's /topnav/goal)
 MAP_KEYS = "map/**"  # the map operator serves these queryables
 
 
@@ -357,13 +358,19 @@ SCHEMAS: dict[str, Schema] = {
                 "started", "localized", "keyframe", "replanned", "edge_removed",
                 "recovery", "guide", "stopped", "finished", "relocalizing", "relocalize",
                 "stale", "resumed", "sensor_fault", "unreachable", "edge_restored",
+                "waiting", "goal_rejected",
             )),  # guide: where the active keyframe is, for a human labelling a retrace;
             # relocalizing: a search turn while no keyframe is frontal; relocalize: A4 again
             # after the navigator gave up on the map; stale: an input missed its deadline
             # (no motion until it comes: resumed); sensor_fault: a frame not to drive on;
             # unreachable: the start is localized and no path leads to the goal (a stop
-            # follows); edge_restored: an edge removed because a view differed is back
+            # follows); edge_restored: an edge removed because a view differed is back;
+            # waiting: a planner serving goals waits for one; goal_rejected: not the map's
             "detail": Field(dict),
+        }),
+        Schema("topnav.Goal", GOAL_KEY, {
+            "goal": Field(int, low=-1),  # a map's node; -1: cancel the navigation going on
+            "source": Field(str),
         }),
         Schema("topnav.Command", COMMAND_KEY, {
             "action": Field(str, choices=(*ALL_ACTIONS, "reset")),

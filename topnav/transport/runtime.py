@@ -21,17 +21,19 @@ import json
 import logging
 import math
 import os
+import queue
 import signal
 import sys
 import threading
 import time
 from collections import OrderedDict, deque
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
 from topnav.transport.bus import (
+    COMMAND_KEY,
     DEFAULT_ENDPOINT,
     DROP_LOG_INTERVAL_S,
     Inbox,
@@ -249,6 +251,44 @@ class OperatorContext:
         payload = encode(kind, seq=seq, run=run or None, **fields)
         pub.put(payload)
         return payload
+
+
+class LockStep:
+    """A frame source's side of the lock-step protocol (the camera, the ROS 2 bridge, a
+    recording's camera): ``cmd/action`` commands, each answering the frame whose ``seq`` it
+    carries; any other is stale and dropped. Make it before ``ctx.ready()`` (it subscribes);
+    tell it each frame published (:meth:`published`)."""
+
+    def __init__(self, ctx: OperatorContext) -> None:
+        self._ctx = ctx
+        self._commands: queue.Queue = queue.Queue()
+        ctx.inbox(COMMAND_KEY, "topnav.Command", on_message=self._commands.put)
+        self.seq: int | None = None
+        self._resend: Callable[[], None] = lambda: None
+        self._since = time.monotonic()
+
+    def published(self, seq: int, resend: Callable[[], None]) -> None:
+        """Frame ``seq`` is the current one, just published (again, when a resend);
+        ``resend`` publishes it again."""
+        if seq != self.seq:
+            self._since = time.monotonic()
+        self.seq, self._resend = seq, resend
+
+    def commands(self, heartbeat_s: float, resend_for_s: float = math.inf
+                 ) -> Iterator[dict[str, Any]]:
+        """Each command answering the current frame, until stopped. While none comes, the
+        frame is re-sent every ``heartbeat_s`` (late subscribers, a restarted planner get it)
+        for at most ``resend_for_s`` after it was first published: a run whose planner has
+        ended is left silent, and its recording stops growing."""
+        while not self._ctx.stop.is_set():
+            try:
+                cmd = self._commands.get(timeout=heartbeat_s)
+            except queue.Empty:
+                if time.monotonic() - self._since < resend_for_s:
+                    self._resend()
+                continue
+            if cmd["seq"] == self.seq:
+                yield cmd
 
 
 def alive_key(prefix: str, name: str) -> str:

@@ -9,6 +9,7 @@ from topnav.transport.bus import (
     EMBEDDING_KEY,
     EVENT_KEY,
     FRAME_KEY,
+    GOAL_KEY,
     KEYFRAME_KEY,
     LABEL_KEY,
     LOCALIZATION_KEY,
@@ -58,9 +59,10 @@ OPERATORS: dict[str, OperatorSpec] = {
     "planner": OperatorSpec(
         inputs=(FRAME_KEY, EMBEDDING_KEY, REGISTRATION_KEY,
                 LOCALIZATION_KEY, POLICY_KEY, OBSTACLE_KEY,
-                COMMAND_KEY, LABEL_KEY),  # a retrace's labels (human, expert)
+                COMMAND_KEY, LABEL_KEY,  # a retrace's labels (human, expert)
+                GOAL_KEY),  # goals served (a ROS 2 robot's, through the bridge)
         outputs=(COMMAND_KEY, EVENT_KEY, KEYFRAME_KEY),
-        queries=(MAP_KEYS,), optional_inputs=(LABEL_KEY,),
+        queries=(MAP_KEYS,), optional_inputs=(LABEL_KEY, GOAL_KEY),
         summary="decides: localization, Dijkstra, the A5 navigator, relocalization"),
     "map": OperatorSpec(
         serves=(MAP_KEYS,),
@@ -73,7 +75,7 @@ OPERATORS: dict[str, OperatorSpec] = {
         inputs=(COMMAND_KEY,), outputs=(FRAME_KEY,),
         summary="a recording's camera frames, lock-step, in the camera's place (topnav replay)"),
     "ros2_bridge": OperatorSpec(
-        inputs=(COMMAND_KEY, EVENT_KEY, REGISTRATION_KEY), outputs=(FRAME_KEY,),
+        inputs=(COMMAND_KEY, EVENT_KEY, REGISTRATION_KEY), outputs=(FRAME_KEY, GOAL_KEY),
         summary="a ROS 2 robot in the camera's place: its camera topics in, cmd_vel out"),
     "teleop": OperatorSpec(outputs=(COMMAND_KEY,), terminal=True,
                            summary="keyboard driving in a terminal"),
