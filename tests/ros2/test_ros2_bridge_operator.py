@@ -84,17 +84,25 @@ def test_a_command_over_the_bus_is_driven_and_answered_by_the_next_frame(hub, ro
         moved = float(np.hypot(*(inbox.latest["pose_gt"][:2] - first["pose_gt"][:2])))
         assert moved == pytest.approx(0.25, abs=0.02)
         assert inbox.latest["action"] == "forward" and not inbox.latest["blocked"]
-        # A planner stop in the middle of a step: zero velocity within 0.3 s.
-        command(hub, 1, "forward")
-        assert watch.until(lambda: any(v > 0.1 for _, v, _ in watch.cmd), timeout=10)
-        stopped = time.monotonic()
-        hub.put(f"{PREFIX}/planner/event", encode("topnav.Event", seq=1, event="stopped",
-                                                  detail={"reason": "test"}))
-        assert watch.until(lambda: any(t > stopped and v == 0 and w == 0
-                                       for t, v, w in watch.cmd), timeout=2)
-        zero = next(t for t, v, w in watch.cmd if t > stopped and v == 0 and w == 0)
-        assert zero - stopped <= 0.3
-        assert watch.until(lambda: any("stopped" in e for e in watch.events), timeout=3)
+        # A stale input, then a planner stop, each in the middle of a step: zero velocity
+        # within 0.3 s.
+        for seq, (what, detail, line) in enumerate((
+                ("stale", {"inputs": ["registration"], "deadline_s": 1.2},
+                 "step 1  waiting (no motion): registration late over the 1.2 s deadline"),
+                ("stopped", {"reason": "test"}, "step 2  stopped: test")), start=1):
+            assert wait_until(lambda s=seq: (inbox.latest or {}).get("seq") == s, timeout=15)
+            command(hub, seq, "forward")
+            moving = time.monotonic()
+            assert watch.until(lambda t0=moving: any(t > t0 and v > 0.1
+                                                     for t, v, _ in watch.cmd), timeout=10)
+            halted = time.monotonic()
+            hub.put(f"{PREFIX}/planner/event", encode("topnav.Event", seq=seq, event=what,
+                                                      detail=detail))
+            assert watch.until(lambda t0=halted: any(t > t0 and v == 0 and w == 0
+                                                     for t, v, w in watch.cmd), timeout=2)
+            zero = next(t for t, v, w in watch.cmd if t > halted and v == 0 and w == 0)
+            assert zero - halted <= 0.3, what
+            assert watch.until(lambda x=line: x in watch.events, timeout=3), watch.events
     finally:
         stop(proc)
         inbox.close()
@@ -145,9 +153,12 @@ def test_goals_and_cancel_go_to_the_planner_over_the_bus(hub, robot):
         watch.spin(0.2)
         assert goals.get(timeout=5)["goal"] == 7
         assert client.wait_for_service(timeout_sec=10)
+        asked = time.monotonic()
         future = client.call_async(Trigger.Request())
         assert watch.until(future.done, timeout=10) and future.result().success
         assert goals.get(timeout=5)["goal"] == -1
+        assert watch.until(lambda: any(t > asked and v == 0 and w == 0
+                                       for t, v, w in watch.cmd), timeout=2)
         assert watch.until(lambda: any(e.startswith("cancelled") for e in watch.events), 5)
     finally:
         stop(proc)

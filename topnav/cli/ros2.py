@@ -94,8 +94,11 @@ def _navigate(argv: list[str]) -> int:
         TopologicalMap.load(args.map)
     except MapFileError as exc:
         return fail(command, str(exc))
-    serve_goals(load_flow(args), args.map, recording=args.recording,
-                progress=progress_of(args))
+    progress = progress_of(args)
+    try:
+        serve_goals(load_flow(args), args.map, recording=args.recording, progress=progress)
+    except KeyboardInterrupt:  # how a server is stopped: every operator is stopped first
+        progress(f"{command}: stopped")
     return 0
 
 

@@ -99,7 +99,7 @@ class BridgeNode(Node):
         self.cancelled = threading.Event()
         self._complained: set[str] = set()
         self.status: dict[str, Any] = {"state": "waiting", "active_node": None, "path": [],
-                                       "goal": None, "distance_m": None, "recoveries": 0}
+                                       "goal": None, "active_distance_m": None, "recoveries": 0}
         sensor = qos_profile_sensor_data
         self.create_subscription(Image, cfg.colour_topic, self._on_colour, sensor)
         self.create_subscription(Image, cfg.depth_topic, self._on_depth, sensor)
