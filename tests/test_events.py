@@ -47,6 +47,10 @@ EXAMPLES = {
                      ["holding still: no contrast (50 frames)"]),
     "guide": ({"keyframe": 5, "ok": True, "ahead_m": 1.24, "right_m": -0.31, "yaw_deg": 12.0},
               ["keyframe 5: 1.24 m ahead", "-0.31 m right", "12 deg"]),
+    "waiting": ({"reason": "map map-room of 35 nodes"},
+                ["waiting for a goal (map map-room of 35 nodes)"]),
+    "goal_rejected": ({"goal": 99, "reason": "not a node of map 'map-room' (0..34)"},
+                      ["goal 99 rejected: not a node of map 'map-room' (0..34)"]),
 }
 REPR = re.compile(r"\{'|\[np\.|np\.|array\(|\bdict\(")
 
