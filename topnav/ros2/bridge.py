@@ -155,6 +155,7 @@ class BridgeNode(Node):
         except DatasetError as exc:
             self.complain("camera_info", str(exc))
             return
+        self._complained.discard("camera_info")
         with self._lock:
             self._K = K
 
@@ -164,6 +165,7 @@ class BridgeNode(Node):
         except DatasetError as exc:
             self.complain("odometry", str(exc))
             return
+        self._complained.discard("odometry")
         with self._lock:
             self._odom = pose
 
