@@ -16,9 +16,7 @@ from __future__ import annotations
 import functools
 import logging
 import sys
-from typing import Any
 
-from topnav.navigation.events import describe_event
 from topnav.ros2 import topics
 from topnav.ros2.environment import RosUnavailable, run_under_ros
 from topnav.ros2.motion import MOVES, MotionLimits
@@ -61,27 +59,6 @@ PARAMS = {
     "wire": {},
     "state": "",  # accepted for the camera's place in a run; a real robot keeps its own pose
 }
-# Planner events after which the base must not move until told again.
-HALTING = ("stopped", "finished", "stale", "sensor_fault")
-
-
-def track(status: dict[str, Any], ev: dict[str, Any]) -> dict[str, Any]:
-    """The status fields a planner event changes."""
-    what, d = ev["event"], ev["detail"]
-    changes: dict[str, Any] = {}
-    if what == "started":
-        changes = {"state": "navigating", "goal": d.get("goal")}
-    elif what in ("localized", "replanned"):
-        changes = {"active_node": d.get("keyframe"), "path": list(d.get("path") or [])}
-    elif what == "keyframe":
-        changes = {"active_node": d.get("keyframe")}
-    elif what == "recovery":
-        changes = {"recoveries": status["recoveries"] + 1}
-    elif what in ("finished", "stopped", "stale", "resumed", "relocalizing", "waiting"):
-        changes = {"state": {"resumed": "navigating"}.get(what, what)}
-    return changes
-
-
 def main(argv: list[str] | None = None) -> int:
     try:
         run_under_ros()
@@ -111,19 +88,6 @@ def main(argv: list[str] | None = None) -> int:
         spinner = Spinner(lambda: BridgeNode(cfg))
         node = spinner.node
 
-        def on_event(ev: dict[str, Any]) -> None:
-            if ev["event"] in HALTING:
-                node.abort()
-            node.announce(describe_event(ev))
-            node.set_status(**track(node.status, ev))
-            if ev["event"] in ("stale", "sensor_fault"):
-                node.diagnose(ev["event"], "warn", describe_event(ev),
-                              **{k: v for k, v in ev["detail"].items() if k != "run"})
-
-        def on_registration(reg: dict[str, Any]) -> None:
-            node.status["active_distance_m"] = round(float(sum(v * v for v in reg["t"])) ** 0.5,
-                                                     3) if reg["ok"] else None
-
         goals = {"seq": 0}
 
         def on_goal(goal: int) -> None:
@@ -132,8 +96,8 @@ def main(argv: list[str] | None = None) -> int:
 
         node.on_goal = on_goal
         lockstep = LockStep(ctx)
-        ctx.inbox(EVENT_KEY, "topnav.Event", on_message=on_event)
-        ctx.inbox(REGISTRATION_KEY, "topnav.Registration", on_message=on_registration)
+        ctx.inbox(EVENT_KEY, "topnav.Event", on_message=node.follow_event)
+        ctx.inbox(REGISTRATION_KEY, "topnav.Registration", on_message=node.follow_registration)
 
         def capture(after_ns: int):
             while not ctx.stop.is_set():

@@ -8,6 +8,7 @@ from __future__ import annotations
 import queue
 import signal
 import time
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -65,17 +66,30 @@ class Watch:
         return False
 
 
+@contextmanager
+def bridge_run(hub, key: str, kind: str):
+    """The bridge operator on the hub, what it publishes on ``key`` (a queue and its inbox,
+    which keeps the latest), and a Watch; all stopped and closed on leaving."""
+    got: queue.Queue = queue.Queue()
+    inbox = Inbox(hub.session, f"{PREFIX}/{key}", kind, on_message=got.put)
+    proc = hub.start_operator("ros2_bridge", PREFIX, PARAMS)
+    watch = Watch()
+    try:
+        yield got, inbox, proc, watch
+    finally:
+        if proc.poll() is None:
+            stop(proc)
+        inbox.close()
+        watch.node.destroy_node()
+
+
 def command(hub, seq: int, action: str) -> None:
     hub.put(f"{PREFIX}/cmd/action", encode("topnav.Command", seq=seq, action=action,
                                            source="test"))
 
 
 def test_a_command_over_the_bus_is_driven_and_answered_by_the_next_frame(hub, robot):
-    frames: queue.Queue = queue.Queue()
-    inbox = Inbox(hub.session, f"{PREFIX}/camera/rgbd", "topnav.RGBD", on_message=frames.put)
-    proc = hub.start_operator("ros2_bridge", PREFIX, PARAMS)
-    watch = Watch()
-    try:
+    with bridge_run(hub, "camera/rgbd", "topnav.RGBD") as (frames, inbox, _, watch):
         first = frames.get(timeout=30)
         assert first["seq"] == 0 and first["rgb"].shape == (256, 256, 3)
         assert first["K"][0, 0] > 0 and first["pose_gt"] is not None
@@ -103,18 +117,10 @@ def test_a_command_over_the_bus_is_driven_and_answered_by_the_next_frame(hub, ro
             zero = next(t for t, v, w in watch.cmd if t > halted and v == 0 and w == 0)
             assert zero - halted <= 0.3, what
             assert watch.until(lambda x=line: x in watch.events, timeout=3), watch.events
-    finally:
-        stop(proc)
-        inbox.close()
-        watch.node.destroy_node()
 
 
 def test_a_killed_bridge_leaves_the_base_stopped_and_its_restart_sends_zero(hub, robot):
-    frames: queue.Queue = queue.Queue()
-    inbox = Inbox(hub.session, f"{PREFIX}/camera/rgbd", "topnav.RGBD", on_message=frames.put)
-    proc = hub.start_operator("ros2_bridge", PREFIX, PARAMS)
-    watch = Watch()
-    try:
+    with bridge_run(hub, "camera/rgbd", "topnav.RGBD") as (frames, _, proc, watch):
         frames.get(timeout=30)
         command(hub, 0, "left")
         assert watch.until(lambda: any(abs(w) > 0.1 for _, _, w in watch.cmd), timeout=10)
@@ -130,24 +136,15 @@ def test_a_killed_bridge_leaves_the_base_stopped_and_its_restart_sends_zero(hub,
                                            for t, v, w in watch.cmd), timeout=30)
         finally:
             stop(restarted)
-    finally:
-        if proc.poll() is None:
-            stop(proc)
-        inbox.close()
-        watch.node.destroy_node()
 
 
 def test_goals_and_cancel_go_to_the_planner_over_the_bus(hub, robot):
     from std_msgs.msg import UInt32
     from std_srvs.srv import Trigger
 
-    goals: queue.Queue = queue.Queue()
-    inbox = Inbox(hub.session, f"{PREFIX}/planner/goal", "topnav.Goal", on_message=goals.put)
-    proc = hub.start_operator("ros2_bridge", PREFIX, PARAMS)
-    watch = Watch()
-    publisher = watch.node.create_publisher(UInt32, topics.GOAL, QoSProfile(depth=5))
-    client = watch.node.create_client(Trigger, topics.CANCEL)
-    try:
+    with bridge_run(hub, "planner/goal", "topnav.Goal") as (goals, _, _, watch):
+        publisher = watch.node.create_publisher(UInt32, topics.GOAL, QoSProfile(depth=5))
+        client = watch.node.create_client(Trigger, topics.CANCEL)
         assert watch.until(lambda: publisher.get_subscription_count() > 0, timeout=15)
         publisher.publish(UInt32(data=7))
         watch.spin(0.2)
@@ -160,7 +157,3 @@ def test_goals_and_cancel_go_to_the_planner_over_the_bus(hub, robot):
         assert watch.until(lambda: any(t > asked and v == 0 and w == 0
                                        for t, v, w in watch.cmd), timeout=2)
         assert watch.until(lambda: any(e.startswith("cancelled") for e in watch.events), 5)
-    finally:
-        stop(proc)
-        inbox.close()
-        watch.node.destroy_node()

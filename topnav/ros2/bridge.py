@@ -43,12 +43,15 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from topnav.datasets.bag import camera_of, depth_image, planar_odometry
 from topnav.datasets.frames import DatasetError
+from topnav.navigation.events import describe_event
 from topnav.ros2 import topics
 from topnav.ros2.messages import read_colour, stamp_ns, time_of, velocity_message
 from topnav.ros2.motion import MOVES, MotionLimits, StepMotion
 
 log = logging.getLogger("topnav.ros2.bridge")
 LEVELS = {"warn": DiagnosticStatus.WARN, "error": DiagnosticStatus.ERROR}
+# Planner events after which the base must not move until told again.
+HALTING = ("stopped", "finished", "stale", "sensor_fault")
 STARTUP_ZERO_S = 2.0  # zero velocity at 20 Hz this long after the node starts
 
 
@@ -232,6 +235,23 @@ class BridgeNode(Node):
         if changed:
             self.publish_status()
 
+    def follow_event(self, ev: dict[str, Any]) -> None:
+        """A planner event: the base halted where it must not move on, the event's line on
+        ``/topnav/event``, the status it changes, a diagnostic for a stale input or a fault."""
+        line = describe_event(ev)
+        if ev["event"] in HALTING:
+            self.abort()
+        self.announce(line)
+        self.set_status(**status_changes(self.status, ev))
+        if ev["event"] in ("stale", "sensor_fault"):
+            self.diagnose(ev["event"], "warn", line,
+                          **{k: v for k, v in ev["detail"].items() if k != "run"})
+
+    def follow_registration(self, reg: dict[str, Any]) -> None:
+        """The registered distance to the active keyframe, for the status."""
+        self.status["active_distance_m"] = (
+            round(float(np.linalg.norm(reg["t"])), 3) if reg["ok"] else None)
+
     def publish_status(self) -> None:
         self.status_pub.publish(String(data=json.dumps(self.status, sort_keys=True)))
 
@@ -331,6 +351,22 @@ class BridgeNode(Node):
         with self._lock:
             odom, truth = self._odom, self._truth
         return Frame(stamp_ns(colour.header), rgb, metres, K, odom, truth)
+
+
+def status_changes(status: dict[str, Any], ev: dict[str, Any]) -> dict[str, Any]:
+    """The status fields a planner event changes."""
+    what, d = ev["event"], ev["detail"]
+    if what == "started":
+        return {"state": "navigating", "goal": d.get("goal")}
+    if what in ("localized", "replanned"):
+        return {"active_node": d.get("keyframe"), "path": list(d.get("path") or [])}
+    if what == "keyframe":
+        return {"active_node": d.get("keyframe")}
+    if what == "recovery":
+        return {"recoveries": status["recoveries"] + 1}
+    if what in ("finished", "stopped", "stale", "resumed", "relocalizing", "waiting"):
+        return {"state": "navigating" if what == "resumed" else what}
+    return {}
 
 
 def map_markers(positions: np.ndarray, edges: list[tuple[int, int]], stamp: Any

@@ -20,8 +20,6 @@ from std_msgs.msg import Header
 
 from topnav.datasets.bag import IMAGE, colour_image
 
-DEPTH_ENCODINGS = ("32FC1", "16UC1")
-
 
 def stamp_ns(header: Any) -> int:
     return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)

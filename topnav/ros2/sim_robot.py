@@ -33,10 +33,10 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image
 
+from topnav.datasets.bag import DEPTH_ENCODINGS
 from topnav.params import THETA_STEP_RAD
 from topnav.ros2 import topics
 from topnav.ros2.messages import (
-    DEPTH_ENCODINGS,
     camera_info_message,
     image_message,
     odometry_message,
