@@ -122,15 +122,39 @@ def stop(proc: subprocess.Popen, timeout: float = 10.0) -> str:
 @pytest.fixture(scope="session")
 def demo(tmp_path_factory) -> dict:
     """The demo task on one host (teach the room's two routes, build their map, navigate past
-    the obstacle): ``out`` (``out/room`` holds the teach recordings and the map), ``row``."""
+    the obstacle): ``out`` (``out/room`` holds the teach recordings and the map), ``row``.
+    Read-only for the tests (a test that runs in it copies it: :func:`demo_copy`). Under
+    pytest-xdist the first worker to ask builds it and the others wait for it and share it."""
+    import fcntl
+
     from topnav.scenarios import DEMO_TASK, run_task
     from topnav.transport.dataflow import load_dataflow
 
-    # The fastest backend that passes the demo: these tests are about the graph, not a backend.
-    flow = with_overrides(load_dataflow(ROOT / "dataflow.yaml"), {
-        "zenoh.endpoint": free_endpoint(),
-        "policy.model": str(ROOT / "models" / "navigator.npz"),
-        "registration.backend": FAST_BACKEND,
-    })
-    out = tmp_path_factory.mktemp("demo")
-    return {"out": out, "row": run_task(flow, DEMO_TASK, out)}
+    shared = os.environ.get("PYTEST_XDIST_WORKER") is not None
+    root = tmp_path_factory.getbasetemp()
+    out = (root.parent if shared else root) / "demo"
+    with open(f"{out}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        done = out / "row.json"
+        if done.is_file():
+            return {"out": out, "row": json.loads(done.read_text())}
+        # The fastest backend that passes the demo: these tests are about the graph, not a
+        # backend.
+        flow = with_overrides(load_dataflow(ROOT / "dataflow.yaml"), {
+            "zenoh.endpoint": free_endpoint(),
+            "policy.model": str(ROOT / "models" / "navigator.npz"),
+            "registration.backend": FAST_BACKEND,
+        })
+        out.mkdir(exist_ok=True)
+        done.write_text(json.dumps(run_task(flow, DEMO_TASK, out)))
+        # Every worker reads the row as JSON (lists, not tuples), this one too.
+        return {"out": out, "row": json.loads(done.read_text())}
+
+
+def demo_copy(demo: dict, into: Path) -> None:
+    """The demo's teach recordings and map under ``into``, for a run that writes there."""
+    import shutil
+
+    from topnav.scenarios import DEMO_MAP
+
+    shutil.copytree(demo["out"] / DEMO_MAP.scene, into / DEMO_MAP.scene)

@@ -19,10 +19,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from conftest import demo_copy
 
 from topnav.bench.netns import NetnsUnavailable, veth_host
 from topnav.perception.backends import FAST_BACKEND
-from topnav.scenarios import DEMO_MAP, DEMO_TASK, run_task
+from topnav.scenarios import DEMO_TASK, run_task
 from topnav.sim import intrinsics
 from topnav.transport.bus import Inbox, TlsFiles, encode, open_session
 from topnav.transport.dataflow import Supervisor, load_dataflow
@@ -163,8 +164,7 @@ def test_a_navigation_task_with_perception_on_a_second_host_over_mutual_tls(
     flow = load_dataflow(_two_machine_flow(tmp_path, robot_ip, gpu_ip, 7447,
                                            on_gpu=("embedding", "registration"),
                                            only_gpu=False, mutual=True))
-    (tmp_path / "out").mkdir()
-    (tmp_path / "out" / DEMO_MAP.scene).symlink_to(demo["out"] / DEMO_MAP.scene)
+    demo_copy(demo, tmp_path / "out")
     gpu = _start_gpu_launcher(ns, flow.path, tmp_path / "gpu-logs")
     try:
         row = run_task(flow, DEMO_TASK, tmp_path / "out")
