@@ -117,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
                 if cmd["action"] == "reset":
                     obs = env.reset(tuple(cmd["pose"]) if cmd["pose"] is not None else start)
                 else:
-                    obs = env.step(cmd["action"])
+                    obs = env.step(cmd["action"], cmd["distance_m"])
                 render_s = time.perf_counter() - started
                 seq, last = seq + 1, cmd["action"]
                 publish(seq, obs, last, render_s)

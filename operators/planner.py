@@ -334,8 +334,9 @@ def serve_goals(ctx: OperatorContext, box: dict[str, Any], waits: Waits, name: s
         event(box["frame"].latest["seq"], "waiting", reason="the last goal ended")
 
 
-def command(ctx: OperatorContext, seq: int, action: str) -> None:
-    ctx.publish(COMMAND_KEY, "topnav.Command", seq=seq, action=action,
+def command(ctx: OperatorContext, seq: int, action: str,
+            distance_m: float | None = None) -> None:
+    ctx.publish(COMMAND_KEY, "topnav.Command", seq=seq, action=action, distance_m=distance_m,
                 source=ctx.params["driver"])
 
 
@@ -499,7 +500,7 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], waits: Waits, embeddings
                   initial_node=mission.initial_node, path_initial=mission.path_initial,
                   path_final=mission.path, removed_edges=mission.removed_edges)
             return
-        command(ctx, seq, decision.command)
+        command(ctx, seq, decision.command, decision.distance_m)
         if not next_frame(ctx, box, waits, seq, event, decision.command):
             return
         seq += 1

@@ -131,8 +131,8 @@ def main(argv: list[str] | None = None) -> int:
                 if node.cancelled.is_set():
                     log.info("frame %d: %s not executed (cancelled)", seq, cmd["action"])
                     continue
-                blocked = node.execute(cmd["action"], ctx.stop) if cmd["action"] in MOVES \
-                    else False
+                blocked = node.execute(cmd["action"], ctx.stop, cmd["distance_m"]) \
+                    if cmd["action"] in MOVES else False
                 ctx.stop.wait(cfg.settle_s)
                 frame = capture(node.now_ns())
                 if frame is None:

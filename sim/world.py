@@ -108,13 +108,15 @@ def camera_pose_world(pose: tuple[float, float, float] | np.ndarray) -> np.ndarr
     return T
 
 
-def move(pose: tuple[float, float, float] | np.ndarray, action: str) -> np.ndarray:
-    """The pose after ``action`` if nothing is in the way (the unicycle's exact kinematics)."""
+def move(pose: tuple[float, float, float] | np.ndarray, action: str,
+         distance_m: float = D_STEP_M) -> np.ndarray:
+    """The pose after ``action`` if nothing is in the way (the unicycle's exact kinematics);
+    ``distance_m``: a forward's length."""
     if action not in ALL_ACTIONS:
         raise ValueError(f"action {action!r}: expected one of {', '.join(ALL_ACTIONS)}")
     x, y, yaw = (float(v) for v in np.asarray(pose, float).reshape(3))
     if action == "forward":
-        return np.array([x + D_STEP_M * math.cos(yaw), y + D_STEP_M * math.sin(yaw), yaw])
+        return np.array([x + distance_m * math.cos(yaw), y + distance_m * math.sin(yaw), yaw])
     if action == "left":
         return np.array([x, y, wrap_angle(yaw + THETA_STEP_RAD)])
     if action == "right":
@@ -421,17 +423,23 @@ class Env:
         self._pose = np.array([arr[0], arr[1], wrap_angle(arr[2])])
         return self.observe()
 
-    def forward_blocked(self, pose: tuple[float, float, float] | np.ndarray | None = None) -> bool:
-        """Would a forward step from ``pose`` (default: the current one) collide on its way?"""
+    def forward_blocked(self, pose: tuple[float, float, float] | np.ndarray | None = None,
+                        distance_m: float = D_STEP_M) -> bool:
+        """Would a forward of ``distance_m`` from ``pose`` (default: the current one) collide on
+        its way?"""
         x, y, yaw = (float(v) for v in np.asarray(self._pose if pose is None else pose, float))
-        d = np.linspace(D_STEP_M / SWEEP_POINTS, D_STEP_M, SWEEP_POINTS)
+        d = np.linspace(distance_m / SWEEP_POINTS, distance_m, SWEEP_POINTS)
         clear = disc_clearance(x + math.cos(yaw) * d, y + math.sin(yaw) * d, self._footprints)
         return bool(np.any(clear < AGENT_RADIUS_M))
 
-    def step(self, action: str) -> Observation:
-        """Execute one action and observe; a colliding ``forward`` leaves the pose unchanged."""
-        new = move(self._pose, action)
-        blocked = action == "forward" and self.forward_blocked()
+    def step(self, action: str, distance_m: float | None = None) -> Observation:
+        """Execute one action and observe; a colliding ``forward`` leaves the pose unchanged.
+        ``distance_m``: a forward shorter than the step (None: ``D_STEP_M``)."""
+        length = D_STEP_M if distance_m is None else float(distance_m)
+        if not 0.0 <= length <= D_STEP_M:
+            raise ValueError(f"forward distance {distance_m!r} m: expected 0 to {D_STEP_M} m")
+        new = move(self._pose, action, length)
+        blocked = action == "forward" and self.forward_blocked(distance_m=length)
         if not blocked:
             self._pose = new
         obs = self.observe()

@@ -41,7 +41,8 @@ def example_value(name: str, field: bus.Field, rng: np.random.Generator) -> Any:
     if kind is int:
         return 3 if field.low is None else int(field.low) + 3
     if kind is float:
-        return 0.5 if field.low is None else float(field.low) + 0.5
+        low = 0.0 if field.low is None else float(field.low)
+        return low + 0.5 if field.high is None else (low + float(field.high)) / 2
     if kind is str:
         return f"{name}-text"
     if kind is dict:
@@ -179,6 +180,8 @@ def test_oversize_payload_is_refused_before_unpacking(monkeypatch) -> None:
     ("topnav.Registration", {**example_fields("topnav.Registration"), "rmse": math.nan},
      "'rmse'"),
     ("topnav.Command", {"action": "jump", "source": "test"}, "'action'"),
+    ("topnav.Command", {"action": "forward", "distance_m": 0.3, "source": "test"},
+     "'distance_m'"),
     ("topnav.RGBD", {**example_fields("topnav.RGBD"), "K": np.eye(4)}, "'K'"),
 ])
 def test_encode_refuses_bad_fields(kind: str, fields: dict[str, Any], words: str) -> None:

@@ -324,7 +324,8 @@ def test_recovery_then_relocalization_then_giving_up(graph: nx.DiGraph) -> None:
     assert m.localizing and m.relocalizations == 1
     assert m.removed_edges == [(1, 2), (1, 4)]
     assert not m.graph.has_edge(1, 2) and not m.graph.has_edge(1, 4)
-    assert m.candidates(None) == [0, 1, 2, 3, 5, 6, 7]  # the failed keyframe is excluded
+    # the failed keyframe is excluded, and 2, which the obstacle blocked as well
+    assert m.candidates(None) == [0, 1, 3, 5, 6, 7]
     with pytest.raises(RuntimeError, match="localizing"):
         drive.step()
 
@@ -339,7 +340,7 @@ def test_recovery_then_relocalization_then_giving_up(graph: nx.DiGraph) -> None:
     assert names(d) == ["recovery", "relocalize"] and d.command == NO_MOTION
     assert d.events[-1][1]["failed_keyframe"] == 5 and d.events[-1][1]["attempt"] == 2
     assert m.localizing and m.relocalizations == 2
-    assert m.candidates(None) == [0, 1, 2, 3, 6, 7]
+    assert m.candidates(None) == [0, 1, 3, 6, 7]  # no keyframe reached since 2 was blocked
     assert [drive.localized({}).command for _ in range(2)] == ["left", "left"]  # turns restart
     drive.localized({0: NEAR, 2: AHEAD})  # 0 -> 1 leads nowhere now
     assert m.path == [2, 3]
@@ -366,6 +367,24 @@ def test_relocalization_with_top_k_excludes_the_failed_keyframe(graph: nx.DiGrap
                   "remove; localize again", "failed_keyframe": 2, "attempt": 1})
     assert m.candidates(at(20.0)) == [1, 3]  # 2 is left out, the next most similar is in
     assert m.removed_edges == []
+
+
+def test_a_relocalization_in_front_of_an_obstacle_leaves_out_the_keyframes_behind_it(
+        graph: nx.DiGraph) -> None:
+    m = Mission(embeddings(), GOAL, graph=graph, top_k=3)
+    drive = Drive(m)
+    drive.localized({1: NEAR})
+    drive.step("update")  # reached 1, heading to 2
+    assert names(drive.step("forward", obstacle=True)) == ["recovery", "edge_removed",
+                                                           "replanned"]  # 1 -> 2: via 4
+    d = drive.step("forward", obstacle=True)  # 1 -> 4 blocked too: no path from 1
+    assert names(d) == ["recovery", "edge_removed", "relocalize"]
+    assert d.events[-1][1]["failed_keyframe"] == 4
+    # 2 was blocked as well: not a place to localize in front of the obstacle (nor is 4)
+    assert m.candidates(at(20.0)) == [0, 1, 3]
+    drive.localized({5: NEAR})
+    drive.step("update")  # reached 5: the robot got on, 2 is a candidate again
+    assert m.candidates(at(20.0)) == [1, 2, 3]
 
 
 def test_low_similarity_and_failed_registrations_remove_edges(graph: nx.DiGraph) -> None:

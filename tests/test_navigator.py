@@ -113,23 +113,45 @@ def test_a_finish_the_pose_contradicts_is_a_failed_registration() -> None:
 
 
 def test_at_the_goal_a_step_that_brings_the_robot_no_closer_is_a_finish() -> None:
-    # A turn in place brings the robot no closer, nor does a forward that would overshoot:
-    # near the goal keyframe on a strong registration, either is a finish.
+    # A turn in place brings the robot no closer, nor does a forward onto a keyframe beside
+    # it: near the goal keyframe on a strong registration, either is a finish. A forward that
+    # a whole step would carry past the keyframe is shortened to the keyframe.
     ahead_02, beside_02 = seen((0.2, 0.0, 0.0)), seen((0.0, -0.2, 0.0))
-    for action, pose, command in (("forward", ahead_02, "forward"),  # ends 0.05 m from it
-                                  ("left", ahead_02, "left"),  # may line up first (> 0.15 m)
-                                  ("left", ON_IT, "finish"),  # within goal_radius_m
-                                  ("forward", ON_IT, "finish"),  # would end 0.15 m past it
-                                  ("forward", beside_02, "finish"),  # would end 0.32 m away
-                                  ("update", ahead_02, "finish")):
+    just_ahead = seen((0.005, 0.0, 0.0))
+    for action, pose, command, distance in (
+            ("forward", ahead_02, "forward", 0.2),  # a step would end 0.05 m past it
+            ("left", ahead_02, "left", None),  # may line up first (> 0.15 m)
+            ("left", ON_IT, "finish", None),  # within goal_radius_m
+            ("forward", ON_IT, "forward", 0.1),  # a step would end 0.15 m past it
+            ("forward", just_ahead, "finish", None),  # 5 mm nearer is no step
+            ("forward", beside_02, "finish", None),  # would end 0.32 m away
+            ("update", ahead_02, "finish", None)):
         run = Run(Navigator([0, 1]))
         run("update")
         d = run(action, registration=pose)
         assert d.command == command, (action, pose.t)
+        assert d.distance_m == pytest.approx(distance, abs=1e-6) if distance else \
+            d.distance_m is None, (action, pose.t, d.distance_m)
         assert d.done == (command == "finish")
     assert "within goal_radius_m 0.15" in d.reason or "within finish_radius_m" in d.reason
     run = Run(Navigator([0, 1]))
     assert run("left", registration=ON_IT).command == "left"  # not the goal keyframe yet
+
+
+def test_the_last_step_onto_the_goal_is_shortened_only_there_and_not_into_an_obstacle() -> None:
+    ahead_04, ahead_015 = seen((0.4, 0.0, 0.0)), seen((0.15, 0.02, 0.0))
+    run = Run(Navigator([0, 1]))
+    d = run("forward", registration=ahead_015)  # not the goal keyframe: a whole step
+    assert d.command == "forward" and d.distance_m is None
+    run("update")
+    d = run("forward", registration=ahead_04)  # out of finishing reach: a whole step
+    assert d.command == "forward" and d.distance_m is None
+    d = run("forward", registration=ahead_015)
+    assert d.command == "forward" and d.distance_m == pytest.approx(0.15, abs=1e-6)
+    d = run("forward", registration=ON_IT, obstacle=True)  # rule 1: never forward
+    assert d.command != "forward" and d.distance_m is None
+    d = run("forward", registration=seen((0.002, 0.003, 0.0)))
+    assert d.command == "finish" and d.done
 
 
 def test_a_goal_passed_stops_for_localizing_again_on_a_map(graph) -> None:

@@ -72,6 +72,12 @@ def test_a_sluggish_base_still_ends_on_the_target():
     assert motion.done and abs(x - D_STEP_M) < 0.02
 
 
+def test_a_shortened_forward_ends_on_its_own_distance():
+    motion = StepMotion("forward", (0.0, 0.0, 0.0), 0.0, distance_m=0.12)
+    _, (x, _, _) = drive(motion)
+    assert motion.done and abs(x - 0.12) < 0.02
+
+
 def test_a_wall_is_reported_blocked_after_the_timeout_with_zero_velocity():
     limits = MotionLimits(blocked_after_s=0.8)
     motion = StepMotion("forward", (0.0, 0.0, 0.0), 0.0, limits)

@@ -84,6 +84,23 @@ def test_forward_and_turns_are_exact(room) -> None:
         room.step("jump")
 
 
+def test_a_shortened_forward_moves_its_distance_and_is_blocked_only_on_its_way(room) -> None:
+    start = np.array([2.5, 2.0, 0.3])
+    room.reset(start)
+    obs = room.step("forward", 0.1)
+    np.testing.assert_allclose(obs.pose[:2] - start[:2],
+                               0.1 * np.array([math.cos(0.3), math.sin(0.3)]), atol=1e-6)
+    for bad in (0.3, -0.01):
+        with pytest.raises(ValueError, match="forward distance"):
+            room.step("forward", bad)
+    # 0.1 m short of where the disc would touch the west wall (x = 0.06): a whole step
+    # collides, a 0.05 m one does not.
+    pose = (0.06 + AGENT_RADIUS_M + 0.1, 1.0, math.pi)
+    room.reset(pose)
+    assert room.forward_blocked() and not room.forward_blocked(distance_m=0.05)
+    assert not room.step("forward", 0.05).blocked
+
+
 def test_forward_into_wall_is_blocked(room) -> None:
     # West wall inner face at x = 0.06; the disc edge is 0.05 m from it.
     pose = (0.06 + AGENT_RADIUS_M + 0.05, 1.0, math.pi)

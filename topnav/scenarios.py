@@ -22,6 +22,7 @@ with other thresholds or routes than asked for is built again.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -233,7 +234,9 @@ def run_task(flow: Dataflow, task: Task, out: Path, seed: int = 0,
     edits = {"obstacles": [list(o) for o in task.obstacles],
              "changes": [list(c) for c in task.changes]}
     task_flow = with_params(flow, planner={"eps_nav": spec.eps_nav})
-    progress(f"task {task.number} ({task.scene}, {task.what}): from {start} to node {goal}")
+    x, y, yaw = start
+    progress(f"task {task.number} ({task.scene}, {task.what}): from x {x:.2f} m, y {y:.2f} m, "
+             f"heading {math.degrees(yaw):.0f} deg to node {goal}")
     if task.repeat:
         result = repeat(task_flow, task.scene, Path(summary["map"]), seed=seed, start=start,
                         recording=recording, progress=progress, edits=edits)

@@ -24,9 +24,12 @@ turn, remembering the cheapest cost it saw, then turns on until a heading gives 
 ``LOOK_AROUND_MARGIN`` of it (at most a second full turn). With a map,
 when the navigator gives up (no edge left to remove, no path once an edge is removed) the
 mission localizes again (the ``top_k`` keyframes most similar to the view, the one it
-failed on excluded) and replans on the edited graph from there, at most
-``max_relocalizations`` times; the edges the navigator suspended (removed because a view
-differed) go on to the next navigator, which restores them once it reaches a keyframe.
+failed on excluded, and so are those an obstacle or a bump kept it from since it last
+reached a keyframe: they lie behind the obstacle it stands at; measured through ROS 2, the
+demo's robot localized onto such a keyframe and was blocked again) and replans on the
+edited graph from there, at most ``max_relocalizations`` times; the edges the navigator
+suspended (removed because a view differed) go on to the next navigator, which restores
+them once it reaches a keyframe.
 Among the frontal keyframes of least cost (A4) it takes the cheapest one from which the goal
 is still reachable. A keyframe beyond A3's unicycle limit, ``lateral > max_lateral_ratio * ahead +
 d_step`` (``eps_lateral``; None: A4's cost alone, see topnav.navigation.localize), costs
@@ -101,6 +104,10 @@ def by_cost(costs: Mapping[int, float]) -> list[int]:
     return order
 
 
+# Recovery causes that say the way to a keyframe was blocked (topnav.navigation.navigator).
+BLOCKED_CAUSES = ("obstacle", "bumped")
+
+
 class Mission:
     """Navigate to ``goal`` on ``graph`` (or along ``route`` without a map)."""
 
@@ -151,6 +158,9 @@ class Mission:
         self._turns = 0
         self._best_seen = math.inf  # the cheapest localization seen while looking around
         self._exclude: set[int] = set()
+        # Keyframes an obstacle kept the robot from since it last reached one: not where a
+        # relocalization in front of that obstacle puts it (they lie behind it).
+        self._blocked_from: set[int] = set()
         if not localize:
             first = self.route[0] if self.route is not None else None
             if first is None:
@@ -182,7 +192,8 @@ class Mission:
         if embedding is None and self.top_k > 0:
             raise ValueError("a map localization needs the frame's embedding")
         return candidate_keyframes(embedding, self.embeddings, self.top_k,
-                                   exclude=sorted(self._exclude))
+                                   exclude=sorted(self._exclude
+                                                  | (self._blocked_from - {self.goal})))
 
     def localized(self, seq: int, poses: Mapping[int, Any],
                   blocked_at_m: float | None = None) -> Decision:
@@ -282,6 +293,10 @@ class Mission:
                 self.removed_edges.append((int(detail["from"]), int(detail["to"])))
             elif what == "edge_restored":  # suspended edges were all removed
                 self.removed_edges.remove((int(detail["from"]), int(detail["to"])))
+            if what == "edge_removed" and detail["cause"] in BLOCKED_CAUSES:
+                self._blocked_from.add(int(detail["to"]))
+            elif what == "keyframe":
+                self._blocked_from.clear()
         if not decision.relocalize or self.graph is None:
             return decision
         self.graph = self.navigator.graph  # keep the edges it removed

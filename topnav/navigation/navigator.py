@@ -52,7 +52,12 @@ learned ``update``
 from teach, where keyframes are reached along their own heading; measured on a kidnapped
 start: 0.14 m beside its goal (306 inliers), it turned a full circle, drove off and ended
 1.4 m away. Over 40 random tasks the registered distance to the goal agreed with the true
-one within 0.01 m on every frame with 30 inliers or more.
+one within 0.01 m on every frame with 30 inliers or more. Within ``finish_radius_m``, a
+``forward`` that a whole step would carry past the keyframe is shortened to the keyframe's
+distance ahead (:attr:`Decision.distance_m`, :func:`last_step`; the paper's robot moves in
+whole steps only): measured, the demo's last step from 0.151 m short of its goal ended 0.100
+m past it. A ``forward`` that would bring the robot less than ``MIN_STEP_GAIN_M`` nearer
+finishes instead (rule 1 still holds a shortened forward where the way is blocked).
 
 With a map, a strong registration that puts the robot past the goal keyframe
 (:func:`passed_goal`) stops for localizing again: the MLP says ``update`` there (a keyframe
@@ -105,6 +110,9 @@ from topnav.perception import geometry
 # in place brings the robot no closer (within FINISH_RADIUS_M it may turn to line up first).
 GOAL_RADIUS_M = 0.6 * D_STEP_M
 TURNS = ("left", "right")
+# A forward on the goal keyframe that brings the robot less than this (m) nearer finishes
+# instead; registration is good to about 1 cm there (the module text, "At the goal").
+MIN_STEP_GAIN_M = 0.01
 # A finish needs this many registration inliers; below it the pose is too weak to stop on.
 FINISH_MIN_INLIERS = 30
 # A finish (update on the goal) further than this (m) is refused: the suites' success bar.
@@ -117,11 +125,14 @@ VIEW_CAUSES = ("low_similarity", "registration_failed")
 RESTORED_EDGE_COST = 3.0
 
 
-def forward_brings_closer(pose: Any, d_step_m: float = D_STEP_M) -> bool:
-    """Whether one forward step brings the robot nearer the keyframe of ``pose`` (T_key_obs),
-    in the ground plane (camera x and z)."""
+def last_step(pose: Any, d_step_m: float = D_STEP_M) -> tuple[float, float]:
+    """The forward move (m, at most one step) that brings the robot nearest the keyframe of
+    ``pose`` (T_key_obs) in the ground plane (camera x and z), and how much nearer it brings
+    it (m): a keyframe less than a step ahead is driven to, not past."""
     offset = geometry.keyframe_offset(np.asarray(pose.R), pose.t)
-    return bool(math.hypot(offset[0], offset[2] - d_step_m) < math.hypot(offset[0], offset[2]))
+    move = min(max(float(offset[2]), 0.0), d_step_m)
+    gain = math.hypot(offset[0], offset[2]) - math.hypot(offset[0], offset[2] - move)
+    return move, float(gain)
 
 
 def passed_goal(pose: Any, finish_radius_m: float = FINISH_RADIUS_M) -> bool:
@@ -166,6 +177,8 @@ class Decision:
     reason: str = ""
     events: list[Event] = field(default_factory=list)
     relocalize: bool = False  # a stop that localizing again (A4) may get past
+    # A forward shorter than the step (m): the last one, onto the goal keyframe. None: a step.
+    distance_m: float | None = None
 
 
 class Navigator:
@@ -306,12 +319,16 @@ class Navigator:
         reg_ok = reg is not None and bool(reg.ok)
         proposal = inp.action if reg_ok else None
         reason = "" if reg is None else str(getattr(reg, "reason", ""))
+        distance: float | None = None
         if self._index == len(self._path) - 1 and reg_ok:
             verdict = self._at_goal(reg, proposal)
             if isinstance(verdict, Decision):
                 return verdict
             if verdict:
                 reg_ok, proposal, reason = False, None, verdict
+            elif proposal == "forward" and float(np.linalg.norm(reg.t)) <= self.finish_radius_m:
+                move = last_step(reg)[0]
+                distance = move if move < D_STEP_M - MIN_STEP_GAIN_M else None
         events: list[Event] = []
         if proposal in UNDO and self._last_command == UNDO[proposal]:
             # A turn that undoes the previous one: the keyframe lies between the two
@@ -390,7 +407,8 @@ class Navigator:
             events.append(("keyframe", {"keyframe": self.active_keyframe,
                                         "index": self._index}))
             return self._decide(inp.seq, "update", [*events, *self._restore(reached)])
-        return self._decide(inp.seq, proposal, events)
+        return self._decide(inp.seq, proposal, events,
+                            distance if proposal == "forward" else None)
 
     # ------------------------------------------------------------------ helpers
 
@@ -405,7 +423,7 @@ class Navigator:
                     if proposal in ("update", "finish") else "")
         within = ("goal_radius_m", self.goal_radius_m) if far <= self.goal_radius_m else (
             ("finish_radius_m", self.finish_radius_m) if far <= self.finish_radius_m else None)
-        closer = proposal == "forward" and forward_brings_closer(reg)
+        closer = proposal == "forward" and last_step(reg)[1] > MIN_STEP_GAIN_M
         if within and (proposal in ("update", "finish")
                        or (within[0] == "goal_radius_m" and proposal in TURNS)
                        or (proposal == "forward" and not closer)):
@@ -421,11 +439,13 @@ class Navigator:
                     f"away (over finish_radius_m {self.finish_radius_m:g})")
         return ""
 
-    def _decide(self, seq: int, command: str, events: list[Event]) -> Decision:
+    def _decide(self, seq: int, command: str, events: list[Event],
+                distance_m: float | None = None) -> Decision:
         # A search turn counts too: the policy's turn back after it becomes forward, which
         # breaks the two-frame cycle of a registration that fails at one heading only.
         self._last_command = command
-        return Decision(seq, command, self.active_keyframe, False, "", events)
+        return Decision(seq, command, self.active_keyframe, False, "", events,
+                        distance_m=distance_m)
 
     def _advance(self) -> None:
         self._index += 1

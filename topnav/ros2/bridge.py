@@ -274,10 +274,12 @@ class BridgeNode(Node):
         with self._lock:
             return self._odom
 
-    def execute(self, action: str, stop: threading.Event) -> bool:
-        """Drive ``action`` (forward / left / right) closed loop on odometry, then stop;
-        returns whether the robot was blocked (no progress; or no odometry). A step aborted
-        (:meth:`abort`, ``stop``) ends at once, not blocked."""
+    def execute(self, action: str, stop: threading.Event,
+                distance_m: float | None = None) -> bool:
+        """Drive ``action`` (forward / left / right; ``distance_m`` a forward shorter than the
+        step) closed loop on odometry, then stop; returns whether the robot was blocked (no
+        progress; or no odometry). A step aborted (:meth:`abort`, ``stop``) ends at once, not
+        blocked."""
         if action not in MOVES:
             return False
         self._startup_zero.cancel()  # the step's own commands from now on
@@ -287,7 +289,7 @@ class BridgeNode(Node):
             self.complain("odometry", f"{self.cfg.odom_topic}: no odometry; a {action} step "
                           "cannot be driven (reported blocked)")
             return True
-        motion = StepMotion(action, start, time.monotonic(), self.cfg.limits)
+        motion = StepMotion(action, start, time.monotonic(), self.cfg.limits, distance_m)
         period = 1.0 / self.cfg.control_hz
         try:
             while not (motion.ended or self._abort.is_set() or stop.is_set()):

@@ -80,14 +80,16 @@ class StepMotion:
     """One step from odometry pose ``start`` (x, y, yaw) at time ``now`` (s)."""
 
     def __init__(self, action: str, start: tuple[float, float, float], now: float,
-                 limits: MotionLimits | None = None, distance_m: float = D_STEP_M,
+                 limits: MotionLimits | None = None, distance_m: float | None = None,
                  angle_rad: float = THETA_STEP_RAD) -> None:
         if action not in MOVES:
             raise ValueError(f"motion {action!r}: expected one of {', '.join(MOVES)}")
         self.action = action
         self.limits = limits or MotionLimits()
         self.start = tuple(float(v) for v in start)
-        self.target = distance_m if action == "forward" else angle_rad
+        # distance_m: a forward shorter than the step (the last one onto a goal); None: a step
+        self.target = (D_STEP_M if distance_m is None else distance_m) if action == "forward" \
+            else angle_rad
         self.sign = -1.0 if action == "right" else 1.0
         self.started = self._last_time = self._progress_time = float(now)
         self._best = 0.0

@@ -35,7 +35,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from topnav.params import ALL_ACTIONS
+from topnav.params import ALL_ACTIONS, D_STEP_M
 
 log = logging.getLogger("topnav.bus")
 
@@ -374,6 +374,8 @@ SCHEMAS: dict[str, Schema] = {
         }),
         Schema("topnav.Command", COMMAND_KEY, {
             "action": Field(str, choices=(*ALL_ACTIONS, "reset")),
+            # A forward shorter than the step (m): the last one onto a goal. None: D_STEP_M.
+            "distance_m": Field(float, optional=True, low=0.0, high=D_STEP_M),
             "pose": Field(Array("float64", (3,), finite=True), optional=True),
             "source": Field(str),
         }),
