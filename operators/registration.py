@@ -48,6 +48,10 @@ PARAMS = {"backend": DEFAULT_BACKEND, "mode": "robust", "seed": 0, "frame_timeou
           "precision": "auto", "max_keypoints": 0, "depth_confidence": 0.0}
 
 
+# Inlier matches sent with a registration, for viewers to draw (1.6 kB a frame).
+PUBLISHED_MATCHES = 100
+
+
 def finite_rmse(pose) -> float:
     """The bus carries finite numbers only; a failed pose (``ok`` False) says 0."""
     return float(pose.rmse) if pose.ok else 0.0
@@ -69,7 +73,7 @@ def backend_config(p: dict) -> dict | None:
 def main(argv: list[str] | None = None) -> int:
     import torch
 
-    from topnav.perception.registration import Registrar
+    from topnav.perception.registration import Registrar, spread_matches
 
     with operator_context("registration", PARAMS, argv) as ctx:
         p = ctx.params
@@ -125,9 +129,10 @@ def main(argv: list[str] | None = None) -> int:
             started = time.perf_counter()
             feats = registrar.features(frame["rgb"])
             timings = {"extraction": time.perf_counter() - started}
-            poses = [registrar.register(feats, frame["depth"], key_feats, key_depth, frame["K"],
-                                        timings, key_K=key_K)
-                     for key_feats, key_depth, key_K in keys]
+            fits = [registrar.register_with_inliers(feats, frame["depth"], key_feats, key_depth,
+                                                    frame["K"], key_K, timings)
+                    for key_feats, key_depth, key_K in keys]
+            poses = [pose for pose, _, _ in fits]
             if req["candidates"]:
                 payload = ctx.publish(
                     LOCALIZATION_KEY, "topnav.Localization", seq=seq, answers=frame,
@@ -137,12 +142,13 @@ def main(argv: list[str] | None = None) -> int:
                     ok=np.array([r.ok for r in poses]))
                 requests.answered(req, LOCALIZATION_KEY, payload)
                 continue
-            pose = poses[0]
+            pose, uv_obs, uv_key = fits[0]
             payload = ctx.publish(
                 REGISTRATION_KEY, "topnav.Registration", seq=seq, answers=frame,
                 keyframe=ids[0], t=pose.t, q=pose.q, rmse=finite_rmse(pose),
                 matches=pose.matches, inliers=pose.inliers, ok=pose.ok, reason=pose.reason,
-                stage_ms={k: 1000.0 * v for k, v in timings.items()}, backend=backend.name)
+                stage_ms={k: 1000.0 * v for k, v in timings.items()}, backend=backend.name,
+                inliers_uv=spread_matches(uv_obs, uv_key, PUBLISHED_MATCHES))
             requests.answered(req, REGISTRATION_KEY, payload)
     return 0
 

@@ -111,6 +111,7 @@ def main(argv: list[str] | None = None) -> int:
 
         def publish(seq: int, frame, action: str, blocked: bool) -> None:
             lockstep.published(seq, functools.partial(publish, seq, frame, action, blocked))
+            node.frame_published(seq, frame.rgb)
             ctx.publish(FRAME_KEY, "topnav.RGBD", seq=seq, rgb=frame.rgb, depth=frame.depth,
                         K=frame.K, pose_gt=frame.pose_gt, blocked=blocked, action=action,
                         codecs=wire)

@@ -193,6 +193,10 @@ def test_registration_serves_keyframe_requests_and_drops_malformed(hub, frame):
         reg = [m for m in list(got.queue) if m["seq"] == 9][0]
         # The frame against itself: identity, exactly enough.
         assert reg["ok"] and np.linalg.norm(reg["t"]) < 1e-3 and reg["q"][0] > 0.9999
+        # Its inlier matches for a viewer: pixels of the frame, each at itself in the keyframe.
+        uv = reg["inliers_uv"]
+        assert 8 <= len(uv) <= min(100, reg["inliers"]) and uv.shape[1] == 4
+        assert np.all((uv >= 0) & (uv < 256)) and np.allclose(uv[:, :2], uv[:, 2:], atol=1.0)
         stats = hub.stats(PREFIX, "registration")[f"{PREFIX}/planner/keyframe"]
         assert stats["dropped"] == sent
     finally:

@@ -10,6 +10,7 @@ import signal
 import time
 from contextlib import contextmanager
 
+import cv2
 import numpy as np
 import pytest
 import rclpy
@@ -17,6 +18,7 @@ from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile
+from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
 from tests.conftest import stop, wait_until
@@ -157,3 +159,39 @@ def test_goals_and_cancel_go_to_the_planner_over_the_bus(hub, robot):
         assert watch.until(lambda: any(t > asked and v == 0 and w == 0
                                        for t, v, w in watch.cmd), timeout=2)
         assert watch.until(lambda: any(e.startswith("cancelled") for e in watch.events), 5)
+
+
+def test_a_registration_is_drawn_on_the_matches_image_of_its_frame(hub, robot):
+    with bridge_run(hub, "camera/rgbd", "topnav.RGBD") as (frames, _, _, watch):
+        first = frames.get(timeout=30)
+        images: list[Image] = []
+        watch.node.create_subscription(Image, topics.MATCHES, images.append,
+                                       QoSProfile(depth=5))
+        # Ten matches across the frame, each 20 px to the right in the keyframe.
+        u = np.linspace(20, 200, 10, dtype=np.float32)
+        uv = np.stack([u, u, u + 20, u], axis=1)
+
+        def registration(seq: int) -> bytes:
+            return encode("topnav.Registration", seq=seq, keyframe=3, t=np.zeros(3),
+                          q=np.array([1.0, 0, 0, 0]), rmse=0.01, matches=12, inliers=10,
+                          ok=True, reason="", inliers_uv=uv)
+
+        hub.put(f"{PREFIX}/perception/registration", registration(5))  # not a frame it took
+        # Until the bridge has matched this subscriber (it draws only while one watches).
+        for _ in range(40):
+            if watch.until(lambda: bool(images), timeout=0.25):
+                break
+            hub.put(f"{PREFIX}/perception/registration", registration(first["seq"]))
+        assert images, "no image on /topnav/matches"
+        img = images[-1]
+        assert (img.encoding, img.width, img.height) == ("rgb8", 768, 384)
+        pixels = np.frombuffer(bytes(img.data), np.uint8).reshape(384, 768, 3)
+        # The matches in green on both halves; the left half is the frame the registration
+        # answered, scaled to 384 px (compared below its caption, away from the lines).
+        green = (pixels[..., 1] > 150) & (pixels[..., 0] < 100) & (pixels[..., 2] < 100)
+        assert green[:, :384].sum() > 50 and green[:, 384:].sum() > 50
+        left = cv2.resize(pixels[:, :384], (256, 256), interpolation=cv2.INTER_NEAREST)
+        clear = ~cv2.resize(green[:, :384].astype(np.uint8), (256, 256)).astype(bool)
+        clear[:20] = False
+        diff = np.abs(left.astype(int) - first["rgb"].astype(int)).max(axis=2)
+        assert np.median(diff[clear]) <= 2

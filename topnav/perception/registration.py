@@ -256,6 +256,13 @@ def _fit(m: Any, obs: Features, obs_depth: np.ndarray, key: Features, key_depth:
             uv_key[inliers])
 
 
+def spread_matches(uv_obs: np.ndarray, uv_key: np.ndarray, most: int) -> np.ndarray:
+    """At most ``most`` of the matches, evenly spread over them (not the first ones: they
+    cluster by detector order), as float32 rows (u, v in the frame, u, v in the keyframe)."""
+    pick = np.linspace(0, len(uv_obs) - 1, min(len(uv_obs), most)).astype(int)
+    return np.hstack([uv_obs[pick], uv_key[pick]]).astype(np.float32)
+
+
 class Registrar:
     """A feature backend, a mode and a config: registers observations against keyframes.
 
@@ -309,9 +316,10 @@ class Registrar:
 
     def register_with_inliers(self, obs_features: Features, obs_depth: np.ndarray,
                               key_features: Features, key_depth: np.ndarray, K: np.ndarray,
-                              key_K: np.ndarray | None = None
+                              key_K: np.ndarray | None = None,
+                              timings: dict[str, float] | None = None,
                               ) -> tuple[RelativePose, np.ndarray, np.ndarray]:
         """:meth:`register_features` and the pixels of the inlier matches (to draw them)."""
         return relative_pose_and_inliers(obs_features, obs_depth, key_features, key_depth, K,
                                          self.backend, mode=self.mode, seed=self.seed,
-                                         config=self.config, key_K=key_K)
+                                         config=self.config, timings=timings, key_K=key_K)

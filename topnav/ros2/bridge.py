@@ -45,7 +45,13 @@ from topnav.datasets.bag import camera_of, depth_image, planar_odometry
 from topnav.datasets.frames import DatasetError
 from topnav.navigation.events import describe_event
 from topnav.ros2 import topics
-from topnav.ros2.messages import read_colour, stamp_ns, time_of, velocity_message
+from topnav.ros2.messages import (
+    image_message,
+    read_colour,
+    stamp_ns,
+    time_of,
+    velocity_message,
+)
 from topnav.ros2.motion import MOVES, MotionLimits, StepMotion
 
 log = logging.getLogger("topnav.ros2.bridge")
@@ -125,6 +131,9 @@ class BridgeNode(Node):
             QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
         if cfg.map_path:
             self.publish_map(cfg.map_path)
+        self.matches_pub = self.create_publisher(Image, topics.MATCHES, QoSProfile(depth=2))
+        self._views: deque[tuple[int, np.ndarray]] = deque(maxlen=4)  # (seq, rgb) published
+        self._keyframe_rgb: Any = None  # the map's keyframe images, read when first drawn
         self.create_subscription(UInt32, topics.GOAL, self._on_goal, QoSProfile(depth=5))
         # Who takes a goal (a map node; -1 cancels): the operator puts it on the topnav bus.
         self.on_goal: Callable[[int], None] | None = None
@@ -248,9 +257,33 @@ class BridgeNode(Node):
                           **{k: v for k, v in ev["detail"].items() if k != "run"})
 
     def follow_registration(self, reg: dict[str, Any]) -> None:
-        """The registered distance to the active keyframe, for the status."""
+        """The registered distance to the active keyframe, for the status; the frame beside
+        the keyframe with the inlier matches on ``/topnav/matches`` while anyone watches."""
         self.status["active_distance_m"] = (
             round(float(np.linalg.norm(reg["t"])), 3) if reg["ok"] else None)
+        if reg["inliers_uv"] is None or not self.matches_pub.get_subscription_count():
+            return
+        with self._lock:
+            rgb = next((view for seq, view in self._views if seq == reg["seq"]), None)
+        if rgb is None:
+            return  # a frame this bridge did not take (a replay, another run)
+        self.matches_pub.publish(image_message(
+            matches_view(rgb, self._keyframe(reg["keyframe"]), reg["keyframe"],
+                         reg["inliers_uv"]), "rgb8", self.now_ns(), "topnav_matches"))
+
+    def frame_published(self, seq: int, rgb: np.ndarray) -> None:
+        """Frame ``seq`` went onto the bus: its view is what ``/topnav/matches`` draws on."""
+        with self._lock:
+            self._views.append((seq, rgb))
+
+    def _keyframe(self, node: int) -> np.ndarray | None:
+        if not self.cfg.map_path:
+            return None
+        if self._keyframe_rgb is None:
+            from topnav.mapping.topomap import load_keyframes
+
+            self._keyframe_rgb = load_keyframes(self.cfg.map_path)[0].rgb
+        return self._keyframe_rgb[node] if 0 <= node < len(self._keyframe_rgb) else None
 
     def publish_status(self) -> None:
         self.status_pub.publish(String(data=json.dumps(self.status, sort_keys=True)))
@@ -353,6 +386,17 @@ class BridgeNode(Node):
         with self._lock:
             odom, truth = self._odom, self._truth
         return Frame(stamp_ns(colour.header), rgb, metres, K, odom, truth)
+
+
+def matches_view(rgb: np.ndarray, key_rgb: np.ndarray | None, keyframe: int,
+                 inliers_uv: np.ndarray) -> np.ndarray:
+    """The camera view beside keyframe ``keyframe`` (its image, or a panel naming it), with
+    the inlier matches as lines (RGB)."""
+    from topnav.viewers.video import views_with_matches
+
+    bgr = views_with_matches(rgb, key_rgb, inliers_uv[:, :2], inliers_uv[:, 2:],
+                             f"keyframe {keyframe}")
+    return np.ascontiguousarray(bgr[..., ::-1])
 
 
 def status_changes(status: dict[str, Any], ev: dict[str, Any]) -> dict[str, Any]:

@@ -17,6 +17,7 @@ EVENT = "/topnav/event"
 CANCEL = "/topnav/cancel"
 DIAGNOSTICS = "/diagnostics"
 MAP_MARKERS = "/topnav/map"  # visualization_msgs/MarkerArray, latched
+MATCHES = "/topnav/matches"  # sensor_msgs/Image: the camera view, the keyframe, the inliers
 
 SETTLE_S = 0.15  # after a step: stopped this long before its frame is taken
 MAX_PAIR_DT_S = 0.05  # colour and depth stamps further apart are not one frame

@@ -328,6 +328,9 @@ SCHEMAS: dict[str, Schema] = {
             "stage_ms": Field(dict, optional=True),
             # the feature backend that made it (registration.backend "auto" resolved)
             "backend": Field(str, optional=True),
+            # An even spread of the fit's inlier matches, (u, v) in the frame then in the
+            # keyframe, pixels: what a viewer draws (the ROS 2 bridge's /topnav/matches).
+            "inliers_uv": Field(Array("float32", (None, 4), finite=True), optional=True),
         }),
         Schema("topnav.PolicyAction", POLICY_KEY, {
             # No proposal (None) when the registration it answers failed.

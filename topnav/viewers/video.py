@@ -21,6 +21,7 @@ import numpy as np
 
 from topnav.files import atomic_output, atomic_write_bytes
 from topnav.navigation.events import event_text
+from topnav.perception.registration import spread_matches
 from topnav.progress import QUIET, Progress
 from topnav.transport import bus
 from topnav.transport.recording import (
@@ -179,9 +180,7 @@ def views_with_matches(obs_rgb: np.ndarray, key_rgb: np.ndarray | None, uv_obs: 
            cv2.resize(cv2.cvtColor(key_rgb, cv2.COLOR_RGB2BGR), (VIEW_PX, VIEW_PX),
                       interpolation=cv2.INTER_NEAREST))
     img = np.hstack([obs, key])
-    # An even spread of the inliers, not the first ones (they cluster by detector order).
-    pick = np.linspace(0, len(uv_obs) - 1, min(len(uv_obs), MAX_MATCH_LINES)).astype(int)
-    for (ua, va), (ub, vb) in zip(uv_obs[pick] * scale, uv_key[pick] * scale, strict=True):
+    for ua, va, ub, vb in spread_matches(uv_obs, uv_key, MAX_MATCH_LINES) * scale:
         a, b = (int(ua), int(va)), (int(ub) + VIEW_PX, int(vb))
         cv2.line(img, a, b, GREEN, 1, cv2.LINE_AA)
         cv2.circle(img, a, 2, GREEN, -1)
