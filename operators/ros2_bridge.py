@@ -6,7 +6,9 @@ on the base: ``forward`` / ``left`` / ``right`` closed loop on odometry (topnav/
 the others standing. A step that makes no progress is reported ``blocked`` on its frame.
 The planner's events go to ``/topnav/event`` and ``/topnav/status``; a stop, a stale input or
 a sensor fault halts the base at once. ``/topnav/goal`` and ``/topnav/cancel`` become
-``planner/goal`` messages (a planner with ``goals`` serves them). Runs in ``.venv-ros2``
+``planner/goal`` messages (a planner with ``goals`` serves them). With ``capture:
+odometry`` (teaching by a person's own Twist teleop) it drives nothing and takes a frame each
+time odometry has gone a step or turned a turn step. Runs in ``.venv-ros2``
 (re-executed there when started from the base environment). All the node's work:
 topnav/ros2/bridge.py.
 """
@@ -16,10 +18,12 @@ from __future__ import annotations
 import functools
 import logging
 import sys
+from collections.abc import Callable
+from typing import Any
 
 from topnav.ros2 import topics
 from topnav.ros2.environment import RosUnavailable, run_under_ros
-from topnav.ros2.motion import MOVES, MotionLimits
+from topnav.ros2.motion import MOVES, MotionLimits, step_moved
 from topnav.transport.bus import (
     EVENT_KEY,
     FRAME_KEY,
@@ -28,7 +32,13 @@ from topnav.transport.bus import (
     MessageError,
     check_codecs,
 )
-from topnav.transport.runtime import LockStep, SetupError, operator_context, wait_alive
+from topnav.transport.runtime import (
+    LockStep,
+    OperatorContext,
+    SetupError,
+    operator_context,
+    wait_alive,
+)
 
 log = logging.getLogger("topnav.ros2_bridge")
 LIMITS = MotionLimits()
@@ -58,7 +68,13 @@ PARAMS = {
     "wait_timeout_s": 120.0,
     "wire": {},
     "state": "",  # accepted for the camera's place in a run; a real robot keeps its own pose
+    # "commands": a frame after each command, driven by the bridge (lock-step, as the
+    # camera). "odometry": someone else drives the base (a person's Twist teleop, teaching);
+    # a frame each time odometry has gone a step or turned a turn step since the last one,
+    # nothing sent on cmd_vel.
+    "capture": "commands",
 }
+CAPTURES = ("commands", "odometry")
 def main(argv: list[str] | None = None) -> int:
     try:
         run_under_ros()
@@ -71,7 +87,10 @@ def main(argv: list[str] | None = None) -> int:
         p = ctx.params
         try:
             wire = check_codecs("topnav.RGBD", p["wire"])
-            cfg = BridgeConfig(
+            if p["capture"] not in CAPTURES:
+                raise ValueError(f"capture {p['capture']!r}: expected one of "
+                                 f"{', '.join(CAPTURES)}")
+            cfg = BridgeConfig(drives=p["capture"] == "commands",
                 colour_topic=p["colour_topic"], depth_topic=p["depth_topic"],
                 camera_info_topic=p["camera_info_topic"], odom_topic=p["odom_topic"],
                 cmd_vel_topic=p["cmd_vel_topic"], stamped=p["stamped"],
@@ -128,6 +147,9 @@ def main(argv: list[str] | None = None) -> int:
                 return 0
             seq, last, blocked = 0, "reset", False
             publish(seq, frame, last, blocked)
+            if not cfg.drives:
+                follow_odometry(ctx, node, capture, publish, frame.odom)
+                return 0
             for cmd in lockstep.commands(p["heartbeat_s"], p["resend_for_s"]):
                 if node.cancelled.is_set():
                     log.info("frame %d: %s not executed (cancelled)", seq, cmd["action"])
@@ -146,6 +168,28 @@ def main(argv: list[str] | None = None) -> int:
             node.halt()
             spinner.close()
     return 0
+
+
+def follow_odometry(ctx: OperatorContext, node: Any, capture: Callable[[int], Any],
+                    publish: Callable[[int, Any, str, bool], None],
+                    start: tuple[float, float, float] | None) -> None:
+    """Frames of a drive by someone else: one each time the base has made a step
+    (:func:`topnav.ros2.motion.step_moved`) since the last, until stopped."""
+    seq, last = 0, start
+    while not ctx.stop.wait(0.02):
+        now = node.odometry()
+        if last is None:
+            last = now
+            continue
+        action = step_moved(last, now) if now is not None else None
+        if action is None:
+            continue
+        frame = capture(node.now_ns())
+        if frame is None:
+            return
+        seq += 1
+        publish(seq, frame, action, False)
+        last = frame.odom or now
 
 
 if __name__ == "__main__":

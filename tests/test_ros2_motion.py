@@ -147,3 +147,16 @@ def test_the_bridge_without_ros_says_how_to_install_it(tmp_path):
                          capture_output=True, text=True, env=env, timeout=60)
     assert cli.returncode == 2 and len(cli.stderr.strip().splitlines()) == 1
     assert "scripts/setup-ros2.sh" in cli.stderr
+
+
+def test_a_drive_by_someone_else_makes_a_step_at_each_step_length_or_turn():
+    from topnav.ros2.motion import step_moved
+
+    start = (1.0, 1.0, math.pi - 0.05)
+    assert step_moved(start, start) is None
+    assert step_moved(start, (1.0 - 0.24, 1.0, math.pi - 0.05)) is None
+    assert step_moved(start, (1.0 - 0.25, 1.0, math.pi - 0.05)) == "forward"
+    # across the -pi / pi seam: +0.18 rad is a left turn step
+    assert step_moved(start, (1.0, 1.0, -math.pi + 0.13)) == "left"
+    assert step_moved(start, (1.0, 1.0, math.pi - 0.20)) is None
+    assert step_moved(start, (1.0, 1.0, math.pi - 0.23)) == "right"

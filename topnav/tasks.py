@@ -17,7 +17,7 @@ import queue
 import time
 import uuid
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Any
 
@@ -82,7 +82,8 @@ def observer_ready(session: Any, flow: Dataflow) -> Any:
 
 
 class Trajectory:
-    """Ground-truth poses of the camera frames, by ``seq`` (sim only, for scoring)."""
+    """The camera frames' actions and ground-truth poses (where they have one: a simulator's,
+    for scoring), by ``seq``."""
 
     def __init__(self, session: Any, flow: Dataflow, run: str | None = None) -> None:
         self.poses: dict[int, np.ndarray] = {}
@@ -92,8 +93,9 @@ class Trajectory:
                             on_message=self._add, keep=2, run=run)
 
     def _add(self, msg: dict[str, Any]) -> None:
-        if msg["seq"] not in self.poses:
-            self.poses[msg["seq"]] = msg["pose_gt"]
+        if msg["seq"] not in self.actions:
+            if msg["pose_gt"] is not None:
+                self.poses[msg["seq"]] = msg["pose_gt"]
             self.actions[msg["seq"]] = msg["action"]
             self.blocked += bool(msg["blocked"])
 
@@ -123,37 +125,57 @@ def supervise_until(sup: Any, done: Callable[[], bool], timeout_s: float, what: 
         time.sleep(0.05)
 
 
+def driven_for(sup: Any, poll: Callable[[], bool], seconds: float, what: str) -> None:
+    """Supervise a drive by someone else for ``seconds`` or until Ctrl-C (either ends it
+    well); TaskError when the supervisor gave up on an operator."""
+    end = time.monotonic() + seconds
+    with suppress(KeyboardInterrupt):
+        supervise_until(sup, lambda: poll() or time.monotonic() > end, math.inf, what)
+
+
 def teach(flow: Dataflow, scene: str, route: str, out: Path, seed: int = 0,
           teleop: bool = False, timeout_s: float = 1800.0,
-          progress: Progress = QUIET, robot: str = "sim") -> dict[str, Any]:
+          progress: Progress = QUIET, robot: str = "sim", twist: bool = False
+          ) -> dict[str, Any]:
     """Drive ``route`` (scripted expert, or a human with ``teleop``) and record it to ``out``;
     ``robot``: what is driven (:func:`robot_source`; the expert steers by ground truth, so a
-    ROS 2 robot is taught with ``ros2-sim``)."""
+    ROS 2 robot is taught with ``ros2-sim``). ``twist``: a person drives a ROS 2 base with a
+    Twist teleop of their own, the bridge takes a frame at each step of odometry, and the
+    teach ends after ``timeout_s`` or on Ctrl-C."""
+    if twist and robot == "sim":
+        raise TaskError("a Twist teleop drives a ROS 2 robot: expected --robot ros2 or ros2-sim")
     driver = "teleop" if teleop else "expert"
+    drivers = [] if twist else [driver]
     out.parent.mkdir(parents=True, exist_ok=True)
     log_dir = out.parent / "logs"
     with robot_source(flow, robot, scene, seed, None, None, log_dir, route) as (source, camera):
         flow = with_params(flow,
-            **{source: {**camera, "wait_for": ["recorder", driver, OBSERVER]}},
+            **{source: {**camera, "wait_for": ["recorder", *drivers, OBSERVER],
+                        **({"capture": "odometry"} if twist else {})}},
             recorder={"out": str(out)},
-            **({} if teleop else {"expert": {"scene": scene, "seed": seed, "route": route}}),
+            **({} if teleop or twist else {"expert": {"scene": scene, "seed": seed,
+                                                      "route": route}}),
         )
-        with running(flow, ["recorder", driver, source], log_dir) as (sup, session):
+        what = f"teach {scene}/{route}" if not twist else f"teach {out.name} by Twist teleop"
+        with running(flow, ["recorder", *drivers, source], log_dir) as (sup, session):
             traj = Trajectory(session, flow)
             ready = observer_ready(session, flow)
-            with progress.bar(f"teach {scene}/{route}", unit="frame") as bar:
+            with progress.bar(what, unit="frame") as bar:
 
                 def finished() -> bool:
-                    if len(traj.poses) != bar.n:
-                        advance(bar, len(traj.poses), m=f"{traj.length_m():.1f}")
+                    if len(traj.actions) != bar.n:
+                        advance(bar, len(traj.actions), m=f"{traj.length_m():.1f}")
                     return "finish" in traj.actions.values()
 
-                supervise_until(sup, finished, timeout_s, f"teach {scene}/{route}")
+                if twist:
+                    driven_for(sup, finished, timeout_s, what)
+                else:
+                    supervise_until(sup, finished, timeout_s, what)
             ready.undeclare()
             time.sleep(0.5)  # let the recorder write the last frame
             traj.close()
-    return {"recording": str(out), "frames": len(traj.poses), "blocked": traj.blocked,
-            "trajectory_m": round(traj.length_m(), 3)}
+    return {"recording": str(out), "frames": len(traj.actions), "blocked": traj.blocked,
+            "trajectory_m": round(traj.length_m(), 3) if traj.poses else None}
 
 
 def memory_from_recording(recording: Path, eps_select: float = EPS_SELECT,
@@ -351,7 +373,7 @@ def robot_source(flow: Dataflow, robot: str, scene: str, seed: int,
         yield "camera", {"scene": scene, "seed": seed, **where, **(edits or {})}
         return
     if robot == "ros2":
-        yield "ros2_bridge", {"ground_truth_topic": ""}
+        yield "ros2_bridge", {}  # the dataflow's ground_truth_topic: none by default
         return
     from topnav.ros2 import environment as ros
     from topnav.ros2 import topics

@@ -78,6 +78,9 @@ class BridgeConfig:
     settle_s: float = topics.SETTLE_S
     max_pair_dt_s: float = topics.MAX_PAIR_DT_S
     status_hz: float = 1.0
+    # False: someone else drives the base (a person's Twist teleop); the bridge sends nothing
+    # on cmd_vel, not even zero.
+    drives: bool = True
 
 
 @dataclass
@@ -143,6 +146,8 @@ class BridgeNode(Node):
         # before that reaches nobody).
         self._started = time.monotonic()
         self._startup_zero = self.create_timer(0.05, self._zero_while_starting)
+        if not cfg.drives:
+            self._startup_zero.cancel()
         self.halt()
 
     def _zero_while_starting(self) -> None:
@@ -289,6 +294,8 @@ class BridgeNode(Node):
         self.status_pub.publish(String(data=json.dumps(self.status, sort_keys=True)))
 
     def send_velocity(self, linear: float, angular: float) -> None:
+        if not self.cfg.drives:
+            return
         self.cmd_pub.publish(velocity_message(linear, angular, self.cfg.stamped,
                                               self.get_clock().now().nanoseconds))
 

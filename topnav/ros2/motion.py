@@ -66,6 +66,21 @@ def wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
+def step_moved(last: tuple[float, float, float], now: tuple[float, float, float],
+               d_step_m: float = D_STEP_M, theta_step_rad: float = THETA_STEP_RAD
+               ) -> str | None:
+    """The step a base driven by someone else has made from odometry pose ``last`` to
+    ``now``: ``forward`` once it has gone ``d_step_m``, else ``left`` / ``right`` once it has
+    turned ``theta_step_rad``, else None (a teach drive's frames are taken at those
+    intervals, as the expert's steps would have taken them)."""
+    if math.hypot(now[0] - last[0], now[1] - last[1]) >= d_step_m:
+        return "forward"
+    turned = wrap(now[2] - last[2])
+    if abs(turned) >= theta_step_rad:
+        return "left" if turned > 0 else "right"
+    return None
+
+
 def _braked(remaining: float, top: float, accel: float, low: float, previous: float,
             dt: float) -> float:
     """The speed towards a target ``remaining`` away: at most ``top``, at most ``previous``
