@@ -327,7 +327,7 @@ class Navigator:
             if verdict:
                 reg_ok, proposal, reason = False, None, verdict
             elif proposal == "forward" and float(np.linalg.norm(reg.t)) <= self.finish_radius_m:
-                move = last_step(reg)[0]
+                move = last_step(reg)[0]  # a forward _at_goal let through: it gains
                 distance = move if move < D_STEP_M - MIN_STEP_GAIN_M else None
         events: list[Event] = []
         if proposal in UNDO and self._last_command == UNDO[proposal]:
@@ -407,8 +407,7 @@ class Navigator:
             events.append(("keyframe", {"keyframe": self.active_keyframe,
                                         "index": self._index}))
             return self._decide(inp.seq, "update", [*events, *self._restore(reached)])
-        return self._decide(inp.seq, proposal, events,
-                            distance if proposal == "forward" else None)
+        return self._decide(inp.seq, proposal, events, distance)
 
     # ------------------------------------------------------------------ helpers
 

@@ -79,7 +79,7 @@ class BridgeConfig:
     max_pair_dt_s: float = topics.MAX_PAIR_DT_S
     status_hz: float = 1.0
     # False: someone else drives the base (a person's Twist teleop); the bridge sends nothing
-    # on cmd_vel, not even zero.
+    # on cmd_vel, not even zero (send_velocity, which every command goes through).
     drives: bool = True
 
 
@@ -146,8 +146,6 @@ class BridgeNode(Node):
         # before that reaches nobody).
         self._started = time.monotonic()
         self._startup_zero = self.create_timer(0.05, self._zero_while_starting)
-        if not cfg.drives:
-            self._startup_zero.cancel()
         self.halt()
 
     def _zero_while_starting(self) -> None:
