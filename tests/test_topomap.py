@@ -201,8 +201,9 @@ def test_symmetric_registers_each_pair_once_with_the_same_edges(graph: nx.DiGrap
 
 
 def test_symmetric_turned_keyframes_match_the_ordered_build() -> None:
-    # Keyframes facing each other (edges both ways, yaw pi) and turned ones (yaw +-30 deg).
-    poses = [(0.0, 0.0, 0.0), (1.0, 0.0, math.pi), (0.8, 0.15, math.radians(30.0)),
+    # Keyframes facing each other (edges both ways, yaw pi) and turned ones (yaw +-30 deg),
+    # none within a step of another (no near edge).
+    poses = [(0.0, 0.0, 0.0), (1.05, 0.0, math.pi), (0.8, 0.15, math.radians(30.0)),
              (1.6, -0.1, math.radians(-30.0)), (0.4, 0.0, 0.0)]
     emb = np.ones((5, 3))  # all similar: every pair is registered
     ordered = build_topological_map(emb, Registrations(poses=poses), eps_visual=0.5)
@@ -217,6 +218,29 @@ def test_symmetric_turned_keyframes_match_the_ordered_build() -> None:
     for u, v, attrs in ordered.edges(data=True):
         for key in NUMERIC:
             assert sym.edges[u, v][key] == pytest.approx(attrs[key], abs=1e-9), (u, v, key)
+
+
+def test_keyframes_within_a_step_and_not_behind_get_near_edges() -> None:
+    # Two routes crossing at right angles: route A along +x (0, 1), route B along +y (2, 3),
+    # keyframe 2 0.1 m ahead of keyframe 0, keyframe 0 0.05 m ahead of keyframe 2. A3's
+    # backward test rejects both directions (< eps_z); each is in reach by turning in place.
+    poses = [(0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (0.1, -0.05, math.pi / 2), (0.1, 0.45, math.pi / 2),
+             (-0.2, 0.0, 0.0), (0.0, 0.3, 0.0)]
+    emb = np.ones((6, 3))
+    G = build_topological_map(emb, Registrations(poses=poses), eps_visual=0.5)
+    near = {(u, v) for u, v, d in G.edges(data=True) if d["kind"] == "near"}
+    assert {(0, 2), (2, 0)} <= near
+    assert G.edges[0, 2]["ahead"] == pytest.approx(0.1) and G.graph["near_edges"] == len(near)
+    assert abs(G.edges[2, 0]["yaw"]) == pytest.approx(math.pi / 2)  # a quarter turn
+    # 0.2 m behind (0 -> 4) or 0.3 m beside (0 -> 5): beyond turning in place
+    assert not G.has_edge(0, 4) and not G.has_edge(0, 5)
+    assert G.edges[4, 0]["kind"] == "near"  # 0.2 m ahead of keyframe 4
+    failed = build_topological_map(emb, Registrations(poses=poses, fail={(0, 2)}),
+                                   eps_visual=0.5)
+    assert not failed.has_edge(0, 2) and failed.edges[2, 0]["kind"] == "near"
+    similar_only = build_topological_map(np.eye(6) + 0.01, Registrations(poses=poses),
+                                         eps_visual=0.5)
+    assert similar_only.number_of_edges() == 0  # the visual criterion first, as for A3
 
 
 def test_symmetric_failed_registration_removes_both_directions() -> None:

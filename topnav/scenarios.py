@@ -157,7 +157,8 @@ def teach_scene(flow: Dataflow, spec: SceneMap, out: Path, seed: int = 0,
                  **({"eps_visual": None} if summary["eps_visual_choice"] else {})}
         if (built != wanted or len(summary["memories"]) != len(spec.routes)
                 or topo.graph.graph.get("eps_select") != spec.eps_select
-                or topo.graph.graph.get("max_gap") != MAX_KEYFRAME_GAP):
+                or topo.graph.graph.get("max_gap") != MAX_KEYFRAME_GAP
+                or "near_edges" not in topo.graph.graph):
             raise MapFileError(f"{map_dir} was built with other thresholds or routes")
     except MapFileError:
         backend = flow.operators["registration"].params.get("backend")

@@ -18,10 +18,11 @@ with `map build`'s defaults only (eps_select 0.90, eps_visual chosen from the me
 none of the scenes' tuned thresholds), then ``--tasks`` tasks, seeded by (seed, scene, task)
 and alternating: cross-route (a start at one route's start or keyframe, a goal keyframe on
 another route) and kidnapped (drawn as the random suite's). Their goals are drawn on the
-ground truth's joins of the keyframes (each route in teach order, and both ways between
-keyframes of two routes within 0.75 m and 45 deg), not on the map's edges, so that the tasks
-do not depend on the map under test. Prints the success rate per scene and overall and the
-thresholds each map chose.
+ground truth's joins of the keyframes (each route in teach order, and from a keyframe to one
+of another route within 0.75 m and 45 deg that the unicycle reaches from it by A3's
+geometric criteria or by turning in place, as a map's edges: the robot drives forward only),
+not on the map's edges, so that the tasks do not depend on the map under test. Prints the
+success rate per scene and overall and the thresholds each map chose.
 
 Success: finished within 0.25 m of the goal keyframe's position. Every suite writes a PNG,
 a recording and a JSON row per task into ``--out``, and ``--resume`` keeps the rows of the
@@ -240,9 +241,12 @@ def memory_of_nodes(topo: Any) -> np.ndarray:
 def ground_truth_joins(topo: Any, near_m: float = JOIN_NEAR_M,
                        max_turn_rad: float = JOIN_TURN_RAD) -> Any:
     """The map an ideal build would make of ``topo``'s keyframes, from their ground-truth
-    poses: each memory's keyframes in teach order, and both ways between keyframes of two
-    memories within ``near_m`` and ``max_turn_rad`` of each other."""
+    poses: each memory's keyframes in teach order, and ``i -> j`` between keyframes of two
+    memories within ``near_m`` and ``max_turn_rad`` of each other where the unicycle gets
+    from i to j (:func:`topnav.mapping.topomap.unicycle_move`, A3's default thresholds)."""
     import networkx as nx
+
+    from topnav.mapping.topomap import unicycle_move
 
     poses = np.asarray(topo.keyframes.poses_gt, np.float64)
     memory = memory_of_nodes(topo)
@@ -252,8 +256,12 @@ def ground_truth_joins(topo: Any, near_m: float = JOIN_NEAR_M,
         nx.add_path(G, range(span["first_node"], span["last_node"] + 1))
     apart = np.linalg.norm(poses[:, None, :2] - poses[None, :, :2], axis=-1)
     turn = np.abs(np.angle(np.exp(1j * (poses[:, None, 2] - poses[None, :, 2]))))
-    near = (apart <= near_m) & (turn <= max_turn_rad) & (memory[:, None] != memory[None, :])
-    G.add_edges_from(zip(*(ix.tolist() for ix in np.nonzero(near)), strict=True))
+    close = (apart <= near_m) & (turn <= max_turn_rad) & (memory[:, None] != memory[None, :])
+    for i, j in zip(*np.nonzero(close), strict=True):
+        dx, dy = poses[j, :2] - poses[i, :2]
+        c, s = math.cos(poses[i, 2]), math.sin(poses[i, 2])
+        if unicycle_move(c * dx + s * dy, abs(c * dy - s * dx)) is not None:
+            G.add_edge(int(i), int(j))
     return G
 
 

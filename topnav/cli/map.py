@@ -20,7 +20,8 @@ from topnav.perception.backends import AUTO, BACKENDS, DEFAULT_BACKEND
 
 
 def format_info(info: dict[str, Any]) -> str:
-    lines = [f"nodes       {info['nodes']}", f"edges       {info['edges']}",
+    kinds = ", ".join(f"{n} {k}" for k, n in info["edge_kinds"].items())
+    lines = [f"nodes       {info['nodes']}", f"edges       {info['edges']} ({kinds})",
              f"backend     {info['backend']}", f"embedder    {info['embedder']}",
              "thresholds  " + ", ".join(f"{k} {v}" for k, v in info["thresholds"].items()),
              *choice_lines(info.get("eps_visual_choice")), "memories"]

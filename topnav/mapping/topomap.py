@@ -14,12 +14,18 @@ means "from keyframe i the robot can drive to keyframe j". For every ordered pai
 3. geometric criteria (4.2.2): the registration is ok, ``ahead > eps_z`` (backward constraint)
    and ``lateral / ahead < eps_lateral`` (lateral constraint).
 
-Edges carry ``kind`` and ``similarity``; A3's (``kind: "visual"``) also ``ahead``, ``lateral``,
-``yaw`` (rad) and ``rmse``. Beyond the paper, :func:`add_teach_edges` joins each traversal's
-consecutive keyframes (``kind: "teach"``): the teacher drove from one to the next, which
-proves the unicycle can, even where A3's test cannot see it (a keyframe taken while turning
-in place lies 0 m ahead, below ``eps_z``; one a single 0.25 m step on is also below it), so
-that a map always holds every taught route.
+Beyond the paper, a pair that passes the visual criterion and registers ok with keyframe j
+within one step (``D_STEP_M``) of keyframe i and not behind it gets a ``kind: "near"`` edge
+(:func:`unicycle_move`): the backward constraint rejects it, yet the unicycle reaches j by
+turning in place (and at most one step). Without it, two routes that cross at an angle share
+no edge where they cross: each one's keyframes there stand beside the other's, never ahead.
+
+Edges carry ``kind`` and ``similarity``; A3's (``kind: "visual"``) and the near ones also
+``ahead``, ``lateral``, ``yaw`` (rad) and ``rmse``. Beyond the paper, :func:`add_teach_edges`
+joins each traversal's consecutive keyframes (``kind: "teach"``): the teacher drove from one
+to the next, which proves the unicycle can, even where A3's test cannot see it (a keyframe
+taken while turning in place lies 0 m ahead, below ``eps_z``; one a single 0.25 m step on is
+also below it), so that a map always holds every taught route.
 
 A :class:`TopologicalMap` is the graph plus its keyframes (a :class:`VisualMemory` whose
 keyframe i is node i: colour, depth, embeddings, cached features, ground-truth poses where
@@ -44,13 +50,14 @@ import numpy as np
 
 from topnav.files import PathLike, atomic_write_bytes
 from topnav.mapping.memory import MemoryFileError, VisualMemory
-from topnav.params import EPS_LATERAL, EPS_VISUAL, EPS_Z_M
+from topnav.params import D_STEP_M, EPS_LATERAL, EPS_VISUAL, EPS_Z_M
 
 MAP_FORMAT = "topnav.topomap.v2"
 GRAPH_FILE = "graph.json"
 THRESHOLDS = ("eps_visual", "eps_z", "eps_lateral")
 EDGE_KEYS: tuple[str, ...] = ("similarity", "ahead", "lateral", "yaw", "rmse")
-EDGE_KINDS = ("visual", "teach")
+EDGE_KINDS = ("visual", "near", "teach")
+REGISTERED_KINDS = ("visual", "near")  # edges that carry their registration (EDGE_KEYS)
 
 
 class MapFileError(ValueError):
@@ -71,13 +78,26 @@ def similarity_matrix(embeddings: np.ndarray) -> np.ndarray:
     return np.clip(u @ u.T, -1.0, 1.0)
 
 
-def edge_criteria(pose: Any, similarity: float, eps_visual: float = EPS_VISUAL,
-                  eps_z: float = EPS_Z_M, eps_lateral: float = EPS_LATERAL) -> bool:
-    """Visual + geometric criteria of one ordered pair (A3 lines 8, 13, 14)."""
+def unicycle_move(ahead: float, lateral: float, eps_z: float = EPS_Z_M,
+                  eps_lateral: float = EPS_LATERAL, reach_m: float = D_STEP_M) -> str | None:
+    """How the robot gets from keyframe i to keyframe j lying ``ahead`` m in front of it and
+    ``lateral`` m beside: ``"visual"`` by driving on (A3's geometric criteria, 4.2.2:
+    ``ahead > eps_z``, ``lateral / ahead < eps_lateral``), ``"near"`` by turning in place
+    (within ``reach_m`` and not behind, beyond the paper), else None."""
+    if ahead > eps_z and lateral / ahead < eps_lateral:
+        return "visual"
+    if ahead >= 0.0 and math.hypot(ahead, lateral) <= reach_m:
+        return "near"
+    return None
+
+
+def edge_kind(pose: Any, similarity: float, eps_visual: float = EPS_VISUAL,
+              eps_z: float = EPS_Z_M, eps_lateral: float = EPS_LATERAL) -> str | None:
+    """The edge one ordered pair gets, if any: the visual criterion (A3 line 8), the
+    registration ok, then :func:`unicycle_move` on the registered pose (lines 13, 14)."""
     if not similarity > eps_visual or pose is None or not pose.ok:
-        return False
-    ahead = float(pose.ahead)
-    return ahead > eps_z and float(pose.lateral) / ahead < eps_lateral
+        return None
+    return unicycle_move(float(pose.ahead), float(pose.lateral), eps_z, eps_lateral)
 
 
 def build_topological_map(
@@ -121,10 +141,11 @@ def build_topological_map(
     registered_ok = 0
 
     def consider(i: int, j: int, pose: Any) -> None:
-        if edge_criteria(pose, sims[i, j], eps_visual, eps_z, eps_lateral):
-            G.add_edge(i, j, kind="visual", similarity=float(sims[i, j]),
-                       ahead=float(pose.ahead),
-                       lateral=float(pose.lateral), yaw=float(pose.yaw), rmse=float(pose.rmse))
+        kind = edge_kind(pose, sims[i, j], eps_visual, eps_z, eps_lateral)
+        if kind is None:
+            return
+        G.add_edge(i, j, kind=kind, similarity=float(sims[i, j]), ahead=float(pose.ahead),
+                   lateral=float(pose.lateral), yaw=float(pose.yaw), rmse=float(pose.rmse))
 
     for done, (i, j) in enumerate(pairs, start=1):
         pose = relative_pose_fn(i, j)
@@ -138,6 +159,7 @@ def build_topological_map(
     G.graph["pairs_visual"] = int(passing.sum())
     G.graph["pairs_registered"] = len(pairs)
     G.graph["pairs_registered_ok"] = registered_ok
+    G.graph["near_edges"] = sum(d["kind"] == "near" for _, _, d in G.edges(data=True))
     return G
 
 
@@ -221,7 +243,9 @@ class TopologicalMap:
     def summary(self) -> dict[str, Any]:
         """What `topnav map info` prints."""
         thresholds = {k: self.graph.graph[k] for k in THRESHOLDS if k in self.graph.graph}
+        kinds = [d.get("kind") for _, _, d in self.graph.edges(data=True)]
         return {"nodes": self.graph.number_of_nodes(), "edges": self.graph.number_of_edges(),
+                "edge_kinds": {k: kinds.count(k) for k in EDGE_KINDS},
                 "memories": self.memories, "thresholds": thresholds,
                 # how map build chose eps_visual from the memories (None: it was given)
                 "eps_visual_choice": self.graph.graph.get("eps_visual_choice"),
@@ -292,7 +316,7 @@ class TopologicalMap:
             if attrs.get("kind") not in EDGE_KINDS:
                 raise MapFileError(f"{gpath}: edge {u} -> {v} kind {attrs.get('kind')!r}, "
                                    f"expected one of {EDGE_KINDS}")
-            required = EDGE_KEYS if attrs["kind"] == "visual" else EDGE_KEYS[:1]
+            required = EDGE_KEYS if attrs["kind"] in REGISTERED_KINDS else EDGE_KEYS[:1]
             for key in required:
                 val = attrs.get(key)
                 if (isinstance(val, bool) or not isinstance(val, (int, float))
