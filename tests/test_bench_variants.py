@@ -53,10 +53,11 @@ def test_ground_truth_joins_routes_only_where_keyframes_stand_together(topo) -> 
     memory = nav.memory_of_nodes(topo)
     across = {(u, v) for u, v in joins.edges if memory[u] != memory[v]}
     # "east"'s eastward keyframes (12..15 at x 3.0..4.5) lie 0.2 m beside "west"'s 5..7.
-    assert (5, 12) in across and (12, 5) in across and (7, 15) in across
+    # Each joins the other's keyframes ahead: 0.5 m on, 0.2 m aside.
+    assert (5, 13) in across and (12, 6) in across and (7, 15) in across
     # 15 -> 7: "west"'s 7 lies 0.5 m behind "east"'s 15, beyond a forward-driving robot;
-    # 13 -> 6: side by side, 0.2 m apart: in reach by turning in place
-    assert (15, 7) not in across and (13, 6) in across
+    # 5 -> 12: side by side with no turn to make, not a near join (nor a map's near edge)
+    assert (15, 7) not in across and (5, 12) not in across
     assert not any(max(u, v) >= 16 for u, v in across)  # "north" faces the other way
     assert not any(8 <= u <= 11 and v < 8 for u, v in across)  # "east"'s turn: 90 deg off
 

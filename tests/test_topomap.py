@@ -232,9 +232,9 @@ def test_keyframes_within_a_step_and_not_behind_get_near_edges() -> None:
     assert {(0, 2), (2, 0)} <= near
     assert G.edges[0, 2]["ahead"] == pytest.approx(0.1) and G.graph["near_edges"] == len(near)
     assert abs(G.edges[2, 0]["yaw"]) == pytest.approx(math.pi / 2)  # a quarter turn
-    # 0.2 m behind (0 -> 4) or 0.3 m beside (0 -> 5): beyond turning in place
-    assert not G.has_edge(0, 4) and not G.has_edge(0, 5)
-    assert G.edges[4, 0]["kind"] == "near"  # 0.2 m ahead of keyframe 4
+    # 0.2 m behind (0 -> 4) or 0.3 m beside (0 -> 5): beyond turning in place; 0.2 m ahead
+    # with no turn (4 -> 0): what a look-alike registered onto itself gives, so no edge
+    assert not G.has_edge(0, 4) and not G.has_edge(0, 5) and not G.has_edge(4, 0)
     failed = build_topological_map(emb, Registrations(poses=poses, fail={(0, 2)}),
                                    eps_visual=0.5)
     assert not failed.has_edge(0, 2) and failed.edges[2, 0]["kind"] == "near"

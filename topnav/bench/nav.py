@@ -260,7 +260,8 @@ def ground_truth_joins(topo: Any, near_m: float = JOIN_NEAR_M,
     for i, j in zip(*np.nonzero(close), strict=True):
         dx, dy = poses[j, :2] - poses[i, :2]
         c, s = math.cos(poses[i, 2]), math.sin(poses[i, 2])
-        if unicycle_move(c * dx + s * dy, abs(c * dy - s * dx)) is not None:
+        yaw = math.remainder(poses[j, 2] - poses[i, 2], math.tau)
+        if unicycle_move(c * dx + s * dy, abs(c * dy - s * dx), yaw) is not None:
             G.add_edge(int(i), int(j))
     return G
 

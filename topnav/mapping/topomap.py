@@ -15,10 +15,11 @@ means "from keyframe i the robot can drive to keyframe j". For every ordered pai
    and ``lateral / ahead < eps_lateral`` (lateral constraint).
 
 Beyond the paper, a pair that passes the visual criterion and registers ok with keyframe j
-within one step (``D_STEP_M``) of keyframe i and not behind it gets a ``kind: "near"`` edge
-(:func:`unicycle_move`): the backward constraint rejects it, yet the unicycle reaches j by
-turning in place (and at most one step). Without it, two routes that cross at an angle share
-no edge where they cross: each one's keyframes there stand beside the other's, never ahead.
+within one step (``D_STEP_M``) of keyframe i, not behind it and turned at least
+``NEAR_MIN_TURN_DEG`` gets a ``kind: "near"`` edge (:func:`unicycle_move`): the backward
+constraint rejects it, yet the unicycle reaches j by turning in place (and at most one
+step). Without it, two routes that cross at an angle share no edge where they cross: each
+one's keyframes there stand beside the other's, never ahead.
 
 Edges carry ``kind`` and ``similarity``; A3's (``kind: "visual"``) and the near ones also
 ``ahead``, ``lateral``, ``yaw`` (rad) and ``rmse``. Beyond the paper, :func:`add_teach_edges`
@@ -50,7 +51,7 @@ import numpy as np
 
 from topnav.files import PathLike, atomic_write_bytes
 from topnav.mapping.memory import MemoryFileError, VisualMemory
-from topnav.params import D_STEP_M, EPS_LATERAL, EPS_VISUAL, EPS_Z_M
+from topnav.params import D_STEP_M, EPS_LATERAL, EPS_VISUAL, EPS_Z_M, NEAR_MIN_TURN_DEG
 
 MAP_FORMAT = "topnav.topomap.v2"
 GRAPH_FILE = "graph.json"
@@ -78,15 +79,17 @@ def similarity_matrix(embeddings: np.ndarray) -> np.ndarray:
     return np.clip(u @ u.T, -1.0, 1.0)
 
 
-def unicycle_move(ahead: float, lateral: float, eps_z: float = EPS_Z_M,
-                  eps_lateral: float = EPS_LATERAL, reach_m: float = D_STEP_M) -> str | None:
-    """How the robot gets from keyframe i to keyframe j lying ``ahead`` m in front of it and
-    ``lateral`` m beside: ``"visual"`` by driving on (A3's geometric criteria, 4.2.2:
-    ``ahead > eps_z``, ``lateral / ahead < eps_lateral``), ``"near"`` by turning in place
-    (within ``reach_m`` and not behind, beyond the paper), else None."""
+def unicycle_move(ahead: float, lateral: float, yaw: float, eps_z: float = EPS_Z_M,
+                  eps_lateral: float = EPS_LATERAL, reach_m: float = D_STEP_M,
+                  min_turn_rad: float = math.radians(NEAR_MIN_TURN_DEG)) -> str | None:
+    """How the robot gets from keyframe i to keyframe j lying ``ahead`` m in front of it,
+    ``lateral`` m beside and turned ``yaw`` rad: ``"visual"`` by driving on (A3's geometric
+    criteria, 4.2.2: ``ahead > eps_z``, ``lateral / ahead < eps_lateral``), ``"near"`` by
+    turning in place (within ``reach_m``, not behind, turned at least ``min_turn_rad``;
+    beyond the paper), else None."""
     if ahead > eps_z and lateral / ahead < eps_lateral:
         return "visual"
-    if ahead >= 0.0 and math.hypot(ahead, lateral) <= reach_m:
+    if ahead >= 0.0 and math.hypot(ahead, lateral) <= reach_m and abs(yaw) >= min_turn_rad:
         return "near"
     return None
 
@@ -97,7 +100,8 @@ def edge_kind(pose: Any, similarity: float, eps_visual: float = EPS_VISUAL,
     registration ok, then :func:`unicycle_move` on the registered pose (lines 13, 14)."""
     if not similarity > eps_visual or pose is None or not pose.ok:
         return None
-    return unicycle_move(float(pose.ahead), float(pose.lateral), eps_z, eps_lateral)
+    return unicycle_move(float(pose.ahead), float(pose.lateral), float(pose.yaw), eps_z,
+                         eps_lateral)
 
 
 def build_topological_map(
