@@ -56,7 +56,7 @@ def test_ground_truth_joins_routes_only_where_keyframes_stand_together(topo) -> 
     # Each joins the other's keyframes ahead: 0.5 m on, 0.2 m aside.
     assert (5, 13) in across and (12, 6) in across and (7, 15) in across
     # 15 -> 7: "west"'s 7 lies 0.5 m behind "east"'s 15, beyond a forward-driving robot;
-    # 5 -> 12: side by side with no turn to make, not a near join (nor a map's near edge)
+    # 5 -> 12: side by side with no turn to make: neither move of unicycle_move reaches it
     assert (15, 7) not in across and (5, 12) not in across
     assert not any(max(u, v) >= 16 for u, v in across)  # "north" faces the other way
     assert not any(8 <= u <= 11 and v < 8 for u, v in across)  # "east"'s turn: 90 deg off

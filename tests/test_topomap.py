@@ -20,7 +20,6 @@ from topnav.mapping.topomap import (
     build_topological_map,
     merge_memories,
     similarity_matrix,
-    unicycle_move,
 )
 from topnav.navigation.routing import (
     NoPathError,
@@ -221,27 +220,27 @@ def test_symmetric_turned_keyframes_match_the_ordered_build() -> None:
             assert sym.edges[u, v][key] == pytest.approx(attrs[key], abs=1e-9), (u, v, key)
 
 
-def test_turning_in_place_onto_a_keyframe_is_a_near_move_but_no_edge() -> None:
+def test_keyframes_within_a_step_and_not_behind_get_near_edges() -> None:
     # Two routes crossing at right angles: route A along +x (0, 1), route B along +y (2, 3),
     # keyframe 2 0.1 m ahead of keyframe 0, keyframe 0 0.05 m ahead of keyframe 2. A3's
     # backward test rejects both directions (< eps_z); each is in reach by turning in place.
     poses = [(0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (0.1, -0.05, math.pi / 2), (0.1, 0.45, math.pi / 2),
              (-0.2, 0.0, 0.0), (0.0, 0.3, 0.0)]
-    reg = Registrations(poses=poses)
-    for i, j in ((0, 2), (2, 0)):
-        pose = reg(i, j)
-        assert unicycle_move(pose.ahead, pose.lateral, pose.yaw) == "near", (i, j)
-    # 0.2 m behind (0 -> 4), 0.3 m beside (0 -> 5), or 0.2 m ahead with no turn (4 -> 0:
-    # what a look-alike registered onto itself gives): none
-    for i, j in ((0, 4), (0, 5), (4, 0)):
-        pose = reg(i, j)
-        assert unicycle_move(pose.ahead, pose.lateral, pose.yaw) is None, (i, j)
-    pose = reg(0, 1)
-    assert unicycle_move(pose.ahead, pose.lateral, pose.yaw) == "visual"
-    # A3's map keeps the visual moves only
-    G = build_topological_map(np.ones((6, 3)), Registrations(poses=poses), eps_visual=0.5)
-    assert G.has_edge(0, 1) and G.has_edge(2, 3)
-    assert not any(G.has_edge(*e) for e in ((0, 2), (2, 0), (0, 4), (4, 0), (0, 5)))
+    emb = np.ones((6, 3))
+    G = build_topological_map(emb, Registrations(poses=poses), eps_visual=0.5)
+    near = {(u, v) for u, v, d in G.edges(data=True) if d["kind"] == "near"}
+    assert {(0, 2), (2, 0)} <= near
+    assert G.edges[0, 2]["ahead"] == pytest.approx(0.1) and G.graph["near_edges"] == len(near)
+    assert abs(G.edges[2, 0]["yaw"]) == pytest.approx(math.pi / 2)  # a quarter turn
+    # 0.2 m behind (0 -> 4) or 0.3 m beside (0 -> 5): beyond turning in place; 0.2 m ahead
+    # with no turn (4 -> 0): what a look-alike registered onto itself gives, so no edge
+    assert not G.has_edge(0, 4) and not G.has_edge(0, 5) and not G.has_edge(4, 0)
+    failed = build_topological_map(emb, Registrations(poses=poses, fail={(0, 2)}),
+                                   eps_visual=0.5)
+    assert not failed.has_edge(0, 2) and failed.edges[2, 0]["kind"] == "near"
+    similar_only = build_topological_map(np.eye(6) + 0.01, Registrations(poses=poses),
+                                         eps_visual=0.5)
+    assert similar_only.number_of_edges() == 0  # the visual criterion first, as for A3
 
 
 def test_symmetric_failed_registration_removes_both_directions() -> None:

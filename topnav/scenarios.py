@@ -27,7 +27,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from topnav.params import EPS_LATERAL, EPS_SELECT, EPS_Z_M, MAX_KEYFRAME_GAP
+from topnav.params import EPS_LATERAL, EPS_SELECT, EPS_Z_M, MAX_KEYFRAME_GAP, NEAR_MIN_TURN_DEG
 from topnav.progress import QUIET, Progress
 from topnav.transport.dataflow import Dataflow, with_params
 
@@ -157,7 +157,8 @@ def teach_scene(flow: Dataflow, spec: SceneMap, out: Path, seed: int = 0,
                  **({"eps_visual": None} if summary["eps_visual_choice"] else {})}
         if (built != wanted or len(summary["memories"]) != len(spec.routes)
                 or topo.graph.graph.get("eps_select") != spec.eps_select
-                or topo.graph.graph.get("max_gap") != MAX_KEYFRAME_GAP):
+                or topo.graph.graph.get("max_gap") != MAX_KEYFRAME_GAP
+                or topo.graph.graph.get("near_min_turn_deg") != NEAR_MIN_TURN_DEG):
             raise MapFileError(f"{map_dir} was built with other thresholds or routes")
     except MapFileError:
         backend = flow.operators["registration"].params.get("backend")

@@ -14,14 +14,15 @@ means "from keyframe i the robot can drive to keyframe j". For every ordered pai
 3. geometric criteria (4.2.2): the registration is ok, ``ahead > eps_z`` (backward constraint)
    and ``lateral / ahead < eps_lateral`` (lateral constraint).
 
-:func:`unicycle_move` also knows a move A3 has no edge for: turning in place onto a keyframe
-within one step (``D_STEP_M``), not behind and turned at least ``NEAR_MIN_TURN_DEG``
-(``"near"``), as where two routes cross at an angle. The variants suite's ground truth
-counts it; a map does not make it an edge (yet): tried, the room's variants gained, but two
-of six obstacle runs through ROS 2 ran out of relocalizations (docs/architecture.md).
+Beyond the paper, a pair that passes the visual criterion and registers ok with keyframe j
+within one step (``D_STEP_M``) of keyframe i, not behind it and turned at least
+``NEAR_MIN_TURN_DEG`` gets a ``kind: "near"`` edge (:func:`unicycle_move`): the backward
+constraint rejects it, yet the unicycle reaches j by turning in place (and at most one
+step). Without it, two routes that cross at an angle share no edge where they cross: each
+one's keyframes there stand beside the other's, never ahead.
 
-Edges carry ``kind`` and ``similarity``; A3's (``kind: "visual"``) also ``ahead``,
-``lateral``, ``yaw`` (rad) and ``rmse``. Beyond the paper, :func:`add_teach_edges`
+Edges carry ``kind`` and ``similarity``; A3's (``kind: "visual"``) and the near ones also
+``ahead``, ``lateral``, ``yaw`` (rad) and ``rmse``. Beyond the paper, :func:`add_teach_edges`
 joins each traversal's consecutive keyframes (``kind: "teach"``): the teacher drove from one
 to the next, which proves the unicycle can, even where A3's test cannot see it (a keyframe
 taken while turning in place lies 0 m ahead, below ``eps_z``; one a single 0.25 m step on is
@@ -56,7 +57,8 @@ MAP_FORMAT = "topnav.topomap.v2"
 GRAPH_FILE = "graph.json"
 THRESHOLDS = ("eps_visual", "eps_z", "eps_lateral")
 EDGE_KEYS: tuple[str, ...] = ("similarity", "ahead", "lateral", "yaw", "rmse")
-EDGE_KINDS = ("visual", "teach")
+EDGE_KINDS = ("visual", "near", "teach")
+REGISTERED_KINDS = ("visual", "near")  # edges that carry their registration (EDGE_KEYS)
 
 
 class MapFileError(ValueError):
@@ -92,14 +94,14 @@ def unicycle_move(ahead: float, lateral: float, yaw: float, eps_z: float = EPS_Z
     return None
 
 
-def edge_criteria(pose: Any, similarity: float, eps_visual: float = EPS_VISUAL,
-                  eps_z: float = EPS_Z_M, eps_lateral: float = EPS_LATERAL) -> bool:
-    """Visual + geometric criteria of one ordered pair (A3 lines 8, 13, 14)."""
+def edge_kind(pose: Any, similarity: float, eps_visual: float = EPS_VISUAL,
+              eps_z: float = EPS_Z_M, eps_lateral: float = EPS_LATERAL) -> str | None:
+    """The edge one ordered pair gets, if any: the visual criterion (A3 line 8), the
+    registration ok, then :func:`unicycle_move` on the registered pose (lines 13, 14)."""
     if not similarity > eps_visual or pose is None or not pose.ok:
-        return False
-    move = unicycle_move(float(pose.ahead), float(pose.lateral), float(pose.yaw), eps_z,
+        return None
+    return unicycle_move(float(pose.ahead), float(pose.lateral), float(pose.yaw), eps_z,
                          eps_lateral)
-    return move == "visual"
 
 
 def build_topological_map(
@@ -143,10 +145,11 @@ def build_topological_map(
     registered_ok = 0
 
     def consider(i: int, j: int, pose: Any) -> None:
-        if edge_criteria(pose, sims[i, j], eps_visual, eps_z, eps_lateral):
-            G.add_edge(i, j, kind="visual", similarity=float(sims[i, j]),
-                       ahead=float(pose.ahead), lateral=float(pose.lateral),
-                       yaw=float(pose.yaw), rmse=float(pose.rmse))
+        kind = edge_kind(pose, sims[i, j], eps_visual, eps_z, eps_lateral)
+        if kind is None:
+            return
+        G.add_edge(i, j, kind=kind, similarity=float(sims[i, j]), ahead=float(pose.ahead),
+                   lateral=float(pose.lateral), yaw=float(pose.yaw), rmse=float(pose.rmse))
 
     for done, (i, j) in enumerate(pairs, start=1):
         pose = relative_pose_fn(i, j)
@@ -160,6 +163,8 @@ def build_topological_map(
     G.graph["pairs_visual"] = int(passing.sum())
     G.graph["pairs_registered"] = len(pairs)
     G.graph["pairs_registered_ok"] = registered_ok
+    G.graph["near_edges"] = sum(d["kind"] == "near" for _, _, d in G.edges(data=True))
+    G.graph["near_min_turn_deg"] = NEAR_MIN_TURN_DEG
     return G
 
 
@@ -316,7 +321,7 @@ class TopologicalMap:
             if attrs.get("kind") not in EDGE_KINDS:
                 raise MapFileError(f"{gpath}: edge {u} -> {v} kind {attrs.get('kind')!r}, "
                                    f"expected one of {EDGE_KINDS}")
-            required = EDGE_KEYS if attrs["kind"] == "visual" else EDGE_KEYS[:1]
+            required = EDGE_KEYS if attrs["kind"] in REGISTERED_KINDS else EDGE_KEYS[:1]
             for key in required:
                 val = attrs.get(key)
                 if (isinstance(val, bool) or not isinstance(val, (int, float))
