@@ -7,6 +7,7 @@ the shipped castle-trained navigator drives."""
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -15,6 +16,7 @@ import numpy as np
 import pytest
 
 from topnav.mapping.topomap import TopologicalMap
+from topnav.params import D_STEP_M, NEAR_MIN_TURN_DEG
 from topnav.perception.backends import FAST_BACKEND
 from topnav.scenarios import DEMO_MAP, DEMO_TASK
 from topnav.transport.dataflow import with_overrides
@@ -29,7 +31,11 @@ def test_the_map_holds_both_routes_and_edges_between_them(demo) -> None:
         f"teach-room-{r}" for r in DEMO_MAP.routes]
     memory = {n: d["memory"] for n, d in topo.graph.nodes(data=True)}
     kinds = {d["kind"] for *_, d in topo.graph.edges(data=True)}
-    assert kinds == {"teach", "visual"}
+    assert kinds == {"teach", "visual", "near"}
+    for *_, d in topo.graph.edges(data=True):  # near: within a step, not behind, turned
+        if d["kind"] == "near":
+            assert d["ahead"] >= 0 and math.hypot(d["ahead"], d["lateral"]) <= D_STEP_M
+            assert abs(d["yaw"]) >= math.radians(NEAR_MIN_TURN_DEG)
     assert any(memory[u] != memory[v] for u, v in topo.graph.edges)
     assert topo.graph.graph["eps_visual"] == DEMO_MAP.eps_visual
 
