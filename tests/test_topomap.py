@@ -230,7 +230,8 @@ def test_keyframes_within_a_step_and_not_behind_get_near_edges() -> None:
     G = build_topological_map(emb, Registrations(poses=poses), eps_visual=0.5)
     near = {(u, v) for u, v, d in G.edges(data=True) if d["kind"] == "near"}
     assert {(0, 2), (2, 0)} <= near
-    assert G.edges[0, 2]["ahead"] == pytest.approx(0.1) and G.graph["near_edges"] == len(near)
+    assert G.edges[0, 2]["ahead"] == pytest.approx(0.1)
+    assert TopologicalMap(G, memory(6)).summary()["edge_kinds"]["near"] == len(near)
     assert abs(G.edges[2, 0]["yaw"]) == pytest.approx(math.pi / 2)  # a quarter turn
     # 0.2 m behind (0 -> 4) or 0.3 m beside (0 -> 5): beyond turning in place; 0.2 m ahead
     # with no turn (4 -> 0): what a look-alike registered onto itself gives, so no edge

@@ -36,8 +36,9 @@ EPS_DISTANCE_M = 0.1
 # A map's near edges (beyond the paper: keyframe j within a step of keyframe i, reached by
 # turning in place) need a turn at least this large. A near pair that needs none is far more
 # often a look-alike registered onto itself than a neighbour: in the castle's gallery, 8 of
-# 66 such edges joined keyframes 1.7-4 m apart, all under 10 deg; none of 50 at 15 deg or
-# more did. A true neighbour that needs no turn is joined to the keyframes ahead anyway.
+# 66 such edges joined keyframes 1.7-4 m apart, all under 10 deg; over seven maps, none of
+# 86 at 15 deg or more did. A true neighbour that needs no turn is joined to the keyframes
+# ahead anyway.
 NEAR_MIN_TURN_DEG = 15.0
 
 # Navigator MLP (section 5.2.1).

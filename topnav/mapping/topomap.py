@@ -163,7 +163,6 @@ def build_topological_map(
     G.graph["pairs_visual"] = int(passing.sum())
     G.graph["pairs_registered"] = len(pairs)
     G.graph["pairs_registered_ok"] = registered_ok
-    G.graph["near_edges"] = sum(d["kind"] == "near" for _, _, d in G.edges(data=True))
     G.graph["near_min_turn_deg"] = NEAR_MIN_TURN_DEG
     return G
 
