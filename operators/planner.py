@@ -488,7 +488,8 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], waits: Waits, embeddings
                 action=got["policy"]["action"], probs=got["policy"]["probs"],
                 similarity=float(cosine_similarity(got["embedding"]["vector"],
                                                    embeddings[active])),
-                obstacle=got["obstacle"]["blocked"], bumped=got["frame"]["blocked"]))
+                obstacle=got["obstacle"]["blocked"], bumped=got["frame"]["blocked"],
+                turn_away=got["obstacle"].get("turn_away")))
         for what, detail in decision.events:
             event(seq, what, **detail)
         if decision.command is None:

@@ -12,17 +12,18 @@ PARAMS = {"eps_distance": EPS_DISTANCE_M}
 
 
 def main(argv: list[str] | None = None) -> int:
-    from topnav.navigation.obstacle import frontal_obstacle
+    from topnav.navigation.obstacle import frontal_obstacle, turn_away
 
     with operator_context("watchdog", PARAMS, argv) as ctx:
         frames = ctx.inbox(FRAME_KEY, "topnav.RGBD", keep=2)
         ctx.ready()
         for frame in ctx.each(frames):
             seq = frame["seq"]
-            blocked, nearest = frontal_obstacle(
-                frame["depth"], frame["K"], eps_distance=ctx.params["eps_distance"])
+            eps = ctx.params["eps_distance"]
+            blocked, nearest = frontal_obstacle(frame["depth"], frame["K"], eps_distance=eps)
+            away = turn_away(frame["depth"], frame["K"], eps_distance=eps) if blocked else None
             ctx.publish(OBSTACLE_KEY, "topnav.Obstacle", seq=seq, answers=frame,
-                        blocked=blocked, nearest_m=nearest)
+                        blocked=blocked, nearest_m=nearest, turn_away=away)
     return 0
 
 

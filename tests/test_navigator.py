@@ -44,11 +44,11 @@ class Run:
 
     def __call__(self, action: str | None = "forward", registration=AHEAD,
                  similarity: float | None = 0.95, obstacle: bool = False,
-                 bumped: bool = False) -> Decision:
+                 bumped: bool = False, turn_away: str | None = None) -> Decision:
         self.seq += 1
         return self.nav.step(FrameInputs(seq=self.seq, registration=registration, action=action,
                                          probs=None, similarity=similarity, obstacle=obstacle,
-                                         bumped=bumped))
+                                         bumped=bumped, turn_away=turn_away))
 
 
 def names(d: Decision) -> list[str]:
@@ -229,6 +229,45 @@ def test_obstacle_with_map_removes_edge_and_replans(graph: nx.DiGraph) -> None:
     run("update")
     run("update")
     assert run("update", registration=ON_IT).command == "finish"
+
+
+def test_a_grazing_obstacle_is_turned_away_from_then_passed(graph: nx.DiGraph) -> None:
+    run = Run(Navigator([0, 1, 2, 3], graph=graph))
+    run("update")
+    run("update")
+    d = run("forward", obstacle=True, turn_away="right")
+    assert d.command == "right" and not d.done
+    assert d.events == [("recovery", {"cause": "obstacle", "action": "right", "keyframe": 2,
+                                      "count": 1})]
+    assert run.nav.graph.has_edge(1, 2)  # no edge removed
+    # The policy turns back: a forward past the corner, which the frame's test lets through.
+    d = run("left")
+    assert d.command == "forward" and names(d) == ["recovery"]
+    # Blocked again right after a turn away: no second one in a row, the edge is removed.
+    run("forward", obstacle=True, turn_away="right")
+    d = run("forward", obstacle=True, turn_away="right")
+    assert d.command == NO_MOTION and names(d) == ["recovery", "edge_removed", "replanned"]
+
+
+def test_turns_away_are_bounded_per_keyframe_and_a_bump_takes_none(graph: nx.DiGraph) -> None:
+    run = Run(Navigator([0, 1, 2, 3], graph=graph))
+    run("update")
+    run("update")
+    for _ in range(2):  # MAX_SIDESTEPS, with a forward between them
+        assert run("forward", obstacle=True, turn_away="left").command == "left"
+        assert run("forward").command == "forward"
+    d = run("forward", obstacle=True, turn_away="left")
+    assert d.command == NO_MOTION and "edge_removed" in names(d)
+    # On the new active keyframe the count starts again; a bump (no depth) never turns away.
+    assert run.nav.active_keyframe == 4
+    assert run("forward", obstacle=True, turn_away="left").command == "left"
+    assert run("forward").command == "forward"
+    d = run("forward", bumped=True, turn_away="left")
+    assert d.command is None and d.events[1][1]["cause"] == "bumped"  # 1 -> 4 gone: no path
+    # Without a map the same: the turn first, then the hold.
+    run = Run(Navigator([0, 1]))
+    assert run("forward", obstacle=True, turn_away="right").command == "right"
+    assert run("forward", obstacle=True, turn_away="right").command == NO_MOTION
 
 
 def test_obstacle_with_map_and_no_alternative_stops(graph: nx.DiGraph) -> None:

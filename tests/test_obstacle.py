@@ -11,6 +11,7 @@ from topnav.navigation.obstacle import (
     MAX_RANGE_M,
     blocking_depth,
     frontal_obstacle,
+    turn_away,
 )
 from topnav.params import D_STEP_M, EPS_DISTANCE_M
 from topnav.perception.geometry import intrinsics_from_fov
@@ -144,3 +145,23 @@ def test_real_render_flags_an_obstacle_before_the_robot_hits_it() -> None:
             obs = env.step("forward")
             assert not obs.blocked
         assert blocked and nearest < blocking_depth()
+
+
+@pytest.mark.parametrize("span, away", [((-0.6, -0.21), "right"), ((0.21, 0.6), "left")])
+def test_a_corner_grazing_one_side_is_cleared_by_one_turn_away(span: tuple, away: str) -> None:
+    depth = scene((0.4, *span, 0, 2))
+    assert frontal_obstacle(depth, K)[0]
+    assert turn_away(depth, K) == away
+
+
+def test_no_turn_clears_a_wall_ahead_nor_a_gap_between_two_boxes() -> None:
+    assert turn_away(scene((0.4, -5, 5, 0, 3)), K) is None
+    # One box grazes the corridor's left edge; turning right swings the other one into it.
+    gap = scene((0.4, -0.6, -0.21, 0, 2), (0.4, 0.27, 0.6, 0, 2))
+    assert frontal_obstacle(gap, K)[0]
+    assert turn_away(gap, K) is None
+
+
+def test_a_clear_way_asks_for_no_turn() -> None:
+    assert turn_away(scene(), K) is None
+    assert turn_away(scene((0.4, -0.6, -0.21, 0, 2)), K, theta_step_deg=0.0) is None

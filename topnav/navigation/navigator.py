@@ -9,9 +9,17 @@ Rules, in the order they are applied to a frame:
 
 1. **Obstacle** (A5 line 9): the watchdog reports blocked (or the robot refused the previous
    move: ``bumped``, a collision the depth test could not see) while the policy proposes
-   ``forward`` -> never forward. With a map: recovery. Without: hold still (a no-motion step)
-   for up to ``max_blocked`` consecutive frames, then stop: a memory path has no alternative
-   route, and the paper assumes static obstacles, but a passing one may clear.
+   ``forward`` -> never forward. Where the watchdog finds one turn step after which its frame
+   shows the way clear (an obstacle that grazes the corridor: a corner beside the path,
+   :func:`topnav.navigation.obstacle.turn_away`), the robot first takes that turn (a
+   ``recovery`` event with that action; beyond the paper), not twice in a row and at most
+   :data:`MAX_SIDESTEPS` times per active keyframe; the policy's turn back after it becomes
+   a forward (the oscillation rule below), which the next frame's test checks again. Measured
+   through ROS 2: a route passing 0.30 m from an obstacle's corner, 5 cm outside the corridor,
+   was blocked whenever the robot's heading was a few degrees off. Otherwise, with a map:
+   recovery. Without: hold still (a no-motion step) for up to ``max_blocked`` consecutive
+   frames, then stop: a memory path has no alternative route, and the paper assumes static
+   obstacles, but a passing one may clear.
 2. **Low similarity** (A5 line 16): embedding similarity to the active keyframe below
    ``eps_nav``. With a map: recovery, once it has lasted ``low_similarity_frames`` frames in a
    row (1, the paper's rule, by default; until then the frame goes on to the rules below),
@@ -123,6 +131,9 @@ VIEW_CAUSES = ("low_similarity", "registration_failed")
 # Dijkstra's cost of a restored edge (any other edge costs 1): a replan takes it again only
 # where every other way is at least two edges longer.
 RESTORED_EDGE_COST = 3.0
+# Turns away from an obstacle that grazes the way (rule 1) per active keyframe, never two in
+# a row: past a corner that takes one or two; more would wander off the path.
+MAX_SIDESTEPS = 2
 
 
 def last_step(pose: Any, d_step_m: float = D_STEP_M) -> tuple[float, float]:
@@ -163,6 +174,7 @@ class FrameInputs:
     probs: Sequence[float] | None = None
     similarity: float | None = None  # cosine similarity to the active keyframe
     obstacle: bool = False  # the watchdog's frontal test
+    turn_away: str | None = None  # where blocked, the turn that clears the way (the watchdog's)
     bumped: bool = False  # the robot refused the previous move (a collision, the sim's blocked)
 
 
@@ -254,6 +266,8 @@ class Navigator:
         self._search: str | None = None  # turn of the current registration-failure streak
         self._hint: str | None = None  # search turn from the last ok registration
         self._last_command: str | None = None
+        self._sidesteps = 0  # turns away from an obstacle on the way to the active keyframe
+        self._sidestepped = False  # the last command was one
 
     # ------------------------------------------------------------------ state
 
@@ -340,6 +354,13 @@ class Navigator:
 
         # 1. obstacle while the proposal is forward: never forward.
         if (inp.obstacle or inp.bumped) and proposal == "forward":
+            if (inp.obstacle and inp.turn_away in TURNS and not self._sidestepped
+                    and self._sidesteps < MAX_SIDESTEPS):
+                self._sidesteps += 1
+                return self._decide(inp.seq, inp.turn_away, [*events, ("recovery", {
+                    "cause": "obstacle", "action": inp.turn_away,
+                    "keyframe": self.active_keyframe, "count": self._sidesteps})],
+                    sidestep=True)
             self._blocked += 1
             if self.graph is not None:
                 return self._recover("obstacle" if inp.obstacle else "bumped", inp.seq,
@@ -439,16 +460,19 @@ class Navigator:
         return ""
 
     def _decide(self, seq: int, command: str, events: list[Event],
-                distance_m: float | None = None) -> Decision:
+                distance_m: float | None = None, sidestep: bool = False) -> Decision:
         # A search turn counts too: the policy's turn back after it becomes forward, which
-        # breaks the two-frame cycle of a registration that fails at one heading only.
+        # breaks the two-frame cycle of a registration that fails at one heading only. So
+        # does a sidestep: the policy's turn back after it is a forward past the corner.
         self._last_command = command
+        self._sidestepped = sidestep
         return Decision(seq, command, self.active_keyframe, False, "", events,
                         distance_m=distance_m)
 
     def _advance(self) -> None:
         self._index += 1
         self._since_keyframe = 0
+        self._sidesteps = 0
         self._hint = None  # the last registration was against the previous keyframe
         self._lost = 0
 
@@ -506,6 +530,7 @@ class Navigator:
                              f"edge {u} -> {v} is removed", seq, events, relocalize=True)
         self._path, self._index = new, 1
         self._since_keyframe = 0
+        self._sidesteps = 0
         self._hint, self._search = None, None
         self._failures = self._blocked = self._lost = 0
         events.append(("replanned", {"from": u, "goal": self.goal, "path": list(new),

@@ -31,9 +31,11 @@ AGENT_RADIUS_M, CAMERA_HEIGHT_M); a different robot passes its own.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from topnav.params import D_STEP_M, EPS_DISTANCE_M
+from topnav.params import D_STEP_M, EPS_DISTANCE_M, THETA_STEP_DEG
 
 AGENT_RADIUS_M = 0.2
 CAMERA_HEIGHT_M = 1.0
@@ -69,6 +71,70 @@ def frontal_obstacle(
     ``depth`` (H, W) metres, 0/NaN invalid; ``K`` (3, 3) intrinsics. ``nearest_m`` is the
     smallest depth Z of a valid corridor point, or :data:`MAX_RANGE_M` when there is none.
     """
+    x, z, height = _ground_points(depth, K, eps_distance, agent_radius_m, lateral_margin_m,
+                                  lookahead_m, floor_margin_m, max_height_m, min_points,
+                                  camera_height_m)
+    half_width = agent_radius_m + lateral_margin_m
+    corridor = (np.abs(x) <= half_width) & (height >= floor_margin_m) & (height <= max_height_m)
+    ahead = z[corridor]
+    if ahead.size == 0:
+        return False, MAX_RANGE_M
+    limit = blocking_depth(eps_distance, agent_radius_m, lookahead_m)
+    blocked = int(np.count_nonzero(ahead < limit)) >= min_points
+    return bool(blocked), float(min(ahead.min(), MAX_RANGE_M))
+
+
+def turn_away(
+    depth: np.ndarray,
+    K: np.ndarray,
+    eps_distance: float = EPS_DISTANCE_M,
+    *,
+    theta_step_deg: float = THETA_STEP_DEG,
+    agent_radius_m: float = AGENT_RADIUS_M,
+    lateral_margin_m: float = LATERAL_MARGIN_M,
+    lookahead_m: float = D_STEP_M,
+    camera_height_m: float = CAMERA_HEIGHT_M,
+    floor_margin_m: float = FLOOR_MARGIN_M,
+    max_height_m: float = MAX_HEIGHT_M,
+    min_points: int = MIN_POINTS,
+) -> str | None:
+    """The one-step turn (``"left"`` / ``"right"``) after which this frame's points leave the
+    corridor clear (:func:`frontal_obstacle`'s test on them, seen from the turned heading), or
+    None when neither does. Where both do, the turn away from the nearer side of the blocking
+    points. An obstacle that only grazes the corridor (a corner beside the path) is passed
+    with one such turn; one straight ahead is not.
+    """
+    x, z, height = _ground_points(depth, K, eps_distance, agent_radius_m, lateral_margin_m,
+                                  lookahead_m, floor_margin_m, max_height_m, min_points,
+                                  camera_height_m)
+    solid = (height >= floor_margin_m) & (height <= max_height_m)
+    x, z = x[solid], z[solid]
+    half_width = agent_radius_m + lateral_margin_m
+    limit = blocking_depth(eps_distance, agent_radius_m, lookahead_m)
+    theta = math.radians(theta_step_deg)
+    clear = []
+    for turn, sign in (("left", -1.0), ("right", 1.0)):
+        # The points in the frame of the turned camera (x right, z forward).
+        x_turned = x * math.cos(theta) - sign * z * math.sin(theta)
+        z_turned = sign * x * math.sin(theta) + z * math.cos(theta)
+        hits = (np.abs(x_turned) <= half_width) & (z_turned > 0) & (z_turned < limit)
+        if int(np.count_nonzero(hits)) < min_points:
+            clear.append(turn)
+    if len(clear) < 2:
+        return clear[0] if clear else None
+    blocking = (np.abs(x) <= half_width) & (z < limit)
+    if not blocking.any():
+        return None  # nothing to turn away from
+    # Away from the side of the nearest blocking point (OpenCV x: right > 0).
+    return "right" if x[blocking][np.argmin(z[blocking])] < 0 else "left"
+
+
+def _ground_points(depth: np.ndarray, K: np.ndarray, eps_distance: float,
+                   agent_radius_m: float, lateral_margin_m: float, lookahead_m: float,
+                   floor_margin_m: float, max_height_m: float, min_points: int,
+                   camera_height_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The valid depth points as lateral X, depth Z and height above the floor (m), after
+    checking every argument."""
     depth = np.asarray(depth)
     if depth.ndim != 2 or depth.size == 0 or depth.dtype.kind != "f":
         raise ValueError(f"depth must be a non-empty (H, W) float map in metres, got "
@@ -90,16 +156,8 @@ def frontal_obstacle(
     z = depth.astype(np.float64)
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(z) & (z > 0)
-    z = np.where(valid, z, 0.0)
-    x_ratio = (np.arange(w) - K[0, 2]) / K[0, 0]
-    y_ratio = (np.arange(h) - K[1, 2]) / K[1, 1]
-    lateral = np.abs(z * x_ratio[None, :])
-    height = camera_height_m - z * y_ratio[:, None]
-    corridor = (valid & (lateral <= agent_radius_m + lateral_margin_m)
-                & (height >= floor_margin_m) & (height <= max_height_m))
-    ahead = z[corridor]
-    if ahead.size == 0:
-        return False, MAX_RANGE_M
-    limit = blocking_depth(eps_distance, agent_radius_m, lookahead_m)
-    blocked = int(np.count_nonzero(ahead < limit)) >= min_points
-    return bool(blocked), float(min(ahead.min(), MAX_RANGE_M))
+    x_ratio = np.broadcast_to((np.arange(w) - K[0, 2]) / K[0, 0], (h, w))
+    y_ratio = np.broadcast_to(((np.arange(h) - K[1, 2]) / K[1, 1])[:, None], (h, w))
+    z = z[valid]
+    return z * x_ratio[valid], z, camera_height_m - z * y_ratio[valid]
+

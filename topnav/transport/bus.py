@@ -341,6 +341,9 @@ SCHEMAS: dict[str, Schema] = {
         Schema("topnav.Obstacle", OBSTACLE_KEY, {
             "blocked": Field(bool),
             "nearest_m": Field(float, low=0.0),
+            # Where blocked: the one-step turn after which the frame shows the way clear
+            # (topnav.navigation.obstacle.turn_away); None where no turn does.
+            "turn_away": Field(str, optional=True, choices=("left", "right")),
         }),
         Schema("topnav.Keyframe", KEYFRAME_KEY, {
             # The keyframe to register frame ``seq`` against; ``candidates`` (optional)
