@@ -308,7 +308,9 @@ class FoxgloveView:
                                       "probs": probs}, log_time=t)
         elif kind == "topnav.Obstacle":
             self._json["watchdog"].log({"seq": msg["seq"], "blocked": msg["blocked"],
-                                        "nearest_m": msg["nearest_m"]}, log_time=t)
+                                        "nearest_m": msg["nearest_m"],
+                                        "turn_away": msg.get("turn_away") or "none"},
+                                       log_time=t)
         elif kind == "topnav.Command":
             self._json["command"].log({"seq": msg["seq"], "action": msg["action"],
                                        "source": msg["source"]}, log_time=t)
