@@ -484,11 +484,11 @@ def test_map_shape_reports_components_links_and_memories_that_cannot_reach_each_
     G = nx.DiGraph()
     G.add_nodes_from(range(8))
     G.add_edges_from([(0, 1), (1, 2), (3, 4), (4, 5), (6, 7)])  # three routes, one way each
-    G.add_edges_from([(2, 3), (5, 0)])  # memories 0 and 1 joined both ways; 2 alone
+    G.add_edges_from([(2, 3), (1, 4), (5, 0)])  # memories 0 and 1 joined both ways; 2 alone
     shape = map_shape(G, spans)
     assert shape["components"] == 3 and shape["component_sizes"] == [6, 1, 1]
     assert shape["weak_components"] == 2
-    assert shape["edges_between_memories"] == [{"from": 0, "to": 1, "edges": 1},
+    assert shape["edges_between_memories"] == [{"from": 0, "to": 1, "edges": 2},
                                                {"from": 1, "to": 0, "edges": 1}]
     assert shape["unreachable_memories"] == [[0, 2], [1, 2], [2, 0], [2, 1]]
     assert not shape["joined"]

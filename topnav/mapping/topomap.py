@@ -199,7 +199,7 @@ def map_shape(G: nx.DiGraph, spans: Sequence[Mapping[str, int]]) -> dict[str, An
     for u, v in G.edges:
         a, b = memory.get(u), memory.get(v)
         if a is not None and b is not None and a != b:
-            between[a, b] = between.get(a, 0) + 1
+            between[a, b] = between.get((a, b), 0) + 1
     reach: dict[int, set[int]] = {}
     for m, s in enumerate(spans):
         seen: set[int] = set()
