@@ -32,6 +32,8 @@ AGENT_RADIUS_M, CAMERA_HEIGHT_M); a different robot passes its own.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -53,34 +55,81 @@ def blocking_depth(eps_distance: float = EPS_DISTANCE_M, agent_radius_m: float =
     return agent_radius_m + lookahead_m + eps_distance
 
 
+@dataclass(frozen=True)
+class Corridor:
+    """What the frontal test keeps clear: the robot's disc, its camera and the margins (see the
+    module text); checked on construction."""
+
+    eps_distance: float = EPS_DISTANCE_M
+    agent_radius_m: float = AGENT_RADIUS_M
+    lateral_margin_m: float = LATERAL_MARGIN_M
+    lookahead_m: float = D_STEP_M
+    camera_height_m: float = CAMERA_HEIGHT_M
+    floor_margin_m: float = FLOOR_MARGIN_M
+    max_height_m: float = MAX_HEIGHT_M
+    min_points: int = MIN_POINTS
+
+    def __post_init__(self) -> None:
+        for name in ("eps_distance", "agent_radius_m", "lateral_margin_m", "lookahead_m"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(f"{name} must be a finite distance >= 0, got {value}")
+        if not self.floor_margin_m < self.max_height_m:
+            raise ValueError(f"floor_margin_m ({self.floor_margin_m}) must be below "
+                             f"max_height_m ({self.max_height_m})")
+        if self.min_points < 1:
+            raise ValueError(f"min_points must be >= 1, got {self.min_points}")
+
+    @property
+    def half_width_m(self) -> float:
+        return self.agent_radius_m + self.lateral_margin_m
+
+    @property
+    def blocking_depth_m(self) -> float:
+        return blocking_depth(self.eps_distance, self.agent_radius_m, self.lookahead_m)
+
+    def points(self, depth: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The frame's valid points that can block (between the floor margin and the robot's
+        height) as lateral X and depth Z (m, camera frame: x right, z forward)."""
+        depth = np.asarray(depth)
+        if depth.ndim != 2 or depth.size == 0 or depth.dtype.kind != "f":
+            raise ValueError(f"depth must be a non-empty (H, W) float map in metres, got "
+                             f"{depth.dtype} {depth.shape}")
+        K = np.asarray(K, dtype=np.float64)
+        if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+            raise ValueError(f"K must be a finite (3, 3) intrinsics matrix with fx, fy > 0, "
+                             f"got {K!r}")
+        h, w = depth.shape
+        z = depth.astype(np.float64)
+        with np.errstate(invalid="ignore"):
+            valid = np.isfinite(z) & (z > 0)
+        x_ratio = np.broadcast_to((np.arange(w) - K[0, 2]) / K[0, 0], (h, w))[valid]
+        y_ratio = np.broadcast_to(((np.arange(h) - K[1, 2]) / K[1, 1])[:, None], (h, w))[valid]
+        z = z[valid]
+        height = self.camera_height_m - z * y_ratio
+        solid = (height >= self.floor_margin_m) & (height <= self.max_height_m)
+        return (z * x_ratio)[solid], z[solid]
+
+
 def frontal_obstacle(
     depth: np.ndarray,
     K: np.ndarray,
     eps_distance: float = EPS_DISTANCE_M,
-    *,
-    agent_radius_m: float = AGENT_RADIUS_M,
-    lateral_margin_m: float = LATERAL_MARGIN_M,
-    lookahead_m: float = D_STEP_M,
-    camera_height_m: float = CAMERA_HEIGHT_M,
-    floor_margin_m: float = FLOOR_MARGIN_M,
-    max_height_m: float = MAX_HEIGHT_M,
-    min_points: int = MIN_POINTS,
+    **corridor: Any,
 ) -> tuple[bool, float]:
     """(blocked, nearest_m): is a forward step unsafe, and the nearest corridor depth in metres.
 
-    ``depth`` (H, W) metres, 0/NaN invalid; ``K`` (3, 3) intrinsics. ``nearest_m`` is the
-    smallest depth Z of a valid corridor point, or :data:`MAX_RANGE_M` when there is none.
+    ``depth`` (H, W) metres, 0/NaN invalid; ``K`` (3, 3) intrinsics; ``corridor``: the other
+    fields of :class:`Corridor` (the robot's size, its camera's height, the margins).
+    ``nearest_m`` is the smallest depth Z of a valid corridor point, or :data:`MAX_RANGE_M`
+    when there is none.
     """
-    x, z, height = _ground_points(depth, K, eps_distance, agent_radius_m, lateral_margin_m,
-                                  lookahead_m, floor_margin_m, max_height_m, min_points,
-                                  camera_height_m)
-    half_width = agent_radius_m + lateral_margin_m
-    corridor = (np.abs(x) <= half_width) & (height >= floor_margin_m) & (height <= max_height_m)
-    ahead = z[corridor]
+    c = Corridor(eps_distance, **corridor)
+    x, z = c.points(depth, K)
+    ahead = z[np.abs(x) <= c.half_width_m]
     if ahead.size == 0:
         return False, MAX_RANGE_M
-    limit = blocking_depth(eps_distance, agent_radius_m, lookahead_m)
-    blocked = int(np.count_nonzero(ahead < limit)) >= min_points
+    blocked = int(np.count_nonzero(ahead < c.blocking_depth_m)) >= c.min_points
     return bool(blocked), float(min(ahead.min(), MAX_RANGE_M))
 
 
@@ -88,76 +137,31 @@ def turn_away(
     depth: np.ndarray,
     K: np.ndarray,
     eps_distance: float = EPS_DISTANCE_M,
-    *,
     theta_step_deg: float = THETA_STEP_DEG,
-    agent_radius_m: float = AGENT_RADIUS_M,
-    lateral_margin_m: float = LATERAL_MARGIN_M,
-    lookahead_m: float = D_STEP_M,
-    camera_height_m: float = CAMERA_HEIGHT_M,
-    floor_margin_m: float = FLOOR_MARGIN_M,
-    max_height_m: float = MAX_HEIGHT_M,
-    min_points: int = MIN_POINTS,
+    **corridor: Any,
 ) -> str | None:
     """The one-step turn (``"left"`` / ``"right"``) after which this frame's points leave the
     corridor clear (:func:`frontal_obstacle`'s test on them, seen from the turned heading), or
-    None when neither does. Where both do, the turn away from the nearer side of the blocking
-    points. An obstacle that only grazes the corridor (a corner beside the path) is passed
+    None when neither does. Where both do, the turn away from the side of the nearest blocking
+    point. An obstacle that only grazes the corridor (a corner beside the path) is passed
     with one such turn; one straight ahead is not.
     """
-    x, z, height = _ground_points(depth, K, eps_distance, agent_radius_m, lateral_margin_m,
-                                  lookahead_m, floor_margin_m, max_height_m, min_points,
-                                  camera_height_m)
-    solid = (height >= floor_margin_m) & (height <= max_height_m)
-    x, z = x[solid], z[solid]
-    half_width = agent_radius_m + lateral_margin_m
-    limit = blocking_depth(eps_distance, agent_radius_m, lookahead_m)
+    c = Corridor(eps_distance, **corridor)
+    x, z = c.points(depth, K)
     theta = math.radians(theta_step_deg)
     clear = []
     for turn, sign in (("left", -1.0), ("right", 1.0)):
         # The points in the frame of the turned camera (x right, z forward).
         x_turned = x * math.cos(theta) - sign * z * math.sin(theta)
         z_turned = sign * x * math.sin(theta) + z * math.cos(theta)
-        hits = (np.abs(x_turned) <= half_width) & (z_turned > 0) & (z_turned < limit)
-        if int(np.count_nonzero(hits)) < min_points:
+        hits = ((np.abs(x_turned) <= c.half_width_m) & (z_turned > 0)
+                & (z_turned < c.blocking_depth_m))
+        if int(np.count_nonzero(hits)) < c.min_points:
             clear.append(turn)
     if len(clear) < 2:
         return clear[0] if clear else None
-    blocking = (np.abs(x) <= half_width) & (z < limit)
+    blocking = (np.abs(x) <= c.half_width_m) & (z < c.blocking_depth_m)
     if not blocking.any():
         return None  # nothing to turn away from
     # Away from the side of the nearest blocking point (OpenCV x: right > 0).
     return "right" if x[blocking][np.argmin(z[blocking])] < 0 else "left"
-
-
-def _ground_points(depth: np.ndarray, K: np.ndarray, eps_distance: float,
-                   agent_radius_m: float, lateral_margin_m: float, lookahead_m: float,
-                   floor_margin_m: float, max_height_m: float, min_points: int,
-                   camera_height_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The valid depth points as lateral X, depth Z and height above the floor (m), after
-    checking every argument."""
-    depth = np.asarray(depth)
-    if depth.ndim != 2 or depth.size == 0 or depth.dtype.kind != "f":
-        raise ValueError(f"depth must be a non-empty (H, W) float map in metres, got "
-                         f"{depth.dtype} {depth.shape}")
-    K = np.asarray(K, dtype=np.float64)
-    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise ValueError(f"K must be a finite (3, 3) intrinsics matrix with fx, fy > 0, got {K!r}")
-    for name, value in (("eps_distance", eps_distance), ("agent_radius_m", agent_radius_m),
-                        ("lateral_margin_m", lateral_margin_m), ("lookahead_m", lookahead_m)):
-        if not np.isfinite(value) or value < 0:
-            raise ValueError(f"{name} must be a finite distance >= 0, got {value}")
-    if not floor_margin_m < max_height_m:
-        raise ValueError(f"floor_margin_m ({floor_margin_m}) must be below max_height_m "
-                         f"({max_height_m})")
-    if min_points < 1:
-        raise ValueError(f"min_points must be >= 1, got {min_points}")
-
-    h, w = depth.shape
-    z = depth.astype(np.float64)
-    with np.errstate(invalid="ignore"):
-        valid = np.isfinite(z) & (z > 0)
-    x_ratio = np.broadcast_to((np.arange(w) - K[0, 2]) / K[0, 0], (h, w))
-    y_ratio = np.broadcast_to(((np.arange(h) - K[1, 2]) / K[1, 1])[:, None], (h, w))
-    z = z[valid]
-    return z * x_ratio[valid], z, camera_height_m - z * y_ratio[valid]
-
