@@ -18,6 +18,11 @@ eps_distance of something?*
   measured from the robot's front.
 - Invalid depth (0, negative, NaN) is ignored.
 
+Where a frame is blocked, :func:`turn_away` says which one-step turn (``THETA_STEP_DEG``)
+would leave the same points out of the corridor, judged from the turned heading: an obstacle
+that grazes the corridor's edge (a corner beside the path) is passed after such a turn,
+which the navigator takes before it gives up on the edge (its rule 1).
+
 Blind zone: with a 90 degree vertical field of view the camera sees a point of height ``h`` only
 from depth ``(camera_height_m - h) / 0.996`` on (``cy / fy``), so with the sim's camera at 1.0 m
 an obstacle lower than ~0.45 m is out of sight before it comes within the blocking depth, and
