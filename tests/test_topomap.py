@@ -18,6 +18,7 @@ from topnav.mapping.topomap import (
     TopologicalMap,
     add_teach_edges,
     build_topological_map,
+    join_memories,
     merge_memories,
     similarity_matrix,
 )
@@ -528,3 +529,43 @@ def test_a_restored_edge_costs_more_and_is_avoided_where_another_way_is_as_short
     assert shortest_path(G, 0, 4) == [0, 5, 4]  # cost 2 beats 0 -> 2 -> 4 at 4
     remove_edge(G, 0, 5)
     assert shortest_path(G, 0, 4)[:2] != [0, 2]  # 0 -> 1 -> ... -> 4 costs 3, less than 4
+
+
+def test_memories_not_joined_are_joined_by_lowering_the_threshold_between_them_only() -> None:
+    # Two routes: memory 0 (nodes 0-2) then memory 1 (3-6), which leads back to node 0. Their
+    # views change more between the routes than along one: 2 -> 3 at cosine 0.966, 5 -> 0 at
+    # 0.819; within memory 1, 3 -> 6 (0.819) would register ok too, a route's look-alike.
+    angles = np.radians([0, 5, 10, 25, 30, 35, 60])
+    emb = np.stack([np.cos(angles), np.sin(angles), np.zeros(7)], axis=1)
+    ahead = {(0, 1), (1, 2), (2, 3), (3, 4), (4, 5), (5, 6), (5, 0), (3, 6)}
+    calls: list[tuple[int, int]] = []
+
+    def pose(i: int, j: int) -> RelativePose:
+        calls.append((i, j))
+        if (i, j) in ahead:
+            return seen((0.5, 0.0, 0.0), (0.0, 0.0, 0.0))  # j half a metre ahead of i
+        return RelativePose.failed(2, 0, "too few matches")
+
+    spans = [{"first_node": 0, "last_node": 2}, {"first_node": 3, "last_node": 6}]
+    G = build_topological_map(emb, pose, eps_visual=0.97)
+    G.graph["memories"] = spans
+    add_teach_edges(G, spans, emb)
+    assert not G.has_edge(2, 3) and not G.has_edge(5, 0)
+    calls.clear()
+    ticks: list[tuple[int, int]] = []
+    joining = join_memories(G, emb, pose, floor=0.80, bin_width=0.01,
+                            progress=lambda done, total: ticks.append((done, total)))
+    assert joining == {"eps_visual": 0.81, "joined": True, "pairs_registered": len(calls),
+                       "edges_added": 2}
+    assert G.has_edge(2, 3) and G.has_edge(5, 0) and G.edges[5, 0]["kind"] == "visual"
+    assert not G.has_edge(3, 6)  # within a memory the threshold stays the map's
+    sims = similarity_matrix(emb)
+    memory = [0, 0, 0, 1, 1, 1, 1]
+    assert calls and all(memory[i] != memory[j] for i, j in calls)
+    assert all(0.81 < sims[i, j] <= 0.97 for i, j in calls)  # it stopped once joined
+    assert ticks[-1] == (len(calls), len(calls))  # one count over all the bands
+    # A joined map is left as it is.
+    calls.clear()
+    again = join_memories(G, emb, pose, floor=0.80, bin_width=0.01)
+    assert again == {"eps_visual": 0.97, "joined": True, "pairs_registered": 0,
+                     "edges_added": 0} and not calls

@@ -152,9 +152,11 @@ def teach_scene(flow: Dataflow, spec: SceneMap, out: Path, seed: int = 0,
         summary["map"] = str(map_dir)
         wanted = {"eps_visual": spec.eps_visual, "eps_z": spec.eps_z,
                   "eps_lateral": spec.eps_lateral}
-        # A map whose eps_visual was chosen from its memories is what a spec without one asks.
+        # A map whose eps_visual was chosen from its memories (and then joined them, where
+        # it had to, below it: topomap.join_memories) is what a spec without one asks.
+        choice = summary["eps_visual_choice"]
         built = {**summary["thresholds"],
-                 **({"eps_visual": None} if summary["eps_visual_choice"] else {})}
+                 **({"eps_visual": None} if choice and "between_memories" in choice else {})}
         if (built != wanted or len(summary["memories"]) != len(spec.routes)
                 or topo.graph.graph.get("eps_select") != spec.eps_select
                 or topo.graph.graph.get("max_gap") != MAX_KEYFRAME_GAP

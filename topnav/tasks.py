@@ -29,6 +29,7 @@ from topnav.params import (
     EPS_LATERAL,
     EPS_SELECT,
     EPS_VISUAL,
+    EPS_VISUAL_BIN,
     EPS_VISUAL_RANGE,
     EPS_Z_M,
     MAX_KEYFRAME_GAP,
@@ -262,6 +263,7 @@ def build_map(sources: list[Path], out: Path, eps_select: float = EPS_SELECT,
         TopologicalMap,
         add_teach_edges,
         build_topological_map,
+        join_memories,
         merge_memories,
         teach_pairs,
     )
@@ -327,7 +329,12 @@ def build_map(sources: list[Path], out: Path, eps_select: float = EPS_SELECT,
                    embedder=keyframes.meta.get("embedder"), eps_select=eps_select,
                    max_gap=max_gap, symmetric=symmetric)
     if choice is not None:
-        G.graph["eps_visual_choice"] = choice.as_dict()
+        # A chosen eps_visual (not the user's) goes lower between memories until they join.
+        with progress.bar("map: joining the memories", unit="pair") as bar:
+            joining = join_memories(G, keyframes.embeddings, pose, EPS_VISUAL_RANGE[0],
+                                    EPS_VISUAL_BIN, eps_z, eps_lateral, symmetric,
+                                    progress=follow(bar))
+        G.graph["eps_visual_choice"] = {**choice.as_dict(), "between_memories": joining}
     topo = TopologicalMap(G, keyframes)
     topo.save(out)
     summary = topo.summary()

@@ -50,7 +50,14 @@ def choice_lines(choice: dict[str, Any] | None) -> list[str]:
     shown = [f"{c['threshold']:.2f} " + ("-" if c["precision"] is None
                                           else f"{c['precision']:.2f}")
              for c in choice["curve"][::2]]
-    return [*lines, "precision   " + ", ".join(shown)]
+    lines.append("precision   " + ", ".join(shown))
+    between = choice.get("between_memories")
+    if between and between["pairs_registered"]:
+        lines.append(f"between     memories {'joined' if between['joined'] else 'not joined'} "
+                     f"at eps_visual {between['eps_visual']:g} ({between['pairs_registered']} "
+                     f"more pairs between memories registered, {between['edges_added']} "
+                     "edges added)")
+    return lines
 
 
 def not_joined(info: dict[str, Any]) -> str | None:

@@ -39,6 +39,7 @@ is an error on load. Every file is written atomically; nothing is pickled.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from collections.abc import Callable, Collection, Mapping, Sequence
@@ -138,10 +139,30 @@ def build_topological_map(
     wanted = passing.copy()
     for u, v in joined:
         wanted[u, v] = wanted[v, u] = False
-    if symmetric:  # the cosine matrix is symmetric: one registration per unordered pair
-        pairs = [(int(i), int(j)) for i, j in zip(*np.nonzero(np.triu(wanted)), strict=True)]
-    else:
-        pairs = [(int(i), int(j)) for i, j in zip(*np.nonzero(wanted), strict=True)]
+    pairs = _ordered_pairs(wanted, symmetric)
+    registered_ok = register_pairs(G, pairs, sims, relative_pose_fn, eps_visual, eps_z,
+                                   eps_lateral, symmetric, progress)
+    G.graph["pairs_visual"] = int(passing.sum())
+    G.graph["pairs_registered"] = len(pairs)
+    G.graph["pairs_registered_ok"] = registered_ok
+    G.graph["near_min_turn_deg"] = NEAR_MIN_TURN_DEG
+    return G
+
+
+def _ordered_pairs(wanted: np.ndarray, symmetric: bool) -> list[tuple[int, int]]:
+    """The pairs to register: every ordered one, or each unordered one once (``symmetric``:
+    the cosine matrix is symmetric, and so is one registration with its inverse)."""
+    mask = np.triu(wanted) if symmetric else wanted
+    return [(int(i), int(j)) for i, j in zip(*np.nonzero(mask), strict=True)]
+
+
+def register_pairs(G: nx.DiGraph, pairs: Sequence[tuple[int, int]], sims: np.ndarray,
+                   relative_pose_fn: Callable[[int, int], Any], eps_visual: float,
+                   eps_z: float = EPS_Z_M, eps_lateral: float = EPS_LATERAL,
+                   symmetric: bool = False,
+                   progress: Callable[[int, int], None] | None = None) -> int:
+    """Register ``pairs`` and add A3's edge (:func:`edge_kind`) where one passes; returns how
+    many ordered registrations were ok (both orders of a symmetric pair count)."""
     registered_ok = 0
 
     def consider(i: int, j: int, pose: Any) -> None:
@@ -160,11 +181,48 @@ def build_topological_map(
             consider(j, i, pose.inverse() if ok else pose)
         if progress is not None:
             progress(done, len(pairs))
-    G.graph["pairs_visual"] = int(passing.sum())
-    G.graph["pairs_registered"] = len(pairs)
-    G.graph["pairs_registered_ok"] = registered_ok
-    G.graph["near_min_turn_deg"] = NEAR_MIN_TURN_DEG
-    return G
+    return registered_ok
+
+
+def join_memories(G: nx.DiGraph, embeddings: np.ndarray,
+                  relative_pose_fn: Callable[[int, int], Any], floor: float,
+                  bin_width: float, eps_z: float = EPS_Z_M, eps_lateral: float = EPS_LATERAL,
+                  symmetric: bool = False,
+                  progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """Beyond the paper: where the map's memories (``G.graph["memories"]``) are not all
+    joined (:func:`map_shape`), lower the visual criterion for the pairs *between* two
+    memories only, one ``bin_width`` below the map's ``eps_visual`` at a time down to
+    ``floor``, registering the pairs of each band and adding A3's edges, until every memory
+    reaches every other. Within a memory the map keeps its threshold: a route's own
+    look-alikes (a corridor's repeated views) are what a high threshold keeps out, while two
+    routes taught through one place join only at the views they share. Returns what it did:
+    the lowest threshold used (``eps_visual``, the map's own where nothing was needed),
+    ``joined``, ``pairs_registered``, ``edges_added``."""
+    spans = G.graph.get("memories") or []
+    sims = similarity_matrix(embeddings)
+    memory = np.full(sims.shape[0], -1)
+    for m, span in enumerate(spans):
+        memory[int(span["first_node"]):int(span["last_node"]) + 1] = m
+    between = memory[:, None] != memory[None, :]
+    threshold = float(G.graph["eps_visual"])
+    edges_before, registered = G.number_of_edges(), 0
+    joined = map_shape(G, spans)["joined"]
+    while not joined and threshold - bin_width >= floor - 1e-9:
+        low = round(threshold - bin_width, 6)
+        band = between & (sims > low) & (sims <= threshold)
+        pairs = _ordered_pairs(band, symmetric)
+        register_pairs(G, pairs, sims, relative_pose_fn, low, eps_z, eps_lateral, symmetric,
+                       None if progress is None else functools.partial(_offset, progress,
+                                                                       registered))
+        registered += len(pairs)
+        threshold = low
+        joined = map_shape(G, spans)["joined"]
+    return {"eps_visual": threshold, "joined": joined, "pairs_registered": registered,
+            "edges_added": G.number_of_edges() - edges_before}
+
+
+def _offset(progress: Callable[[int, int], None], before: int, done: int, total: int) -> None:
+    progress(before + done, before + total)  # one count over join_memories' bands
 
 
 def teach_pairs(spans: Sequence[Mapping[str, int]]) -> list[tuple[int, int]]:
