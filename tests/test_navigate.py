@@ -227,6 +227,11 @@ def test_map_build_without_eps_visual_chooses_it_from_the_memories(demo, tmp_pat
     assert built["thresholds"]["eps_visual"] == choice["eps_visual"]
     assert 0.8 <= choice["eps_visual"] <= 0.96 and choice["judged"] > 20
     assert choice["target"] == 0.9 and len(choice["curve"]) == 17
+    # Below the chosen value only between the memories, and only while they were not joined.
+    between = choice["between_memories"]
+    assert 0.8 <= between["eps_visual"] <= choice["eps_visual"]
+    assert between["joined"] == built["shape"]["joined"]
+    assert (between["pairs_registered"] > 0) == (between["eps_visual"] < choice["eps_visual"])
     info = topnav("map", "info", str(tmp_path / "auto")).stdout
     assert f"eps_visual  {choice['eps_visual']:g} chosen from the memories" in info
     assert "precision   0.80 " in info
