@@ -27,7 +27,14 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from topnav.params import EPS_LATERAL, EPS_SELECT, EPS_Z_M, MAX_KEYFRAME_GAP, NEAR_MIN_TURN_DEG
+from topnav.params import (
+    EPS_LATERAL,
+    EPS_SELECT,
+    EPS_VISUAL_RANGE,
+    EPS_Z_M,
+    MAX_KEYFRAME_GAP,
+    NEAR_MIN_TURN_DEG,
+)
 from topnav.progress import QUIET, Progress
 from topnav.transport.dataflow import Dataflow, with_params
 
@@ -153,10 +160,12 @@ def teach_scene(flow: Dataflow, spec: SceneMap, out: Path, seed: int = 0,
         wanted = {"eps_visual": spec.eps_visual, "eps_z": spec.eps_z,
                   "eps_lateral": spec.eps_lateral}
         # A map whose eps_visual was chosen from its memories (and then joined them, where
-        # it had to, below it: topomap.join_memories) is what a spec without one asks.
+        # it had to, below it: topomap.join_memories) is what a spec without one asks; one
+        # built before that rule is the same where the join had nothing to do.
         choice = summary["eps_visual_choice"]
-        built = {**summary["thresholds"],
-                 **({"eps_visual": None} if choice and "between_memories" in choice else {})}
+        as_joined = choice and ("between_memories" in choice or summary["shape"]["joined"]
+                                or choice["eps_visual"] <= EPS_VISUAL_RANGE[0])
+        built = {**summary["thresholds"], **({"eps_visual": None} if as_joined else {})}
         if (built != wanted or len(summary["memories"]) != len(spec.routes)
                 or topo.graph.graph.get("eps_select") != spec.eps_select
                 or topo.graph.graph.get("max_gap") != MAX_KEYFRAME_GAP
