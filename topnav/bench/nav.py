@@ -419,7 +419,8 @@ def format_variants(report: dict[str, Any]) -> str:
         lines.append(f"  seed {m['seed']} {m['env']:<10} {m['nodes']} nodes, {m['edges']} "
                      f"edges, eps_select {m['eps_select']:g}, eps_visual {m['eps_visual']:g}"
                      f"{'' if m['joined'] else ', routes NOT joined'}")
-        lines += [f"    {text}" for text in choice_lines(m["eps_visual_choice"])[:1]]
+        lines += [f"    {text}" for text in choice_lines(m["eps_visual_choice"])
+                  if not text.startswith("precision")]  # how it was chosen, and joined
     lines += ["tasks", f"  {'seed':<5}{'env':<11}{'task':<5}{'kind':<12}{'start':<24}"
                        f"{'goal':<6}{'result':<9}{'goal dist. (m)':<16}{'traj. (m)':<11}"
                        f"{'recoveries':<12}reason"]
