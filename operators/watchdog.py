@@ -12,16 +12,17 @@ PARAMS = {"eps_distance": EPS_DISTANCE_M}
 
 
 def main(argv: list[str] | None = None) -> int:
-    from topnav.navigation.obstacle import frontal_obstacle, turn_away
+    from topnav.navigation.obstacle import Corridor
 
     with operator_context("watchdog", PARAMS, argv) as ctx:
         frames = ctx.inbox(FRAME_KEY, "topnav.RGBD", keep=2)
+        corridor = Corridor(ctx.params["eps_distance"])
         ctx.ready()
         for frame in ctx.each(frames):
             seq = frame["seq"]
-            eps = ctx.params["eps_distance"]
-            blocked, nearest = frontal_obstacle(frame["depth"], frame["K"], eps_distance=eps)
-            away = turn_away(frame["depth"], frame["K"], eps_distance=eps) if blocked else None
+            x, z = corridor.points(frame["depth"], frame["K"])  # once for both tests
+            blocked, nearest = corridor.frontal(x, z)
+            away = corridor.turn_away(x, z) if blocked else None
             ctx.publish(OBSTACLE_KEY, "topnav.Obstacle", seq=seq, answers=frame,
                         blocked=blocked, nearest_m=nearest, turn_away=away)
     return 0

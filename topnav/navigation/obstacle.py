@@ -116,6 +116,36 @@ class Corridor:
         return (z * x_ratio)[solid], z[solid]
 
 
+    def frontal(self, x: np.ndarray, z: np.ndarray) -> tuple[bool, float]:
+        """:func:`frontal_obstacle` on a frame's :meth:`points`."""
+        ahead = z[np.abs(x) <= self.half_width_m]
+        if ahead.size == 0:
+            return False, MAX_RANGE_M
+        blocked = int(np.count_nonzero(ahead < self.blocking_depth_m)) >= self.min_points
+        return bool(blocked), float(min(ahead.min(), MAX_RANGE_M))
+
+    def turn_away(self, x: np.ndarray, z: np.ndarray,
+                  theta_step_deg: float = THETA_STEP_DEG) -> str | None:
+        """:func:`turn_away` on a frame's :meth:`points`."""
+        theta = math.radians(theta_step_deg)
+        clear = []
+        for turn, sign in (("left", -1.0), ("right", 1.0)):
+            # The points in the frame of the turned camera (x right, z forward).
+            x_turned = x * math.cos(theta) - sign * z * math.sin(theta)
+            z_turned = sign * x * math.sin(theta) + z * math.cos(theta)
+            hits = ((np.abs(x_turned) <= self.half_width_m) & (z_turned > 0)
+                    & (z_turned < self.blocking_depth_m))
+            if int(np.count_nonzero(hits)) < self.min_points:
+                clear.append(turn)
+        if len(clear) < 2:
+            return clear[0] if clear else None
+        blocking = (np.abs(x) <= self.half_width_m) & (z < self.blocking_depth_m)
+        if not blocking.any():
+            return None  # nothing to turn away from
+        # Away from the side of the nearest blocking point (OpenCV x: right > 0).
+        return "right" if x[blocking][np.argmin(z[blocking])] < 0 else "left"
+
+
 def frontal_obstacle(
     depth: np.ndarray,
     K: np.ndarray,
@@ -130,12 +160,7 @@ def frontal_obstacle(
     when there is none.
     """
     c = Corridor(eps_distance, **corridor)
-    x, z = c.points(depth, K)
-    ahead = z[np.abs(x) <= c.half_width_m]
-    if ahead.size == 0:
-        return False, MAX_RANGE_M
-    blocked = int(np.count_nonzero(ahead < c.blocking_depth_m)) >= c.min_points
-    return bool(blocked), float(min(ahead.min(), MAX_RANGE_M))
+    return c.frontal(*c.points(depth, K))
 
 
 def turn_away(
@@ -152,21 +177,4 @@ def turn_away(
     with one such turn; one straight ahead is not.
     """
     c = Corridor(eps_distance, **corridor)
-    x, z = c.points(depth, K)
-    theta = math.radians(theta_step_deg)
-    clear = []
-    for turn, sign in (("left", -1.0), ("right", 1.0)):
-        # The points in the frame of the turned camera (x right, z forward).
-        x_turned = x * math.cos(theta) - sign * z * math.sin(theta)
-        z_turned = sign * x * math.sin(theta) + z * math.cos(theta)
-        hits = ((np.abs(x_turned) <= c.half_width_m) & (z_turned > 0)
-                & (z_turned < c.blocking_depth_m))
-        if int(np.count_nonzero(hits)) < c.min_points:
-            clear.append(turn)
-    if len(clear) < 2:
-        return clear[0] if clear else None
-    blocking = (np.abs(x) <= c.half_width_m) & (z < c.blocking_depth_m)
-    if not blocking.any():
-        return None  # nothing to turn away from
-    # Away from the side of the nearest blocking point (OpenCV x: right > 0).
-    return "right" if x[blocking][np.argmin(z[blocking])] < 0 else "left"
+    return c.turn_away(*c.points(depth, K), theta_step_deg)
