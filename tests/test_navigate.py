@@ -232,8 +232,11 @@ def test_map_build_without_eps_visual_chooses_it_from_the_memories(demo, tmp_pat
     assert 0.8 <= between["eps_visual"] <= choice["eps_visual"]
     assert between["joined"] == built["shape"]["joined"]
     assert (between["pairs_registered"] > 0) == (between["eps_visual"] < choice["eps_visual"])
+    assert between["edges_rejected"] >= 0 and between["checks_registered"] >= 0
     info = topnav("map", "info", str(tmp_path / "auto")).stdout
     assert f"eps_visual  {choice['eps_visual']:g} chosen from the memories" in info
+    if between["pairs_registered"]:
+        assert f"{between['edges_rejected']} look-alikes removed by their neighbours'" in info
     assert "precision   0.80 " in info
 
 

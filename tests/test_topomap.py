@@ -20,6 +20,7 @@ from topnav.mapping.topomap import (
     build_topological_map,
     join_memories,
     merge_memories,
+    neighbours_agree,
     similarity_matrix,
 )
 from topnav.navigation.routing import (
@@ -531,41 +532,107 @@ def test_a_restored_edge_costs_more_and_is_avoided_where_another_way_is_as_short
     assert shortest_path(G, 0, 4)[:2] != [0, 2]  # 0 -> 1 -> ... -> 4 costs 3, less than 4
 
 
-def test_memories_not_joined_are_joined_by_lowering_the_threshold_between_them_only() -> None:
-    # Two routes: memory 0 (nodes 0-2) then memory 1 (3-6), which leads back to node 0. Their
-    # views change more between the routes than along one: 2 -> 3 at cosine 0.966, 5 -> 0 at
-    # 0.819; within memory 1, 3 -> 6 (0.819) would register ok too, a route's look-alike.
-    angles = np.radians([0, 5, 10, 25, 30, 35, 60])
-    emb = np.stack([np.cos(angles), np.sin(angles), np.zeros(7)], axis=1)
-    ahead = {(0, 1), (1, 2), (2, 3), (3, 4), (4, 5), (5, 6), (5, 0), (3, 6)}
+# Two parallel routes 0.3 m apart, six keyframes each 0.5 m apart along +x: memory 0 (nodes
+# 0-5) at y = 0, memory 1 (6-11) at y = 0.3. Views register within 1.6 m; those of the
+# other route register one step lower in cosine than the route's own (see join_world).
+TWO_ROUTES = [(0.5 * k, 0.0, 0.0) for k in range(6)] + [(0.5 * k, 0.3, 0.0) for k in range(6)]
+JOIN_MEMORY = [0] * 6 + [1] * 6
+
+
+def join_world(fakes: dict[tuple[int, int], tuple[float, float, float]]):
+    """Embeddings (5 deg a keyframe along a route, the routes apart by a memory's own
+    component: between them 0.92 at the same place, 0.906 1 m apart) and a registration of
+    TWO_ROUTES, where ``fakes`` maps a look-alike pair (i, j) to where it puts keyframe j;
+    every call is logged."""
+    k = np.array([n % 6 for n in range(12)], dtype=float)
+    a = np.radians(5.0 * k)
+    side = np.zeros((12, 2))
+    side[np.arange(12), JOIN_MEMORY] = 1.0
+    emb = np.hstack([math.sqrt(0.92) * np.stack([np.cos(a), np.sin(a)], axis=1),
+                     math.sqrt(0.08) * side])
     calls: list[tuple[int, int]] = []
 
     def pose(i: int, j: int) -> RelativePose:
         calls.append((i, j))
-        if (i, j) in ahead:
-            return seen((0.5, 0.0, 0.0), (0.0, 0.0, 0.0))  # j half a metre ahead of i
+        if (i, j) in fakes:
+            return seen(fakes[i, j], TWO_ROUTES[i])
+        if abs(TWO_ROUTES[j][0] - TWO_ROUTES[i][0]) <= 1.6:
+            return seen(TWO_ROUTES[j], TWO_ROUTES[i])
         return RelativePose.failed(2, 0, "too few matches")
 
-    spans = [{"first_node": 0, "last_node": 2}, {"first_node": 3, "last_node": 6}]
-    G = build_topological_map(emb, pose, eps_visual=0.97)
+    return emb, pose, calls
+
+
+def joined_world(pose, emb: np.ndarray, symmetric: bool = False) -> nx.DiGraph:
+    spans = [{"first_node": 0, "last_node": 5}, {"first_node": 6, "last_node": 11}]
+    G = build_topological_map(emb, pose, eps_visual=0.97, symmetric=symmetric)
     G.graph["memories"] = spans
     add_teach_edges(G, spans, emb)
-    assert not G.has_edge(2, 3) and not G.has_edge(5, 0)
+    assert not any(JOIN_MEMORY[u] != JOIN_MEMORY[v] for u, v in G.edges)
+    return G
+
+
+@pytest.mark.parametrize("symmetric", [False, True])
+def test_memories_not_joined_are_joined_by_lowering_the_threshold_between_them_only(
+        symmetric: bool) -> None:
+    # Node 0 -> 5 (2.5 m, within memory 0, cosine 0.914) registers as 1 m ahead: a route's
+    # own look-alike, which the join must neither register nor add.
+    emb, pose, calls = join_world({(0, 5): (1.0, 0.0, 0.0)})
+    G = joined_world(pose, emb, symmetric)
     calls.clear()
     ticks: list[tuple[int, int]] = []
-    joining = join_memories(G, emb, pose, floor=0.80, bin_width=0.01,
+    joining = join_memories(G, emb, pose, floor=0.80, bin_width=0.01, symmetric=symmetric,
                             progress=lambda done, total: ticks.append((done, total)))
-    assert joining == {"eps_visual": 0.81, "joined": True, "pairs_registered": len(calls),
-                       "edges_added": 2}
-    assert G.has_edge(2, 3) and G.has_edge(5, 0) and G.edges[5, 0]["kind"] == "visual"
-    assert not G.has_edge(3, 6)  # within a memory the threshold stays the map's
     sims = similarity_matrix(emb)
-    memory = [0, 0, 0, 1, 1, 1, 1]
-    assert calls and all(memory[i] != memory[j] for i, j in calls)
-    assert all(0.81 < sims[i, j] <= 0.97 for i, j in calls)  # it stopped once joined
-    assert ticks[-1] == (len(calls), len(calls))  # one count over all the bands
+    banded = [(i, j) for i, j in calls if JOIN_MEMORY[i] != JOIN_MEMORY[j]]
+    # Joined at 0.90 by the pairs 1 m apart (0.906); the 0.5 m ones (0.917) are too lateral.
+    assert joining["eps_visual"] == 0.9 and joining["joined"]
+    assert joining["edges_added"] == 8 and joining["edges_rejected"] == 0
+    assert joining["pairs_registered"] + joining["checks_registered"] == len(calls)
+    assert {(u, v) for u, v in G.edges if JOIN_MEMORY[u] != JOIN_MEMORY[v]} == {
+        (0, 8), (1, 9), (2, 10), (3, 11), (6, 2), (7, 3), (8, 4), (9, 5)}
+    assert not G.has_edge(0, 5) and (0, 5) not in calls  # a route's threshold stays its own
+    assert all(0.90 < sims[i, j] <= 0.97 for i, j in banded)  # it stopped once joined
+    # The neighbours' checks register consecutive keyframes of a route, nothing else.
+    assert all(abs(i - j) == 1 for i, j in calls if JOIN_MEMORY[i] == JOIN_MEMORY[j])
+    assert len(set(calls)) == len(calls)  # each registration once
+    assert ticks[-1] == (joining["pairs_registered"], joining["pairs_registered"])
     # A joined map is left as it is.
     calls.clear()
-    again = join_memories(G, emb, pose, floor=0.80, bin_width=0.01)
+    again = join_memories(G, emb, pose, floor=0.80, bin_width=0.01, symmetric=symmetric)
     assert again == {"eps_visual": 0.97, "joined": True, "pairs_registered": 0,
-                     "edges_added": 0} and not calls
+                     "edges_added": 0, "edges_rejected": 0, "checks_registered": 0}
+    assert not calls
+
+
+@pytest.mark.parametrize("symmetric", [False, True])
+def test_a_join_edge_its_neighbours_contradict_is_a_look_alike_and_is_removed(
+        symmetric: bool) -> None:
+    # Node 2 (x 1.0) registers node 9 (x 1.5, beside it) as if it stood at x 2.5: 1.5 m
+    # ahead, an edge by A3's test. Its neighbours register where they stand, 1 m from where
+    # the edge puts them.
+    emb, pose, _ = join_world({(2, 9): (2.5, 0.3, 0.0)})
+    G = joined_world(pose, emb, symmetric)
+    joining = join_memories(G, emb, pose, floor=0.80, bin_width=0.01, symmetric=symmetric)
+    assert not G.has_edge(2, 9)
+    assert joining["edges_rejected"] == 1 and joining["edges_added"] == 8
+    assert joining["joined"] and joining["eps_visual"] == 0.9
+    memory = np.array(JOIN_MEMORY)
+    assert not neighbours_agree(2, 9, pose, memory)
+    assert neighbours_agree(1, 9, pose, memory) and neighbours_agree(9, 5, pose, memory)
+
+
+def test_an_edge_needs_the_agreement_of_two_pairs_of_neighbours() -> None:
+    # Node 0 -> 8 at a route's first keyframe has two neighbour pairs, (1, 9) and (1, 7).
+    emb, pose, _ = join_world({})
+    memory = np.array(JOIN_MEMORY)
+    assert neighbours_agree(0, 8, pose, memory)
+
+    def without_1_7(i: int, j: int) -> RelativePose:
+        return RelativePose.failed(2, 0, "too few matches") if (i, j) == (1, 7) else pose(i, j)
+
+    assert not neighbours_agree(0, 8, without_1_7, memory)  # one agrees: not enough
+    assert neighbours_agree(0, 8, without_1_7, memory, agreement=1)
+    _, off, _ = join_world({(1, 9): (1.5, 0.45, 0.0)})  # (1, 9) registered 0.15 m off
+    assert neighbours_agree(0, 8, off, memory)
+    assert not neighbours_agree(0, 8, off, memory, tol_m=0.1)

@@ -160,11 +160,14 @@ def teach_scene(flow: Dataflow, spec: SceneMap, out: Path, seed: int = 0,
         wanted = {"eps_visual": spec.eps_visual, "eps_z": spec.eps_z,
                   "eps_lateral": spec.eps_lateral}
         # A map whose eps_visual was chosen from its memories (and then joined them, where
-        # it had to, below it: topomap.join_memories) is what a spec without one asks; one
-        # built before that rule is the same where the join had nothing to do.
+        # it had to, below it, checking each new edge against its neighbours:
+        # topomap.join_memories) is what a spec without one asks; one built before those
+        # rules is the same where the join had nothing to do.
         choice = summary["eps_visual_choice"]
-        as_joined = choice and ("between_memories" in choice or summary["shape"]["joined"]
-                                or choice["eps_visual"] <= EPS_VISUAL_RANGE[0])
+        joining = (choice or {}).get("between_memories") or {}
+        as_joined = choice and ("edges_rejected" in joining or (
+            not joining.get("pairs_registered")
+            and (summary["shape"]["joined"] or choice["eps_visual"] <= EPS_VISUAL_RANGE[0])))
         built = {**summary["thresholds"], **({"eps_visual": None} if as_joined else {})}
         if (built != wanted or len(summary["memories"]) != len(spec.routes)
                 or topo.graph.graph.get("eps_select") != spec.eps_select

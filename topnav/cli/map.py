@@ -56,8 +56,17 @@ def choice_lines(choice: dict[str, Any] | None) -> list[str]:
         lines.append(f"between     memories {'joined' if between['joined'] else 'not joined'} "
                      f"at eps_visual {between['eps_visual']:g} ({between['pairs_registered']} "
                      f"more pairs between memories registered, {between['edges_added']} "
-                     "edges added)")
+                     f"edges added{rejected_text(between)})")
     return lines
+
+
+def rejected_text(between: dict[str, Any]) -> str:
+    """The join's look-alikes (edges its neighbours contradicted), for its line; maps built
+    before that check have none to tell."""
+    if "edges_rejected" not in between:
+        return ""
+    return (f", {between['edges_rejected']} look-alikes removed by their neighbours' "
+            f"{between['checks_registered']} registrations")
 
 
 def not_joined(info: dict[str, Any]) -> str | None:
