@@ -62,6 +62,19 @@ def test_ground_truth_joins_routes_only_where_keyframes_stand_together(topo) -> 
     assert not any(8 <= u <= 11 and v < 8 for u, v in across)  # "east"'s turn: 90 deg off
 
 
+def test_edges_between_memories_that_the_ground_truth_puts_elsewhere_are_look_alikes(
+        topo) -> None:
+    # 5 -> 13 (west's x 3.0 to east's x 3.5, 0.2 m aside) as registered; 6 -> 14 registered
+    # 1.5 m further ahead than it lies; 7 -> 15 0.3 m off; teach edges and one within a
+    # memory (0 -> 2, wrong by metres) do not count.
+    topo.graph.add_edge(5, 13, kind="visual", ahead=0.5, lateral=0.2)
+    topo.graph.add_edge(6, 14, kind="visual", ahead=2.0, lateral=0.2)
+    topo.graph.add_edge(7, 15, kind="near", ahead=0.2, lateral=0.2)
+    topo.graph.add_edge(0, 2, kind="visual", ahead=5.0, lateral=0.0)
+    assert nav.look_alike_edges(topo) == {"between": 3, "look_alikes": 1}
+    assert nav.look_alike_edges(topo, off_m=0.25) == {"between": 3, "look_alikes": 2}
+
+
 def test_a_cross_route_draw_starts_on_one_route_and_ends_on_another(topo) -> None:
     joins = nav.ground_truth_joins(topo)
     draws = [nav.cross_route_draw(topo, ROUTES, joins, rng_for(1, "room", "draw", k))

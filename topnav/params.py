@@ -64,8 +64,9 @@ EPS_VISUAL_MIN_PAIRS = 20  # judged pairs above a threshold before its precision
 # topnav's: an edge that join_memories adds below the chosen eps_visual (where look-alikes
 # pass) must agree with its neighbours: for at least JOIN_AGREEMENT pairs of the next or
 # previous keyframes of both routes, their registration matches the one composed through the
-# edge within JOIN_AGREE_M and JOIN_AGREE_DEG. On the castle's join (seed 1), the 9 of 59
-# edges that put a place 1.1-10 m off all failed it, at offsets above 1.1 m; 3 true ones did.
+# edge within JOIN_AGREE_M and JOIN_AGREE_DEG. On the castle's join (seed 1), the 8 of 58
+# edges that put a place 1.1-10 m off all failed it, at offsets above 1.1 m; 3 of the 50
+# true ones did too.
 JOIN_AGREEMENT = 2
 JOIN_AGREE_M = 2 * D_STEP_M
 JOIN_AGREE_DEG = 15.0

@@ -65,6 +65,9 @@ KIDNAP_RADIUS_M = 0.5
 # see nearly the same view, so a map that joins nothing there is the map's failure.
 JOIN_NEAR_M = 0.75
 JOIN_TURN_RAD = math.radians(45.0)
+# A registered edge between memories that puts its keyframe further than this from where the
+# ground truth has it joins two places that only look alike.
+LOOK_ALIKE_M = 1.0
 VARIANT_SEEDS = (1, 2, 3)
 TASKS_PER_VARIANT = 10
 CROSS_ROUTE, KIDNAPPED = "cross-route", "kidnapped"
@@ -266,6 +269,28 @@ def ground_truth_joins(topo: Any, near_m: float = JOIN_NEAR_M,
     return G
 
 
+def look_alike_edges(topo: Any, off_m: float = LOOK_ALIKE_M) -> dict[str, int]:
+    """How many of ``topo``'s registered edges between memories there are (``between``) and
+    how many of them (``look_alikes``) put keyframe j more than ``off_m`` from where its
+    ground-truth pose lies, seen from keyframe i (the edge's ``lateral`` is a distance, so
+    either side counts)."""
+    from topnav.mapping.topomap import REGISTERED_KINDS
+
+    poses = np.asarray(topo.keyframes.poses_gt, np.float64)
+    memory = memory_of_nodes(topo)
+    between = look_alikes = 0
+    for i, j, e in topo.graph.edges(data=True):
+        if memory[i] == memory[j] or e.get("kind") not in REGISTERED_KINDS:
+            continue
+        dx, dy = poses[j, :2] - poses[i, :2]
+        c, s = math.cos(poses[i, 2]), math.sin(poses[i, 2])
+        ahead, beside = c * dx + s * dy, c * dy - s * dx
+        off = math.hypot(ahead - e["ahead"], abs(beside) - e["lateral"])
+        between += 1
+        look_alikes += off > off_m
+    return {"between": between, "look_alikes": look_alikes}
+
+
 def cross_route_draw(topo: Any, routes: tuple[str, ...], joins: Any,
                      rng: np.random.Generator
                      ) -> tuple[tuple[float, float, float], dict[str, Any]]:
@@ -377,6 +402,7 @@ def variants_suite(flow: Any, out: Path, seeds: tuple[int, ...], scenes: tuple[s
                          "eps_visual_choice": summary["eps_visual_choice"],
                          "joined": summary["shape"]["joined"]})
             topo = TopologicalMap.load(summary["map"])
+            maps[-1]["edges_between_memories"] = look_alike_edges(topo)
             joins = ground_truth_joins(topo)
             for k in range(count):
                 rng = rng_for(seed, scene, "bench nav variants", k)
@@ -421,6 +447,10 @@ def format_variants(report: dict[str, Any]) -> str:
                      f"{'' if m['joined'] else ', routes NOT joined'}")
         lines += [f"    {text}" for text in choice_lines(m["eps_visual_choice"])
                   if not text.startswith("precision")]  # how it was chosen, and joined
+        between = m["edges_between_memories"]
+        lines.append(f"    edges between memories {between['between']}, of which "
+                     f"{between['look_alikes']} look-alikes (over {LOOK_ALIKE_M:g} m from the "
+                     "ground truth)")
     lines += ["tasks", f"  {'seed':<5}{'env':<11}{'task':<5}{'kind':<12}{'start':<24}"
                        f"{'goal':<6}{'result':<9}{'goal dist. (m)':<16}{'traj. (m)':<11}"
                        f"{'recoveries':<12}reason"]
