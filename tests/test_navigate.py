@@ -236,7 +236,7 @@ def test_map_build_without_eps_visual_chooses_it_from_the_memories(demo, tmp_pat
     info = topnav("map", "info", str(tmp_path / "auto")).stdout
     assert f"eps_visual  {choice['eps_visual']:g} chosen from the memories" in info
     if between["pairs_registered"]:
-        assert f"{between['edges_rejected']} look-alikes removed by their neighbours'" in info
+        assert f"{between['edges_rejected']} removed that their neighbours'" in info
     assert "precision   0.80 " in info
 
 

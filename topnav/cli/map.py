@@ -65,8 +65,8 @@ def rejected_text(between: dict[str, Any]) -> str:
     before that check have none to tell."""
     if "edges_rejected" not in between:
         return ""
-    return (f", {between['edges_rejected']} look-alikes removed by their neighbours' "
-            f"{between['checks_registered']} registrations")
+    return (f", {between['edges_rejected']} removed that their neighbours' "
+            f"{between['checks_registered']} registrations contradicted")
 
 
 def not_joined(info: dict[str, Any]) -> str | None:
