@@ -608,10 +608,10 @@ def test_memories_not_joined_are_joined_by_lowering_the_threshold_between_them_o
 @pytest.mark.parametrize("symmetric", [False, True])
 def test_a_join_edge_its_neighbours_contradict_is_a_look_alike_and_is_removed(
         symmetric: bool) -> None:
-    # Node 2 (x 1.0) registers node 9 (x 1.5, beside it) as if it stood at x 2.5: 1.5 m
-    # ahead, an edge by A3's test. Its neighbours register where they stand, 1 m from where
-    # the edge puts them.
-    emb, pose, _ = join_world({(2, 9): (2.5, 0.3, 0.0)})
+    # Node 2 (x 1.0) registers node 9 (x 1.5, beside it) as if it stood at x 3.0: 2 m
+    # ahead, an edge by A3's test. Its neighbours register where they stand, 1.5 m from
+    # where the edge puts them.
+    emb, pose, _ = join_world({(2, 9): (3.0, 0.3, 0.0)})
     G = joined_world(pose, emb, symmetric)
     joining = join_memories(G, emb, pose, floor=0.80, bin_width=0.01, symmetric=symmetric)
     assert not G.has_edge(2, 9)

@@ -64,9 +64,11 @@ EPS_VISUAL_MIN_PAIRS = 20  # judged pairs above a threshold before its precision
 # topnav's: an edge that join_memories adds below the chosen eps_visual (where look-alikes
 # pass) must agree with its neighbours: for at least JOIN_AGREEMENT pairs of the next or
 # previous keyframes of both routes, their registration matches the one composed through the
-# edge within JOIN_AGREE_M and JOIN_AGREE_DEG. On the castle's join (seed 1), the 8 of 58
-# edges that put a place 1.1-10 m off all failed it, at offsets above 1.1 m; 3 of the 50
-# true ones did too.
+# edge within JOIN_AGREE_M and JOIN_AGREE_DEG. On the castle's join (seed 1), the neighbours
+# of the 8 of 58 edges that put a place 1.1-10 m off disagreed by 1.1 m or more (or did not
+# register), those of the true ones by up to 0.83 m: at 0.5 m, 4 of the 50 true edges went
+# too, one of them the way a variants task needed; at 1 m (the bench's own measure of a
+# look-alike, bench.nav.LOOK_ALIKE_M), 1.
 JOIN_AGREEMENT = 2
-JOIN_AGREE_M = 2 * D_STEP_M
+JOIN_AGREE_M = 1.0
 JOIN_AGREE_DEG = 15.0
