@@ -261,12 +261,19 @@ def ground_truth_joins(topo: Any, near_m: float = JOIN_NEAR_M,
     turn = np.abs(np.angle(np.exp(1j * (poses[:, None, 2] - poses[None, :, 2]))))
     close = (apart <= near_m) & (turn <= max_turn_rad) & (memory[:, None] != memory[None, :])
     for i, j in zip(*np.nonzero(close), strict=True):
-        dx, dy = poses[j, :2] - poses[i, :2]
-        c, s = math.cos(poses[i, 2]), math.sin(poses[i, 2])
+        ahead, beside = offset_seen_from(poses, i, j)
         yaw = math.remainder(poses[j, 2] - poses[i, 2], math.tau)
-        if unicycle_move(c * dx + s * dy, abs(c * dy - s * dx), yaw) is not None:
+        if unicycle_move(ahead, abs(beside), yaw) is not None:
             G.add_edge(int(i), int(j))
     return G
+
+
+def offset_seen_from(poses: np.ndarray, i: int, j: int) -> tuple[float, float]:
+    """Where ground-truth pose ``j`` (x, y, yaw rows) lies seen from pose ``i``: metres
+    ahead and to the left."""
+    dx, dy = poses[j, :2] - poses[i, :2]
+    c, s = math.cos(poses[i, 2]), math.sin(poses[i, 2])
+    return float(c * dx + s * dy), float(c * dy - s * dx)
 
 
 def look_alike_edges(topo: Any, off_m: float = LOOK_ALIKE_M) -> dict[str, int]:
@@ -282,9 +289,7 @@ def look_alike_edges(topo: Any, off_m: float = LOOK_ALIKE_M) -> dict[str, int]:
     for i, j, e in topo.graph.edges(data=True):
         if memory[i] == memory[j] or e.get("kind") not in REGISTERED_KINDS:
             continue
-        dx, dy = poses[j, :2] - poses[i, :2]
-        c, s = math.cos(poses[i, 2]), math.sin(poses[i, 2])
-        ahead, beside = c * dx + s * dy, c * dy - s * dx
+        ahead, beside = offset_seen_from(poses, i, j)
         off = math.hypot(ahead - e["ahead"], abs(beside) - e["lateral"])
         between += 1
         look_alikes += off > off_m

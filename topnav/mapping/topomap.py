@@ -62,6 +62,7 @@ from topnav.params import (
     JOIN_AGREEMENT,
     NEAR_MIN_TURN_DEG,
 )
+from topnav.perception.geometry import homogeneous, rotation_angle_deg
 
 MAP_FORMAT = "topnav.topomap.v2"
 GRAPH_FILE = "graph.json"
@@ -278,12 +279,11 @@ def neighbours_agree(u: int, v: int, relative_pose_fn: Callable[[int, int], Any]
         measured = relative_pose_fn(u2, v2)
         if measured is None or not measured.ok:
             continue
-        R, t = np.eye(3), np.zeros(3)
+        T = np.eye(4)
         for p in chain:  # T_v'_u' = T_v'_v T_v_u T_u_u'
-            R, t = p.R @ R, p.R @ t + p.t
-        turn = math.degrees(math.acos(np.clip((np.trace(measured.R.T @ R) - 1.0) / 2.0,
-                                              -1.0, 1.0)))
-        agreed += bool(np.linalg.norm(measured.t - t) <= tol_m and turn <= tol_deg)
+            T = homogeneous(p.R, p.t) @ T
+        turn = rotation_angle_deg(measured.R.T @ T[:3, :3])
+        agreed += bool(np.linalg.norm(measured.t - T[:3, 3]) <= tol_m and turn <= tol_deg)
         if agreed >= agreement:
             return True
     return False

@@ -115,7 +115,6 @@ class Corridor:
         solid = (height >= self.floor_margin_m) & (height <= self.max_height_m)
         return (z * x_ratio)[solid], z[solid]
 
-
     def frontal(self, x: np.ndarray, z: np.ndarray) -> tuple[bool, float]:
         """:func:`frontal_obstacle` on a frame's :meth:`points`."""
         ahead = z[np.abs(x) <= self.half_width_m]
