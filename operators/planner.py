@@ -53,8 +53,7 @@ from typing import Any
 from topnav.navigation.deadline import LatencyDeadline
 from topnav.navigation.events import describe_event
 from topnav.navigation.localize import LOCALIZE_ACCEPT_COST, LOCALIZE_TOP_K
-from topnav.navigation.navigator import NO_MOTION
-from topnav.params import EPS_NAV
+from topnav.navigation.navigator import NO_MOTION, eps_nav_for
 from topnav.perception.sensors import camera_change
 from topnav.transport.bus import (
     COMMAND_KEY,
@@ -97,7 +96,9 @@ PARAMS = {
     "low_similarity_frames": 3,
     "driver": "navigator",  # "expert" / "teleop": path retracing (ground truth / human)
     "dataset": "",
-    "eps_nav": EPS_NAV,
+    # Low similarity to the active keyframe (A5): 0 takes the one of the embedder that the
+    # run's embeddings name (topnav.params.EPS_NAV_BY_EMBEDDER: the paper's 0.84 is ResNet50's).
+    "eps_nav": 0.0,
     # Deadlines (see the module text). DISK + LightGlue takes 450-650 ms a step on two cores,
     # and a step whose keyframe is new to the registration extracts twice: 3 x the median
     # covers that and some CPU contention. The ceiling, about twice its slowest healthy
@@ -215,6 +216,9 @@ def main(argv: list[str] | None = None) -> int:
         if p["driver"] not in ("navigator", *LABEL_KEYS):
             raise SetupError(f"planner: driver {p['driver']!r}, expected navigator, expert "
                              "or teleop")
+        if not -1.0 <= p["eps_nav"] <= 1.0:
+            raise SetupError(f"planner: eps_nav {p['eps_nav']!r}: expected a cosine in -1..1 "
+                             "(0: the embedder's)")
         served = fetch_map(ctx, p["map"], p["startup_timeout_s"])
         name, embeddings = served["name"], served["embeddings"]
         graph = None
@@ -281,9 +285,6 @@ def main(argv: list[str] | None = None) -> int:
         if p["goals"]:
             serve_goals(ctx, box, waits, name, embeddings, graph, event, ask)
             return 0
-        event(seq, "started", memory=name, keyframes=len(embeddings), driver=p["driver"],
-              **({"goal": p["goal"]} if graph is not None else {}),
-              **({"camera_change": changed} if changed is not None else {}))
         if seq > 0 and p["driver"] != "teleop":
             # A run already going (this planner was restarted): the operators answered this
             # frame before, so ask for a fresh one (no motion), which every operator answers.
@@ -291,9 +292,18 @@ def main(argv: list[str] | None = None) -> int:
             if not next_frame(ctx, box, waits, seq, event, NO_MOTION):
                 return 0 if ctx.stop.is_set() else STOPPED_EXIT
             seq += 1
+        eps_nav = None
+        if p["driver"] == "navigator":
+            eps_nav = run_eps_nav(ctx, box, seq, event)
+            if eps_nav is None:
+                return 0 if ctx.stop.is_set() else STOPPED_EXIT
+        event(seq, "started", memory=name, keyframes=len(embeddings), driver=p["driver"],
+              **({"eps_nav": eps_nav} if eps_nav is not None else {}),
+              **({"goal": p["goal"]} if graph is not None else {}),
+              **({"camera_change": changed} if changed is not None else {}))
         if p["driver"] == "navigator":
             navigate(ctx, box, waits, embeddings, graph, seq, event, ask,
-                     p["goal"] if graph is not None else len(embeddings) - 1)
+                     p["goal"] if graph is not None else len(embeddings) - 1, eps_nav)
         else:
             retrace(ctx, box, waits, len(embeddings), seq, event, ask)
         return 0 if outcome["finished"] or ctx.stop.is_set() else STOPPED_EXIT
@@ -322,7 +332,11 @@ def serve_goals(ctx: OperatorContext, box: dict[str, Any], waits: Waits, name: s
         if not next_frame(ctx, box, waits, seq, event, NO_MOTION):
             return
         seq += 1
-        event(seq, "started", memory=name, keyframes=nodes, driver="navigator", goal=goal)
+        eps_nav = run_eps_nav(ctx, box, seq, event)
+        if eps_nav is None:
+            return
+        event(seq, "started", memory=name, keyframes=nodes, driver="navigator", goal=goal,
+              eps_nav=eps_nav)
 
         def interrupted(started: int = taken) -> str | None:
             latest = box["goal"].latest
@@ -330,7 +344,7 @@ def serve_goals(ctx: OperatorContext, box: dict[str, Any], waits: Waits, name: s
                 return None
             return "cancelled" if latest["goal"] == -1 else f"a new goal, {latest['goal']}"
 
-        navigate(ctx, box, waits, embeddings, graph, seq, event, ask, goal, interrupted)
+        navigate(ctx, box, waits, embeddings, graph, seq, event, ask, goal, eps_nav, interrupted)
         event(box["frame"].latest["seq"], "waiting", reason="the last goal ended")
 
 
@@ -430,8 +444,27 @@ def held_for_fault(ctx: OperatorContext, box: dict[str, Any], waits: Waits, watc
     return "held" if next_frame(ctx, box, waits, seq, event, NO_MOTION) else "end"
 
 
+def run_eps_nav(ctx: OperatorContext, box: dict[str, Any], seq: int,
+                event: Any) -> float | None:
+    """The run's eps_nav: the parameter, or (0) that of the model frame ``seq``'s embedding
+    names; None after a ``stopped`` event when there is none."""
+    p = ctx.params
+    if p["eps_nav"]:
+        return float(p["eps_nav"])
+    first = box["embedding"].wait_for(seq, p["startup_timeout_s"], ctx.stop)
+    if first is None:
+        event(seq, "stopped", reason=f"no embedding of frame {seq} within startup_timeout_s "
+                                     f"({p['startup_timeout_s']:g} s)")
+        return None
+    try:
+        return eps_nav_for(first["model"])
+    except ValueError as exc:
+        event(seq, "stopped", reason=str(exc))
+        return None
+
+
 def navigate(ctx: OperatorContext, box: dict[str, Any], waits: Waits, embeddings: Any,
-             graph: Any, seq: int, event: Any, ask: Any, goal: int,
+             graph: Any, seq: int, event: Any, ask: Any, goal: int, eps_nav: float,
              interrupted: Any = None) -> None:
     """The autonomous loop (A4 + A5) to ``goal`` until the mission finishes or stops, or
     ``interrupted()`` gives a reason to stop (a goal served: cancelled, or a newer one)."""
@@ -443,7 +476,7 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], waits: Waits, embeddings
     p = ctx.params
     mission = Mission(embeddings, goal, graph=graph,
                       route=None if graph is not None else range(len(embeddings)),
-                      eps_nav=p["eps_nav"], top_k=p["top_k"],
+                      eps_nav=eps_nav, top_k=p["top_k"],
                       max_relocalizations=p["max_relocalizations"],
                       accept_cost=p["accept_cost"], localize=p["localize"],
                       navigator_options={"low_similarity_frames": p["low_similarity_frames"]})

@@ -13,8 +13,9 @@ from topnav.transport.bus import SCHEMAS, decode, encode
 
 # One event of each kind as the planner publishes it, and what its line must say.
 EXAMPLES = {
-    "started": ({"memory": "map-room", "keyframes": 42, "driver": "navigator", "goal": 17},
-                ["started", "42 keyframes", "goal node 17"]),
+    "started": ({"memory": "map-room", "keyframes": 42, "driver": "navigator", "goal": 17,
+                 "eps_nav": 0.75},
+                ["started", "42 keyframes", "goal node 17", "eps_nav 0.75"]),
     "localized": ({"keyframe": 3, "cost": 1.2345678, "path": [3, 4, 9, 17], "attempt": 0},
                   ["localized at node 3", "cost 1.2", "4 nodes to 17"]),
     "keyframe": ({"keyframe": 9, "index": 2}, ["keyframe 9 is next", "path position 2"]),
@@ -94,7 +95,7 @@ def test_a_start_on_another_camera_says_so_on_its_line() -> None:
     started = {"seq": 0, "event": "started", "detail": {
         **EXAMPLES["started"][0], "camera_change": line}}
     assert describe_event(started) == (
-        f"step 0  started: 42 keyframes, driver navigator, goal node 17; {line}")
+        f"step 0  started: 42 keyframes, driver navigator, goal node 17, eps_nav 0.75; {line}")
 
 def test_an_event_without_the_detail_its_kind_carries_is_shown_as_it_is() -> None:
     # The live viewer formats whatever the bus carries (another planner's events, strays).

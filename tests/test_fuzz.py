@@ -183,7 +183,7 @@ def test_the_planner_survives_every_input_fuzzed(hub, tmp_path: Path):
     topo = tiny_map(tmp_path, side=SMALL)
     served = hub.start_operator("map", PREFIX, {"path": str(tmp_path / "tiny map")})
     planner = hub.start_operator("planner", PREFIX, {"goal": 4, "deadline_first_s": 0.2,
-                                                    "stale_timeout_s": 600.0})
+                                                    "stale_timeout_s": 600.0, "eps_nav": 0.84})
     asked: queue.Queue = queue.Queue()
     requests = Inbox(hub.session, f"{PREFIX}/planner/keyframe", "topnav.Keyframe",
                      on_message=asked.put)

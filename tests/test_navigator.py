@@ -154,6 +154,24 @@ def test_the_last_step_onto_the_goal_is_shortened_only_there_and_not_into_an_obs
     assert d.command == "finish" and d.done
 
 
+def test_at_the_goal_a_weak_registration_putting_it_beside_never_drives_a_forward_of_0_m(
+        ) -> None:
+    # Measured (variants, house seed 4): 15 inliers put the goal keyframe 0.1 m behind the
+    # robot, the policy said forward, and the forward was shortened to 0 m: the view stayed
+    # the same, the sensor watch took it for a frozen camera and held the robot 150 frames.
+    weak = dataclasses.replace(seen((0.0, -0.2, 0.0)), inliers=FINISH_MIN_INLIERS - 1)
+    run = Run(Navigator([0, 1]))
+    run("update")
+    d = run("forward", registration=weak)
+    assert d.command in ("left", "right") and not d.done and d.distance_m is None
+    (name, detail), = d.events
+    assert name == "recovery" and detail["cause"] == "registration_failed"
+    assert "brings the goal keyframe no nearer" in detail["reason"]
+    ahead = dataclasses.replace(seen((0.15, 0.0, 0.0)), inliers=FINISH_MIN_INLIERS - 1)
+    d = run("forward", registration=ahead)  # a weak one that gains is still driven to
+    assert d.command == "forward" and d.distance_m == pytest.approx(0.15, abs=1e-6)
+
+
 def test_a_goal_passed_stops_for_localizing_again_on_a_map(graph) -> None:
     past = seen((-0.5, 0.0, 0.0))  # the goal keyframe half a metre behind, same heading
     run = Run(Navigator([2, 3], graph=graph))

@@ -401,7 +401,7 @@ def test_a_late_input_holds_the_planner_still_until_it_comes(hub, frame, tmp_pat
     served = hub.start_operator("map", PREFIX, {"path": str(tmp_path / "tiny map")})
     # Frame 0 is the planner's first wait: deadline_first_s is its deadline.
     planner = hub.start_operator("planner", PREFIX, {"goal": 4, "deadline_first_s": 0.2,
-                                                    "stale_timeout_s": 30.0})
+                                                    "stale_timeout_s": 30.0, "eps_nav": 0.84})
     try:
         hub.put(f"{PREFIX}/camera/rgbd", rgbd(frame, 0))
         hub.put(f"{PREFIX}/perception/embedding", encode(
@@ -439,7 +439,7 @@ def test_a_black_frame_holds_the_planner_still_and_a_good_one_goes_on(hub, frame
     topo = tiny_map(tmp_path, side=IMAGE_SIZE)
     events, said, inboxes = watch_planner(hub)
     served = hub.start_operator("map", PREFIX, {"path": str(tmp_path / "tiny map")})
-    planner = hub.start_operator("planner", PREFIX, {"goal": 4})
+    planner = hub.start_operator("planner", PREFIX, {"goal": 4, "eps_nav": 0.84})
     vector = topo.keyframes.embeddings[0]
 
     def send(seq: int, rgb: np.ndarray, action: str) -> None:
@@ -485,7 +485,8 @@ def test_a_planner_stops_at_start_on_a_camera_other_than_the_maps(hub, frame, tm
         assert len(stopped) == 1 and stopped[0]["cause"] == "camera_change"
         assert "256x256" in stopped[0]["reason"] and "is not the map's 8x8" in stopped[0]["reason"]
         assert said.empty()  # no request, no motion
-        allowed = hub.start_operator("planner", PREFIX, {"goal": 4, "allow_camera_change": True})
+        allowed = hub.start_operator("planner", PREFIX, {"goal": 4, "allow_camera_change": True,
+                                                        "eps_nav": 0.84})
         hub.put(f"{PREFIX}/camera/rgbd", rgbd(frame, 0))
         assert wait_until(lambda: any(e["event"] == "started" for e in list(events.queue)), 30)
         started = next(e["detail"] for e in list(events.queue) if e["event"] == "started")
@@ -497,6 +498,43 @@ def test_a_planner_stops_at_start_on_a_camera_other_than_the_maps(hub, frame, tm
                 stop(proc)
         for inbox in inboxes:
             inbox.close()
+
+def test_a_planner_takes_the_eps_nav_of_the_embedder_its_embeddings_name(hub, frame,
+                                                                         tmp_path: Path):
+    # The paper's 0.84 is ResNet50's; EfficientNet-Lite0's cosines are compressed (0.75).
+    topo = tiny_map(tmp_path, side=IMAGE_SIZE)
+    events, said, inboxes = watch_planner(hub)
+    served = hub.start_operator("map", PREFIX, {"path": str(tmp_path / "tiny map")})
+    planner = other = None
+    try:
+        for model, wanted in (("efficientnet-lite0", 0.75), ("resnet50", 0.84)):
+            planner = hub.start_operator("planner", PREFIX, {"goal": 4})
+            hub.put(f"{PREFIX}/camera/rgbd", rgbd(frame, 0))
+            hub.put(f"{PREFIX}/perception/embedding", encode(
+                "topnav.Embedding", seq=0, vector=topo.keyframes.embeddings[0], model=model))
+            assert wait_until(lambda: any(e["event"] == "started" for e in list(events.queue)),
+                              30)
+            started = next(e["detail"] for e in list(events.queue) if e["event"] == "started")
+            assert started["eps_nav"] == wanted, model
+            stop(planner)
+            planner = None
+            while not events.empty():
+                events.get()
+        other = hub.start_operator("planner", PREFIX, {"goal": 4})
+        hub.put(f"{PREFIX}/camera/rgbd", rgbd(frame, 0))
+        hub.put(f"{PREFIX}/perception/embedding", encode(
+            "topnav.Embedding", seq=0, vector=topo.keyframes.embeddings[0], model="my-net"))
+        other.wait(timeout=60)
+        assert other.returncode == 3, other.communicate()[0][-2000:]
+        stopped = [e["detail"]["reason"] for e in list(events.queue) if e["event"] == "stopped"]
+        assert any("'my-net'" in r and "eps_nav" in r for r in stopped), stopped
+    finally:
+        for proc in (planner, other, served):
+            if proc is not None:
+                stop(proc)
+        for inbox in inboxes:
+            inbox.close()
+
 
 def test_a_planner_refuses_to_start_a_map_on_a_first_keyframe(hub, tmp_path: Path):
     # localize false follows a memory from its first keyframe; a map has none (it was a

@@ -27,7 +27,14 @@ EPS_SELECT = 0.90  # visual memory keyframe selection, paper 0.90 - 0.95
 # XFeat could not register across. 0: similarity alone, as in the paper.
 MAX_KEYFRAME_GAP = 4
 EPS_VISUAL = 0.94  # topological map edges, paper 0.88 - 0.95
-EPS_NAV = 0.84  # low-similarity recovery during navigation, paper 0.83 - 0.84
+EPS_NAV = 0.84  # low-similarity recovery during navigation, paper 0.83 - 0.84 (ResNet50)
+# eps_nav depends on the embedder (beyond the paper, which used ResNet50 alone): the planner
+# takes the one of the model its run's embeddings name, unless it is given. EfficientNet-
+# Lite0's cosines are compressed: views a step or two off a keyframe score 0.78-0.83 there, a
+# scene change in view 0.6-0.7, and on 12 runs of the variants suite (castle and room, seeds
+# 1-3), a median 30% of the frames scored below 0.84 against their active keyframe, 9% below
+# 0.75. 0.75 is the value every suite has run with since the paper suite.
+EPS_NAV_BY_EMBEDDER = {"resnet50": EPS_NAV, "efficientnet-lite0": 0.75}
 
 # Geometric criteria (section 4.2.2) and obstacle distance (section 4.3.3).
 EPS_Z_M = 0.3

@@ -36,11 +36,7 @@ from topnav.params import (
     NEAR_MIN_TURN_DEG,
 )
 from topnav.progress import QUIET, Progress
-from topnav.transport.dataflow import Dataflow, with_params
-
-# Low-similarity threshold for EfficientNet-Lite0 (the paper's 0.84 is ResNet50's): views a
-# step or two off a keyframe score 0.78-0.83 here, a scene change in view 0.6-0.7.
-EPS_NAV_LITE0 = 0.75
+from topnav.transport.dataflow import Dataflow
 
 # A task succeeds when it finished this close to its goal keyframe's position.
 SUCCESS_M = 0.25
@@ -59,7 +55,6 @@ class SceneMap:
     routes: tuple[str, ...]
     eps_select: float
     eps_visual: float | None  # None: chosen from the memories by the map build
-    eps_nav: float = EPS_NAV_LITE0
     eps_z: float = EPS_Z_M
     eps_lateral: float = EPS_LATERAL
 
@@ -248,18 +243,17 @@ def run_task(flow: Dataflow, task: Task, out: Path, seed: int = 0,
     recording, png = out / f"{stem}.mcap", out / f"{stem}.png"
     edits = {"obstacles": [list(o) for o in task.obstacles],
              "changes": [list(c) for c in task.changes]}
-    task_flow = with_params(flow, planner={"eps_nav": spec.eps_nav})
     x, y, yaw = start
     progress(f"task {task.number} ({task.scene}, {task.what}): from x {x:.2f} m, y {y:.2f} m, "
              f"heading {math.degrees(yaw):.0f} deg to node {goal}")
     if task.repeat:
-        result = repeat(task_flow, task.scene, Path(summary["map"]), seed=seed, start=start,
+        result = repeat(flow, task.scene, Path(summary["map"]), seed=seed, start=start,
                         recording=recording, progress=progress, edits=edits)
         plot_run(task.scene, seed, summary["map"], result.pop("trajectory"), png)
         recovery, recoveries = "none", result["recoveries"]
         reason = result["detail"].get("reason", "")
     else:
-        result = navigate(task_flow, task.scene, Path(summary["map"]), goal, start, seed=seed,
+        result = navigate(flow, task.scene, Path(summary["map"]), goal, start, seed=seed,
                           recording=recording, progress=progress, edits=edits, robot=robot)
         plot_navigation(task.scene, seed, topo.graph, result, png,
                         obstacles=edits["obstacles"], changes=edits["changes"],
@@ -274,7 +268,7 @@ def run_task(flow: Dataflow, task: Task, out: Path, seed: int = 0,
     return {"task": task.number, "env": task.scene, "what": task.what, "seed": seed,
             "thresholds": thresholds_of(spec), "eps_select": spec.eps_select,
             "eps_visual": None if task.repeat else summary["thresholds"]["eps_visual"],
-            "eps_nav": spec.eps_nav, "manual_steps": summary["teach_frames"],
+            "eps_nav": result["eps_nav"], "manual_steps": summary["teach_frames"],
             "keyframes": summary["nodes"], "start": [round(float(v), 3) for v in start],
             "goal": goal, "auto_steps": result["steps"], "recovery": recovery,
             "recoveries": recoveries, "expected_recovery": task.expect,

@@ -589,6 +589,7 @@ def repeat(flow: Dataflow, scene: str, memory: Path, seed: int = 0,
         "steps": max(len(poses) - 1, 0),
         "trajectory_m": round(traj.length_m(), 3),
         "recoveries": sum(e["event"] == "recovery" for e in events),
+        "eps_nav": eps_nav_of(events),
         "end": end["event"], "detail": end["detail"],
         "recording": str(recording) if recording is not None else None,
         "trajectory": poses.round(4).tolist(),
@@ -629,7 +630,7 @@ def navigate(flow: Dataflow, scene: str, map_dir: Path, goal: int,
         "steps": max(len(poses) - 1, 0),
         "trajectory_m": round(traj.length_m(), 3),
         "initial_node": None, "path_initial": [], "path_final": [],
-        "recoveries": recoveries(events), "removed_edges": [],
+        "recoveries": recoveries(events), "removed_edges": [], "eps_nav": eps_nav_of(events),
         "end": end["event"], "reason": end["detail"].get("reason", ""),
         # The start localized, no path from there to the goal: stopped before moving.
         "unreachable": any(e["event"] == "unreachable" for e in events),
@@ -695,6 +696,11 @@ def serve_goals(flow: Dataflow, map_dir: Path, robot: str = "ros2", scene: str =
                 ready.undeclare()
                 inbox.close()
     return seen
+
+
+def eps_nav_of(events: list[dict[str, Any]]) -> float | None:
+    """The eps_nav the planner navigated with (its ``started`` event); None before it began."""
+    return next((e["detail"].get("eps_nav") for e in events if e["event"] == "started"), None)
 
 
 def removed_edges(events: list[dict[str, Any]]) -> list[list[int]]:

@@ -38,7 +38,6 @@ from typing import Any
 from topnav.bench import with_machine
 from topnav.cli.common import add_dataflow_args, add_progress_args, load_flow, progress_of
 from topnav.progress import Progress
-from topnav.transport.dataflow import with_params
 
 FAULTS = ("none", "kill camera", "kill embedding", "kill registration", "kill policy",
           "kill watchdog", "kill planner", "kill recorder", "perception-pause",
@@ -221,8 +220,7 @@ def main(argv: list[str]) -> int:
         for old in [recording, *recording.parent.glob(recording.stem + ".seg*.mcap")]:
             old.unlink(missing_ok=True)
         try:
-            result = navigate(with_params(flow, planner={"eps_nav": DEMO_MAP.eps_nav}),
-                              DEMO_MAP.scene, Path(summary["map"]), goal, start,
+            result = navigate(flow, DEMO_MAP.scene, Path(summary["map"]), goal, start,
                               recording=recording, progress=progress, during=injector,
                               timeout_s=900.0)
         finally:

@@ -26,9 +26,10 @@ def event_text(ev: dict[str, Any]) -> str:
 def _text(what: str, d: dict[str, Any]) -> str:
     if what == "started":
         goal = f", goal node {d['goal']}" if "goal" in d else ""
+        eps_nav = f", eps_nav {d['eps_nav']:.2f}" if "eps_nav" in d else ""
         camera = f"; {d['camera_change']}" if "camera_change" in d else ""
         return (f"started: {d.get('keyframes', '?')} keyframes, driver {d.get('driver', '?')}"
-                f"{goal}{camera}")
+                f"{goal}{eps_nav}{camera}")
     if what == "localized":
         cost = f" (cost {d['cost']:.1f})" if isinstance(d.get("cost"), (int, float)) else ""
         return f"localized at node {d['keyframe']}{cost}; path of {_nodes(d.get('path'))}"

@@ -65,7 +65,9 @@ one within 0.01 m on every frame with 30 inliers or more. Within ``finish_radius
 distance ahead (:attr:`Decision.distance_m`, :func:`last_step`; the paper's robot moves in
 whole steps only): measured, the demo's last step from 0.151 m short of its goal ended 0.100
 m past it. A ``forward`` that would bring the robot less than ``MIN_STEP_GAIN_M`` nearer
-finishes instead (rule 1 still holds a shortened forward where the way is blocked).
+finishes instead (rule 1 still holds a shortened forward where the way is blocked); on a
+registration under ``finish_min_inliers``, which cannot finish, it is a failed registration
+(rule 3), never a forward of 0 m.
 
 With a map, a strong registration that puts the robot past the goal keyframe
 (:func:`passed_goal`) stops for localizing again: the MLP says ``update`` there (a keyframe
@@ -111,7 +113,7 @@ import networkx as nx
 import numpy as np
 
 from topnav.navigation.routing import remove_edge, replan, restore_edge
-from topnav.params import ALL_ACTIONS, D_STEP_M, EPS_NAV, THETA_STEP_DEG
+from topnav.params import ALL_ACTIONS, D_STEP_M, EPS_NAV, EPS_NAV_BY_EMBEDDER, THETA_STEP_DEG
 from topnav.perception import geometry
 
 # On the last keyframe, a registration this close (m) finishes where the policy turns: a turn
@@ -152,6 +154,17 @@ def passed_goal(pose: Any, finish_radius_m: float = FINISH_RADIUS_M) -> bool:
     robot that only drives forward cannot come back to it while keeping its view."""
     t = np.asarray(pose.t, dtype=np.float64)
     return bool(t[2] > 0 and float(np.linalg.norm(t)) > finish_radius_m)
+
+
+def eps_nav_for(embedder: str) -> float:
+    """The low-similarity threshold on ``embedder``'s cosines (``params.EPS_NAV_BY_EMBEDDER``);
+    ValueError naming it for a model with none."""
+    try:
+        return EPS_NAV_BY_EMBEDDER[embedder]
+    except KeyError:
+        raise ValueError(f"embedder {embedder!r} has no eps_nav of its own (known: "
+                         f"{', '.join(sorted(EPS_NAV_BY_EMBEDDER))}): set the planner's "
+                         "eps_nav") from None
 
 # The camera executes update/finish without moving and returns a fresh frame: the one
 # no-motion step of the command set.
@@ -434,13 +447,23 @@ class Navigator:
 
     def _at_goal(self, reg: Any, proposal: str | None) -> Decision | str:
         """The goal keyframe's rules (module text, "At the goal"): a finish or a stop as a
-        Decision, the reason a proposed finish is refused, or "" to go on."""
+        Decision, the reason the proposal (a finish, or a forward of 0 m) is refused, or ""
+        to go on."""
         seq = self._last_seq if self._last_seq is not None else -1
         far = float(np.linalg.norm(reg.t))
         if int(reg.inliers) < self.finish_min_inliers:
-            return (f"the policy said update on a registration with {reg.inliers} inliers "
-                    f"(finish_min_inliers {self.finish_min_inliers})"
-                    if proposal in ("update", "finish") else "")
+            if proposal in ("update", "finish"):
+                return (f"the policy said update on a registration with {reg.inliers} "
+                        f"inliers (finish_min_inliers {self.finish_min_inliers})")
+            if (proposal == "forward" and far <= self.finish_radius_m
+                    and last_step(reg)[1] <= MIN_STEP_GAIN_M):
+                # It puts the goal keyframe beside or behind, and it cannot finish: the
+                # forward, shortened to the keyframe, would be one of 0 m, which leaves the
+                # view as it was (the sensor watch took that for a frozen camera until the
+                # run stopped).
+                return (f"a forward that brings the goal keyframe no nearer, on a "
+                        f"registration with {reg.inliers} inliers")
+            return ""
         within = ("goal_radius_m", self.goal_radius_m) if far <= self.goal_radius_m else (
             ("finish_radius_m", self.finish_radius_m) if far <= self.finish_radius_m else None)
         closer = proposal == "forward" and last_step(reg)[1] > MIN_STEP_GAIN_M
