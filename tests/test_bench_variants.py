@@ -159,7 +159,15 @@ BAD_ARGS = {
     "--tasks": (["--suite", "variants", "--tasks", "0"], "--tasks"),
     "--only": (["--only", "3,x"], "--only"),
     "--only unknown": (["--only", "9"], "--only"),
+    "--only past the random tasks": (["--suite", "random", "--tasks", "4", "--only", "4"],
+                                     "--only"),
+    "--only on variants": (["--suite", "variants", "--only", "1"], "--only"),
 }
+
+
+def test_only_takes_each_suite_s_own_task_numbers() -> None:
+    assert nav.parse_args(["--suite", "random", "--only", "5,33"]).only == [5, 33]
+    assert nav.parse_args(["--only", "8"]).only == [8]
 
 
 @pytest.mark.parametrize("case", list(BAD_ARGS))

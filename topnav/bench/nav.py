@@ -74,7 +74,7 @@ CROSS_ROUTE, KIDNAPPED = "cross-route", "kidnapped"
 
 # Options that only some suites take: dest -> those suites.
 SUITE_OPTIONS = {
-    "only": ("paper",), "seed": ("paper", "random"), "thresholds": ("paper", "random"),
+    "only": ("paper", "random"), "seed": ("paper", "random"), "thresholds": ("paper", "random"),
     "tasks": ("random", "variants"), "task_seed": ("random",), "max_path": ("random", "variants"),
     "seeds": ("variants",), "scenes": ("variants",),
 }
@@ -331,7 +331,10 @@ def cross_route_draw(topo: Any, routes: tuple[str, ...], joins: Any,
 
 def random_suite(flow: Any, out: Path, seed: int, count: int, task_seed: int,
                  max_path: int, thresholds: str, progress: Progress, resume: bool = False,
-                 video: bool = False) -> dict[str, Any]:
+                 video: bool = False, only: list[int] | None = None) -> dict[str, Any]:
+    """``count`` kidnapped tasks drawn over the scenes in turn (one generator, ``task_seed``);
+    with ``only``, those task numbers alone are run, every task still drawn so that each is
+    the one a full run draws."""
     from topnav.mapping.topomap import TopologicalMap
     from topnav.scenarios import (
         SCENE_MAPS,
@@ -359,6 +362,8 @@ def random_suite(flow: Any, out: Path, seed: int, count: int, task_seed: int,
         progress(f"bench nav random [{k + 1}/{count}] {scene}: near node {drawn['near_node']}, "
                  f"start ({start[0]:.2f}, {start[1]:.2f}, {math.degrees(start[2]):.0f} deg), "
                  f"goal node {drawn['goal']} ({drawn['planned_edges']} edges away)")
+        if only and k not in only:
+            continue
         task = Task(k, scene, f"kidnapped near node {drawn['near_node']}", start,
                     keyframe_of(topo, spec.routes, drawn["goal"]))
         identity = {"task": k, "env": scene, "seed": seed, "thresholds": thresholds, **drawn}
@@ -474,17 +479,14 @@ def format_variants(report: dict[str, Any]) -> str:
 
 
 def parse_task_numbers(text: str) -> list[int]:
-    """``--only``: ``"3,5"`` -> [3, 5], each a task of the paper suite."""
-    from topnav.scenarios import PAPER_TASKS
-
-    known = [t.number for t in PAPER_TASKS]
+    """``--only``: ``"3,5"`` -> [3, 5], distinct task numbers >= 0 (which exist depends on
+    the suite: :func:`parse_args` checks them)."""
     try:
         numbers = [int(t) for t in text.split(",") if t.strip()]
     except ValueError:
         numbers = []
-    if not numbers or any(n not in known for n in numbers):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected task numbers of "
-                                         f"{known[0]}..{known[-1]} like 3,5")
+    if not numbers or min(numbers) < 0 or len(set(numbers)) != len(numbers):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected distinct task numbers like 3,5")
     return numbers
 
 
@@ -513,13 +515,15 @@ def parse_scenes(text: str) -> tuple[str, ...]:
 
 def parse_args(argv: list[str]) -> argparse.Namespace:
     """The command line, checked: a mistake is one line naming the argument, exit 2."""
-    from topnav.scenarios import SCENE_MAPS, THRESHOLD_KINDS, TUNED
+    from topnav.scenarios import PAPER_TASKS, SCENE_MAPS, THRESHOLD_KINDS, TUNED
 
     parser = OneLineArgumentParser(prog="topnav bench nav", description=__doc__,
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--suite", choices=("paper", "random", "variants"), default="paper")
     parser.add_argument("--only", type=parse_task_numbers, default=None,
-                        help="paper suite: comma-separated task numbers")
+                        help="paper suite: comma-separated task numbers (1-8); random suite: "
+                             "those of its tasks (0 to --tasks - 1), each drawn as in a full "
+                             "run")
     parser.add_argument("--tasks", type=int, default=None,
                         help="random suite: how many tasks (default 40); variants suite: how "
                              f"many per seed and scene (default {TASKS_PER_VARIANT})")
@@ -576,6 +580,11 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     for dest, value in defaults.items():
         if getattr(args, dest) is None:
             setattr(args, dest, value)
+    known = ([t.number for t in PAPER_TASKS] if args.suite == "paper"
+             else list(range(args.tasks)))
+    if args.only is not None and any(n not in known for n in args.only):
+        parser.error(f"--only {','.join(map(str, args.only))}: expected task numbers of "
+                     f"{known[0]}..{known[-1]} for --suite {args.suite}")
     return args
 
 
@@ -591,7 +600,7 @@ def main(argv: list[str]) -> int:
     elif args.suite == "random":
         report = random_suite(flow, args.out, args.seed, args.tasks, args.task_seed,
                               args.max_path, args.thresholds, progress, args.resume,
-                              args.video)
+                              args.video, args.only)
     else:
         report = variants_suite(flow, args.out, args.seeds, args.scenes, args.tasks,
                                 args.max_path, progress, args.resume, args.video)
