@@ -29,7 +29,7 @@ ON_IT = seen((0.1, 0.0, 0.0))  # within finish_radius_m
 AHEAD = seen((1.0, 0.0, 0.0))  # cost 4
 TURNED = seen((0.5, 0.0, math.radians(30.0)))  # cost 2 + 3 = 5
 BEHIND = seen((-1.0, 0.0, 0.0))  # not frontal
-TO_RIGHT = seen((0.5, -0.5, -math.pi / 2))
+TO_RIGHT = seen((0.5, -0.5, -math.radians(40)))  # looking right, not so far as a manoeuvre
 FAILED = RelativePose.failed(4, 0, "too few matches")
 GOAL = 3
 N = 8

@@ -12,13 +12,16 @@ from conftest import cam_world
 
 from topnav.navigation.navigator import (
     FINISH_MIN_INLIERS,
+    FULL_TURN,
     NO_MOTION,
     RESTORED_EDGE_COST,
     Decision,
     FrameInputs,
     Navigator,
+    manoeuvre,
 )
 from topnav.navigation.routing import shortest_path
+from topnav.params import D_STEP_M, THETA_STEP_DEG
 from topnav.perception import geometry
 from topnav.perception.registration import RelativePose
 
@@ -31,8 +34,9 @@ def seen(key: tuple, obs: tuple = (0.0, 0.0, 0.0)) -> RelativePose:
 
 AHEAD = seen((1.0, 0.0, 0.0))
 ON_IT = seen((0.1, 0.0, 0.0))  # within finish_radius_m: a finish the pose agrees with
-TO_RIGHT = seen((0.5, -0.5, -math.pi / 2))  # right-front of the robot, looking further right
-TO_LEFT = seen((0.5, 0.5, math.pi / 2))
+# Right-front of the robot, looking further right (not so far that it takes a manoeuvre).
+TO_RIGHT = seen((0.5, -0.5, -math.radians(40)))
+TO_LEFT = seen((0.5, 0.5, math.radians(40)))
 FAILED = RelativePose.failed(4, 0, "too few matches")
 
 
@@ -172,16 +176,101 @@ def test_at_the_goal_a_weak_registration_putting_it_beside_never_drives_a_forwar
     assert d.command == "forward" and d.distance_m == pytest.approx(0.15, abs=1e-6)
 
 
-def test_a_goal_passed_stops_for_localizing_again_on_a_map(graph) -> None:
+def drive(commands: list[tuple[str, float | None]], pose: tuple = (0.0, 0.0, 0.0)) -> tuple:
+    """Where unicycle commands (command, distance_m) take the robot from ``pose`` (x, y,
+    yaw): the sim's moves, a theta step per turn and a d step per whole forward."""
+    x, y, yaw = pose
+    for command, distance in commands:
+        if command in ("left", "right"):
+            yaw += math.radians(THETA_STEP_DEG) * (1 if command == "left" else -1)
+        elif command == "forward":
+            step = D_STEP_M if distance is None else distance
+            x, y = x + step * math.cos(yaw), y + step * math.sin(yaw)
+    return x, y, yaw
+
+
+@pytest.mark.parametrize("key", [(1.2, 0.55, math.radians(-84)),  # the room's 26 -> 5
+                                 (2.56, -0.28, math.radians(-136)),  # and its 9 -> 16
+                                 (-0.24, 0.1, 0.0), (0.0, 0.19, 0.0), (0.5, -0.5, math.pi)])
+def test_a_manoeuvre_ends_on_the_keyframe(key: tuple) -> None:
+    commands = manoeuvre(seen(key))
+    x, y, yaw = drive(commands)
+    far = math.hypot(key[0], key[1])
+    # Whole turns leave at most half a theta step off the keyframe's bearing and heading.
+    half = math.radians(THETA_STEP_DEG / 2)
+    assert math.hypot(x - key[0], y - key[1]) <= far * math.sin(half) + 1e-9
+    assert abs(math.remainder(yaw - key[2], math.tau)) <= half + 1e-9
+    assert all(c == "forward" or d is None for c, d in commands)
+    assert sum(c != "forward" for c, _ in commands) <= FULL_TURN  # never a needless circle
+
+
+def test_a_keyframe_turned_away_is_driven_to_by_a_manoeuvre_whatever_the_view(graph) -> None:
+    turned = seen((1.2, 0.55, math.radians(-84)))
+    run = Run(Navigator([0, 1, 2], graph=graph, low_similarity_frames=1))
+    run("update")
+    d = run("left", registration=turned)
+    (name, detail), = d.events
+    assert name == "manoeuvre" and detail["why"] == "turned" and detail["keyframe"] == 1
+    assert detail["heading_deg"] == pytest.approx(84.0, abs=0.1)
+    driven = [(d.command, d.distance_m)]
+    while len(driven) < len(detail["commands"]):  # the view on the way counts for nothing
+        d = run("left", registration=FAILED, similarity=0.1)
+        assert d.events == [] and not d.done and d.keyframe == 1
+        driven.append((d.command, d.distance_m))
+    assert driven == manoeuvre(turned)
+    assert math.hypot(*np.subtract(drive(driven)[:2], (1.2, 0.55))) < 0.15
+    d = run("right", registration=turned)  # the rules again, and no second manoeuvre
+    assert d.command == "right" and d.events == []
+    assert run("update").keyframe == 2
+    d = run("left", registration=turned)  # the next keyframe gets its own
+    assert names(d) == ["manoeuvre"]
+
+
+def test_a_manoeuvre_never_drives_into_an_obstacle(graph) -> None:
+    run = Run(Navigator([0, 1, 2], graph=graph))
+    run("update")
+    d = run("forward", registration=seen((2.0, 0.0, math.radians(-90))))
+    assert names(d) == ["manoeuvre"] and d.command == "forward"  # straight ahead: drive first
+    d = run("forward", obstacle=True, turn_away="left")  # its next forward is blocked
+    assert d.command == "left" and names(d) == ["recovery"]  # rule 1's turn away
+    assert d.events[0][1]["cause"] == "obstacle"
+    assert names(run("forward", registration=AHEAD)) == []  # the manoeuvre is over
+
+
+def test_a_goal_passed_is_driven_back_to_once_then_stops_for_localizing_again(graph) -> None:
     past = seen((-0.5, 0.0, 0.0))  # the goal keyframe half a metre behind, same heading
     run = Run(Navigator([2, 3], graph=graph))
     run("update")
     d = run("update", registration=past)
+    (name, detail), = d.events
+    assert name == "manoeuvre" and detail["why"] == "passed"
+    driven = [(d.command, d.distance_m)]
+    while len(driven) < len(detail["commands"]):
+        d = run("forward", registration=FAILED)
+        driven.append((d.command, d.distance_m))
+    assert math.hypot(*np.subtract(drive(driven)[:2], (-0.5, 0.0))) < 0.01
+    d = run("update", registration=past)  # passed again: localize again
     assert d.done and d.relocalize and d.command is None and "passed the goal keyframe 3" \
         in d.reason
-    run = Run(Navigator([2, 3]))  # no map: nothing to relocalize on; searching instead
+    run = Run(Navigator([2, 3]))  # no map: driven back to all the same
     run("update")
-    assert run("update", registration=past).command == "left"
+    assert names(run("update", registration=past)) == ["manoeuvre"]
+
+
+def test_a_goal_beside_the_robot_is_driven_to_not_turned_towards() -> None:
+    # Measured (random suite, apartment task 28): 0.19 m beside the goal the policy turned
+    # left 70 deg, the view turned away with it and the similarity failed.
+    beside = seen((-0.05, 0.19, 0.0))
+    run = Run(Navigator([0, 1]))
+    run("update")
+    d = run("left", registration=beside)
+    (name, detail), = d.events
+    assert name == "manoeuvre" and detail["why"] == "beside"
+    assert run("forward", registration=seen((0.2, 0.0, 0.0))).events == []  # once
+    run = Run(Navigator([0, 1]))
+    run("update")
+    d = run("forward", registration=beside)  # a forward there gains nothing: a finish
+    assert d.command == "finish"
 
 
 def test_a_finish_on_a_weak_registration_is_a_failed_registration() -> None:

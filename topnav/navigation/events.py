@@ -11,6 +11,17 @@ def _nodes(path: Any) -> str:
     return f"{len(path)} nodes to {path[-1]}" if path else "no path"
 
 
+def _commands(commands: list[str]) -> str:
+    """``["left", "left", "forward", "forward 0.10"]`` -> ``left x2, forward, forward 0.10``."""
+    runs: list[list[Any]] = []
+    for c in commands:
+        if runs and runs[-1][0] == c:
+            runs[-1][1] += 1
+        else:
+            runs.append([c, 1])
+    return ", ".join(c if n == 1 else f"{c} x{n}" for c, n in runs) or "none"
+
+
 def event_text(ev: dict[str, Any]) -> str:
     """What one event says, without its step: ``low similarity 0.74 at node 77 ->
     continue``. An event whose detail lacks what its kind carries (another planner's, or a
@@ -50,6 +61,11 @@ def _text(what: str, d: dict[str, Any]) -> str:
     if what == "unreachable":
         return (f"localized at node {d['keyframe']} (cost {d['cost']:.1f}); the goal node "
                 f"{d['goal']} cannot be reached from it")
+    if what == "manoeuvre":
+        why = {"turned": "turned {heading_deg:.0f} deg from the robot",
+               "passed": "passed, behind the robot", "beside": "beside the robot"}[d["why"]]
+        return (f"manoeuvre onto node {d['keyframe']} ({why.format(**d)}, "
+                f"{d['distance_m']:.2f} m away): {_commands(d['commands'])}")
     if what == "replanned":
         return f"replanned from node {d['from']}: {_nodes(d.get('path'))}"
     if what == "relocalizing":

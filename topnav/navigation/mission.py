@@ -42,7 +42,8 @@ goal's, else once a full turn of looking around has shown no keyframe with a pat
 kidnapped robot's first view may look like another route's); a relocalization in that case
 turns on instead, as the edges it removed may be what cut the goal off. A goal the robot has passed
 (:func:`topnav.navigation.navigator.passed_goal`) is not a localization. The robot never
-moves forward without a registration to follow.
+moves forward without a registration to follow, except in a manoeuvre (the navigator's
+module text), which drives on the one it was planned from.
 """
 
 from __future__ import annotations

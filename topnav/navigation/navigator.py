@@ -69,8 +69,21 @@ finishes instead (rule 1 still holds a shortened forward where the way is blocke
 registration under ``finish_min_inliers``, which cannot finish, it is a failed registration
 (rule 3), never a forward of 0 m.
 
-With a map, a strong registration that puts the robot past the goal keyframe
-(:func:`passed_goal`) stops for localizing again: the MLP says ``update`` there (a keyframe
+**Manoeuvres** (beyond the paper): a keyframe whose registered heading is turned more than
+``MANOEUVRE_MIN_ANGLE_DEG`` from the robot's, over a step away, leaves the camera's view while
+the robot drives to it: the policy turns to face it, registration fails and the similarity
+drops, and the edge is removed though it is true. The navigator drives such a keyframe by a
+manoeuvre planned on one registration (:func:`manoeuvre`: turn to face it, drive straight to
+it, turn to its heading; whole steps, the last forward shortened; event ``manoeuvre``): the
+commands go out one a frame whatever the frames show, except that a forward whose way is
+blocked ends it and that frame goes through the rules (rule 1 holds it). The goal keyframe
+gets one too when a strong registration puts it behind the robot (:func:`passed_goal`) or,
+within ``finish_radius_m``, beside it while the policy turns. One manoeuvre per active
+keyframe; then the rules again. It drives at most ``MANOEUVRE_MAX_M``, the one place where the
+robot moves forward on a registration older than the frame.
+
+With a map, a strong registration that puts the robot past the goal keyframe once its
+manoeuvre is spent stops for localizing again: the MLP says ``update`` there (a keyframe
 passed), which cannot finish, and searching for it drove robots further away (measured: 0.47
 m past the goal, then 1.4 m). The mission then never localizes onto a goal it has passed.
 
@@ -138,6 +151,17 @@ RESTORED_EDGE_COST = 3.0
 MAX_SIDESTEPS = 2
 
 
+# A keyframe turned further than this from the robot (its registered yaw) goes out of view
+# while the robot drives to it, and so does one this far beside or behind at the goal: it is
+# driven to by a manoeuvre (:func:`manoeuvre`). Measured on the room's chosen map (random
+# suite, tasks 5 and 9): edges 26 -> 5 (1.2 m, turned 84 deg) and 9 -> 16 (2.6 m, 136 deg)
+# joined its left route to the others, and following their views failed every time.
+MANOEUVRE_MIN_ANGLE_DEG = 45.0
+# A manoeuvre drives on one registration, with nothing to correct it until it ends: no
+# further than this (m).
+MANOEUVRE_MAX_M = 3.0
+
+
 def last_step(pose: Any, d_step_m: float = D_STEP_M) -> tuple[float, float]:
     """The forward move (m, at most one step) that brings the robot nearest the keyframe of
     ``pose`` (T_key_obs) in the ground plane (camera x and z), and how much nearer it brings
@@ -154,6 +178,37 @@ def passed_goal(pose: Any, finish_radius_m: float = FINISH_RADIUS_M) -> bool:
     robot that only drives forward cannot come back to it while keeping its view."""
     t = np.asarray(pose.t, dtype=np.float64)
     return bool(t[2] > 0 and float(np.linalg.norm(t)) > finish_radius_m)
+
+
+def bearings_deg(pose: Any) -> tuple[float, float, float]:
+    """Where the keyframe of ``pose`` (T_key_obs) lies seen from the robot, in the ground
+    plane: its distance (m), its bearing and its camera's heading (deg, > 0 to the right)."""
+    R = np.asarray(pose.R, dtype=np.float64)
+    offset = geometry.keyframe_offset(R, pose.t)
+    view = R.T @ np.array([0.0, 0.0, 1.0])  # the keyframe camera's axis in the robot's frame
+    return (math.hypot(offset[0], offset[2]), math.degrees(math.atan2(offset[0], offset[2])),
+            math.degrees(math.atan2(view[0], view[2])))
+
+
+def manoeuvre(pose: Any, theta_step_deg: float = THETA_STEP_DEG,
+              d_step_m: float = D_STEP_M) -> list[tuple[str, float | None]]:
+    """The commands that take the robot onto the keyframe of ``pose`` (T_key_obs) without
+    its view: turn to face the keyframe, drive straight to it, turn to its heading; each as
+    (command, distance_m), distance_m None for a whole step (a turn, a full forward)."""
+    far, bearing, heading = bearings_deg(pose)
+    first = round(bearing / theta_step_deg)
+    # Driven along the heading the whole turns give: the projection of the way on it.
+    ahead = far * math.cos(math.radians(bearing - first * theta_step_deg))
+    last = round(math.remainder(heading - first * theta_step_deg, 360.0) / theta_step_deg)
+    steps, rest = divmod(ahead, d_step_m)
+
+    def turns(n: int) -> list[tuple[str, float | None]]:
+        return [("right" if n > 0 else "left", None)] * abs(n)
+
+    forwards: list[tuple[str, float | None]] = [("forward", None)] * int(steps)
+    if rest > MIN_STEP_GAIN_M:
+        forwards.append(("forward", float(rest)))
+    return [*turns(first), *forwards, *turns(last)]
 
 
 def eps_nav_for(embedder: str) -> float:
@@ -281,6 +336,8 @@ class Navigator:
         self._last_command: str | None = None
         self._sidesteps = 0  # turns away from an obstacle on the way to the active keyframe
         self._sidestepped = False  # the last command was one
+        self._manoeuvre: list[tuple[str, float | None]] = []  # the commands left to drive
+        self._manoeuvred = False  # one manoeuvre per active keyframe
 
     # ------------------------------------------------------------------ state
 
@@ -342,6 +399,13 @@ class Navigator:
             return self.stop(f"keyframe {self.active_keyframe} not reached in "
                              f"{self.max_steps_per_keyframe} frames", inp.seq,
                              relocalize=self.graph is not None)
+        if self._manoeuvre:
+            if not (self._manoeuvre[0][0] == "forward" and (inp.obstacle or inp.bumped)):
+                command, distance_m = self._manoeuvre.pop(0)
+                self._last_command, self._sidestepped = None, False
+                return Decision(inp.seq, command, self.active_keyframe, False, "", [],
+                                distance_m=distance_m)
+            self._manoeuvre.clear()  # the way is blocked: this frame goes through the rules
         reg = inp.registration
         reg_ok = reg is not None and bool(reg.ok)
         proposal = inp.action if reg_ok else None
@@ -427,6 +491,10 @@ class Navigator:
         self._failures = 0
         self._search = None
         self._hint = self._search_turn(reg)
+        far, _, heading = bearings_deg(reg)
+        if (D_STEP_M < far <= MANOEUVRE_MAX_M and abs(heading) > MANOEUVRE_MIN_ANGLE_DEG
+                and not self._manoeuvred):
+            return self._start_manoeuvre(reg, inp.seq, "turned", events)
 
         # 4. the policy's proposal.
         if proposal is None:
@@ -474,6 +542,15 @@ class Navigator:
             self._reason = (f"reached the last keyframe {self.goal}: {far:.2f} m away "
                             f"(within {within[0]} {within[1]:g})")
             return Decision(seq, "finish", self.active_keyframe, True, self._reason, [])
+        _, bearing, _ = bearings_deg(reg)
+        if not self._manoeuvred and far <= MANOEUVRE_MAX_M and (
+                passed_goal(reg, self.finish_radius_m)
+                or (within and proposal in TURNS and abs(bearing) > MANOEUVRE_MIN_ANGLE_DEG)):
+            # Behind the robot, or beside it within reach: turning to line up with it turns
+            # the view away (measured: 0.19 m beside the goal, the policy turned 70 deg until
+            # the similarity failed).
+            return self._start_manoeuvre(reg, seq, "passed" if passed_goal(
+                reg, self.finish_radius_m) else "beside", [])
         if self.graph is not None and passed_goal(reg, self.finish_radius_m):
             return self.stop(f"passed the goal keyframe {self.goal}: {reg.t[2]:.2f} m in "
                              "front of it; localize again", seq, relocalize=True)
@@ -492,9 +569,29 @@ class Navigator:
         return Decision(seq, command, self.active_keyframe, False, "", events,
                         distance_m=distance_m)
 
+    def _start_manoeuvre(self, reg: Any, seq: int, why: str, events: list[Event]) -> Decision:
+        """Drive onto the active keyframe by :func:`manoeuvre` (event ``manoeuvre``): its first
+        command now, the rest on the next frames, whatever they show unless the way ahead of
+        a forward is blocked."""
+        self._manoeuvred = True
+        self._lost = 0  # the view on the way is not the keyframe's: counted again after it
+        far, bearing, heading = bearings_deg(reg)
+        self._manoeuvre = manoeuvre(reg)
+        events = [*events, ("manoeuvre", {
+            "keyframe": self.active_keyframe, "why": why, "distance_m": round(far, 3),
+            "bearing_deg": round(bearing, 1), "heading_deg": round(heading, 1),
+            "commands": [c if d is None else f"{c} {d:.2f}" for c, d in self._manoeuvre]})]
+        if not self._manoeuvre:
+            return self._decide(seq, NO_MOTION, events)
+        command, distance_m = self._manoeuvre.pop(0)
+        self._last_command, self._sidestepped = None, False
+        return Decision(seq, command, self.active_keyframe, False, "", events,
+                        distance_m=distance_m)
+
     def _advance(self) -> None:
         self._index += 1
         self._since_keyframe = 0
+        self._manoeuvred = False
         self._sidesteps = 0
         self._hint = None  # the last registration was against the previous keyframe
         self._lost = 0
@@ -553,6 +650,7 @@ class Navigator:
                              f"edge {u} -> {v} is removed", seq, events, relocalize=True)
         self._path, self._index = new, 1
         self._since_keyframe = 0
+        self._manoeuvred = False
         self._sidesteps = 0
         self._hint, self._search = None, None
         self._failures = self._blocked = self._lost = 0

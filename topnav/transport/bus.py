@@ -364,14 +364,15 @@ SCHEMAS: dict[str, Schema] = {
                 "started", "localized", "keyframe", "replanned", "edge_removed",
                 "recovery", "guide", "stopped", "finished", "relocalizing", "relocalize",
                 "stale", "resumed", "sensor_fault", "unreachable", "edge_restored",
-                "waiting", "goal_rejected",
+                "waiting", "goal_rejected", "manoeuvre",
             )),  # guide: where the active keyframe is, for a human labelling a retrace;
             # relocalizing: a search turn while no keyframe is frontal; relocalize: A4 again
             # after the navigator gave up on the map; stale: an input missed its deadline
             # (no motion until it comes: resumed); sensor_fault: a frame not to drive on;
             # unreachable: the start is localized and no path leads to the goal (a stop
             # follows); edge_restored: an edge removed because a view differed is back;
-            # waiting: a planner serving goals waits for one; goal_rejected: not the map's
+            # waiting: a planner serving goals waits for one; goal_rejected: not the map's;
+            # manoeuvre: the commands that drive onto a keyframe out of view
             "detail": Field(dict),
         }),
         Schema("topnav.Goal", GOAL_KEY, {
