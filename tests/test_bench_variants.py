@@ -161,13 +161,14 @@ BAD_ARGS = {
     "--only unknown": (["--only", "9"], "--only"),
     "--only past the random tasks": (["--suite", "random", "--tasks", "4", "--only", "4"],
                                      "--only"),
-    "--only on variants": (["--suite", "variants", "--only", "1"], "--only"),
+    "--only past the variants tasks": (["--suite", "variants", "--only", "10"], "--only"),
 }
 
 
 def test_only_takes_each_suite_s_own_task_numbers() -> None:
     assert nav.parse_args(["--suite", "random", "--only", "5,33"]).only == [5, 33]
     assert nav.parse_args(["--only", "8"]).only == [8]
+    assert nav.parse_args(["--suite", "variants", "--only", "9"]).only == [9]
 
 
 @pytest.mark.parametrize("case", list(BAD_ARGS))

@@ -74,7 +74,8 @@ CROSS_ROUTE, KIDNAPPED = "cross-route", "kidnapped"
 
 # Options that only some suites take: dest -> those suites.
 SUITE_OPTIONS = {
-    "only": ("paper", "random"), "seed": ("paper", "random"), "thresholds": ("paper", "random"),
+    "only": ("paper", "random", "variants"), "seed": ("paper", "random"),
+    "thresholds": ("paper", "random"),
     "tasks": ("random", "variants"), "task_seed": ("random",), "max_path": ("random", "variants"),
     "seeds": ("variants",), "scenes": ("variants",),
 }
@@ -381,7 +382,8 @@ def random_suite(flow: Any, out: Path, seed: int, count: int, task_seed: int,
 
 def variants_suite(flow: Any, out: Path, seeds: tuple[int, ...], scenes: tuple[str, ...],
                    count: int, max_path: int, progress: Progress, resume: bool = False,
-                   video: bool = False) -> dict[str, Any]:
+                   video: bool = False, only: list[int] | None = None) -> dict[str, Any]:
+    """``count`` tasks per seed and scene (with ``only``, those task numbers of each)."""
     from topnav.mapping.topomap import TopologicalMap
     from topnav.scenarios import (
         CHOSEN,
@@ -394,7 +396,8 @@ def variants_suite(flow: Any, out: Path, seeds: tuple[int, ...], scenes: tuple[s
     )
     from topnav.sim.textures import rng_for
 
-    total = len(seeds) * len(scenes) * count
+    numbers = [k for k in range(count) if not only or k in only]
+    total = len(seeds) * len(scenes) * len(numbers)
     maps, rows = [], []
     bar = progress.bar("bench nav variants", total=total, unit="task", leave=True)
     for seed in seeds:
@@ -414,7 +417,7 @@ def variants_suite(flow: Any, out: Path, seeds: tuple[int, ...], scenes: tuple[s
             topo = TopologicalMap.load(summary["map"])
             maps[-1]["edges_between_memories"] = look_alike_edges(topo)
             joins = ground_truth_joins(topo)
-            for k in range(count):
+            for k in numbers:
                 rng = rng_for(seed, scene, "bench nav variants", k)
                 kind = CROSS_ROUTE if k % 2 == 0 else KIDNAPPED
                 if kind == CROSS_ROUTE:
@@ -523,7 +526,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--only", type=parse_task_numbers, default=None,
                         help="paper suite: comma-separated task numbers (1-8); random suite: "
                              "those of its tasks (0 to --tasks - 1), each drawn as in a full "
-                             "run")
+                             "run; variants suite: those of each seed and scene")
     parser.add_argument("--tasks", type=int, default=None,
                         help="random suite: how many tasks (default 40); variants suite: how "
                              f"many per seed and scene (default {TASKS_PER_VARIANT})")
@@ -603,7 +606,7 @@ def main(argv: list[str]) -> int:
                               args.video, args.only)
     else:
         report = variants_suite(flow, args.out, args.seeds, args.scenes, args.tasks,
-                                args.max_path, progress, args.resume, args.video)
+                                args.max_path, progress, args.resume, args.video, args.only)
     report = with_machine(report)
     if args.json:
         print(json.dumps(report))
