@@ -401,10 +401,7 @@ class Navigator:
                              relocalize=self.graph is not None)
         if self._manoeuvre:
             if not (self._manoeuvre[0][0] == "forward" and (inp.obstacle or inp.bumped)):
-                command, distance_m = self._manoeuvre.pop(0)
-                self._last_command, self._sidestepped = None, False
-                return Decision(inp.seq, command, self.active_keyframe, False, "", [],
-                                distance_m=distance_m)
+                return self._manoeuvre_step(inp.seq, [])
             self._manoeuvre.clear()  # the way is blocked: this frame goes through the rules
         reg = inp.registration
         reg_ok = reg is not None and bool(reg.ok)
@@ -543,15 +540,15 @@ class Navigator:
                             f"(within {within[0]} {within[1]:g})")
             return Decision(seq, "finish", self.active_keyframe, True, self._reason, [])
         _, bearing, _ = bearings_deg(reg)
+        passed = passed_goal(reg, self.finish_radius_m)
         if not self._manoeuvred and far <= MANOEUVRE_MAX_M and (
-                passed_goal(reg, self.finish_radius_m)
+                passed
                 or (within and proposal in TURNS and abs(bearing) > MANOEUVRE_MIN_ANGLE_DEG)):
             # Behind the robot, or beside it within reach: turning to line up with it turns
             # the view away (measured: 0.19 m beside the goal, the policy turned 70 deg until
             # the similarity failed).
-            return self._start_manoeuvre(reg, seq, "passed" if passed_goal(
-                reg, self.finish_radius_m) else "beside", [])
-        if self.graph is not None and passed_goal(reg, self.finish_radius_m):
+            return self._start_manoeuvre(reg, seq, "passed" if passed else "beside", [])
+        if self.graph is not None and passed:
             return self.stop(f"passed the goal keyframe {self.goal}: {reg.t[2]:.2f} m in "
                              "front of it; localize again", seq, relocalize=True)
         if proposal in ("update", "finish") and far > self.finish_radius_m:
@@ -583,6 +580,10 @@ class Navigator:
             "commands": [c if d is None else f"{c} {d:.2f}" for c, d in self._manoeuvre]})]
         if not self._manoeuvre:
             return self._decide(seq, NO_MOTION, events)
+        return self._manoeuvre_step(seq, events)
+
+    def _manoeuvre_step(self, seq: int, events: list[Event]) -> Decision:
+        """The manoeuvre's next command (no turn of it counts for the oscillation rule)."""
         command, distance_m = self._manoeuvre.pop(0)
         self._last_command, self._sidestepped = None, False
         return Decision(seq, command, self.active_keyframe, False, "", events,
