@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import demo_copy
 
 from topnav.mapping.topomap import TopologicalMap
 from topnav.params import D_STEP_M, NEAR_MIN_TURN_DEG
@@ -48,6 +49,28 @@ def test_the_demo_recording_and_map_name_the_backend_that_made_them(demo) -> Non
     assert used == {FAST_BACKEND}
     topo = TopologicalMap.load(demo["out"] / DEMO_MAP.scene / f"map-{DEMO_MAP.scene}")
     assert topo.graph.graph["feature_backend"] == FAST_BACKEND
+
+
+def test_a_taught_scene_keeps_its_map_for_its_backend_and_rebuilds_it_for_another(
+        demo, tmp_path: Path, monkeypatch) -> None:
+    from topnav.scenarios import teach_scene
+    from topnav.transport.dataflow import load_dataflow
+
+    demo_copy(demo, tmp_path)
+    built = []
+
+    def build_map(recordings, map_dir, **kwargs):
+        built.append(kwargs["backend"])
+        return {"map": str(map_dir)}
+
+    monkeypatch.setattr("topnav.tasks.build_map", build_map)
+    flow = load_dataflow(ROOT / "dataflow.yaml")
+    kept = teach_scene(with_overrides(flow, {"registration.backend": FAST_BACKEND}), DEMO_MAP,
+                       tmp_path / DEMO_MAP.scene)
+    assert built == [] and kept["map"] == str(tmp_path / DEMO_MAP.scene / "map-room")
+    teach_scene(with_overrides(flow, {"registration.backend": "sift"}), DEMO_MAP,
+                tmp_path / DEMO_MAP.scene)
+    assert built == ["sift"]  # a map of XFeat's features is not one for SIFT's registration
 
 
 def test_an_obstacle_on_the_path_is_recovered_from(demo) -> None:

@@ -131,7 +131,7 @@ def teach_scene(flow: Dataflow, spec: SceneMap, out: Path, seed: int = 0,
     what a previous call left there); returns the map's summary plus teach frames.
     ``robot``: what the scripted expert drives (:data:`topnav.tasks.ROBOTS`)."""
     from topnav.mapping.topomap import MapFileError, TopologicalMap
-    from topnav.tasks import build_map, teach
+    from topnav.tasks import build_map, registration_backend, teach
 
     out.mkdir(parents=True, exist_ok=True)
     recordings, frames = [], 0
@@ -148,6 +148,7 @@ def teach_scene(flow: Dataflow, spec: SceneMap, out: Path, seed: int = 0,
             frames += sum(1 for _ in recorded_frames(rec))
         recordings.append(rec)
     map_dir = out / f"map-{spec.scene}{'' if spec.eps_visual is not None else '-chosen'}"
+    backend = registration_backend(flow)
     try:
         topo = TopologicalMap.load(map_dir)
         summary = topo.summary()
@@ -165,16 +166,16 @@ def teach_scene(flow: Dataflow, spec: SceneMap, out: Path, seed: int = 0,
             and (summary["shape"]["joined"] or choice["eps_visual"] <= EPS_VISUAL_RANGE[0])))
         built = {**summary["thresholds"], **({"eps_visual": None} if as_joined else {})}
         if (built != wanted or len(summary["memories"]) != len(spec.routes)
+                or topo.graph.graph.get("feature_backend") != backend
                 or topo.graph.graph.get("eps_select") != spec.eps_select
                 or topo.graph.graph.get("max_gap") != MAX_KEYFRAME_GAP
                 or topo.graph.graph.get("near_min_turn_deg") != NEAR_MIN_TURN_DEG):
-            raise MapFileError(f"{map_dir} was built with other thresholds or routes")
+            raise MapFileError(f"{map_dir} was built with other thresholds, routes or "
+                               "feature backend")
     except MapFileError:
-        backend = flow.operators["registration"].params.get("backend")
         summary = build_map(recordings, map_dir, eps_select=spec.eps_select,
                             eps_visual=spec.eps_visual, eps_z=spec.eps_z,
-                            eps_lateral=spec.eps_lateral,
-                            **({"backend": backend} if backend else {}), progress=progress)
+                            eps_lateral=spec.eps_lateral, backend=backend, progress=progress)
     summary["teach_frames"] = frames
     return summary
 

@@ -358,6 +358,13 @@ def registration_text(flow: Dataflow) -> str:
     return describe_backend(p["backend"], p["runtime"], p["precision"], p["device"])
 
 
+def registration_backend(flow: Dataflow) -> str:
+    """The feature backend the flow's registration runs, ``auto`` resolved on this machine:
+    the one a map for it must be built with."""
+    p = operator_params("registration", flow.operators["registration"].params)
+    return resolve_backend(p["backend"], p["device"])
+
+
 # What a run drives (see robot_source): the pybullet camera, a ROS 2 robot, the ROS 2 sim robot.
 ROBOTS = ("sim", "ros2", "ros2-sim")
 
@@ -743,8 +750,7 @@ def teach_and_repeat(flow: Dataflow, scene: str, route: str, out: Path, seed: in
     """
     from topnav.viewers.plots import plot_run
 
-    backend = resolve_backend(flow.operators["registration"].params.get("backend",
-                                                                        DEFAULT_BACKEND))
+    backend = registration_backend(flow)
     name = f"{scene}-{route}"
     progress(f"teach {name}: the scripted expert drives, the recorder records")
     taught = teach(flow, scene, route, out / f"teach-{name}.mcap", seed=seed, progress=progress)

@@ -138,10 +138,13 @@ def run_suite_task(flow: Any, task: Any, spec: Any, seed: int, out: Path, stem: 
                    teach_robot: str = "sim") -> dict[str, Any]:
     """One task of a suite (:func:`topnav.scenarios.run_task` on ``spec``, files
     ``out/STEM.*``), its row written to ``row_file``. With ``resume``, the row already there
-    when it is of the same task (every item of ``identity`` equal; the row holds them)."""
+    when it is of the same task (every item of ``identity`` equal, and the flow's feature
+    backend; the row holds them)."""
     from topnav.files import atomic_write_bytes
     from topnav.scenarios import run_task
+    from topnav.tasks import registration_backend
 
+    identity = {**identity, "feature_backend": registration_backend(flow)}
     if resume and row_file.is_file():
         try:
             kept = json.loads(row_file.read_text())
