@@ -105,13 +105,13 @@ def test_a_keyframe_down_a_look_alike_corridor_is_not_the_frame_itself() -> None
     assert np.linalg.norm(pose.t - T[:3, 3]) < 0.1, (pose.t, T[:3, 3])
 
 
-def test_openvino_and_onnx_agree_with_torch_fp32(backends, frames) -> None:
+def test_openvino_and_onnx_agree_with_torch_fp32(frames) -> None:
     want = B.make_backend("xfeat", {"runtime": "torch", "precision": "fp32"})
     assert want.runtime == "torch" and want.precision == "fp32"
     fw = want.extract(frames["key"][0])
     for runtime in ("openvino", "onnx"):
-        backend = backends["xfeat"] if runtime == "openvino" else B.make_backend(
-            "xfeat", {"runtime": runtime, "precision": "fp32"})
+        # fp32 named: "auto" is bf16 on a CPU that has it natively.
+        backend = B.make_backend("xfeat", {"runtime": runtime, "precision": "fp32"})
         assert backend.runtime == runtime and backend.precision == "fp32"
         fg = backend.extract(frames["key"][0])
         # The maps differ by float rounding: a keypoint at the threshold or at the top-k
