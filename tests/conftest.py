@@ -15,10 +15,15 @@ import pytest
 
 from topnav.perception.backends import FAST_BACKEND
 from topnav.transport.bus import free_loopback_endpoint, open_session
-from topnav.transport.dataflow import with_overrides
+from topnav.transport.dataflow import load_dataflow, with_overrides
 from topnav.transport.runtime import RUN_ENV, wait_alive
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def project_flow(overrides: dict[str, Any] | None = None) -> Any:
+    """The project's own dataflow.yaml, with ``overrides`` (``op.key``: value) applied."""
+    return with_overrides(load_dataflow(ROOT / "dataflow.yaml"), overrides or {})
 
 
 def cam_world(x: float, y: float, yaw: float):
@@ -128,7 +133,6 @@ def demo(tmp_path_factory) -> dict:
     import fcntl
 
     from topnav.scenarios import DEMO_TASK, run_task
-    from topnav.transport.dataflow import load_dataflow
 
     shared = os.environ.get("PYTEST_XDIST_WORKER") is not None
     root = tmp_path_factory.getbasetemp()
@@ -140,7 +144,7 @@ def demo(tmp_path_factory) -> dict:
             return {"out": out, "row": json.loads(done.read_text())}
         # The fastest backend that passes the demo: these tests are about the graph, not a
         # backend.
-        flow = with_overrides(load_dataflow(ROOT / "dataflow.yaml"), {
+        flow = project_flow({
             "zenoh.endpoint": free_endpoint(),
             "policy.model": str(ROOT / "models" / "navigator.npz"),
             "registration.backend": FAST_BACKEND,

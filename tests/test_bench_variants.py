@@ -13,6 +13,7 @@ from types import SimpleNamespace
 import networkx as nx
 import numpy as np
 import pytest
+from conftest import project_flow
 
 from topnav.bench import nav
 from topnav.scenarios import CHOSEN, SCENE_MAPS, TUNED, Task, keyframe_of, node_of
@@ -115,17 +116,6 @@ def test_a_kidnapped_draw_is_near_its_node_and_deterministic(topo) -> None:
     assert again[1] == draws[0][1]
 
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def flow_with(backend: str):
-    """The project's dataflow file with its registration on ``backend``."""
-    from topnav.transport.dataflow import load_dataflow, with_overrides
-
-    return with_overrides(load_dataflow(ROOT / "dataflow.yaml"),
-                          {"registration.backend": backend})
-
-
 def test_resume_keeps_the_same_task_and_runs_another(tmp_path: Path, monkeypatch) -> None:
     ran = []
 
@@ -141,7 +131,7 @@ def test_resume_keeps_the_same_task_and_runs_another(tmp_path: Path, monkeypatch
     task = Task(0, "room", "t", (1.0, 1.0, 0.0), ("west", 7))
     row_file = tmp_path / "variants-0-room-seed1-chosen.json"
     rest = (task, SCENE_MAPS["room"], 1, tmp_path, "variants-0-room-seed1-chosen", row_file)
-    args = (flow_with("xfeat+lighterglue"), *rest)
+    args = (project_flow({"registration.backend": "xfeat+lighterglue"}), *rest)
     row = nav.run_suite_task(*args, identity, nav.Progress(quiet=True), resume=True)
     assert ran == ["variants-0-room-seed1-chosen"] and "detail" not in row
     assert json.loads(row_file.read_text()) == row and row["goal"] == 7
@@ -150,8 +140,8 @@ def test_resume_keeps_the_same_task_and_runs_another(tmp_path: Path, monkeypatch
     assert len(ran) == 1  # kept
     nav.run_suite_task(*args, {**identity, "goal": 8}, nav.Progress(quiet=True), resume=True)
     assert len(ran) == 2  # another goal: run again
-    nav.run_suite_task(flow_with("sift"), *rest, {**identity, "goal": 8},
-                       nav.Progress(quiet=True), resume=True)
+    nav.run_suite_task(project_flow({"registration.backend": "sift"}), *rest,
+                       {**identity, "goal": 8}, nav.Progress(quiet=True), resume=True)
     assert len(ran) == 3  # the same task on another feature backend: run again
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import demo_copy
+from conftest import demo_copy, project_flow
 
 from topnav.mapping.topomap import TopologicalMap
 from topnav.params import D_STEP_M, NEAR_MIN_TURN_DEG
@@ -54,7 +54,6 @@ def test_the_demo_recording_and_map_name_the_backend_that_made_them(demo) -> Non
 def test_a_taught_scene_keeps_its_map_for_its_backend_and_rebuilds_it_for_another(
         demo, tmp_path: Path, monkeypatch) -> None:
     from topnav.scenarios import teach_scene
-    from topnav.transport.dataflow import load_dataflow
 
     demo_copy(demo, tmp_path)
     built = []
@@ -64,11 +63,10 @@ def test_a_taught_scene_keeps_its_map_for_its_backend_and_rebuilds_it_for_anothe
         return {"map": str(map_dir)}
 
     monkeypatch.setattr("topnav.tasks.build_map", build_map)
-    flow = load_dataflow(ROOT / "dataflow.yaml")
-    kept = teach_scene(with_overrides(flow, {"registration.backend": FAST_BACKEND}), DEMO_MAP,
+    kept = teach_scene(project_flow({"registration.backend": FAST_BACKEND}), DEMO_MAP,
                        tmp_path / DEMO_MAP.scene)
     assert built == [] and kept["map"] == str(tmp_path / DEMO_MAP.scene / "map-room")
-    teach_scene(with_overrides(flow, {"registration.backend": "sift"}), DEMO_MAP,
+    teach_scene(project_flow({"registration.backend": "sift"}), DEMO_MAP,
                 tmp_path / DEMO_MAP.scene)
     assert built == ["sift"]  # a map of XFeat's features is not one for SIFT's registration
 
