@@ -51,10 +51,11 @@ def test_a_twist_teleop_drive_is_recorded_at_steps_of_odometry(ros_domain, tmp_p
             # 0.6 m ahead, a pause, then 1 rad to the left: 2 steps forward, 5 turn steps.
             # Slowly, as one teaches: a frame is taken up to a camera period (10 Hz) after
             # odometry crossed the step, and the robot moves on meanwhile (at 0.5 rad/s the
-            # turn frames came 11-16 deg apart; at 0.2 m/s on a loaded machine the forward
-            # ones 0.30 m).
+            # turn frames came 11-16 deg apart; at 0.2 rad/s one frame of five came 14.9 deg
+            # after the one before, a frame 0.4 s late; at 0.2 m/s on a loaded machine the
+            # forward ones 0.30 m).
             for linear, angular, seconds in ((0.1, 0.0, 6.0), (0.0, 0.0, 1.0),
-                                             (0.0, 0.2, 5.0), (0.0, 0.0, 1.5)):
+                                             (0.0, 0.1, 10.0), (0.0, 0.0, 1.5)):
                 until = time.monotonic() + seconds
                 while time.monotonic() < until:
                     msg = Twist()
