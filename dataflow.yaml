@@ -45,8 +45,8 @@ operators:
     params: {model: efficientnet-lite0}
   registration:
     machine: local
-    params: {backend: auto, mode: robust}   # auto: per CPU class (xfeat+lighterglue without
-                                            # native bf16, disk+lightglue with it or a GPU)
+    params: {backend: auto, mode: robust}   # auto: xfeat+lighterglue on a CPU,
+                                            # disk+lightglue on a GPU
   policy:
     machine: local
     params: {model: models/navigator.npz}

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from topnav.perception.cpu import machine, native_bf16
+from topnav.perception.cpu import machine
 
 AMX = """processor\t: 0
 vendor_id\t: GenuineIntel
@@ -25,7 +25,6 @@ def test_isa_and_model_from_cpuinfo(tmp_path: Path) -> None:
     assert amx["isa"] == ["avx2", "fma", "avx512f", "avx512_vnni", "avx512_bf16", "amx_tile",
                           "amx_bf16", "amx_int8"]
     assert (epyc["cpu"], epyc["isa"]) == ("AMD EPYC", ["avx2", "fma"])
-    assert native_bf16(amx["isa"]) and not native_bf16(epyc["isa"])
     assert amx["cores"] >= 1
 
 

@@ -274,14 +274,12 @@ def test_backend_settings_leave_defaults_and_refuse_what_opencv_lacks() -> None:
         B.backend_settings("disk+lightglue", depth_confidence=-0.5)
 
 
-def test_auto_is_the_backend_the_cpu_runs_fastest() -> None:
-    """``auto``: per CPU class and device (README, "Perception speed": DISK + LightGlue
-    everywhere today, XFeat + LighterGlue lost repeat routes); resolved wherever a backend is
-    named."""
-    assert B.choose_backend(isa=["avx2", "fma"]) == B.AVX2_BACKEND
-    assert B.choose_backend(isa=["avx2", "avx512f", "avx512_bf16"]) == "disk+lightglue"
-    assert B.choose_backend(isa=["avx2", "amx_tile", "amx_bf16"]) == "disk+lightglue"
-    assert B.choose_backend("cuda", isa=["avx2"]) == "disk+lightglue"
+def test_auto_is_xfeat_on_a_cpu_and_disk_on_a_gpu() -> None:
+    """``auto``: XFeat + LighterGlue on every CPU, DISK + LightGlue on a GPU (README,
+    "Perception speed"); resolved wherever a backend is named."""
+    assert B.choose_backend("cpu") == "xfeat+lighterglue" == B.CPU_BACKEND
+    assert B.choose_backend("cuda") == "disk+lightglue" == B.GPU_BACKEND
+    assert B.choose_backend("cuda:1") == B.GPU_BACKEND
     here = B.choose_backend()
     assert B.resolve_backend("auto") == here and B.resolve_backend("sift") == "sift"
     assert B.make_backend("auto", {"max_keypoints": 128}).name == here

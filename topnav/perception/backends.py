@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from topnav.perception.cpu import machine, native_bf16
+from topnav.perception.cpu import machine
 from topnav.perception.features import FeatureBackend, OpenCVBackend
 
 BACKENDS: tuple[str, ...] = ("orb", "sift", "akaze", "brisk", "disk+lightglue",
@@ -23,19 +23,17 @@ XFEAT: tuple[str, ...] = ("xfeat+lighterglue", "xfeat")
 # Registration's default: the learned backend that fits this machine (choose_backend).
 AUTO = "auto"
 DEFAULT_BACKEND = AUTO
-# Where the CPU computes bf16 natively (AMX, AVX512-BF16) or on a GPU: the paper's matcher
-# (LightGlue, section 5.1) on DISK keypoints, 124 ms a step on an AMX CPU. ALIKED was a
+# On every CPU, XFeat + LighterGlue, its network fed the image upsampled twice: it keeps 7 of
+# 7 repeat routes, is within 0.01 m and 0.2 deg of DISK's registration, and steps faster
+# than DISK + LightGlue on both CPUs measured, 2.8x on a 2-core AVX2 EPYC (fp32) and 1.2x on
+# a 2-core AVX512-BF16 EPYC (bf16); on maps with data-chosen thresholds the paper suite
+# passes with it on both, and not with DISK (README, "Perception speed", "Maps without
+# tuning"). At 256 x 256 it had lost 3 of the 7 routes.
+CPU_BACKEND = "xfeat+lighterglue"
+# On a GPU, the paper's matcher (LightGlue, section 5.1) on DISK keypoints. ALIKED was a
 # little more accurate on the registration bench and as fast, but lost two of the seven
 # repeat routes (README, "Perception speed").
-BF16_BACKEND = "disk+lightglue"
-# Elsewhere (AVX2 alone: most laptops and cloud CPUs) XFeat + LighterGlue, its network fed
-# the image upsampled twice: on a 2-core AVX2 EPYC it keeps 7 of 7 repeat routes and is
-# within 0.01 m and 0.2 deg of DISK's registration, several times faster (README,
-# "Perception speed"). At 256 x 256 it had lost 3 of the 7 routes.
-AVX2_BACKEND = "xfeat+lighterglue"
-# The fastest backend that passes the demo (its obstacle and relocalizations) on an AVX2
-# CPU: what end-to-end tests that are not about a backend run with.
-FAST_BACKEND = "xfeat+lighterglue"
+GPU_BACKEND = "disk+lightglue"
 
 # Default configuration of each backend; `make_backend(name, config)` overrides keys.
 DEFAULTS: dict[str, dict[str, Any]] = {
@@ -117,13 +115,9 @@ DEFAULTS["xfeat"] = {
 
 
 
-def choose_backend(device: str = "cpu", isa: list[str] | None = None) -> str:
-    """The backend ``auto`` means on ``device``: BF16_BACKEND on a GPU or a CPU whose ``isa``
-    (default: this one's, :func:`topnav.perception.cpu.machine`) has native bf16, else
-    AVX2_BACKEND."""
-    if not str(device).startswith("cpu"):
-        return BF16_BACKEND
-    return BF16_BACKEND if native_bf16(machine()["isa"] if isa is None else isa) else AVX2_BACKEND
+def choose_backend(device: str = "cpu") -> str:
+    """The backend ``auto`` means on ``device``: CPU_BACKEND on a CPU, GPU_BACKEND on a GPU."""
+    return CPU_BACKEND if str(device).startswith("cpu") else GPU_BACKEND
 
 
 def resolve_backend(name: str, device: str = "cpu") -> str:

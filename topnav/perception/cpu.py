@@ -29,7 +29,3 @@ def machine(cpuinfo: str | Path = "/proc/cpuinfo") -> dict[str, Any]:
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     return {"cpu": model, "cores": cores, "isa": [f for f in ISA_FLAGS if f in flags]}
 
-
-def native_bf16(isa: list[str]) -> bool:
-    """Whether a CPU with ``isa`` computes bfloat16 natively (AMX or AVX512-BF16)."""
-    return bool({"amx_bf16", "amx_tile", "avx512_bf16"} & set(isa))
