@@ -126,6 +126,14 @@ def test_map_info_prints_the_summary(demo) -> None:
     assert info["thresholds"]["eps_visual"] == DEMO_MAP.eps_visual
     text = topnav("map", "info", str(demo["out"] / "room" / "map-room")).stdout
     assert "nodes" in text and "{" not in text
+    edges = {(e["from"], e["to"]): e["edges"] for e in info["shape"]["edges_between_memories"]}
+    assert info["shape"]["keyframes_reached"]  # the demo's two routes are joined
+    for r in info["shape"]["keyframes_reached"]:
+        assert 0 < r["reached"] <= r["of"] == info["memories"][r["to"]]["last_node"] - \
+            info["memories"][r["to"]]["first_node"] + 1
+        n = edges.get((r["from"], r["to"]), 0)
+        assert (f"memory {r['from']} -> memory {r['to']}: {n} edge{'' if n == 1 else 's'}, "
+                f"reaching {r['reached']} of its {r['of']} keyframes") in text
 
 
 @pytest.mark.parametrize("args, words", [

@@ -494,10 +494,27 @@ def test_map_shape_reports_components_links_and_memories_that_cannot_reach_each_
                                                {"from": 1, "to": 0, "edges": 1}]
     assert shape["unreachable_memories"] == [[0, 2], [1, 2], [2, 0], [2, 1]]
     assert not shape["joined"]
+    # each of memories 0 and 1 enters the other early enough to reach all of it
+    assert shape["keyframes_reached"] == [{"from": 0, "to": 1, "reached": 3, "of": 3},
+                                          {"from": 1, "to": 0, "reached": 3, "of": 3}]
     G.add_edges_from([(7, 0), (2, 6)])
     joined = map_shape(G, spans)
     assert joined["joined"] and joined["unreachable_memories"] == []
     assert joined["components"] == 1
+
+
+def test_memories_can_be_joined_while_a_routes_first_keyframes_are_reached_from_it_only():
+    from topnav.mapping.topomap import map_shape
+
+    spans = [{"first_node": 0, "last_node": 3}, {"first_node": 4, "last_node": 7}]
+    G = nx.DiGraph()
+    G.add_nodes_from(range(8))
+    G.add_edges_from([(0, 1), (1, 2), (2, 3), (4, 5), (5, 6), (6, 7)])
+    G.add_edges_from([(1, 6), (7, 2)])  # each route enters the other at its third keyframe
+    shape = map_shape(G, spans)
+    assert shape["joined"]
+    assert shape["keyframes_reached"] == [{"from": 0, "to": 1, "reached": 2, "of": 4},
+                                          {"from": 1, "to": 0, "reached": 2, "of": 4}]
 
 
 def test_an_unreachable_goal_is_named_with_the_memories_or_the_components() -> None:

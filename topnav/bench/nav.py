@@ -416,7 +416,8 @@ def variants_suite(flow: Any, out: Path, seeds: tuple[int, ...], scenes: tuple[s
                          "eps_select": spec.eps_select,
                          "eps_visual": summary["thresholds"]["eps_visual"],
                          "eps_visual_choice": summary["eps_visual_choice"],
-                         "joined": summary["shape"]["joined"]})
+                         "joined": summary["shape"]["joined"],
+                         "keyframes_reached": summary["shape"]["keyframes_reached"]})
             topo = TopologicalMap.load(summary["map"])
             maps[-1]["edges_between_memories"] = look_alike_edges(topo)
             joins = ground_truth_joins(topo)

@@ -33,9 +33,20 @@ def format_info(info: dict[str, Any]) -> str:
     lines.append(f"components  {shape['components']} strongly connected (largest {largest} "
                  f"node{'' if largest == 1 else 's'}); {pieces} piece"
                  f"{'' if pieces == 1 else 's'} in all")
-    lines += [f"  memory {e['from']} -> memory {e['to']}: {e['edges']} edges"
-              for e in shape["edges_between_memories"]]
+    lines += memory_link_lines(shape)
     return "\n".join(lines)
+
+
+def memory_link_lines(shape: dict[str, Any]) -> list[str]:
+    """A line per ordered pair of memories that a path links: its edges, and how many of
+    the second's keyframes the first reaches."""
+    edges = {(e["from"], e["to"]): e["edges"] for e in shape["edges_between_memories"]}
+    lines = []
+    for r in shape["keyframes_reached"]:
+        n = edges.get((r["from"], r["to"]), 0)
+        lines.append(f"  memory {r['from']} -> memory {r['to']}: {n} edge{'' if n == 1 else 's'}"
+                     f", reaching {r['reached']} of its {r['of']} keyframes")
+    return lines
 
 
 def choice_lines(choice: dict[str, Any] | None) -> list[str]:

@@ -315,9 +315,10 @@ def add_teach_edges(G: nx.DiGraph, spans: Sequence[Mapping[str, int]],
 def map_shape(G: nx.DiGraph, spans: Sequence[Mapping[str, int]]) -> dict[str, Any]:
     """How a map hangs together: its strongly connected components (largest first; a
     one-way route is a chain of single nodes), its weakly connected ones (the pieces), the
-    edges from each memory to each other one, and which ordered pairs of memories have no
-    path from the first to the second (``joined``: none). ``spans`` are the memories'
-    ``first_node`` .. ``last_node``."""
+    edges from each memory to each other one, how many of the other's keyframes each memory
+    reaches (memories can be joined while a route's first keyframes are reached from its own
+    route only), and which ordered pairs of memories have no path from the first to the
+    second (``joined``: none). ``spans`` are the memories' ``first_node`` .. ``last_node``."""
     memory = {n: m for m, s in enumerate(spans)
               for n in range(int(s["first_node"]), int(s["last_node"]) + 1)}
     sizes = sorted((len(c) for c in nx.strongly_connected_components(G)), reverse=True)
@@ -326,18 +327,24 @@ def map_shape(G: nx.DiGraph, spans: Sequence[Mapping[str, int]]) -> dict[str, An
         a, b = memory.get(u), memory.get(v)
         if a is not None and b is not None and a != b:
             between[a, b] = between.get((a, b), 0) + 1
-    reach: dict[int, set[int]] = {}
-    for m, s in enumerate(spans):
+    reached: dict[tuple[int, int], int] = {}
+    for a, s in enumerate(spans):
         seen: set[int] = set()
         for n in range(int(s["first_node"]), int(s["last_node"]) + 1):
             if n not in seen:
                 seen |= nx.descendants(G, n) | {n}
-        reach[m] = {memory[n] for n in seen if n in memory}
-    unreachable = [[a, b] for a in reach for b in reach if a != b and b not in reach[a]]
+        for n in seen:
+            if n in memory and memory[n] != a:
+                reached[a, memory[n]] = reached.get((a, memory[n]), 0) + 1
+    sizes_of = [int(s["last_node"]) - int(s["first_node"]) + 1 for s in spans]
+    pairs = [(a, b) for a in range(len(spans)) for b in range(len(spans)) if a != b]
+    unreachable = [[a, b] for a, b in pairs if (a, b) not in reached]
     return {"components": len(sizes), "component_sizes": sizes[:10],
             "weak_components": nx.number_weakly_connected_components(G) if len(G) else 0,
             "edges_between_memories": [{"from": a, "to": b, "edges": n}
                                        for (a, b), n in sorted(between.items())],
+            "keyframes_reached": [{"from": a, "to": b, "reached": reached[a, b],
+                                   "of": sizes_of[b]} for a, b in pairs if (a, b) in reached],
             "unreachable_memories": unreachable, "joined": not unreachable}
 
 
