@@ -45,8 +45,8 @@ operators:
     params: {model: efficientnet-lite0}
   registration:
     machine: local
-    params: {backend: auto, mode: robust}   # auto: xfeat+lighterglue on a CPU,
-                                            # disk+lightglue on a GPU
+    params: {backend: auto, mode: robust}   # auto: xfeat+lighterglue on a CPU or a
+                                            # GPU (runtime and precision per device)
   policy:
     machine: local
     params: {model: models/navigator.npz}

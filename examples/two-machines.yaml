@@ -50,7 +50,9 @@ operators:
     params: {model: efficientnet-lite0, device: cuda}     # or cpu
   registration:
     machine: perception
-    params: {backend: disk+lightglue, mode: robust, device: cuda}
+    # auto: XFeat + LighterGlue in torch on the GPU, the backend a map taught with the
+    # defaults was built with; disk+lightglue (the paper's) needs a map built with it.
+    params: {backend: auto, mode: robust, device: cuda}
   policy:
     machine: robot
     params: {model: models/navigator.npz}

@@ -60,7 +60,7 @@ def finite_rmse(pose) -> float:
 def backend_config(p: dict) -> dict | None:
     """The operator's settings that its backend takes; SetupError for one it does not."""
     try:
-        p = {**p, "backend": resolve_backend(p["backend"], p["device"])}
+        p = {**p, "backend": resolve_backend(p["backend"])}
         settings = backend_settings(p["backend"], p["runtime"], p["precision"],
                                     p["max_keypoints"], p["device"], p["depth_confidence"])
     except ValueError as exc:

@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 
-from topnav.perception.backends import CPU_BACKEND
+from topnav.perception.backends import AUTO_BACKEND
 from topnav.transport.bus import free_loopback_endpoint, open_session
 from topnav.transport.dataflow import load_dataflow, with_overrides
 from topnav.transport.runtime import RUN_ENV, wait_alive
@@ -147,7 +147,7 @@ def demo(tmp_path_factory) -> dict:
         flow = project_flow({
             "zenoh.endpoint": free_endpoint(),
             "policy.model": str(ROOT / "models" / "navigator.npz"),
-            "registration.backend": CPU_BACKEND,
+            "registration.backend": AUTO_BACKEND,
         })
         out.mkdir(exist_ok=True)
         done.write_text(json.dumps(run_task(flow, DEMO_TASK, out)))

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from conftest import demo_copy, free_endpoint
 
-from topnav.perception.backends import CPU_BACKEND
+from topnav.perception.backends import AUTO_BACKEND
 from topnav.scenarios import DEMO_TASK
 from topnav.transport.dataflow import with_overrides
 
@@ -27,7 +27,7 @@ def test_the_demo_run_replayed_differs_nowhere_and_a_stricter_eps_nav_shows_wher
     from topnav.transport.dataflow import load_dataflow
 
     flow = with_overrides(load_dataflow(ROOT / "dataflow.yaml"),
-        {"zenoh.endpoint": free_endpoint(), "registration.backend": CPU_BACKEND})
+        {"zenoh.endpoint": free_endpoint(), "registration.backend": AUTO_BACKEND})
     recording = Path(demo["row"]["recording"])
     same = replay(flow, recording)
     assert same["differences"] == [], same["differences"][:5]
@@ -66,7 +66,7 @@ def test_a_recording_played_into_a_live_run_and_a_second_run_change_nothing(
     flow = with_overrides(load_dataflow(ROOT / "dataflow.yaml"), {
         "zenoh.endpoint": endpoint, "robot": "live-test",
         "policy.model": str(ROOT / "models" / "navigator.npz"),
-        "registration.backend": CPU_BACKEND})
+        "registration.backend": AUTO_BACKEND})
     demo_copy(demo, tmp_path)
     seen: dict = {}
 

@@ -274,18 +274,21 @@ def test_backend_settings_leave_defaults_and_refuse_what_opencv_lacks() -> None:
         B.backend_settings("disk+lightglue", depth_confidence=-0.5)
 
 
-def test_auto_is_xfeat_on_a_cpu_and_disk_on_a_gpu() -> None:
-    """``auto``: XFeat + LighterGlue on every CPU, DISK + LightGlue on a GPU (README,
-    "Perception speed"); resolved wherever a backend is named."""
-    assert B.choose_backend("cpu") == "xfeat+lighterglue" == B.CPU_BACKEND
-    assert B.choose_backend("cuda") == "disk+lightglue" == B.GPU_BACKEND
-    assert B.choose_backend("cuda:1") == B.GPU_BACKEND
-    here = B.choose_backend()
+def test_auto_is_xfeat_with_lighterglue_on_every_device() -> None:
+    """``auto``: XFeat + LighterGlue, on a CPU or a GPU (README, "Perception speed"); resolved
+    wherever a backend is named, the device choosing only its runtime and precision."""
+    here = B.AUTO_BACKEND
+    assert here == "xfeat+lighterglue"
     assert B.resolve_backend("auto") == here and B.resolve_backend("sift") == "sift"
+    assert B.backend_settings("auto", "torch", device="cuda") == {"runtime": "torch",
+                                                                  "device": "cuda"}
     assert B.make_backend("auto", {"max_keypoints": 128}).name == here
     assert B.backend_settings("auto", "torch") == {"runtime": "torch"}
     line = B.describe_backend("auto")
     assert line.startswith(f"{here} (auto on ") and "runtime" in line and "precision" in line
+    gpu = B.describe_backend("auto", device="cuda")  # a description only: no GPU needed
+    assert gpu.startswith(f"{here} (auto on ") and gpu.endswith(
+        ", device cuda), runtime torch, precision fp32")
     assert B.describe_backend("sift") == "sift, OpenCV on the CPU"
     with pytest.raises(ValueError, match="unknown feature backend 'superpoint'"):
         B.resolve_backend("superpoint")

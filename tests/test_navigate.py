@@ -18,7 +18,7 @@ from conftest import demo_copy, project_flow
 
 from topnav.mapping.topomap import TopologicalMap
 from topnav.params import D_STEP_M, NEAR_MIN_TURN_DEG
-from topnav.perception.backends import CPU_BACKEND
+from topnav.perception.backends import AUTO_BACKEND
 from topnav.scenarios import DEMO_MAP, DEMO_TASK
 from topnav.transport.dataflow import with_overrides
 from topnav.transport.recording import iter_messages
@@ -46,9 +46,9 @@ def test_the_demo_recording_and_map_name_the_backend_that_made_them(demo) -> Non
 
     used = {decode(payload).get("backend") for _t, payload, _ in iter_messages(
         demo["row"]["recording"], topics=["*/perception/registration"])}
-    assert used == {CPU_BACKEND}
+    assert used == {AUTO_BACKEND}
     topo = TopologicalMap.load(demo["out"] / DEMO_MAP.scene / f"map-{DEMO_MAP.scene}")
-    assert topo.graph.graph["feature_backend"] == CPU_BACKEND
+    assert topo.graph.graph["feature_backend"] == AUTO_BACKEND
 
 
 def test_a_taught_scene_keeps_its_map_for_its_backend_and_rebuilds_it_for_another(
@@ -63,7 +63,7 @@ def test_a_taught_scene_keeps_its_map_for_its_backend_and_rebuilds_it_for_anothe
         return {"map": str(map_dir)}
 
     monkeypatch.setattr("topnav.tasks.build_map", build_map)
-    kept = teach_scene(project_flow({"registration.backend": CPU_BACKEND}), DEMO_MAP,
+    kept = teach_scene(project_flow({"registration.backend": AUTO_BACKEND}), DEMO_MAP,
                        tmp_path / DEMO_MAP.scene)
     assert built == [] and kept["map"] == str(tmp_path / DEMO_MAP.scene / "map-room")
     teach_scene(project_flow({"registration.backend": "sift"}), DEMO_MAP,
@@ -208,7 +208,7 @@ def test_navigate_to_a_goal_the_start_cannot_reach_says_so_before_moving(
     out = topnav("navigate", "--map", str(apart["map"]), "--env", DEMO_MAP.scene,
                  "--start", f"{x},{y},{yaw}", "--goal", "0", "--json", "--quiet",
                  "--recording", str(tmp_path / "unreachable.mcap"),
-                 "--set", f"registration.backend={CPU_BACKEND}", "--endpoint",
+                 "--set", f"registration.backend={AUTO_BACKEND}", "--endpoint",
                  free_endpoint())
     line, result = stopped_before_moving(out)
     assert line.startswith("topnav navigate: goal node 0 cannot be reached from node ")
@@ -285,7 +285,7 @@ def test_a_planner_serving_goals_rejects_a_node_the_map_has_not_then_reaches_one
     x, y, yaw = topo.keyframes.poses_gt[goal]
     start = (x - 0.5 * np.cos(yaw), y - 0.5 * np.sin(yaw), yaw)  # two steps short of it
     flow = with_overrides(load_dataflow(ROOT / "dataflow.yaml"), {
-        "zenoh.endpoint": free_endpoint(), "registration.backend": CPU_BACKEND,
+        "zenoh.endpoint": free_endpoint(), "registration.backend": AUTO_BACKEND,
         "policy.model": str(ROOT / "models" / "navigator.npz")})
     sent: list[int] = []
 

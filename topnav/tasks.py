@@ -362,7 +362,7 @@ def registration_backend(flow: Dataflow) -> str:
     """The feature backend the flow's registration runs, ``auto`` resolved on this machine:
     the one a map for it must be built with."""
     p = operator_params("registration", flow.operators["registration"].params)
-    return resolve_backend(p["backend"], p["device"])
+    return resolve_backend(p["backend"])
 
 
 # What a run drives (see robot_source): the pybullet camera, a ROS 2 robot, the ROS 2 sim robot.

@@ -20,20 +20,21 @@ BACKENDS: tuple[str, ...] = ("orb", "sift", "akaze", "brisk", "disk+lightglue",
 # precision, a device.
 LEARNED: tuple[str, ...] = ("disk+lightglue", "aliked+lightglue", "xfeat+lighterglue", "xfeat")
 XFEAT: tuple[str, ...] = ("xfeat+lighterglue", "xfeat")
-# Registration's default: the learned backend that fits this machine (choose_backend).
+# Registration's default, on every device: AUTO_BACKEND. The runtime and precision it runs
+# at follow the machine (topnav.perception.inference: OpenVINO, in bf16 where the CPU has it
+# natively; torch on a GPU).
 AUTO = "auto"
 DEFAULT_BACKEND = AUTO
-# On every CPU, XFeat + LighterGlue, its network fed the image upsampled twice: it keeps 7 of
-# 7 repeat routes, is within 0.01 m and 0.2 deg of DISK's registration, and steps faster
-# than DISK + LightGlue on both CPUs measured, 2.8x on a 2-core AVX2 EPYC (fp32) and 1.2x on
-# a 2-core AVX512-BF16 EPYC (bf16); on maps with data-chosen thresholds the paper suite
-# passes with it on both, and not with DISK (README, "Perception speed", "Maps without
-# tuning"). At 256 x 256 it had lost 3 of the 7 routes.
-CPU_BACKEND = "xfeat+lighterglue"
-# On a GPU, the paper's matcher (LightGlue, section 5.1) on DISK keypoints. ALIKED was a
-# little more accurate on the registration bench and as fast, but lost two of the seven
-# repeat routes (README, "Perception speed").
-GPU_BACKEND = "disk+lightglue"
+# XFeat + LighterGlue, its network fed the image upsampled twice: it keeps 7 of 7 repeat
+# routes, is within 0.01 m and 0.2 deg of DISK's registration, and steps faster than DISK +
+# LightGlue on both CPUs measured, 2.8x on a 2-core AVX2 EPYC (fp32) and 1.2x on a 2-core
+# AVX512-BF16 EPYC (bf16). On maps with data-chosen thresholds the paper suite passes with it
+# on both, and not with DISK (bf16, on the second). The maps come from the registrations, not
+# the device, so a GPU runs it too (none was lent to time one), and a map taught on one
+# machine serves the other. At 256 x 256 it had lost 3 of the 7 routes. DISK + LightGlue,
+# the paper's matcher (section 5.1), is named by its name (README, "Perception speed", "Maps
+# without tuning").
+AUTO_BACKEND = "xfeat+lighterglue"
 
 # Default configuration of each backend; `make_backend(name, config)` overrides keys.
 DEFAULTS: dict[str, dict[str, Any]] = {
@@ -115,15 +116,10 @@ DEFAULTS["xfeat"] = {
 
 
 
-def choose_backend(device: str = "cpu") -> str:
-    """The backend ``auto`` means on ``device``: CPU_BACKEND on a CPU, GPU_BACKEND on a GPU."""
-    return CPU_BACKEND if str(device).startswith("cpu") else GPU_BACKEND
-
-
-def resolve_backend(name: str, device: str = "cpu") -> str:
-    """``name``, or the backend ``auto`` chooses on ``device``; ValueError for an unknown one."""
+def resolve_backend(name: str) -> str:
+    """``name``, or AUTO_BACKEND for ``auto``; ValueError for an unknown one."""
     if name == AUTO:
-        return choose_backend(device)
+        return AUTO_BACKEND
     if name not in BACKENDS:
         raise ValueError(f"unknown feature backend {name!r}; one of {AUTO}, {', '.join(BACKENDS)}")
     return name
@@ -133,7 +129,7 @@ def describe_backend(name: str, runtime: str = "auto", precision: str = "auto",
                      device: str = "cpu") -> str:
     """One line on how ``name`` runs here: ``xfeat+lighterglue (auto on AMD EPYC: avx2, fma),
     runtime openvino, precision fp32``; ValueError for a setting that cannot run."""
-    backend = resolve_backend(name, device)
+    backend = resolve_backend(name)
     cpu = machine()
     why = (f" (auto on {cpu['cpu']}: {', '.join(cpu['isa']) or 'no AVX2'}"
            f"{'' if str(device).startswith('cpu') else ', device ' + device})"
@@ -156,7 +152,7 @@ def backend_settings(backend: str, runtime: str = "auto", precision: str = "auto
     the backend's defaults; ``depth_confidence`` is LightGlue's early stop, -1 disables it);
     ValueError for a setting the backend has no (OpenCV's: runtime, precision, device and
     LightGlue's; ``xfeat``'s: LightGlue's), or a confidence out of range."""
-    backend = resolve_backend(backend, device)
+    backend = resolve_backend(backend)
     settings: dict[str, Any] = {k: v for k, v in (("runtime", runtime), ("precision", precision))
                                 if v != "auto"}
     if device != "cpu":
@@ -178,9 +174,9 @@ def backend_settings(backend: str, runtime: str = "auto", precision: str = "auto
 
 
 def make_backend(name: str, config: dict[str, Any] | None = None) -> FeatureBackend:
-    """A feature backend by name (one of BACKENDS, or ``auto``: :func:`choose_backend`);
-    config overrides its DEFAULTS."""
-    name = resolve_backend(name, str((config or {}).get("device", "cpu")))
+    """A feature backend by name (one of BACKENDS, or ``auto``: AUTO_BACKEND); config
+    overrides its DEFAULTS."""
+    name = resolve_backend(name)
     unknown = set(config or {}) - set(DEFAULTS[name])
     if unknown:
         raise ValueError(

@@ -227,7 +227,7 @@ class _Matcher:
         from topnav.transport.dataflow.loading import operator_params
 
         p = operator_params("registration", params)
-        self.backend = used or resolve_backend(p["backend"], p["device"])
+        self.backend = used or resolve_backend(p["backend"])
         self.registrar = Registrar(self.backend, mode=p["mode"], seed=p["seed"])
         self.keyframes = keyframes
         self._cached = keyframes.keyframe_features(self.backend) or [None] * len(keyframes)
