@@ -185,6 +185,31 @@ def test_bad_frames_and_camera_info_are_one_event_line_and_no_motion(graph):
         node.destroy_node()
 
 
+def test_a_base_that_subscribes_late_still_gets_the_startup_zeros(graph):
+    """A bridge started (or restarted mid-step) before its base's cmd_vel subscription is
+    matched keeps sending zero velocity until STARTUP_ZERO_S after the match."""
+    from topnav.ros2.bridge import STARTUP_ZERO_S
+
+    bridge = Spinner(lambda: BridgeNode(BridgeConfig(cmd_vel_topic="/late/cmd_vel")))
+    node = rclpy.create_node("late_base")
+    heard: list[tuple[float, float, float]] = []
+    try:
+        time.sleep(STARTUP_ZERO_S + 0.5)  # longer than the zeros went on before a match
+        node.create_subscription(Twist, "/late/cmd_vel", lambda m: heard.append(
+            (time.monotonic(), m.linear.x, m.angular.z)), QoSProfile(depth=200))
+        bridge.executor.add_node(node)
+        assert wait_until(lambda: heard, timeout=10)
+        assert all(v == 0 and w == 0 for _, v, w in heard)
+        time.sleep(STARTUP_ZERO_S + 0.5)
+        quiet = len(heard)  # then the zeros end
+        time.sleep(0.5)
+        assert len(heard) == quiet
+    finally:
+        bridge.executor.remove_node(node)
+        node.destroy_node()
+        bridge.close()
+
+
 def test_no_socket_of_the_bridge_leaves_loopback(graph):
     out = subprocess.run(["ss", "-H", "-tuanp"], capture_output=True, text=True,
                          check=True).stdout

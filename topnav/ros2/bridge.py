@@ -58,7 +58,10 @@ log = logging.getLogger("topnav.ros2.bridge")
 LEVELS = {"warn": DiagnosticStatus.WARN, "error": DiagnosticStatus.ERROR}
 # Planner events after which the base must not move until told again.
 HALTING = ("stopped", "finished", "stale", "sensor_fault")
-STARTUP_ZERO_S = 2.0  # zero velocity at 20 Hz this long after the node starts
+# Zero velocity at 20 Hz from the node's start until this long after cmd_vel first has a
+# subscriber, and at most STARTUP_ZERO_WAIT_S: a base discovered late still gets its zeros.
+STARTUP_ZERO_S = 2.0
+STARTUP_ZERO_WAIT_S = 30.0
 
 
 @dataclass
@@ -142,14 +145,19 @@ class BridgeNode(Node):
         self.on_goal: Callable[[int], None] | None = None
         self.create_timer(1.0 / cfg.status_hz, self.publish_status)
         # A bridge restarted mid-step must not leave the base moving: zero velocity now and
-        # for a while, until DDS has matched the base's subscription (one message sent
-        # before that reaches nobody).
+        # until a while after DDS has matched the base's subscription (a message sent before
+        # that reaches nobody, and on a busy machine matching can take seconds).
         self._started = time.monotonic()
+        self._subscribed: float | None = None  # when cmd_vel first had a subscriber
         self._startup_zero = self.create_timer(0.05, self._zero_while_starting)
         self.halt()
 
     def _zero_while_starting(self) -> None:
-        if time.monotonic() - self._started > STARTUP_ZERO_S:
+        now = time.monotonic()
+        if self._subscribed is None and self.cmd_pub.get_subscription_count() > 0:
+            self._subscribed = now
+        if (now - self._started > STARTUP_ZERO_WAIT_S or
+                (self._subscribed is not None and now - self._subscribed > STARTUP_ZERO_S)):
             self._startup_zero.cancel()
             return
         self.halt()
