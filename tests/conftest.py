@@ -13,7 +13,6 @@ from typing import Any
 
 import pytest
 
-from topnav.perception.backends import AUTO_BACKEND
 from topnav.transport.bus import free_loopback_endpoint, open_session
 from topnav.transport.dataflow import load_dataflow, with_overrides
 from topnav.transport.runtime import RUN_ENV, wait_alive
@@ -142,12 +141,11 @@ def demo(tmp_path_factory) -> dict:
         done = out / "row.json"
         if done.is_file():
             return {"out": out, "row": json.loads(done.read_text())}
-        # The fastest backend that passes the demo: these tests are about the graph, not a
-        # backend.
+        # The project's own registration (auto: AUTO_BACKEND, the fastest that passes the
+        # demo's obstacle and relocalizations).
         flow = project_flow({
             "zenoh.endpoint": free_endpoint(),
             "policy.model": str(ROOT / "models" / "navigator.npz"),
-            "registration.backend": AUTO_BACKEND,
         })
         out.mkdir(exist_ok=True)
         done.write_text(json.dumps(run_task(flow, DEMO_TASK, out)))

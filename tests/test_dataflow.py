@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from conftest import free_port
+from conftest import free_port, project_flow
 
 from topnav.transport.bus import SCHEMA_BY_KEY, decode, open_session
 from topnav.transport.dataflow import (
@@ -363,7 +363,7 @@ def test_a_model_that_does_not_load_fails_the_run_at_once_with_its_line(tmp_path
     # SETUP_EXIT, and the supervisor gives up at once instead of restarting five times.
     junk = tmp_path / "junk.npz"
     junk.write_bytes(b"not a model")
-    df = with_overrides(load_dataflow(ROOT / "dataflow.yaml"), {
+    df = project_flow({
         "zenoh.endpoint": f"tcp/127.0.0.1:{free_port()}", "policy.model": str(junk)})
     sup = Supervisor(df, only=["policy"], log_dir=tmp_path / "logs")
     assert sup.run(duration=60.0) == 1

@@ -11,11 +11,9 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import demo_copy, free_endpoint
+from conftest import demo_copy, free_endpoint, project_flow
 
-from topnav.perception.backends import AUTO_BACKEND
 from topnav.scenarios import DEMO_TASK
-from topnav.transport.dataflow import with_overrides
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -24,10 +22,8 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_the_demo_run_replayed_differs_nowhere_and_a_stricter_eps_nav_shows_where(
         demo) -> None:
     from topnav.replay import replay
-    from topnav.transport.dataflow import load_dataflow
 
-    flow = with_overrides(load_dataflow(ROOT / "dataflow.yaml"),
-        {"zenoh.endpoint": free_endpoint(), "registration.backend": AUTO_BACKEND})
+    flow = project_flow({"zenoh.endpoint": free_endpoint()})
     recording = Path(demo["row"]["recording"])
     same = replay(flow, recording)
     assert same["differences"] == [], same["differences"][:5]
@@ -59,14 +55,11 @@ def test_a_recording_played_into_a_live_run_and_a_second_run_change_nothing(
 
     from topnav.scenarios import run_task
     from topnav.transport.bus import open_session
-    from topnav.transport.dataflow import load_dataflow
     from topnav.transport.runtime import wait_alive
 
     endpoint = free_endpoint()
-    flow = with_overrides(load_dataflow(ROOT / "dataflow.yaml"), {
-        "zenoh.endpoint": endpoint, "robot": "live-test",
-        "policy.model": str(ROOT / "models" / "navigator.npz"),
-        "registration.backend": AUTO_BACKEND})
+    flow = project_flow({"zenoh.endpoint": endpoint, "robot": "live-test",
+                         "policy.model": str(ROOT / "models" / "navigator.npz")})
     demo_copy(demo, tmp_path)
     seen: dict = {}
 

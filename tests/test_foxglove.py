@@ -15,12 +15,11 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import free_endpoint, free_port, wait_until
+from conftest import free_endpoint, free_port, project_flow, wait_until
 from mcap.reader import make_reader
 from websockets.sync.client import connect
 
 from topnav.tasks import build_map, navigate, teach
-from topnav.transport.dataflow import load_dataflow, with_overrides
 from topnav.transport.recording import recorded_frames, summarize
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -155,7 +154,7 @@ def port_open(port: int) -> bool:
 
 @pytest.fixture(scope="module")
 def flow():
-    return with_overrides(load_dataflow(ROOT / "dataflow.yaml"), {
+    return project_flow({
         "zenoh.endpoint": free_endpoint(), "registration.backend": "sift",
         "policy.model": str(MODEL)})
 

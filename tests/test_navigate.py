@@ -20,7 +20,6 @@ from topnav.mapping.topomap import TopologicalMap
 from topnav.params import D_STEP_M, NEAR_MIN_TURN_DEG
 from topnav.perception.backends import AUTO_BACKEND
 from topnav.scenarios import DEMO_MAP, DEMO_TASK
-from topnav.transport.dataflow import with_overrides
 from topnav.transport.recording import iter_messages
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -63,8 +62,7 @@ def test_a_taught_scene_keeps_its_map_for_its_backend_and_rebuilds_it_for_anothe
         return {"map": str(map_dir)}
 
     monkeypatch.setattr("topnav.tasks.build_map", build_map)
-    kept = teach_scene(project_flow({"registration.backend": AUTO_BACKEND}), DEMO_MAP,
-                       tmp_path / DEMO_MAP.scene)
+    kept = teach_scene(project_flow(), DEMO_MAP, tmp_path / DEMO_MAP.scene)
     assert built == [] and kept["map"] == str(tmp_path / DEMO_MAP.scene / "map-room")
     teach_scene(project_flow({"registration.backend": "sift"}), DEMO_MAP,
                 tmp_path / DEMO_MAP.scene)
@@ -207,8 +205,7 @@ def test_navigate_to_a_goal_the_start_cannot_reach_says_so_before_moving(
     x, y, yaw = topo.keyframes.poses_gt[second["last_node"]]  # the second route's end
     out = topnav("navigate", "--map", str(apart["map"]), "--env", DEMO_MAP.scene,
                  "--start", f"{x},{y},{yaw}", "--goal", "0", "--json", "--quiet",
-                 "--recording", str(tmp_path / "unreachable.mcap"),
-                 "--set", f"registration.backend={AUTO_BACKEND}", "--endpoint",
+                 "--recording", str(tmp_path / "unreachable.mcap"), "--endpoint",
                  free_endpoint())
     line, result = stopped_before_moving(out)
     assert line.startswith("topnav navigate: goal node 0 cannot be reached from node ")
@@ -277,16 +274,13 @@ def test_a_planner_serving_goals_rejects_a_node_the_map_has_not_then_reaches_one
 
     from topnav.tasks import serve_goals
     from topnav.transport.bus import GOAL_KEY, encode
-    from topnav.transport.dataflow import load_dataflow
-
     map_dir = demo["out"] / "room" / "map-room"
     topo = TopologicalMap.load(map_dir)
     goal = demo["row"]["goal"]
     x, y, yaw = topo.keyframes.poses_gt[goal]
     start = (x - 0.5 * np.cos(yaw), y - 0.5 * np.sin(yaw), yaw)  # two steps short of it
-    flow = with_overrides(load_dataflow(ROOT / "dataflow.yaml"), {
-        "zenoh.endpoint": free_endpoint(), "registration.backend": AUTO_BACKEND,
-        "policy.model": str(ROOT / "models" / "navigator.npz")})
+    flow = project_flow({"zenoh.endpoint": free_endpoint(),
+                         "policy.model": str(ROOT / "models" / "navigator.npz")})
     sent: list[int] = []
 
     def until(session, events) -> bool:

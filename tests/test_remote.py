@@ -22,7 +22,6 @@ import yaml
 from conftest import demo_copy
 
 from topnav.bench.netns import NetnsUnavailable, veth_host
-from topnav.perception.backends import AUTO_BACKEND
 from topnav.scenarios import DEMO_TASK, run_task
 from topnav.sim import intrinsics
 from topnav.transport.bus import Inbox, TlsFiles, encode, open_session
@@ -83,8 +82,6 @@ def _two_machine_flow(folder: Path, robot_ip: str, gpu_ip: str, port: int,
         op["machine"] = "gpu" if name in on_gpu else "robot"
         if name not in on_gpu and only_gpu:
             op["autostart"] = False
-    # The demo's backend (conftest): the same outcome as on one host.
-    raw["operators"]["registration"].setdefault("params", {})["backend"] = AUTO_BACKEND
     raw["operators"]["policy"].setdefault("params", {})["model"] = str(
         ROOT / "models" / "navigator.npz")
     path = folder / "two-machines.yaml"

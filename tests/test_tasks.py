@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from conftest import free_endpoint
+from conftest import free_endpoint, project_flow
 
 from topnav.bench.loop import stage_latencies
 from topnav.mapping.memory import VisualMemory
@@ -29,7 +29,7 @@ from topnav.tasks import (
     retrace,
     teach,
 )
-from topnav.transport.dataflow import load_dataflow, with_overrides
+from topnav.transport.dataflow import load_dataflow
 from topnav.transport.recording import recorded_dataflow, summarize
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -51,7 +51,7 @@ def test_jittered_start_stays_within_its_bounds_in_the_pose_frame():
 @pytest.fixture(scope="module")
 def flow():
     # A free hub port per run, SIFT registration (fast), the shipped navigator.
-    return with_overrides(load_dataflow(ROOT / "dataflow.yaml"), {
+    return project_flow({
         "zenoh.endpoint": free_endpoint(), "registration.backend": "sift",
         "policy.model": str(MODEL),
     })
