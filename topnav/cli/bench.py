@@ -1,9 +1,16 @@
-"""`topnav bench NAME`: benchmarks that print JSON. Each lives in topnav/bench/NAME.py."""
+"""`topnav bench NAME`: benchmarks that print JSON. Each lives in topnav/bench/NAME.py.
+
+``--save`` (or ``--save=DIR``) keeps the run's JSON as a result file (``topnav.bench.results``,
+default folder ``benchmarks/results/``); ``topnav bench report`` renders the benchmarks page
+from those files.
+"""
 
 from __future__ import annotations
 
 import importlib
 import sys
+from pathlib import Path
+from typing import Any
 
 BENCHES: dict[str, str] = {
     "sim": "render time and SIFT texture richness per scene",
@@ -19,17 +26,37 @@ BENCHES: dict[str, str] = {
     "recorder": "whether the recorder keeps every sample of a 30 Hz camera (and across a kill)",
     "real": "registration, memory and localization on a real TUM RGB-D sequence vs ground truth",
 }
+REPORT_HELP = "render docs/benchmarks.md from the kept results (benchmarks/results/)"
+
+
+def bench_module(name: str) -> Any:
+    # By name: the bench modules import topnav.cli.common, so a static import here would
+    # make a cycle between the two packages.
+    return importlib.import_module(f"topnav.bench.{name}")
 
 
 def main(argv: list[str]) -> int:
     if not argv or argv[0] in ("-h", "--help"):
-        print("usage: topnav bench NAME [--json] [OPTIONS]\n\nbenchmarks:")
+        print("usage: topnav bench NAME [--json] [--save[=DIR]] [OPTIONS]\n"
+              "       topnav bench report [--results DIR] [--out FILE] [--check]\n\n"
+              "benchmarks:")
         for name, text in BENCHES.items():
             print(f"  {name:<13} {text}")
+        print(f"  {'report':<13} {REPORT_HELP}")
         return 0
-    name = argv[0]
+    name, rest = argv[0], argv[1:]
+    if name == "report":
+        return int(bench_module("report").main(rest))
     if name not in BENCHES:
-        print(f"topnav bench: unknown benchmark {name!r}; one of {', '.join(BENCHES)}",
+        print(f"topnav bench: unknown benchmark {name!r}; one of {', '.join(BENCHES)}, report",
               file=sys.stderr)
         return 2
-    return int(importlib.import_module(f"topnav.bench.{name}").main(argv[1:]) or 0)
+    saves = [a for a in rest if a == "--save" or a.startswith("--save=")]
+    if not saves:
+        return int(bench_module(name).main(rest) or 0)
+    results = bench_module("results")
+    folder = saves[-1].split("=", 1)[1] if "=" in saves[-1] else str(results.RESULTS_DIR)
+    if not folder:
+        print("topnav bench: --save=DIR: expected a folder name", file=sys.stderr)
+        return 2
+    return results.run_and_save(name, [a for a in rest if a not in saves], Path(folder))
