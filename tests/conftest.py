@@ -18,6 +18,18 @@ from topnav.transport.dataflow import load_dataflow, with_overrides
 from topnav.transport.runtime import RUN_ENV, wait_alive
 
 ROOT = Path(__file__).resolve().parents[1]
+# Third-party data (datasets, scans) lives beside the checkout, never in it.
+SHARED = ROOT.parent / "shared"
+
+
+def shared_data(relative: str) -> Path:
+    """``../shared/RELATIVE``; skips the calling test module, in one line naming the folder,
+    where it is not there."""
+    path = SHARED / relative
+    if not path.exists():
+        pytest.skip(f"no {path}: the shared data folder is not beside this checkout",
+                    allow_module_level=True)
+    return path
 
 
 def project_flow(overrides: dict[str, Any] | None = None) -> Any:

@@ -1,5 +1,5 @@
 """ROS 2 bags in: bags that the tests write with rosbags (MCAP and sqlite3 storage) from the real
-frames of the shipped TUM RGB-D slice (data/tum/, 640 x 480 Kinect images), imported by
+frames of the TUM RGB-D slice (../shared/data/tum/, 640 x 480 Kinect images), imported by
 `topnav import bag`: the same frames and the same memory keyframes as the slice imported in
 TUM form, a frame per step of odometry, and bad bags refused in one line with no file left."""
 

@@ -1,6 +1,6 @@
-"""Real RGB-D in: the shipped TUM RGB-D slice (a real Kinect sequence with motion-capture ground
-truth, data/tum/) imported to MCAP and read by memory build, map build, the Foxglove export
-and the video; and bad folders refused in one line with no file left behind."""
+"""Real RGB-D in: a slice of TUM RGB-D's fr1_rpy (a real Kinect sequence with motion-capture
+ground truth, ../shared/data/tum/) imported to MCAP and read by memory build, map build, the
+Foxglove export and the video; and bad folders refused in one line with no file left."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from conftest import shared_data
 
 from topnav.datasets.tum import (
     CAMERAS,
@@ -28,7 +29,7 @@ from topnav.datasets.tum import (
 from topnav.perception.geometry import matrix_from_quat, rotation_angle_deg
 from topnav.transport.recording import recorded_frames
 
-SLICE = Path(__file__).resolve().parents[1] / "data" / "tum" / "rgbd_dataset_freiburg1_rpy"
+SLICE = shared_data("data/tum/rgbd_dataset_freiburg1_rpy")
 
 
 def topnav(*argv: str) -> subprocess.CompletedProcess:

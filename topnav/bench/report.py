@@ -32,9 +32,10 @@ PAPER_TABLE1 = {
 PAPER_OF_BACKEND = {"orb": "ORB", "sift": "SIFT", "akaze": "AKAZE", "brisk": "BRISK",
                     "disk+lightglue": "LightGlue"}
 # Sections in the order a reader meets the system: what it achieves, then why it is fast.
-ORDER = ("nav", "repeat", "localize", "real", "registration", "features", "embedding", "loop",
-         "faults", "recorder", "transport", "sim")
+ORDER = ("demo", "tests", "nav", "repeat", "localize", "real", "registration", "features",
+         "embedding", "loop", "faults", "recorder", "transport", "sim")
 TITLES = {
+    "demo": "The demo", "tests": "The test suite",
     "nav": "Topological navigation", "repeat": "Teach and repeat",
     "localize": "Localization against a large map", "real": "Real RGB-D data",
     "registration": "Relative pose (A1) per feature backend",
@@ -260,9 +261,32 @@ def render_generic(r: dict[str, Any]) -> list[str]:
     return lines
 
 
+def render_demo(r: dict[str, Any]) -> list[str]:
+    runs = r["runs"]
+    lines = [f"`topnav demo`'s task, once set up: {r['finished']} of {len(runs)} runs finished; "
+             f"wall time median {number(r['wall_s_median'])} s (teaching two routes, mapping, "
+             "navigating).", ""]
+    return lines + table(["run", "finished", "goal dist. (m)", "steps", "driven (m)",
+                          "keyframes", "recoveries", "backend", "wall (s)"],
+                         [[k, x["finished"], x["goal_distance_m"], x["steps"],
+                           x["trajectory_m"], x["keyframes"], ", ".join(x["recoveries"]) or
+                           "none", x["feature_backend"], x["wall_s"]]
+                          for k, x in enumerate(runs, 1)])
+
+
+def render_tests(r: dict[str, Any]) -> list[str]:
+    lines = [f"`bash scripts/test.sh` in a fresh clone of {r['tested_commit'][:7]}, both "
+             f"environments set up in the run: {'passed' if r['returncode'] == 0 else 'failed'}"
+             f" in {number(r['wall_s'])} s.", ""]
+    return lines + table(["suite", "passed", "failed", "skipped", "seconds"],
+                         [[s["suite"], s.get("passed", 0), s.get("failed", 0),
+                           s.get("skipped", 0), s["seconds"]] for s in r["suites"]])
+
+
 RENDERERS: dict[str, Callable[[dict[str, Any]], list[str]]] = {
-    "nav": render_nav, "registration": render_registration, "real": render_real,
-    "features": render_features, "loop": render_loop,
+    "demo": render_demo, "tests": render_tests, "nav": render_nav,
+    "registration": render_registration, "real": render_real, "features": render_features,
+    "loop": render_loop,
 }
 
 

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 BENCHES: dict[str, str] = {
+    "demo": "the README's demo, timed: outcome, goal distance and wall time",
     "sim": "render time and SIFT texture richness per scene",
     "features": "the paper's Table 1 information-theoretic study",
     "registration": "relative-pose accuracy and speed per backend and mode",
@@ -25,6 +26,7 @@ BENCHES: dict[str, str] = {
     "transport": "one RGB-D frame on the wire per codec and link (loopback, veth, shaped)",
     "recorder": "whether the recorder keeps every sample of a 30 Hz camera (and across a kill)",
     "real": "registration, memory and localization on a real TUM RGB-D sequence vs ground truth",
+    "tests": "the README's test command from a fresh clone, timed",
 }
 REPORT_HELP = "render docs/benchmarks.md from the kept results (benchmarks/results/)"
 
