@@ -227,7 +227,8 @@ def render_loop(r: dict[str, Any]) -> list[str]:
 
 
 def flatten(value: Any, path: str = "") -> list[tuple[str, Any]]:
-    """Every scalar of a JSON value with its path (lists of rows are left to rows_of)."""
+    """Every scalar of a JSON value with its path; a list of scalars is one figure, a list of
+    objects is left to :func:`tables_of`."""
     if isinstance(value, dict):
         return [kv for k, v in value.items() for kv in flatten(v, f"{path}.{k}" if path else k)]
     if isinstance(value, list):
@@ -237,27 +238,43 @@ def flatten(value: Any, path: str = "") -> list[tuple[str, Any]]:
     return [(path, value)]
 
 
-def rows_of(value: Any, path: str = "") -> list[tuple[str, list[dict[str, Any]]]]:
-    """The lists of objects in a JSON value (a bench's rows), with their paths."""
-    if isinstance(value, dict):
-        return [kv for k, v in value.items() for kv in rows_of(v, f"{path}.{k}" if path else k)]
+def _is_row(value: Any) -> bool:
+    return isinstance(value, dict) and any(not isinstance(v, (dict, list)) for v in value.values())
+
+
+def tables_of(value: Any, path: str = "") -> tuple[list[tuple[str, list[tuple[str, Any]]]],
+                                                  list[tuple[str, Any]]]:
+    """A JSON value as tables and loose figures: a list of objects, or an object whose values
+    are all objects with figures of their own (per scene, per backend), is a table of rows
+    (name, row); what is left is a list of (path, figure)."""
     if isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
-        return [(path, value)]
-    return []
+        return [(path, [(str(k), v) for k, v in enumerate(value, 1)])], []
+    if not isinstance(value, dict):
+        return [], flatten(value, path)
+    if value and all(_is_row(v) for v in value.values()) and len(value) > 1:
+        tables = [(path, [(str(k), v) for k, v in value.items()])]
+        return tables, []
+    tables, loose = [], []
+    for k, v in value.items():
+        t, rest = tables_of(v, f"{path}.{k}" if path else k)
+        tables += t
+        loose += rest
+    return tables, loose
 
 
 def render_generic(r: dict[str, Any]) -> list[str]:
-    """Any bench: its rows as tables of their scalar fields, then its other figures."""
+    """Any bench: its rows as tables of their figures, then its other figures."""
     lines: list[str] = []
-    for path, rows in rows_of(r):
+    tables, loose = tables_of(r)
+    for path, rows in tables:
         keys: list[str] = []
-        for row in rows:
+        for _, row in rows:
             keys += [k for k, _ in flatten(row) if k not in keys]
         lines += [f"`{path}`:", ""]
-        lines += table(keys, [[dict(flatten(row)).get(k) for k in keys] for row in rows]) + [""]
-    scalars = flatten(r)
-    if scalars:
-        lines += table(["figure", "value"], scalars)
+        lines += table(["", *keys], [[name, *[dict(flatten(row)).get(k) for k in keys]]
+                                     for name, row in rows]) + [""]
+    if loose:
+        lines += table(["figure", "value"], loose)
     return lines
 
 

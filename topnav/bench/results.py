@@ -99,7 +99,7 @@ def save_result(record: dict[str, Any], argv: list[str], folder: Path = RESULTS_
 
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / result_name(record["bench"], argv, record["machine"])
-    atomic_write_bytes(path, (json.dumps(record, indent=1, sort_keys=True) + "\n").encode())
+    atomic_write_bytes(path, (json.dumps(record, indent=1) + "\n").encode())
     return path
 
 
