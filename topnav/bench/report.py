@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from topnav.bench.nav import PAPER_TABLE
-from topnav.bench.results import RESULTS_DIR, ResultError, load_results
+from topnav.bench.results import RESULTS_DIR, ResultError, load_results, measured_args
 
 OUT = Path("docs/benchmarks.md")
 # The paper's Table 1 (H_conf, I(S;Z) in bits, IG/t in bits/s), on the Multi-Illumination
@@ -308,8 +308,8 @@ RENDERERS: dict[str, Callable[[dict[str, Any]], list[str]]] = {
 
 
 def run_title(record: dict[str, Any]) -> str:
-    args = record["command"].split()[3:]
-    shown = [a for a in args if a not in ("--json",)]
+    """What a run measured: its command's arguments, less where it wrote its output."""
+    shown = measured_args(record["command"].split()[3:])
     return " ".join(shown) if shown else "defaults"
 
 
@@ -327,7 +327,10 @@ def render(records: list[dict[str, Any]]) -> str:
         for record in runs:
             lines += [f"### {run_title(record)}", ""] + provenance(record) + [""]
             try:
-                lines += RENDERERS.get(bench, render_generic)(record["result"]) + [""]
+                # A transcribed record holds the figures that were kept, not a whole report.
+                renderer = (render_generic if record.get("source") == "transcribed"
+                            else RENDERERS.get(bench, render_generic))
+                lines += renderer(record["result"]) + [""]
             except (KeyError, TypeError, ValueError, AttributeError) as exc:
                 raise ResultError(f"{record['file']}: expected the figures of a `{bench}` "
                                   f"report, missing or malformed: {exc}") from exc

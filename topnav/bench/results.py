@@ -64,10 +64,9 @@ def isa_tag(machine: dict[str, Any]) -> str:
     return "gpu" if machine.get("gpu") else "cpu"
 
 
-def result_name(bench: str, argv: list[str], machine: dict[str, Any]) -> str:
-    """``BENCH[-ARGS].ISA.json``: the bench, what it was asked to measure (its arguments,
-    without those that only place its output) and the machine's ISA."""
-    words, skip = [], False
+def measured_args(argv: list[str]) -> list[str]:
+    """A bench's arguments less those that only place its output or show its progress."""
+    kept, skip = [], False
     for arg in argv:
         if skip:
             skip = False
@@ -78,7 +77,14 @@ def result_name(bench: str, argv: list[str], machine: dict[str, Any]) -> str:
         if name in UNNAMED_OPTIONS:
             skip = "=" not in arg
             continue
-        words.append(arg.lstrip("-"))
+        kept.append(arg)
+    return kept
+
+
+def result_name(bench: str, argv: list[str], machine: dict[str, Any]) -> str:
+    """``BENCH[-ARGS].ISA.json``: the bench, what it was asked to measure (its arguments,
+    without those that only place its output) and the machine's ISA."""
+    words = [arg.lstrip("-") for arg in measured_args(argv)]
     slug = re.sub(r"[^A-Za-z0-9.]+", "-", "-".join([bench, *words])).strip("-")[:80]
     return f"{slug}.{isa_tag(machine)}.json"
 
