@@ -515,6 +515,23 @@ def test_memories_can_be_joined_while_a_routes_first_keyframes_are_reached_from_
     assert shape["joined"]
     assert shape["keyframes_reached"] == [{"from": 0, "to": 1, "reached": 2, "of": 4},
                                           {"from": 1, "to": 0, "reached": 2, "of": 4}]
+    # Per keyframe: each route's first two are reached from no other memory, and where the
+    # other route comes in.
+    assert shape["unreached_keyframes"] == [{"memory": 0, "count": 2, "of": 4,
+                                             "spans": [[0, 1]]},
+                                            {"memory": 1, "count": 2, "of": 4,
+                                             "spans": [[4, 5]]}]
+    assert shape["entered_at"] == [{"memory": 0, "nodes": [2]}, {"memory": 1, "nodes": [6]}]
+    G.add_edge(3, 4)  # the end of route 0 leads to the start of route 1
+    assert map_shape(G, spans)["unreached_keyframes"] == [
+        {"memory": 0, "count": 2, "of": 4, "spans": [[0, 1]]}]
+
+
+def test_node_spans_are_runs_of_consecutive_ids():
+    from topnav.mapping.topomap import node_spans
+
+    assert node_spans([5, 0, 1, 2, 9, 8]) == [[0, 2], [5, 5], [8, 9]]
+    assert node_spans([]) == []
 
 
 def test_an_unreachable_goal_is_named_with_the_memories_or_the_components() -> None:

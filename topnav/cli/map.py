@@ -46,6 +46,10 @@ def memory_link_lines(shape: dict[str, Any]) -> list[str]:
         n = edges.get((r["from"], r["to"]), 0)
         lines.append(f"  memory {r['from']} -> memory {r['to']}: {n} edge{'' if n == 1 else 's'}"
                      f", reaching {r['reached']} of its {r['of']} keyframes")
+    for u in shape.get("unreached_keyframes", []):
+        spans = ", ".join(f"{a}-{b}" if a != b else f"{a}" for a, b in u["spans"])
+        lines.append(f"  memory {u['memory']}: {u['count']} of its {u['of']} keyframes reached "
+                     f"from no other memory (nodes {spans})")
     return lines
 
 

@@ -317,7 +317,9 @@ def map_shape(G: nx.DiGraph, spans: Sequence[Mapping[str, int]]) -> dict[str, An
     one-way route is a chain of single nodes), its weakly connected ones (the pieces), the
     edges from each memory to each other one, how many of the other's keyframes each memory
     reaches (memories can be joined while a route's first keyframes are reached from its own
-    route only), and which ordered pairs of memories have no path from the first to the
+    route only), per memory the keyframes no other memory reaches (``unreached_keyframes``,
+    as spans of node ids) and the nodes that edges from other memories enter
+    (``entered_at``), and which ordered pairs of memories have no path from the first to the
     second (``joined``: none). ``spans`` are the memories' ``first_node`` .. ``last_node``."""
     memory = {n: m for m, s in enumerate(spans)
               for n in range(int(s["first_node"]), int(s["last_node"]) + 1)}
@@ -328,6 +330,7 @@ def map_shape(G: nx.DiGraph, spans: Sequence[Mapping[str, int]]) -> dict[str, An
         if a is not None and b is not None and a != b:
             between[a, b] = between.get((a, b), 0) + 1
     reached: dict[tuple[int, int], int] = {}
+    from_others: set[int] = set()  # keyframes some other memory's keyframes lead to
     for a, s in enumerate(spans):
         seen: set[int] = set()
         for n in range(int(s["first_node"]), int(s["last_node"]) + 1):
@@ -336,16 +339,40 @@ def map_shape(G: nx.DiGraph, spans: Sequence[Mapping[str, int]]) -> dict[str, An
         for n in seen:
             if n in memory and memory[n] != a:
                 reached[a, memory[n]] = reached.get((a, memory[n]), 0) + 1
+                from_others.add(n)
     sizes_of = [int(s["last_node"]) - int(s["first_node"]) + 1 for s in spans]
     pairs = [(a, b) for a in range(len(spans)) for b in range(len(spans)) if a != b]
     unreachable = [[a, b] for a, b in pairs if (a, b) not in reached]
+    unreached, entered = [], []
+    for b, s in enumerate(spans):
+        nodes = range(int(s["first_node"]), int(s["last_node"]) + 1)
+        alone = [n for n in nodes if n not in from_others]
+        if alone and len(spans) > 1:
+            unreached.append({"memory": b, "count": len(alone), "of": sizes_of[b],
+                              "spans": node_spans(alone)})
+        into = sorted({v for u, v in G.edges if memory.get(v) == b
+                       and memory.get(u) is not None and memory[u] != b})
+        if into:
+            entered.append({"memory": b, "nodes": into})
     return {"components": len(sizes), "component_sizes": sizes[:10],
             "weak_components": nx.number_weakly_connected_components(G) if len(G) else 0,
             "edges_between_memories": [{"from": a, "to": b, "edges": n}
                                        for (a, b), n in sorted(between.items())],
             "keyframes_reached": [{"from": a, "to": b, "reached": reached[a, b],
                                    "of": sizes_of[b]} for a, b in pairs if (a, b) in reached],
+            "unreached_keyframes": unreached, "entered_at": entered,
             "unreachable_memories": unreachable, "joined": not unreachable}
+
+
+def node_spans(nodes: Sequence[int]) -> list[list[int]]:
+    """Sorted node ids as runs of consecutive ids: [0, 1, 2, 5] -> [[0, 2], [5, 5]]."""
+    out: list[list[int]] = []
+    for n in sorted(nodes):
+        if out and n == out[-1][1] + 1:
+            out[-1][1] = n
+        else:
+            out.append([n, n])
+    return out
 
 
 def _jsonable(value: Any) -> Any:
