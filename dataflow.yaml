@@ -73,7 +73,7 @@ operators:
   recorded_camera:                  # `topnav replay`: a recording's frames in the camera's place
     machine: local
     autostart: false
-  ros2_bridge:                      # a ROS 2 robot in the camera's place (`navigate --ros2`);
+  ros2_bridge:                      # a ROS 2 robot in the camera's place (`navigate --robot ros2`);
     machine: local                  # runs in .venv-ros2 (bash scripts/setup-ros2.sh)
     autostart: false
     params: {}                      # topics, speed limits: operators/ros2_bridge.py PARAMS

@@ -22,7 +22,8 @@ def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="topnav teach", description=__doc__)
     add_scene_args(parser)
     parser.add_argument("--route", help="route name (see `topnav sim list`); with --twist: "
-                        "where the ros2-sim robot starts")
+                        "where the ros2-sim robot starts; a real robot (--robot ros2) needs "
+                        "none")
     drive = parser.add_mutually_exclusive_group()
     drive.add_argument("--teleop", action="store_true", help="a human drives (keyboard)")
     drive.add_argument("--twist", action="store_true",
@@ -43,7 +44,8 @@ def main(argv: list[str]) -> int:
     if args.twist and args.robot == "sim":
         return fail("topnav teach", "--twist: a Twist teleop drives a ROS 2 base; expected "
                     "--robot ros2 or ros2-sim")
-    if args.route is None and not (args.twist and args.robot == "ros2"):
+    # A person driving a real base goes where they like: no route to follow.
+    if args.route is None and not (args.robot == "ros2" and (args.twist or args.teleop)):
         return fail("topnav teach", "--route: expected a route name (see `topnav sim list`)")
     if not args.for_s > 0:
         return fail("topnav teach", f"--for {args.for_s:g}: expected seconds > 0")
