@@ -550,3 +550,15 @@ def test_the_two_machine_example_splits_perception_from_the_robot(tmp_path):
     assert {"camera", "map", "policy", "planner", "watchdog", "recorder"} <= robot
     assert df.endpoint.startswith("tls/") and df.hub == "robot"
     assert df.operators["registration"].params["device"] == "cuda"
+
+
+def test_run_with_fewer_operators_waits_only_for_those_that_start():
+    from conftest import project_flow
+
+    from topnav.cli.run import waiting_for_started
+
+    flow = project_flow({"camera.wait_for": ["map", "planner", "recorder", "task"]})
+    trimmed = waiting_for_started(flow, "local", ["camera", "teleop", "recorder"])
+    # "task" names no operator (a task's observer): kept; map and planner do not start.
+    assert trimmed.operators["camera"].params["wait_for"] == ["recorder", "task"]
+    assert waiting_for_started(flow, "local", None) is flow

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from typing import Any
 
 from topnav.cli.common import add_camera_change_args, stop_on_signals, with_camera_change
 from topnav.transport.dataflow import (
@@ -25,6 +26,7 @@ from topnav.transport.dataflow import (
     SupervisorError,
     format_table,
     load_dataflow,
+    with_overrides,
 )
 
 
@@ -53,6 +55,20 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def waiting_for_started(dataflow: Any, machine: str, only: list[str] | None) -> Any:
+    """With ``--only``, each ``wait_for`` list keeps the operators that will run (those named,
+    and those of other machines, which start there) and what names no operator, so that a
+    camera started with fewer operators does not wait for ones that never come."""
+    if only is None:
+        return dataflow
+    running = set(only) | {n for n, op in dataflow.operators.items() if op.machine != machine}
+    trimmed = {f"{name}.wait_for": [w for w in op.params["wait_for"]
+                                    if w in running or w not in dataflow.operators]
+               for name, op in dataflow.operators.items()
+               if isinstance(op.params.get("wait_for"), list)}
+    return with_overrides(dataflow, trimmed) if trimmed else dataflow
+
+
 def main(argv: list[str]) -> int:
     args = _parser().parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
@@ -60,7 +76,8 @@ def main(argv: list[str]) -> int:
     only = None if args.only is None else [n.strip() for n in args.only.split(",") if n.strip()]
     try:
         overrides = [*args.set, *([f"zenoh.endpoint={args.endpoint}"] if args.endpoint else [])]
-        dataflow = with_camera_change(load_dataflow(args.file, overrides), args)
+        dataflow = waiting_for_started(
+            with_camera_change(load_dataflow(args.file, overrides), args), args.machine, only)
         if args.check:
             dataflow.select(args.machine, only)
             print(format_table(dataflow, machine=args.machine))
