@@ -220,7 +220,7 @@ def load_rgbd(frame: TumFrame, depth_factor: float = DEPTH_FACTOR,
     colour image or than ``size`` (width, height)."""
     bgr = cv2.imread(str(frame.rgb), cv2.IMREAD_UNCHANGED)
     if bgr is None:
-        raise DatasetError(f"{frame.rgb}: missing or not an image; expected an 8-bit colour PNG")
+        raise DatasetError(f"{frame.rgb}: missing or not an image; expected an 8-bit colour image")
     if bgr.dtype != np.uint8 or bgr.ndim not in (2, 3):
         raise DatasetError(f"{frame.rgb}: {bgr.dtype} image; expected 8-bit colour")
     code = cv2.COLOR_GRAY2RGB if bgr.ndim == 2 else (
