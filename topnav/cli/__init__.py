@@ -21,7 +21,7 @@ COMMANDS: dict[str, str] = {
     "info": "summarise an MCAP recording",
     "play": "republish an MCAP recording on Zenoh (or serve it to Foxglove: --foxglove)",
     "export": "write a recording for the Foxglove app (export FILE --foxglove OUT)",
-    "import": "a recording from real RGB-D data (import tum DIR | 7scenes DIR | bag BAG --out REC.mcap)",
+    "import": "a recording from real RGB-D data (tum DIR | 7scenes DIR | bag BAG --out REC)",
     "view": "a live Foxglove WebSocket server showing a running dataflow",
     "replay": "run a recorded navigation again through today's code; list what differs",
     "video": "a recorded run as a video: camera, keyframe matches, top-down, captions",
