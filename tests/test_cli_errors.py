@@ -72,4 +72,10 @@ def test_version_and_the_command_list():
     usage = subprocess.run([sys.executable, "-m", "topnav"], capture_output=True, text=True,
                            timeout=60).stdout
     bench_line = next(line for line in usage.splitlines() if line.strip().startswith("bench "))
-    assert all(name in bench_line for name in BENCHES) and len(BENCHES) == 12
+    assert all(name in bench_line for name in BENCHES)
+    # Every bench module (one with a main, but the report) is in the table.
+    import topnav.bench
+
+    folder = Path(topnav.bench.__file__).parent
+    modules = {p.stem for p in folder.glob("*.py") if "\ndef main(" in p.read_text()}
+    assert modules - {"report"} == set(BENCHES)

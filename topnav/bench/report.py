@@ -32,12 +32,13 @@ PAPER_TABLE1 = {
 PAPER_OF_BACKEND = {"orb": "ORB", "sift": "SIFT", "akaze": "AKAZE", "brisk": "BRISK",
                     "disk+lightglue": "LightGlue"}
 # Sections in the order a reader meets the system: what it achieves, then why it is fast.
-ORDER = ("demo", "tests", "nav", "repeat", "localize", "real", "registration", "features",
-         "embedding", "loop", "faults", "recorder", "transport", "sim")
+ORDER = ("demo", "tests", "nav", "repeat", "localize", "real", "relocalize", "registration",
+         "features", "embedding", "loop", "faults", "recorder", "transport", "sim")
 TITLES = {
     "demo": "The demo", "tests": "The test suite",
     "nav": "Topological navigation", "repeat": "Teach and repeat",
     "localize": "Localization against a large map", "real": "Real RGB-D data",
+    "relocalize": "Relocalization on a second pass",
     "registration": "Relative pose (A1) per feature backend",
     "features": "Feature matchers under illumination changes (the paper's Table 1)",
     "embedding": "Embedding: speed and place recall", "loop": "The operator graph's step",
@@ -193,6 +194,26 @@ def render_real(r: dict[str, Any]) -> list[str]:
     return lines
 
 
+def render_relocalize(r: dict[str, Any]) -> list[str]:
+    lines = [f"A memory (A2) of `{r['teach']}` ({r['memory']['keyframes']} keyframes), every frame "
+             f"of `{r['repeat']}` localized against it (A4); {r['revisiting']} of "
+             f"{r['repeat_frames']} revisit a taught place (within {number(r['revisit_m'])} m "
+             f"and {number(r['revisit_deg'])} deg), correct: the chosen keyframe is that close. "
+             "Errors: the registration to it, on the correct frames.", ""]
+    o = r["peers"]["opencv_odometry"]
+    methods = {**r["backends"], "peer: seqslam": r["peers"]["seqslam"],
+               f"peer: opencv odometry ({o['pairs_of']}'s pairs)": o}
+    return lines + table(["method", "revisiting", "correct rate", "no keyframe", "t median (m)",
+                          "rotation median (deg)", "within 5 cm / 5 deg", "failures",
+                          "ms per frame"],
+                         [[name, s.get("revisiting", r["revisiting"]), s.get("correct_rate"),
+                           s.get("no_keyframe"), s.get("t_err_median_m"),
+                           s.get("rot_err_median_deg"), s.get("within_5cm_5deg"),
+                           s.get("failures"),
+                           s.get("ms_per_frame_median", s.get("ms_per_pair_median"))]
+                          for name, s in methods.items()])
+
+
 def render_features(r: dict[str, Any]) -> list[str]:
     lines = [f"{r['viewpoints']} viewpoints under {r['lights']} lights each, every ordered pair "
              f"matched with {r['max_keypoints']} keypoints; a true positive lies within "
@@ -303,7 +324,7 @@ def render_tests(r: dict[str, Any]) -> list[str]:
 RENDERERS: dict[str, Callable[[dict[str, Any]], list[str]]] = {
     "demo": render_demo, "tests": render_tests, "nav": render_nav,
     "registration": render_registration, "real": render_real, "features": render_features,
-    "loop": render_loop,
+    "loop": render_loop, "relocalize": render_relocalize,
 }
 
 

@@ -26,6 +26,7 @@ BENCHES: dict[str, str] = {
     "transport": "one RGB-D frame on the wire per codec and link (loopback, veth, shaped)",
     "recorder": "whether the recorder keeps every sample of a 30 Hz camera (and across a kill)",
     "real": "registration, memory and localization on a real TUM RGB-D sequence vs ground truth",
+    "relocalize": "a second pass localized against a memory of the first, vs ground truth",
     "tests": "the README's test command from a fresh clone, timed",
 }
 REPORT_HELP = "render docs/benchmarks.md from the kept results (benchmarks/results/)"
