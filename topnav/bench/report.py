@@ -146,7 +146,8 @@ def render_nav(r: dict[str, Any]) -> list[str]:
                  f"{len(tasks)}). " + summary_line(r["summary"]), ""]
         return lines + success_table(r["per_scene"], "scene") + failures(tasks)
     lines = [f"The paper's eight tasks (Table 2), {r['thresholds']} thresholds: "
-             + summary_line(r["summary"]) + " The paper's columns are its Table 2.", ""]
+             + summary_line(r["summary"]) + " The paper's columns are its Table 2, measured "
+             "in its own (Habitat) scenes, not these.", ""]
     rows = []
     for t in tasks:
         paper = PAPER_TABLE.get(t["task"], (None, None, None))
