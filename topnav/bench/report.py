@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from topnav.bench.nav import PAPER_TABLE
+from topnav.bench.real import CORRECT_DEG, CORRECT_M
 from topnav.bench.results import RESULTS_DIR, ResultError, load_results, measured_args
 
 OUT = Path("docs/benchmarks.md")
@@ -127,6 +128,9 @@ def summary_line(s: dict[str, Any]) -> str:
 
 def render_nav(r: dict[str, Any]) -> list[str]:
     tasks = r["tasks"]
+    papers = [PAPER_TABLE[t["task"]][0] for t in tasks if t["task"] in PAPER_TABLE]
+    paper_mean = number(round(sum(papers) / len(papers), 3)) if papers else "-"
+    paper_max = number(max(papers)) if papers else "-"
     if r.get("suite") == "variants":
         lines = [f"Unseen scene variants (seeds {', '.join(map(str, r['seeds']))}), maps built "
                  f"with `map build`'s defaults: **success {number(r['success_rate'])}** "
@@ -147,7 +151,8 @@ def render_nav(r: dict[str, Any]) -> list[str]:
         return lines + success_table(r["per_scene"], "scene") + failures(tasks)
     lines = [f"The paper's eight tasks (Table 2), {r['thresholds']} thresholds: "
              + summary_line(r["summary"]) + " The paper's columns are its Table 2, measured "
-             "in its own (Habitat) scenes, not these.", ""]
+             f"in its own (Habitat) scenes, not these: goal distance mean {paper_mean} m, max "
+             f"{paper_max} m.", ""]
     rows = []
     for t in tasks:
         paper = PAPER_TABLE.get(t["task"], (None, None, None))
@@ -189,8 +194,10 @@ def render_real(r: dict[str, Any]) -> list[str]:
                      s["ms_per_pair"]] for name, s in methods.items()])
     loc = r.get("localization")
     if loc:
+        correct = round(loc["correct_rate"] * loc["queries"])
         lines += ["", f"Memory (A2): {r['memory']['keyframes']} keyframes. Localization (A4) of "
-                  f"{loc['queries']} other frames: correct {number(loc['correct_rate'])}, "
+                  f"{loc['queries']} other frames: {correct} of {loc['queries']} correct "
+                  f"(within {CORRECT_M:g} m and {CORRECT_DEG:g} deg), "
                   f"{number(loc['ms_median'])} ms median."]
     return lines
 
@@ -300,6 +307,14 @@ def render_generic(r: dict[str, Any]) -> list[str]:
     return lines
 
 
+def counted(causes: list[str]) -> str:
+    """``["obstacle", "relocalized", "obstacle"]`` -> ``"2 obstacle, 1 relocalized"``."""
+    counts: dict[str, int] = {}
+    for cause in causes:
+        counts[cause] = counts.get(cause, 0) + 1
+    return ", ".join(f"{n} {cause.replace('_', ' ')}" for cause, n in counts.items()) or "none"
+
+
 def render_demo(r: dict[str, Any]) -> list[str]:
     runs = r["runs"]
     lines = [f"`topnav demo`'s task, once set up: {r['finished']} of {len(runs)} runs finished; "
@@ -308,8 +323,8 @@ def render_demo(r: dict[str, Any]) -> list[str]:
     return lines + table(["run", "finished", "goal dist. (m)", "steps", "driven (m)",
                           "keyframes", "recoveries", "backend", "wall (s)"],
                          [[k, x["finished"], x["goal_distance_m"], x["steps"],
-                           x["trajectory_m"], x["keyframes"], ", ".join(x["recoveries"]) or
-                           "none", x["feature_backend"], x["wall_s"]]
+                           x["trajectory_m"], x["keyframes"], counted(x["recoveries"]),
+                           x["feature_backend"], x["wall_s"]]
                           for k, x in enumerate(runs, 1)])
 
 
