@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from conftest import ROOT
 
-from topnav.bench.report import render
+from topnav.bench.report import number, render
 from topnav.bench.results import SCHEMA, load_results, result_name
 
 EPYC = {"cpu": "AMD EPYC", "cores": 2, "isa": ["avx2", "fma"]}
@@ -45,10 +45,10 @@ def small_results(folder: Path) -> None:
                        "total_trajectory_m": 61.0}}
     (folder / "nav-suite-paper.avx2.json").write_text(json.dumps(record(
         "nav", "topnav bench nav --suite paper --json", EPYC, nav, "2026-12-25")))
-    recorder = {"published": {"camera/rgbd": 1800}, "lost": 0, "repeated": 0,
-                "achieved_rate_hz": 29.97}
-    (folder / "recorder.amx.json").write_text(json.dumps(record(
-        "recorder", "topnav bench recorder --minutes 1 --json", XEON, recorder, "2026-11-02")))
+    localize = {"keyframes": 640, "top_k": {"k": 6, "agreement": 0.975},
+                "all": {"ms_median": 812.4}}
+    (folder / "localize.amx.json").write_text(json.dumps(record(
+        "localize", "topnav bench localize --json", XEON, localize, "2026-11-02")))
 
 
 def test_report_renders_each_result_with_its_machine_and_the_papers_figures(tmp_path):
@@ -64,9 +64,9 @@ def test_report_renders_each_result_with_its_machine_and_the_papers_figures(tmp_
     assert "| 0.0512 |" in row5 and row5.endswith("| 0.01 | 5.7 | obstacle |")
     assert "2 of 2 finished; goal distance mean 0.0338 m" in page
     # A bench without a renderer of its own still shows every figure, by name.
-    assert "| achieved_rate_hz | 29.97 |" in page
-    assert "| published.camera/rgbd | 1800 |" in page
-    assert page.index("## Topological navigation") < page.index("## Recording without loss")
+    assert "| keyframes | 640 |" in page
+    assert "| top_k.agreement | 0.975 |" in page
+    assert page.index("## Topological navigation") < page.index("## Localization against")
 
 
 def test_report_writes_the_page_and_check_says_when_it_drifted(tmp_path):
@@ -119,14 +119,18 @@ def test_save_keeps_a_real_benchs_json_with_its_command_commit_and_machine(tmp_p
     assert kept["result"]["scenes"]["room"] == printed["scenes"]["room"]
     assert len(kept["commit"] or "") in (0, 40) and kept["date"] == kept["finished"][:10]
     page = render([kept])
+    routes = printed["scenes"]["room"]["routes"]
     assert "`topnav bench sim --env room --json`" in page
-    assert f"| scenes.room.frames | {printed['scenes']['room']['frames']} |" in page
+    assert f"| room | 5 | {number(sum(r['length_m'] for r in routes.values()))} | " \
+        f"{printed['scenes']['room']['frames']} |" in page
 
 
 def test_the_result_name_leaves_out_where_a_run_writes():
     name = result_name("nav", ["--suite", "paper", "--out", "out/x", "--resume", "--json"], EPYC)
     assert name == "nav-suite-paper.avx2.json"
     assert result_name("recorder", [], XEON) == "recorder.amx.json"
+    real = result_name("real", ["../shared/data/tum/fr1_rpy", "--frames", "200-281"], EPYC)
+    assert real == "real-fr1-rpy-frames-200-281.avx2.json"
 
 
 def test_docs_benchmarks_is_what_the_kept_results_give():

@@ -337,10 +337,82 @@ def render_tests(r: dict[str, Any]) -> list[str]:
                            s.get("skipped", 0), s["seconds"]] for s in r["suites"]])
 
 
+def render_embedding(r: dict[str, Any]) -> list[str]:
+    lines = [f"`{r['model']}` ({r['dim']}-d) on {r['runtime']} {r['precision']}, "
+             f"{r['threads']} thread(s): {number(r['ms_per_image_batch1'])} ms an image alone, "
+             f"{number(r['ms_per_image_batched'])} ms in batches of {r['batch']} (cosine to "
+             f"eager fp32: min {number(r['cosine_to_eager_fp32_min'])}). Recall@1: each route "
+             f"pose rendered again up to {number(r['offset_m'])} m and "
+             f"{number(r['offset_deg'])} deg off, its most similar route frame is the nearest "
+             "by ground truth (within a step: at most one step of cost further).", ""]
+    rows = []
+    for name, s in r["scenes"].items():
+        routes = s.get("routes", {})
+        frames = sum(x["frames"] for x in routes.values())
+        keyframes = sum(x["keyframes"].get("0.90", 0) for x in routes.values())
+        rows.append([name, s["queries"], s["recall_at_1"], s["recall_at_1_within_step"],
+                     s["adjacent_beats_other_room"], ", ".join(s.get("rooms_visited", [])),
+                     len(routes), frames, keyframes])
+    return lines + table(["scene", "queries", "recall@1", "recall@1 within a step",
+                          "adjacent beats another room", "rooms", "routes", "route frames",
+                          "keyframes at 0.90"], rows)
+
+
+def render_sim(r: dict[str, Any]) -> list[str]:
+    lines = [f"Every route frame of every scene (seed {r['seed']}) rendered by pybullet's "
+             f"{r['renderer']} renderer at 256x256 RGB-D; texture richness as SIFT keypoints "
+             "per frame.", ""]
+    rows = [[name, len(s.get("routes", {})),
+             sum(x["length_m"] for x in s.get("routes", {}).values()), s["frames"],
+             s["render_ms_median"], s["render_ms_p90"], s["sift_median"], s["sift_p10"],
+             s["sift_min"], s["frames_with_depth_holes"]] for name, s in r["scenes"].items()]
+    return lines + table(["scene", "routes", "route length (m)", "frames", "render median (ms)",
+                          "render p90 (ms)", "SIFT median", "SIFT p10", "SIFT min",
+                          "frames with depth holes"], rows)
+
+
+def render_faults(r: dict[str, Any]) -> list[str]:
+    lines = ["One navigation task per fault, injected mid-task; stale after: from the fault to "
+             "the first stale event; recovered after: from the fault to the first command of a "
+             "later frame.", ""]
+    return lines + table(["fault", "finished", "goal dist. (m)", "forward while stale",
+                          "forward while paused", "stale after (s)", "recovered after (s)",
+                          "lost in recording", "repeated in recording", "steps"],
+                         [[f["fault"], f["finished"], f["goal_distance_m"],
+                           f["forward_cmds_while_stale"], f["forward_cmds_while_paused"],
+                           f["stale_after_s"], f["recovered_after_s"],
+                           f["messages_lost_in_recording"],
+                           f["messages_repeated_in_recording"], f["steps"]]
+                          for f in r["faults"]])
+
+
+def render_recorder(r: dict[str, Any]) -> list[str]:
+    kill = "" if r.get("kill_at_s") is None else f", killed at {number(r['kill_at_s'])} s"
+    lines = [f"A {number(r['rate_hz'])} Hz camera in `{r['scene']}` for "
+             f"{number(r['minutes'])} min{kill}, {r['segments']} segment(s): "
+             f"{r['lost']} lost, {r['repeated']} repeated, {r['dropped']} dropped; "
+             f"{number(r['achieved_rate_hz'])} Hz achieved, {number(r['recording_mb'])} MB "
+             f"({number(r['recorded_mb_per_s'])} MB/s); publish median "
+             f"{number(r['publish_ms_median'])} ms, p99 {number(r['publish_ms_p99'])} ms.", ""]
+    return lines + table(["key", "published", "recorded"],
+                         [[k, n, r["recorded"].get(k)] for k, n in r["published"].items()])
+
+
+def render_transport(r: dict[str, Any]) -> list[str]:
+    lines = [f"One {r['frame']} frame to a process that decodes it and acks, "
+             f"{r['repeats']} times per row: median (p90) ms.", ""]
+    return lines + table(["link", "codec", "bytes", "encode (ms)", "transport (ms)",
+                          "transport p90 (ms)", "step (ms)"],
+                         [[x["link"], x["codec"], x["bytes"], x["encode_ms"], x["transport_ms"],
+                           x["transport_ms_p90"], x["step_ms"]] for x in r["links"]])
+
+
 RENDERERS: dict[str, Callable[[dict[str, Any]], list[str]]] = {
     "demo": render_demo, "tests": render_tests, "nav": render_nav,
     "registration": render_registration, "real": render_real, "features": render_features,
-    "loop": render_loop, "relocalize": render_relocalize,
+    "loop": render_loop, "relocalize": render_relocalize, "embedding": render_embedding,
+    "sim": render_sim, "faults": render_faults, "recorder": render_recorder,
+    "transport": render_transport,
 }
 
 

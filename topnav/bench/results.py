@@ -83,8 +83,8 @@ def measured_args(argv: list[str]) -> list[str]:
 
 def result_name(bench: str, argv: list[str], machine: dict[str, Any]) -> str:
     """``BENCH[-ARGS].ISA.json``: the bench, what it was asked to measure (its arguments,
-    without those that only place its output) and the machine's ISA."""
-    words = [arg.lstrip("-") for arg in measured_args(argv)]
+    without those that only place its output; a path by its last name) and the machine's ISA."""
+    words = [Path(arg).name if "/" in arg else arg.lstrip("-") for arg in measured_args(argv)]
     slug = re.sub(r"[^A-Za-z0-9.]+", "-", "-".join([bench, *words])).strip("-")[:80]
     return f"{slug}.{isa_tag(machine)}.json"
 
