@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 from conftest import cam_world
 
-from topnav.navigation.localize import localization_costs, localize
+from topnav.navigation.localize import (
+    LOCALIZE_ACCEPT_COST,
+    localization_costs,
+    localize,
+    place,
+    placements,
+)
 from topnav.params import D_STEP_M, THETA_STEP_DEG
 from topnav.perception import geometry
 from topnav.perception.registration import RelativePose
@@ -98,3 +104,16 @@ def test_the_unicycle_limit_leaves_out_a_keyframe_beside_the_robot() -> None:
     assert set(localization_costs(poses, max_lateral_ratio=0.5)) == {1, 2, 3}
     assert localize([beside, ahead], max_lateral_ratio=0.5) == 1
     assert localize([beside, ahead]) == 0  # A4 alone takes the nearer one
+
+
+def test_placements_keep_the_keyframes_passed_beside_the_frontal_ones():
+    behind = seen((-0.5, 0.0, 0.0))  # 0.5 m behind the keyframe's view: passed, cost 2
+    ahead = seen((0.75, 0.0, 0.0))  # frontal, cost 3
+    wide = seen((-0.5, 1.0, 0.0))  # passed, but beyond the mirrored unicycle limit
+    assert localize({0: behind, 1: ahead, 2: wide}) == 1  # A4's frontal test alone
+    ranked = placements({0: behind, 1: ahead, 2: wide})
+    assert [(p.keyframe, p.passed) for p in ranked] == [(0, True), (1, False), (2, True)]
+    assert ranked[0].cost == pytest.approx(2.0)
+    assert ranked[2].cost == pytest.approx(math.hypot(0.5, 1.0) / 0.25 + LOCALIZE_ACCEPT_COST)
+    assert place({0: behind, 1: ahead}).keyframe == 0
+    assert place({3: seen((0.3, 0.0, 0.0), ok=False)}) is None

@@ -121,8 +121,8 @@ def test_localized_takes_the_cheapest_frontal_node_and_plans(graph: nx.DiGraph) 
     assert localize(poses) == 1
     d = m.localized(7, poses)
     assert (d.seq, d.command, d.keyframe, d.done, d.reason) == (7, NO_MOTION, 1, False, "")
-    assert d.events == [("localized", {"keyframe": 1, "cost": 2.0, "path": [1, 2, 3],
-                                       "attempt": 0})]
+    assert d.events == [("localized", {"keyframe": 1, "cost": 2.0, "passed": False,
+                                       "path": [1, 2, 3], "attempt": 0})]
     assert not d.relocalize
     assert not m.localizing
     assert m.path == [1, 2, 3] and m.initial_node == 1 and m.path_initial == [1, 2, 3]
@@ -167,18 +167,46 @@ def test_follows_the_path_to_the_goal(graph: nx.DiGraph) -> None:
 # --------------------------------------------------------------------------- (b) search turns
 
 
-def test_no_frontal_keyframe_turns_then_stops(graph: nx.DiGraph) -> None:
+def test_no_keyframe_registered_turns_then_stops(graph: nx.DiGraph) -> None:
     m = Mission(embeddings(), GOAL, graph=graph, search_turns=3)
     for turn in (1, 2, 3):
-        d = m.localized(turn, {0: BEHIND, 1: FAILED, 2: None})
+        d = m.localized(turn, {1: FAILED, 2: None})
         assert (d.command, d.done, d.keyframe) == ("left", False, GOAL)
-        assert d.events == [("relocalizing", {"reason": "no frontal keyframe", "turn": turn,
+        assert d.events == [("relocalizing", {"reason": "no keyframe registered", "turn": turn,
                                               "action": "left"})]
         assert m.localizing
     d = m.localized(4, {})
     assert d.command is None and d.done and d.events == []
-    assert d.reason == "cannot localize: no frontal keyframe after turning 3 steps in place"
+    assert d.reason == "cannot localize: no keyframe registered after turning 3 steps in place"
     assert not m.localizing and m.navigator is None and m.initial_node is None
+
+
+def test_a_robot_past_a_keyframe_is_placed_there_and_drives_on_to_the_next(
+        graph: nx.DiGraph) -> None:
+    m = Mission(embeddings(), GOAL, graph=graph)
+    d = m.localized(1, {0: BEHIND, 6: FAILED})
+    assert d.command == NO_MOTION and not m.localizing
+    assert d.events == [("localized", {"keyframe": 0, "cost": 4.0, "passed": True,
+                                       "path": [1, 2, 3], "attempt": 0})]
+    assert m.initial_node == 0 and m.path == [1, 2, 3] and m.active_keyframe == 1
+    # A frontal keyframe that is nearer wins, as in A4; one farther loses to the passed one.
+    assert Mission(embeddings(), GOAL, graph=graph).localized(1, {0: BEHIND, 2: NEAR}).events[
+        0][1]["keyframe"] == 2
+    assert Mission(embeddings(), GOAL, graph=graph).localized(
+        1, {1: BEHIND, 0: seen((1.5, 0.0, 0.0))}).events[0][1]["path"] == [2, 3]
+
+
+def test_a_goal_behind_the_robot_is_no_placement(graph: nx.DiGraph) -> None:
+    m = Mission(embeddings(), GOAL, graph=graph, search_turns=2)
+    d = m.localized(1, {GOAL: BEHIND})
+    assert d.command == "left" and m.localizing and d.events[0][1]["reason"] == (
+        "no keyframe registered")
+
+
+def test_along_a_route_a_passed_keyframe_goes_on_with_the_route() -> None:
+    m = Mission(embeddings(), GOAL, route=[0, 1, 2, 3])
+    m.localized(1, {1: BEHIND})
+    assert m.initial_node == 1 and m.path == [2, 3]
 
 
 def test_default_search_is_a_full_turn(graph: nx.DiGraph) -> None:
@@ -206,7 +234,7 @@ def test_a_far_localization_is_taken_only_after_looking_around(graph: nx.DiGraph
     decisions = [m.localized(seq, poses) for seq, poses in enumerate(looks, start=1)]
     assert [d.command for d in decisions] == ["left"] * 4 and m.localizing
     assert decisions[0].events[0][1]["reason"] == (
-        "the nearest frontal keyframe 0 is far (cost 16.0 > 8); looking around")
+        "the nearest keyframe 0 is far (cost 16.0 > 8); looking around")
     # Back at the first heading after a full turn: 16 is not within the margin of 12 ...
     d = m.localized(5, {0: FARTHER})
     assert d.command == "left" and "turning back to the cheapest seen (12.0)" in (
@@ -240,8 +268,8 @@ def test_looking_around_ends_after_a_second_turn_with_the_best_at_hand(
 def test_a_frontal_node_without_path_is_skipped(graph: nx.DiGraph) -> None:
     m = Mission(embeddings(), GOAL, graph=graph)
     d = m.localized(1, {6: NEAR, 7: NEAR, 4: AHEAD, 0: TURNED})  # 6 and 7 lead nowhere
-    assert d.events == [("localized", {"keyframe": 4, "cost": 4.0, "path": [4, 5, 3],
-                                       "attempt": 0})]
+    assert d.events == [("localized", {"keyframe": 4, "cost": 4.0, "passed": False,
+                                       "path": [4, 5, 3], "attempt": 0})]
     assert m.initial_node == 4 and m.path == [4, 5, 3]
 
 
@@ -251,7 +279,7 @@ def test_a_far_start_without_a_path_looks_around_then_says_the_goal_is_unreachab
     d = m.localized(1, {7: NEAR, 6: AHEAD})  # cost 2 > accept_cost: not placed yet
     assert d.command == "left" and not d.done
     assert d.events == [("relocalizing", {
-        "reason": "no path to the goal 3 from the frontal keyframes [6, 7]", "turn": 1,
+        "reason": "no path to the goal 3 from the keyframes [6, 7]", "turn": 1,
         "action": "left"})]
     d = m.localized(2, {7: NEAR})  # a full turn looked around: placed on 7
     assert d.done and d.command is None and names(d) == ["unreachable"]
@@ -331,7 +359,7 @@ def test_recovery_then_relocalization_then_giving_up(graph: nx.DiGraph) -> None:
 
     # 1 is the cheapest, but its edges are gone: the next cheapest with a path, 5
     d = drive.localized({1: NEAR, 5: AHEAD})
-    assert d.events == [("localized", {"keyframe": 5, "cost": 4.0, "path": [5, 3],
+    assert d.events == [("localized", {"keyframe": 5, "cost": 4.0, "passed": False, "path": [5, 3],
                                        "attempt": 1})]
     assert m.path == [5, 3] and not m.navigator.graph.has_edge(1, 2)
     assert m.initial_node == 0 and m.path_initial == [0, 1, 2, 3]  # the first localization's
@@ -435,8 +463,8 @@ def test_memory_mode_localizes_on_the_route() -> None:
     drive = Drive(m)
     d = drive.localized({2: NEAR, 0: AHEAD, 3: BEHIND})
     assert d.command == NO_MOTION and d.keyframe == 2
-    assert d.events == [("localized", {"keyframe": 2, "cost": 2.0, "path": [2, 3, 4],
-                                       "attempt": 0})]
+    assert d.events == [("localized", {"keyframe": 2, "cost": 2.0, "passed": False,
+                                       "path": [2, 3, 4], "attempt": 0})]
     assert m.path == [2, 3, 4] and m.initial_node == 2 and m.path_initial == [2, 3, 4]
     assert m.navigator.graph is None
     d = drive.step("forward", obstacle=True)  # no map: hold, never relocalize
@@ -460,10 +488,10 @@ def test_memory_mode_without_localizing_starts_on_the_first_keyframe() -> None:
     assert d.command == "update" and d.keyframe == 1
 
 
-def test_memory_mode_no_frontal_keyframe_turns() -> None:
+def test_memory_mode_no_keyframe_registered_turns() -> None:
     m = Mission(embeddings()[:5], 4, route=range(5), search_turns=1)
-    assert m.localized(1, {0: BEHIND}).command == "left"
-    assert m.localized(2, {0: BEHIND}).done
+    assert m.localized(1, {0: FAILED, 4: BEHIND}).command == "left"
+    assert m.localized(2, {0: FAILED}).done
 
 
 def test_constructor_errors(graph: nx.DiGraph) -> None:

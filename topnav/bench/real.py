@@ -132,7 +132,7 @@ def localize_queries(backend: str, memory: Any, images: list[tuple[np.ndarray, n
                      K: np.ndarray, queries: list[int], embedder: Any,
                      poses: list[np.ndarray], progress: Progress = QUIET) -> dict[str, Any]:
     """A4 of each query frame against the memory; correct rate and time."""
-    from topnav.navigation.localize import LOCALIZE_TOP_K, candidate_keyframes, localize
+    from topnav.navigation.localize import LOCALIZE_TOP_K, candidate_keyframes, place
     from topnav.perception.registration import Registrar
 
     registrar = Registrar(backend)
@@ -144,8 +144,9 @@ def localize_queries(backend: str, memory: Any, images: list[tuple[np.ndarray, n
             rgb, depth = images[q]
             features = registrar.features(rgb)
             ids = candidate_keyframes(embedder.embed(rgb)[0], memory.embeddings, LOCALIZE_TOP_K)
-            picked = localize({k: registrar.register(features, depth, key_features[k],
-                                                     memory.depth[k], K) for k in ids})
+            placed = place({k: registrar.register(features, depth, key_features[k],
+                                                  memory.depth[k], K) for k in ids})
+            picked = None if placed is None else placed.keyframe
             seconds.append(time.perf_counter() - t0)
             ok = False
             if picked is not None:

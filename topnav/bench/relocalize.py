@@ -10,7 +10,8 @@ cached in it as navigation has them.
 
 Every frame of the repeat pass is localized as a navigation start does: the LOCALIZE_TOP_K
 keyframes most similar by embedding (candidate_keyframes), each registered by the backend
-(Registrar, T_key_obs), then A4's choice (localize). A frame *revisits* a taught place when
+(Registrar, T_key_obs), then the placement (place: A4 with the keyframes passed, see
+topnav.navigation.localize). A frame *revisits* a taught place when
 some teach frame (any, not only a keyframe) lies within REVISIT_M and REVISIT_DEG of it by
 ground truth; it is *correct* when the chosen keyframe lies within REVISIT_M and REVISIT_DEG
 of it (only a revisiting frame can be). Per backend (``--backends``, default ``auto``):
@@ -184,14 +185,15 @@ class BackendLocalizer:
     def pick(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray,
              embedding: np.ndarray) -> tuple[int | None, Any, int]:
         """(chosen keyframe or None, its registration, failed registrations)."""
-        from topnav.navigation.localize import LOCALIZE_TOP_K, candidate_keyframes, localize
+        from topnav.navigation.localize import LOCALIZE_TOP_K, candidate_keyframes, place
 
         features = self.registrar.features(rgb)
         ids = candidate_keyframes(embedding, self.memory.embeddings, LOCALIZE_TOP_K)
         poses = {k: self.registrar.register(features, depth, self.key_features[k],
                                             self.memory.depth[k], K, key_K=self.memory.K_cam)
                  for k in ids}
-        picked = localize(poses)
+        placed = place(poses)
+        picked = None if placed is None else placed.keyframe
         return picked, None if picked is None else poses[picked], sum(
             not p.ok for p in poses.values())
 

@@ -43,7 +43,9 @@ def _text(what: str, d: dict[str, Any]) -> str:
                 f"{goal}{eps_nav}{camera}")
     if what == "localized":
         cost = f" (cost {d['cost']:.1f})" if isinstance(d.get("cost"), (int, float)) else ""
-        return f"localized at node {d['keyframe']}{cost}; path of {_nodes(d.get('path'))}"
+        passed = ", passed: on to the next" if d.get("passed") else ""
+        return (f"localized at node {d['keyframe']}{cost}{passed}; path of "
+                f"{_nodes(d.get('path'))}")
     if what == "keyframe":
         where = f" (path position {d['index']})" if "index" in d else ""
         return f"keyframe {d['keyframe']} is next{where}"

@@ -24,6 +24,17 @@ topnav.perception.geometry), the robot is placed at the closest *frontal* keyfra
   for ``t`` and ``-R.T @ t``) and yaw and theta_step both in degrees;
 - minimal cost wins; ties (within 1e-9) go to the lowest keyframe index.
 
+Beyond A4, a robot is also *placed* at a keyframe it has passed (:func:`placements`): one
+whose registration is ok but which lies behind it or beside it, not ahead. A4's frontal test
+is what the robot can drive to; where it stands is another question, and a second pass that
+overtakes the keyframes of the first (a hand-held camera, a robot kidnapped past a keyframe)
+stands past the very keyframes it sees best: measured on a real second pass (7-Scenes'
+RedKitchen), the frontal test left 50 of 81 frames with no keyframe at all, though none of
+their registrations failed. A passed keyframe is where the robot is, and navigation goes on
+from the next keyframe of its path (topnav.navigation.mission). It costs as a frontal one
+does, with the same unicycle limit mirrored: ``lateral <= max_lateral_ratio * |ahead| +
+d_step``, else ``beside_cost`` more.
+
 Algorithm A4 registers the observation against every keyframe, which grows with the map.
 :func:`candidate_keyframes` is the default's shortcut: only the ``k`` keyframes most similar
 to the observation by embedding (cosine) are registered, so the cost stays flat however
@@ -34,11 +45,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from topnav.params import D_STEP_M, THETA_STEP_DEG
+from topnav.params import D_STEP_M, EPS_LATERAL, THETA_STEP_DEG
 
 TIE = 1e-9  # costs this close are a tie (A4: the lowest index wins)
 ON_KEYFRAME_M = D_STEP_M / 2
@@ -92,8 +104,10 @@ def localization_costs(
     min_ahead_m: float = 0.0,
     on_keyframe_m: float = ON_KEYFRAME_M,
     max_lateral_ratio: float | None = None,
+    anywhere: bool = False,
 ) -> dict[int, float]:
-    """Cost C per frontal keyframe with an ok registration, keyed by keyframe index.
+    """Cost C per frontal keyframe with an ok registration, keyed by keyframe index
+    (``anywhere``: every keyframe with an ok registration, wherever it lies).
 
     ``poses`` maps keyframe index -> RelativePose (``ok``, ``t``, ``ahead``, ``yaw``), or is a
     sequence indexed by keyframe; ``None`` entries (not registered) are skipped.
@@ -106,7 +120,7 @@ def localization_costs(
         if pose is None or not pose.ok:
             continue
         norm = float(np.linalg.norm(np.asarray(pose.t, dtype=np.float64)))
-        if norm > on_keyframe_m and not (
+        if not anywhere and norm > on_keyframe_m and not (
                 pose.ahead > min_ahead_m
                 and (max_lateral_ratio is None
                      or pose.lateral <= max_lateral_ratio * pose.ahead + d_step_m)):
@@ -133,3 +147,56 @@ def localize(
         return None
     best = min(costs.values())
     return min(k for k, c in costs.items() if c <= best + TIE)
+
+
+def by_cost(costs: Mapping[int, float]) -> list[int]:
+    """Keyframes from the cheapest on, with A4's tie rule at each place: costs within
+    ``TIE`` of the cheapest left count as equal and go to the lowest index."""
+    left = dict(costs)
+    order = []
+    while left:
+        best = min(left.values())
+        node = min(k for k, c in left.items() if c <= best + TIE)
+        order.append(node)
+        del left[node]
+    return order
+
+
+@dataclass(frozen=True)
+class Placement:
+    """Where a frame places the robot: at ``keyframe``, for A4's ``cost`` (with the unicycle
+    limit's surcharge); ``passed``: the keyframe lies behind or beside the robot, not ahead,
+    so navigation goes on from the next keyframe of its path."""
+
+    keyframe: int
+    cost: float
+    passed: bool
+
+
+def placements(
+    poses: Mapping[int, Any] | Sequence[Any],
+    max_lateral_ratio: float | None = EPS_LATERAL,
+    beside_cost: float = LOCALIZE_ACCEPT_COST,
+    d_step_m: float = D_STEP_M,
+    theta_step_deg: float = THETA_STEP_DEG,
+) -> list[Placement]:
+    """Every keyframe with an ok registration as a placement, cheapest first (A4's tie rule):
+    frontal ones as A4 has them, passed ones (see the module text) beside them; a keyframe
+    beyond the unicycle limit (``max_lateral_ratio``, ahead or mirrored behind; None: no
+    limit) costs ``beside_cost`` more."""
+    frontal = localization_costs(poses, d_step_m, theta_step_deg)
+    costs = localization_costs(poses, d_step_m, theta_step_deg, anywhere=True)
+    items = dict(_items(poses))
+    surcharged = {}
+    for k, c in costs.items():
+        pose = items[k]
+        drivable = (max_lateral_ratio is None or float(np.linalg.norm(pose.t)) <= ON_KEYFRAME_M
+                    or pose.lateral <= max_lateral_ratio * abs(pose.ahead) + d_step_m)
+        surcharged[k] = c if drivable else c + beside_cost
+    return [Placement(k, surcharged[k], k not in frontal) for k in by_cost(surcharged)]
+
+
+def place(poses: Mapping[int, Any] | Sequence[Any], **options: Any) -> Placement | None:
+    """The cheapest of :func:`placements` (None: no ok registration)."""
+    ranked = placements(poses, **options)
+    return ranked[0] if ranked else None

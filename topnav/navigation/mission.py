@@ -17,7 +17,7 @@ Two settings:
   registers every keyframe and the path is the rest of the route, as in the paper's
   path-retracing tasks 1 and 2.
 
-Relocalization (beyond the paper): when no keyframe is frontal, the robot turns in place one
+Relocalization (beyond the paper): when no keyframe registers, the robot turns in place one
 ``theta_step`` at a time, localizing at each heading, for at most a full turn. A localization
 dearer than ``accept_cost`` is not taken at once either: the robot looks around for a full
 turn, remembering the cheapest cost it saw, then turns on until a heading gives one within
@@ -30,20 +30,22 @@ demo's robot localized onto such a keyframe and was blocked again) and replans o
 edited graph from there, at most ``max_relocalizations`` times; the edges the navigator
 suspended (removed because a view differed) go on to the next navigator, which restores
 them once it reaches a keyframe.
-Among the frontal keyframes of least cost (A4) it takes the cheapest one from which the goal
-is still reachable. A keyframe beyond A3's unicycle limit, ``lateral > max_lateral_ratio * ahead +
-d_step`` (``eps_lateral``; None: A4's cost alone, see topnav.navigation.localize), costs
+Among the placements of least cost (A4's frontal keyframes and the keyframes the robot has
+passed, :func:`topnav.navigation.localize.placements`) it takes the cheapest one from which
+the goal is still reachable; placed at a keyframe it has passed, the robot drives on to the
+next keyframe of the path from it. A keyframe beyond A3's unicycle limit, ``lateral >
+max_lateral_ratio * |ahead| + d_step`` (``eps_lateral``; None: A4's cost alone), costs
 ``accept_cost`` more: it is taken only after looking around, when nothing drivable showed
-up. When no frontal keyframe of the first localization has a path to the goal, the mission
+up. When no placement of the first localization has a path to the goal, the mission
 stops with an ``unreachable`` event whose ``reason`` says why
 (:func:`topnav.navigation.routing.unreachable_reason`): before moving at all when the robot
-is placed (a frontal keyframe within ``accept_cost``) on a memory that no path joins to the
+is placed (a keyframe within ``accept_cost``) on a memory that no path joins to the
 goal's, else once a full turn of looking around has shown no keyframe with a path (a
 kidnapped robot's first view may look like another route's); a relocalization in that case
-turns on instead, as the edges it removed may be what cut the goal off. A goal the robot has passed
-(:func:`topnav.navigation.navigator.passed_goal`) is not a localization. The robot never
-moves forward without a registration to follow, except in a manoeuvre (the navigator's
-module text), which drives on the one it was planned from.
+turns on instead, as the edges it removed may be what cut the goal off. A goal the robot
+has passed (:func:`topnav.navigation.navigator.passed_goal`), or stands behind, is not a
+localization. The robot never moves forward without a registration to follow, except in a
+manoeuvre (the navigator's module text), which drives on the one it was planned from.
 """
 
 from __future__ import annotations
@@ -58,9 +60,8 @@ import numpy as np
 from topnav.navigation.localize import (
     LOCALIZE_ACCEPT_COST,
     LOCALIZE_TOP_K,
-    TIE,
     candidate_keyframes,
-    localization_costs,
+    placements,
 )
 from topnav.navigation.navigator import (
     FINISH_RADIUS_M,
@@ -90,19 +91,6 @@ def behind_obstacle(pose: Any, blocked_at_m: float) -> bool:
     """Whether the keyframe of ``pose`` (T_key_obs) lies in the blocked corridor ahead."""
     offset = geometry.keyframe_offset(np.asarray(pose.R), pose.t)
     return bool(offset[2] >= blocked_at_m and abs(offset[0]) < CORRIDOR_HALF_WIDTH_M)
-
-
-def by_cost(costs: Mapping[int, float]) -> list[int]:
-    """Keyframes from the cheapest on, with A4's tie rule at each place: costs within
-    ``TIE`` of the cheapest left count as equal and go to the lowest index."""
-    left = dict(costs)
-    order = []
-    while left:
-        best = min(left.values())
-        node = min(k for k, c in left.items() if c <= best + TIE)
-        order.append(node)
-        del left[node]
-    return order
 
 
 # Recovery causes that say the way to a keyframe was blocked (topnav.navigation.navigator).
@@ -204,20 +192,18 @@ class Mission:
         blocked; a keyframe straight ahead beyond it cannot be driven to, so it does not count
         (without this, relocalizing after an obstacle picks the keyframes behind it again).
         """
-        costs = localization_costs(poses)
-        if self.max_lateral_ratio is not None:
-            # A keyframe beside the robot (beyond the unicycle limit) costs accept_cost more:
-            # never taken at once, taken after looking around only when nothing drivable was.
-            drivable = localization_costs(poses, max_lateral_ratio=self.max_lateral_ratio)
-            costs = {k: c if k in drivable else c + self.accept_cost for k, c in costs.items()}
+        ranked = placements(poses, self.max_lateral_ratio, self.accept_cost)
         if blocked_at_m is not None:
-            costs = {k: c for k, c in costs.items()
-                     if not behind_obstacle(poses[k], blocked_at_m)}
-        if self.goal in costs and passed_goal(poses[self.goal], self._finish_radius_m):
-            del costs[self.goal]  # forward driving cannot come back to a goal passed
-        ranked = by_cost(costs)
-        choice = next(((node, path) for node in ranked
-                       if (path := self._plan(node)) is not None), None)
+            ranked = [p for p in ranked
+                      if p.passed or not behind_obstacle(poses[p.keyframe], blocked_at_m)]
+        # Forward driving cannot come back to a goal passed, nor go on from it.
+        ranked = [p for p in ranked if p.keyframe != self.goal
+                  or not (p.passed or passed_goal(poses[self.goal], self._finish_radius_m))]
+        costs = {p.keyframe: p.cost for p in ranked}
+        passed = {p.keyframe for p in ranked if p.passed}
+        choice = next(((p.keyframe, path) for p in ranked
+                       if (path := self._plan(p.keyframe, p.passed)) is not None), None)
+        ranked = [p.keyframe for p in ranked]
         if (choice is None and ranked and self.graph is not None and self.initial_node is None
                 and self._surely_unreachable(ranked[0], costs[ranked[0]])):
             return self._unreachable(seq, ranked[0], costs[ranked[0]])
@@ -232,16 +218,17 @@ class Mission:
                 self._turns = 0
                 self._best_seen = math.inf
                 events = [("localized", {"keyframe": node, "cost": round(cost, 3),
-                                         "path": path, "attempt": self.relocalizations})]
+                                         "passed": node in passed, "path": path,
+                                         "attempt": self.relocalizations})]
                 self._start(node, path)
                 return Decision(seq, NO_MOTION, self.active_keyframe, False, "", events)
-            why = (f"the nearest frontal keyframe {node} is far (cost {cost:.1f} > "
+            why = (f"the nearest keyframe {node} is far (cost {cost:.1f} > "
                    f"{self.accept_cost:g}); looking around" if not looked else
                    f"keyframe {node} at cost {cost:.1f}; turning back to the cheapest seen "
                    f"({self._best_seen:.1f})")
         else:
-            why = ("no frontal keyframe" if not costs else
-                   f"no path to the goal {self.goal} from the frontal keyframes {sorted(costs)}")
+            why = ("no keyframe registered" if not costs else
+                   f"no path to the goal {self.goal} from the keyframes {sorted(costs)}")
         self._turns += 1
         # Nothing seen in a full turn: give up; something seen: at most a second turn.
         limit = self.search_turns if math.isinf(self._best_seen) else 2 * self.search_turns
@@ -252,7 +239,7 @@ class Mission:
         return Decision(seq, SEARCH_TURN, self.active_keyframe, False, "", [event])
 
     def _surely_unreachable(self, node: int, cost: float) -> bool:
-        """Whether a start localized on ``node`` at ``cost``, with no frontal keyframe leading
+        """Whether a start localized on ``node`` at ``cost``, with no keyframe leading
         to the goal, is to be told the goal is unreachable: at once when it is placed on a
         memory that no path joins to the goal's (no other heading can help), else only after
         a full turn of looking around: a kidnapped robot's first view may look like another
@@ -262,17 +249,23 @@ class Mission:
                 or (placed and memories_joined(self.graph, node, self.goal) is False))
 
     def _unreachable(self, seq: int, node: int, cost: float) -> Decision:
-        """The start is localized on ``node`` and no frontal keyframe leads to the goal: stop
+        """The start is localized on ``node`` and no keyframe leads to the goal: stop
         before moving, saying why (the map's shape, not a recovery, is to blame)."""
         reason = unreachable_reason(self.graph, node, self.goal)
         event = ("unreachable", {"keyframe": node, "cost": round(cost, 3), "goal": self.goal,
                                  "reason": reason})
         return self._stop(seq, reason, [event])
 
-    def _plan(self, node: int) -> list[int] | None:
+    def _plan(self, node: int, passed: bool = False) -> list[int] | None:
+        """The path from ``node`` to the goal; from a keyframe the robot has passed, the
+        rest of it after that keyframe (None when nothing is left)."""
         if self.route is not None:
-            return self.route[self.route.index(node):]
-        return replan(self.graph, node, self.goal)
+            path = self.route[self.route.index(node):]
+        else:
+            path = replan(self.graph, node, self.goal)
+        if path is None or not passed:
+            return path
+        return path[1:] or None
 
     def _start(self, node: int, path: list[int]) -> None:
         path = path or (self.route[self.route.index(node):] if self.route is not None else [node])
