@@ -17,7 +17,9 @@ from rosbags.typesys import Stores, get_typestore
 from test_real_data import SLICE, _refused, topnav
 
 from topnav.datasets.bag import colour_image, depth_image, import_bag
+from topnav.datasets.frames import DatasetError, register_depth
 from topnav.datasets.tum import CAMERAS, camera_matrix, import_tum, read_sequence
+from topnav.perception import geometry
 from topnav.tasks import memory_from_recording
 from topnav.transport.recording import recorded_frames
 
@@ -28,6 +30,13 @@ RGB = "/camera/color/image_raw"
 DEPTH = "/camera/aligned_depth_to_color/image_raw"
 INFO = "/camera/color/camera_info"
 ODOM = "/odom"
+# A depth camera of its own (a driver's unaligned depth), 25 mm beside the colour camera.
+RAW_DEPTH = "/camera/depth/image_rect_raw"
+DEPTH_INFO = "/camera/depth/camera_info"
+COLOUR_FRAME, DEPTH_FRAME = "camera_color_optical_frame", "camera_depth_optical_frame"
+K_DEPTH = camera_matrix(570.0, 570.0, 300.0, 230.0)
+DEPTH_SIZE = (600, 460)
+T_COLOUR_DEPTH = np.array([[1.0, 0, 0, -0.025], [0, 1, 0, 0], [0, 0, 1, 0.004], [0, 0, 0, 1]])
 K_FR1 = camera_matrix(*CAMERAS["tum-fr1"])
 D_FR1 = [0.2624, -0.9531, -0.0054, 0.0026, 1.1633]  # the benchmark page's fr1 distortion
 TUM_UNITS_PER_MM = 5  # the slice's depth PNGs: 5000 units per metre
@@ -35,16 +44,16 @@ STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 FRAMES, _ = read_sequence(SLICE)
 
 
-def _header(stamp_s: float):
+def _header(stamp_s: float, frame_id: str = COLOUR_FRAME):
     sec = math.floor(stamp_s)
     return MSG["std_msgs/msg/Header"](stamp=MSG["builtin_interfaces/msg/Time"](
-        sec=sec, nanosec=round((stamp_s - sec) * 1e9)), frame_id="camera_color_optical_frame")
+        sec=sec, nanosec=round((stamp_s - sec) * 1e9)), frame_id=frame_id)
 
 
-def _image(stamp_s: float, pixels: np.ndarray, encoding: str):
+def _image(stamp_s: float, pixels: np.ndarray, encoding: str, frame_id: str = COLOUR_FRAME):
     height, width = pixels.shape[:2]
     return MSG["sensor_msgs/msg/Image"](
-        header=_header(stamp_s), height=height, width=width, encoding=encoding,
+        header=_header(stamp_s, frame_id), height=height, width=width, encoding=encoding,
         is_bigendian=0, step=pixels.nbytes // height, data=pixels.view(np.uint8).reshape(-1))
 
 
@@ -68,9 +77,11 @@ def _depth(stamp_s: float, tum_units: np.ndarray, depth: str):
     return _image(stamp_s, tum_units, depth)
 
 
-def _camera_info(stamp_s: float, K: np.ndarray):
+def _camera_info(stamp_s: float, K: np.ndarray, size: tuple[int, int] = (640, 480),
+                 frame_id: str = COLOUR_FRAME):
     return MSG["sensor_msgs/msg/CameraInfo"](
-        header=_header(stamp_s), height=480, width=640, distortion_model="plumb_bob",
+        header=_header(stamp_s, frame_id), height=size[1], width=size[0],
+        distortion_model="plumb_bob",
         d=np.array(D_FR1), k=K.reshape(-1), r=np.eye(3).reshape(-1),
         p=np.hstack([K, np.zeros((3, 1))]).reshape(-1), binning_x=0, binning_y=0,
         roi=MSG["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0,
@@ -91,23 +102,46 @@ def _odometry(stamp_s: float, x: float, y: float, yaw: float):
             covariance=np.zeros(36)))
 
 
+def _static_transform(T: np.ndarray):
+    """/tf_static's one message: the depth camera's frame in the colour camera's."""
+    q = geometry.quat_from_matrix(T[:3, :3])  # w, x, y, z
+    transform = MSG["geometry_msgs/msg/Transform"](
+        translation=MSG["geometry_msgs/msg/Vector3"](x=T[0, 3], y=T[1, 3], z=T[2, 3]),
+        rotation=MSG["geometry_msgs/msg/Quaternion"](x=q[1], y=q[2], z=q[3], w=q[0]))
+    stamped = MSG["geometry_msgs/msg/TransformStamped"](
+        header=_header(0.0, COLOUR_FRAME), child_frame_id=DEPTH_FRAME, transform=transform)
+    return MSG["tf2_msgs/msg/TFMessage"](transforms=[stamped])
+
+
 def write_bag(path: Path, storage: str = "mcap", colour: str = "rgb8", depth: str = "16UC1",
               K: np.ndarray = K_FR1, odometry: np.ndarray | None = None,
-              odometry_from: int = 0, small_depth_at: int | None = None) -> Path:
+              odometry_from: int = 0, small_depth_at: int | None = None,
+              depth_camera: bool = False, tf_static: bool = True) -> Path:
     """The slice's frames as a ROS 2 bag: colour at its colour stamps, depth at its depth
     stamps, camera info with each colour image; ``odometry``: the robot's (x, y, yaw) at each
     colour stamp, published at 100 Hz along the straight lines between them from just before
-    frame ``odometry_from``; ``small_depth_at``: that frame's depth image at half size."""
+    frame ``odometry_from``; ``small_depth_at``: that frame's depth image at half size;
+    ``depth_camera``: depth as the camera K_DEPTH at T_COLOUR_DEPTH sees it (metres, on
+    RAW_DEPTH, its info on DEPTH_INFO; with ``tf_static``, the transform on /tf_static)."""
     messages = []
+    if depth_camera and tf_static:
+        messages.append(("/tf_static", 0.0, _static_transform(T_COLOUR_DEPTH)))
     for k, frame in enumerate(FRAMES):
         rgb = cv2.cvtColor(cv2.imread(str(frame.rgb)), cv2.COLOR_BGR2RGB)
         units = cv2.imread(str(frame.depth), cv2.IMREAD_UNCHANGED)
         if k == small_depth_at:
             units = np.ascontiguousarray(units[::2, ::2])
         messages += [(RGB, frame.stamp, _colour(frame.stamp, rgb, colour)),
-                     (DEPTH, float(frame.depth.stem), _depth(float(frame.depth.stem), units,
-                                                             depth)),
                      (INFO, frame.stamp, _camera_info(frame.stamp, K))]
+        stamp = float(frame.depth.stem)
+        if depth_camera:
+            seen = register_depth(units.astype(np.float32) / np.float32(5000.0), K_FR1, K_DEPTH,
+                                  DEPTH_SIZE, np.linalg.inv(T_COLOUR_DEPTH))
+            messages += [(RAW_DEPTH, stamp, _image(stamp, seen, "32FC1", DEPTH_FRAME)),
+                         (DEPTH_INFO, stamp, _camera_info(stamp, K_DEPTH, DEPTH_SIZE,
+                                                          DEPTH_FRAME))]
+        else:
+            messages.append((DEPTH, stamp, _depth(stamp, units, depth)))
     if odometry is not None:
         stamps = [f.stamp for f in FRAMES]
         for t in np.arange(stamps[odometry_from] - 0.005, stamps[-1] + 0.02, 0.01):
@@ -264,3 +298,47 @@ def test_a_camera_info_without_a_focal_length_is_refused(tmp_path):
     out = tmp_path / "rec.mcap"
     _refused(_import(bag, out), INFO, out)
     assert "fx 0, fy 0" in topnav(*_import(bag, out)).stderr
+
+
+def _registered_depth_errors(tum_frames: list[dict], recording: Path) -> tuple[float, float]:
+    """Over the frames: the largest median |depth - the slice's| where both have depth, and
+    the smallest share of the slice's depth pixels that got depth."""
+    errors, covered = [], []
+    for frame, tum in zip(recorded_frames(recording), tum_frames, strict=True):
+        assert frame["depth"].shape == (480, 640)
+        both = (frame["depth"] > 0) & (tum["depth"] > 0)
+        covered.append(both.sum() / (tum["depth"] > 0).sum())
+        errors.append(np.median(np.abs(frame["depth"][both] - tum["depth"][both])))
+    return float(max(errors)), float(min(covered))
+
+
+def test_depth_of_its_own_camera_is_registered_to_the_colour_camera(tum_import, tmp_path):
+    """A driver's unaligned depth (another K, another size, 25 mm aside and 4 mm ahead):
+    registered with the depth camera's info and /tf_static it is the slice's registered depth
+    again, but for the resampling's holes; without /tf_static the cameras are taken as one,
+    the summary says so, and depth is off by centimetres."""
+    tum_frames, _ = tum_import
+    found = {}
+    for tf_static in (True, False):
+        bag = write_bag(tmp_path / f"drive-{tf_static}", depth_camera=True, tf_static=tf_static)
+        out = tmp_path / f"drive-{tf_static}.mcap"
+        how = import_bag(bag, out, RGB, RAW_DEPTH, INFO,
+                         depth_camera_info=DEPTH_INFO)["depth_registration"]
+        assert how["depth_size"] == list(DEPTH_SIZE) and how["depth_frame"] == DEPTH_FRAME
+        np.testing.assert_allclose(how["K_depth"], K_DEPTH)
+        found[tf_static] = how, *_registered_depth_errors(tum_frames, out)
+    how, error, covered = found[True]
+    assert how["extrinsics"] == "/tf_static"
+    np.testing.assert_allclose(how["T_colour_depth"], T_COLOUR_DEPTH, atol=1e-6)
+    assert error < 0.002 and covered > 0.75
+    how, error, _ = found[False]
+    assert how["extrinsics"].startswith("identity: /tf_static has no path")
+    assert error > 0.01  # 25 mm aside: a pixel's depth lands where another surface is
+
+
+def test_a_depth_camera_info_topic_that_is_not_there_is_named(tmp_path):
+    bag = write_bag(tmp_path / "drive", depth_camera=True)
+    out = tmp_path / "drive.mcap"
+    with pytest.raises(DatasetError, match="--depth-camera-info /camera/depth/info: no "):
+        import_bag(bag, out, RGB, RAW_DEPTH, INFO, depth_camera_info="/camera/depth/info")
+    assert not out.exists()

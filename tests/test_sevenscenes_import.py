@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 from conftest import shared_data
 
-from topnav.datasets.sevenscenes import import_7scenes, parse_frames, register_depth
+from topnav.datasets.frames import register_depth
+from topnav.datasets.sevenscenes import import_7scenes, parse_frames
 from topnav.datasets.tum import camera_matrix, planar_pose
 from topnav.transport.recording import recorded_frames
 

@@ -18,7 +18,9 @@ each frame's ground truth.
 bag: a ROS 2 bag (a folder, or one .mcap or .db3 file), read without ROS. Colour (--rgb:
 Image rgb8/bgr8/mono8 or CompressedImage) and depth (--depth: Image 16UC1 millimetres or 32FC1
 metres, registered to the colour camera) are paired by header stamp within --max-dt; K comes
-from --camera-info, whose distortion is recorded, not undone. With --odom, a frame is kept
+from --camera-info, whose distortion is recorded, not undone. Depth of a camera of its own is
+registered to the colour camera with --depth-camera-info (its K and size; the extrinsics from
+the bag's /tf_static, else the identity, said in the summary). With --odom, a frame is kept
 only once the robot moved --every-m metres or turned --every-deg degrees since the last kept
 one; odometry is not ground truth and is not recorded as such.
 
@@ -89,9 +91,13 @@ def _parser() -> argparse.ArgumentParser:
                      help="the colour topic: sensor_msgs/msg/Image or CompressedImage")
     bag.add_argument("--depth", required=True, metavar="TOPIC",
                      help="the depth topic (sensor_msgs/msg/Image, 16UC1 or 32FC1), registered "
-                          "to the colour camera")
+                          "to the colour camera unless --depth-camera-info is given")
     bag.add_argument("--camera-info", required=True, metavar="TOPIC",
                      help="the colour camera's sensor_msgs/msg/CameraInfo topic")
+    bag.add_argument("--depth-camera-info", metavar="TOPIC",
+                     help="the depth camera's CameraInfo, when --depth is not registered to "
+                          "the colour camera: depth is registered to it (extrinsics from "
+                          "/tf_static)")
     bag.add_argument("--odom", metavar="TOPIC",
                      help="a nav_msgs/msg/Odometry topic: keep a frame per step of motion")
     bag.add_argument("--every-m", type=float, metavar="M",
@@ -170,7 +176,8 @@ def _import_bag(args: argparse.Namespace) -> dict[str, Any] | str:
                       camera_info=args.camera_info, odom=args.odom,
                       every_m=D_STEP_M if args.every_m is None else args.every_m,
                       every_deg=THETA_STEP_DEG if args.every_deg is None else args.every_deg,
-                      max_dt=args.max_dt, robot=args.robot, progress=progress_of(args))
+                      max_dt=args.max_dt, robot=args.robot, progress=progress_of(args),
+                      depth_camera_info=args.depth_camera_info)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,13 @@ the definitions the bag carries, else from ROS 2 Humble's (older sqlite3 bags ca
   ``sensor_msgs/msg/CompressedImage`` (what ``cv2.imdecode`` reads: JPEG, PNG);
 - depth: ``sensor_msgs/msg/Image``, ``16UC1`` millimetres or ``32FC1`` metres (REP 118; 0, NaN
   and the infinities are no depth), registered to the colour camera (a RealSense's
-  ``aligned_depth_to_color``): one K serves both, so it must be the colour image's size;
+  ``aligned_depth_to_color``): one K serves both, so it must be the colour image's size.
+  Depth of its own camera (a driver's ``depth/image_rect_raw``) is registered to the colour
+  camera when ``depth_camera_info`` names that camera's ``CameraInfo``: each depth pixel
+  back-projected with its K, moved by the static transform between the two cameras' frames
+  (``header.frame_id`` of the two camera infos, composed from the bag's ``/tf_static``;
+  the identity where the bag has no path between them, said in the summary) and projected
+  into the colour camera (:func:`topnav.datasets.frames.register_depth`);
 - camera info: ``sensor_msgs/msg/CameraInfo``; its first message gives K (``k``). Its
   distortion (``distortion_model``, ``d``) is recorded in the recording's metadata and the
   frames are **not** undistorted: registration takes them as pinhole images, which is right
@@ -39,10 +45,10 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.interfaces import Connection
 from rosbags.typesys import Stores, get_typestore
 
-from topnav.datasets.frames import DatasetError, RGBDFrame, write_recording
+from topnav.datasets.frames import DatasetError, RGBDFrame, register_depth, write_recording
 from topnav.datasets.tum import MAX_DT_S, associate
 from topnav.params import D_STEP_M, THETA_STEP_DEG
-from topnav.perception.geometry import matrix_from_quat
+from topnav.perception.geometry import homogeneous, matrix_from_quat
 from topnav.progress import QUIET, Progress
 from topnav.transport import bus
 
@@ -50,6 +56,8 @@ IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 ODOMETRY = "nav_msgs/msg/Odometry"
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+TF_STATIC = "/tf_static"
 # encoding -> channels, and the conversion to RGB (None: already RGB)
 COLOUR_ENCODINGS: dict[str, tuple[int, int | None]] = {
     "rgb8": (3, None), "bgr8": (3, cv2.COLOR_BGR2RGB), "mono8": (1, cv2.COLOR_GRAY2RGB)}
@@ -161,6 +169,28 @@ def camera_of(msg: Any, where: str) -> tuple[np.ndarray, dict[str, Any]]:
                "distortion": np.asarray(msg.d, dtype=np.float64).tolist()}
 
 
+def static_transform(transforms: list[Any], target: str, source: str) -> np.ndarray | None:
+    """T_target_source (4, 4: p_target = T @ p_source) composed from ``/tf_static``'s
+    ``geometry_msgs/msg/TransformStamped`` values (each T_parent_child), or None when they hold
+    no path between the two frames; the identity when the frames are one."""
+    edges: dict[str, list[tuple[str, np.ndarray]]] = {}
+    for tf in transforms:
+        r, t = tf.transform.rotation, tf.transform.translation
+        T = homogeneous(matrix_from_quat(np.array([r.w, r.x, r.y, r.z])),
+                        np.array([t.x, t.y, t.z]))
+        edges.setdefault(tf.header.frame_id, []).append((tf.child_frame_id, T))
+        edges.setdefault(tf.child_frame_id, []).append((tf.header.frame_id, np.linalg.inv(T)))
+    # T_target_frame for every frame reached from the target, breadth first.
+    known, queue = {target: np.eye(4)}, [target]
+    while queue:
+        frame = queue.pop(0)
+        for other, T_frame_other in edges.get(frame, []):
+            if other not in known:
+                known[other] = known[frame] @ T_frame_other
+                queue.append(other)
+    return known.get(source)
+
+
 def planar_odometry(msg: Any, where: str) -> tuple[float, float, float]:
     """(x, y, yaw) of an ``Odometry`` message's pose; yaw counter-clockwise about z."""
     q = msg.pose.pose.orientation
@@ -198,10 +228,13 @@ def select_by_motion(poses: np.ndarray, every_m: float = D_STEP_M,
 
 
 def _frames(reader: AnyReader, bag: Path, connections: list[Connection], rgb: str, depth: str,
-            pairs: list[tuple[int, int]], K: np.ndarray,
-            size: tuple[int, int] | None) -> Iterator[RGBDFrame]:
+            pairs: list[tuple[int, int]], K: np.ndarray, size: tuple[int, int] | None,
+            depth_camera: tuple[np.ndarray, tuple[int, int], np.ndarray] | None = None,
+            ) -> Iterator[RGBDFrame]:
     """The frames of ``pairs`` (colour stamp, depth stamp), decoded, in that order; ``size``
-    (width, height) the colour images must have, None: the first one's."""
+    (width, height) the colour images must have, None: the first one's. ``depth_camera``:
+    (K, size, T_colour_depth) of a depth camera of its own, whose images are registered to
+    the colour camera; None: depth is registered already."""
     colour_slot = {c: k for k, (c, _) in enumerate(pairs)}
     depth_slot = {d: k for k, (_, d) in enumerate(pairs)}
     colours: dict[int, np.ndarray] = {}
@@ -220,8 +253,17 @@ def _frames(reader: AnyReader, bag: Path, connections: list[Connection], rgb: st
                                    f"{size[1]} as its camera info and the images before it")
         elif topic == depth and (k := depth_slot.pop(stamp, None)) is not None:
             depths[k] = depth_image(msg, where)
+            if depth_camera is not None:
+                K_depth, depth_size, T_colour_depth = depth_camera
+                if (msg.width, msg.height) != depth_size:
+                    raise DatasetError(f"{where}: {msg.width} x {msg.height}; expected "
+                                       f"{depth_size[0]} x {depth_size[1]} as the depth "
+                                       "camera's info")
         while following in colours and following in depths:
             colour, metres = colours.pop(following), depths.pop(following)
+            if depth_camera is not None:
+                metres = register_depth(metres, depth_camera[0], K,
+                                        (colour.shape[1], colour.shape[0]), depth_camera[2])
             if metres.shape != colour.shape[:2]:
                 raise DatasetError(
                     f"{bag}, {depth} at {pairs[following][1] / 1e9:.6f} s: {metres.shape[1]} x "
@@ -234,39 +276,55 @@ def _frames(reader: AnyReader, bag: Path, connections: list[Connection], rgb: st
 def import_bag(bag: str | Path, out: str | Path, rgb: str, depth: str, camera_info: str,
                odom: str | None = None, every_m: float = D_STEP_M,
                every_deg: float = THETA_STEP_DEG, max_dt: float = MAX_DT_S,
-               robot: str = bus.DEFAULT_ROBOT, progress: Progress = QUIET) -> dict[str, Any]:
+               robot: str = bus.DEFAULT_ROBOT, progress: Progress = QUIET,
+               depth_camera_info: str | None = None) -> dict[str, Any]:
     """Write the bag's frames to the recording ``out`` (see the module text): the colour
     topic ``rgb``, the depth topic ``depth``, K from ``camera_info``, with ``odom`` a frame
-    every ``every_m`` metres or ``every_deg`` degrees. The recording appears only once
+    every ``every_m`` metres or ``every_deg`` degrees; with ``depth_camera_info``, depth from a
+    camera of its own, registered to the colour camera. The recording appears only once
     complete: a bad message met on the way leaves no file. Returns what was written, as plain
     data; its ``undistorted`` is False (the frames are as recorded)."""
     bag = Path(bag)
     if not (max_dt > 0 and every_m > 0 and every_deg > 0):
         raise ValueError(f"max_dt {max_dt}, every_m {every_m}, every_deg {every_deg}: "
                          "expected each > 0")
-    topics = [t for t in (rgb, depth, camera_info, odom) if t is not None]
+    topics = [t for t in (rgb, depth, camera_info, odom, depth_camera_info) if t is not None]
     if len(set(topics)) < len(topics):
         raise DatasetError(f"topics {', '.join(topics)}: expected a different topic for each")
     with _opened(bag) as reader:
         images = (_connections(reader, bag, rgb, (IMAGE, COMPRESSED_IMAGE), "--rgb")
                   + _connections(reader, bag, depth, (IMAGE,), "--depth"))
         info = _connections(reader, bag, camera_info, (CAMERA_INFO,), "--camera-info")
+        if depth_camera_info is not None:
+            info += _connections(reader, bag, depth_camera_info, (CAMERA_INFO,),
+                                 "--depth-camera-info")
+            info += [c for c in reader.connections
+                     if c.topic == TF_STATIC and c.msgtype == TF_MESSAGE]
         odometry = [] if odom is None else _connections(reader, bag, odom, (ODOMETRY,), "--odom")
         stamps: dict[str, list[int]] = {rgb: [], depth: []}
-        first_info, motion = None, []
+        motion = []
+        firsts: dict[str, Any] = {}
+        static: list[Any] = []
         # Stamps first: which images pair up and are kept is known before any is decoded.
         for topic, _, msg in _messages(reader, bag, images + info + odometry):
-            if topic == camera_info:
-                if first_info is None:
-                    first_info = msg
+            if topic == TF_STATIC:
+                static += list(msg.transforms)
+            elif topic in (camera_info, depth_camera_info):
+                firsts.setdefault(topic, msg)
             elif topic == odom:
                 motion.append((_stamp_ns(msg), *planar_odometry(msg, f"{bag}, {odom}")))
             else:
                 stamps[topic].append(_stamp_ns(msg))
+        first_info = firsts.get(camera_info)
         if first_info is None:
             raise DatasetError(f"{bag}, {camera_info}: no messages; expected the colour "
                                "camera's CameraInfo")
         K, camera = camera_of(first_info, f"{bag}, {camera_info}")
+        depth_camera, registration = None, None
+        if depth_camera_info is not None:
+            depth_camera, registration = _depth_camera(
+                firsts.get(depth_camera_info), first_info, static,
+                f"{bag}, {depth_camera_info}")
         # A stamp sent twice on a topic is one image (the first).
         colour, depths = (list(dict.fromkeys(stamps[t])) for t in (rgb, depth))
         pairs = sorted((colour[i], depths[j]) for i, j in associate(
@@ -281,13 +339,36 @@ def import_bag(bag: str | Path, out: str | Path, rgb: str, depth: str, camera_in
         source = {"dataset": "ros2-bag", "bag": str(bag.resolve()), "rgb": rgb, "depth": depth,
                   "camera_info": camera_info, "odom": odom,
                   "every_m": every_m if odom else None, "every_deg": every_deg if odom else None,
-                  "max_dt_s": max_dt, "K": K.tolist(), **camera, "undistorted": False}
+                  "max_dt_s": max_dt, "K": K.tolist(), **camera, "undistorted": False,
+                  "depth_registration": registration}
         width, height = camera["camera_info_size"]
         written = write_recording(
             out, _frames(reader, bag, images, rgb, depth, pairs, K,
-                         (width, height) if width and height else None),
+                         (width, height) if width and height else None, depth_camera),
             source, len(pairs), bag.name, robot, progress)
     return {"recording": str(out), **written, "ground_truth": False, **left_out, **source}
+
+
+def _depth_camera(info: Any, colour_info: Any, static: list[Any], where: str,
+                  ) -> tuple[tuple[np.ndarray, tuple[int, int], np.ndarray], dict[str, Any]]:
+    """(K, size, T_colour_depth) of the depth camera from its first ``CameraInfo`` and the
+    bag's static transforms, and how its depth is registered, as plain data."""
+    if info is None:
+        raise DatasetError(f"{where}: no messages; expected the depth camera's CameraInfo")
+    K_depth, _ = camera_of(info, where)
+    size = (int(info.width), int(info.height))
+    if min(size) < 1:
+        raise DatasetError(f"{where}: CameraInfo of {size[0]} x {size[1]}; expected the depth "
+                           "images' size")
+    colour_frame, depth_frame = colour_info.header.frame_id, info.header.frame_id
+    T = static_transform(static, colour_frame, depth_frame)
+    how = TF_STATIC if colour_frame != depth_frame else "identity: one frame"
+    if T is None:
+        T = np.eye(4)
+        how = f"identity: {TF_STATIC} has no path from {depth_frame!r} to {colour_frame!r}"
+    return (K_depth, size, T), {"K_depth": K_depth.tolist(), "depth_size": list(size),
+                                "colour_frame": colour_frame, "depth_frame": depth_frame,
+                                "T_colour_depth": np.round(T, 6).tolist(), "extrinsics": how}
 
 
 def _kept_by_motion(pairs: list[tuple[int, int]], motion: list[tuple[int, float, float, float]],
@@ -312,6 +393,6 @@ def _kept_by_motion(pairs: list[tuple[int, int]], motion: list[tuple[int, float,
 
 __all__ = [
     "CAMERA_INFO", "COLOUR_ENCODINGS", "COMPRESSED_IMAGE", "DEPTH_ENCODINGS", "IMAGE",
-    "ODOMETRY", "camera_of", "colour_image", "depth_image", "import_bag", "odometry_at",
-    "planar_odometry", "select_by_motion",
+    "ODOMETRY", "TF_MESSAGE", "TF_STATIC", "camera_of", "colour_image", "depth_image",
+    "import_bag", "odometry_at", "planar_odometry", "select_by_motion", "static_transform",
 ]

@@ -1,8 +1,9 @@
 """Imported RGB-D frames written as a topnav recording: what every importer shares.
 
-An importer (``tum``, ``bag``) reads its format into :class:`RGBDFrame` values, one at a time,
-and :func:`write_recording` encodes them as ``topnav.RGBD`` messages on ``camera/rgbd`` into
-an MCAP file that appears only once complete.
+An importer (``tum``, ``7scenes``, ``bag``) reads its format into :class:`RGBDFrame` values,
+one at a time, and :func:`write_recording` encodes them as ``topnav.RGBD`` messages on
+``camera/rgbd`` into an MCAP file that appears only once complete. Where colour and depth come
+from two cameras, :func:`register_depth` maps depth into the colour camera first.
 """
 
 from __future__ import annotations
@@ -67,4 +68,38 @@ def write_recording(out: str | Path, frames: Iterable[RGBDFrame], source: dict[s
     return {"frames": written, "width": size[0], "height": size[1]}
 
 
-__all__ = ["FRAME_CODECS", "DatasetError", "RGBDFrame", "write_recording"]
+def register_depth(depth: np.ndarray, K_depth: np.ndarray, K_colour: np.ndarray,
+                   size: tuple[int, int] | None = None,
+                   T_colour_depth: np.ndarray | None = None) -> np.ndarray:
+    """``depth`` (float32 metres, 0 or NaN invalid) of the depth camera, seen by the colour
+    camera: an image of ``size`` (width, height; default the depth's) in the colour camera,
+    as REP 118's registered depth. Each valid depth pixel is back-projected with ``K_depth``,
+    moved by ``T_colour_depth`` (p_colour = T @ p_depth; identity: the cameras share one pose)
+    and projected with ``K_colour`` to its nearest colour pixel; where several land on one,
+    the nearest surface is kept (a z-buffer). Colour pixels nothing lands on are 0."""
+    height, width = depth.shape
+    out_w, out_h = size or (width, height)
+    v, u = np.nonzero(np.isfinite(depth) & (depth > 0))
+    z = depth[v, u].astype(np.float64)
+    points = np.stack([(u - K_depth[0, 2]) / K_depth[0, 0] * z,
+                       (v - K_depth[1, 2]) / K_depth[1, 1] * z, z])
+    if T_colour_depth is not None:
+        points = T_colour_depth[:3, :3] @ points + T_colour_depth[:3, 3:4]
+    z = points[2]
+    ahead = z > 0
+    points, z = points[:, ahead], z[ahead]
+    cu = np.rint(K_colour[0, 0] * points[0] / z + K_colour[0, 2]).astype(np.int64)
+    cv = np.rint(K_colour[1, 1] * points[1] / z + K_colour[1, 2]).astype(np.int64)
+    inside = (cu >= 0) & (cu < out_w) & (cv >= 0) & (cv < out_h)
+    target, z = cv[inside] * out_w + cu[inside], z[inside]
+    # Sorted by pixel, then by depth: the first of each pixel's run is its nearest surface.
+    order = np.lexsort((z, target))
+    target, z = target[order], z[order]
+    first = np.ones(len(target), dtype=bool)
+    first[1:] = target[1:] != target[:-1]
+    registered = np.zeros(out_h * out_w, dtype=np.float32)
+    registered[target[first]] = z[first]
+    return registered.reshape(out_h, out_w)
+
+
+__all__ = ["FRAME_CODECS", "DatasetError", "RGBDFrame", "register_depth", "write_recording"]

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from topnav.datasets.frames import DatasetError, RGBDFrame, write_recording
+from topnav.datasets.frames import DatasetError, RGBDFrame, register_depth, write_recording
 from topnav.datasets.tum import TumFrame, camera_matrix, load_rgbd, parse_intrinsics, planar_pose
 from topnav.progress import QUIET, Progress
 from topnav.transport import bus
@@ -167,40 +167,6 @@ def check_intrinsics(K: np.ndarray, size: tuple[int, int], source: str) -> None:
                            f"{size[1]} image")
 
 
-def register_depth(depth: np.ndarray, K_depth: np.ndarray, K_colour: np.ndarray,
-                   size: tuple[int, int] | None = None,
-                   T_colour_depth: np.ndarray | None = None) -> np.ndarray:
-    """``depth`` (float32 metres, 0 or NaN invalid) of the depth camera, seen by the colour
-    camera: an image of ``size`` (width, height; default the depth's) in the colour camera,
-    as REP 118's registered depth. Each valid depth pixel is back-projected with ``K_depth``,
-    moved by ``T_colour_depth`` (p_colour = T @ p_depth; identity: the cameras share one pose)
-    and projected with ``K_colour`` to its nearest colour pixel; where several land on one,
-    the nearest surface is kept (a z-buffer). Colour pixels nothing lands on are 0."""
-    height, width = depth.shape
-    out_w, out_h = size or (width, height)
-    v, u = np.nonzero(np.isfinite(depth) & (depth > 0))
-    z = depth[v, u].astype(np.float64)
-    points = np.stack([(u - K_depth[0, 2]) / K_depth[0, 0] * z,
-                       (v - K_depth[1, 2]) / K_depth[1, 1] * z, z])
-    if T_colour_depth is not None:
-        points = T_colour_depth[:3, :3] @ points + T_colour_depth[:3, 3:4]
-    z = points[2]
-    ahead = z > 0
-    points, z = points[:, ahead], z[ahead]
-    cu = np.rint(K_colour[0, 0] * points[0] / z + K_colour[0, 2]).astype(np.int64)
-    cv = np.rint(K_colour[1, 1] * points[1] / z + K_colour[1, 2]).astype(np.int64)
-    inside = (cu >= 0) & (cu < out_w) & (cv >= 0) & (cv < out_h)
-    target, z = cv[inside] * out_w + cu[inside], z[inside]
-    # Sorted by pixel, then by depth: the first of each pixel's run is its nearest surface.
-    order = np.lexsort((z, target))
-    target, z = target[order], z[order]
-    first = np.ones(len(target), dtype=bool)
-    first[1:] = target[1:] != target[:-1]
-    registered = np.zeros(out_h * out_w, dtype=np.float32)
-    registered[target[first]] = z[first]
-    return registered.reshape(out_h, out_w)
-
-
 def import_7scenes(folder: str | Path, out: str | Path, K: np.ndarray | None = None,
                    K_depth: np.ndarray | None = None,
                    frames: list[tuple[int, int]] | None = None, every: int = 1,
@@ -269,5 +235,5 @@ def parse_depth_intrinsics(text: str) -> np.ndarray:
 __all__ = [
     "DEFAULT_INTRINSICS", "DEPTH_FACTOR", "FRAME_RATE_HZ", "INVALID_DEPTH", "SevenScenesFrame",
     "check_intrinsics", "frame_numbers", "import_7scenes", "parse_depth_intrinsics",
-    "parse_frames", "read_intrinsics", "read_pose", "read_sequence", "register_depth",
+    "parse_frames", "read_intrinsics", "read_pose", "read_sequence",
 ]
