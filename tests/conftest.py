@@ -32,6 +32,24 @@ def shared_data(relative: str) -> Path:
     return path
 
 
+def run_topnav(*argv: str) -> subprocess.CompletedProcess:
+    """``python -m topnav ARGV`` as a user runs it, its output captured."""
+    return subprocess.run([sys.executable, "-m", "topnav", *argv], capture_output=True,
+                          text=True, timeout=120)
+
+
+def refused(argv: list[str], named: str, out: Path) -> str:
+    """Run ``topnav ARGV``, which must refuse in one line naming ``named`` (status 2) and
+    leave nothing at ``out``, not even a temporary file; returns that line."""
+    done = run_topnav(*argv)
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
+    assert named in lines[0], lines[0]
+    assert not list(out.parent.glob(f"*{out.name}*"))
+    return lines[0]
+
+
 def project_flow(overrides: dict[str, Any] | None = None) -> Any:
     """The project's own dataflow.yaml, with ``overrides`` (``op.key``: value) applied."""
     return with_overrides(load_dataflow(ROOT / "dataflow.yaml"), overrides or {})

@@ -12,9 +12,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from conftest import refused, run_topnav
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
-from test_real_data import SLICE, _refused, topnav
+from test_real_data import SLICE
 
 from topnav.datasets.bag import colour_image, depth_image, import_bag
 from topnav.datasets.frames import DatasetError, register_depth
@@ -212,7 +213,7 @@ DRIVE = np.array([[0.1 * min(k, 4), 0.0, -math.radians(4 * max(k - 4, 0))] for k
 def test_odometry_keeps_a_frame_per_step_of_motion(tmp_path, every_m, every_deg, kept):
     bag = write_bag(tmp_path / "drive", odometry=DRIVE)
     out = tmp_path / "drive.mcap"
-    done = topnav("import", "bag", str(bag), "--out", str(out), "--rgb", RGB, "--depth", DEPTH,
+    done = run_topnav("import", "bag", str(bag), "--out", str(out), "--rgb", RGB, "--depth", DEPTH,
                   "--camera-info", INFO, "--odom", ODOM, "--every-m", str(every_m),
                   "--every-deg", str(every_deg), "--quiet")
     assert done.returncode == 0, done.stderr
@@ -230,7 +231,7 @@ def test_the_paper_step_is_the_default_and_memory_build_takes_the_import(tmp_pat
     assert (result["no_odometry"], result["within_step"]) == (2, 6)
     # From frame 2: frame 7 is the first 0.25 m or 10 deg from it (0.2 m and 12 deg).
     assert _slice_indices(out) == [2, 7]
-    built = topnav("memory", "build", str(out), "--backends", "sift",
+    built = run_topnav("memory", "build", str(out), "--backends", "sift",
                    "--out", str(tmp_path / "memory"), "--quiet")
     assert built.returncode == 0, built.stderr
     assert json.loads(built.stdout)["frames"] == 2
@@ -264,18 +265,18 @@ def _import(bag: Path, out: Path, **topics: str) -> list[str]:
 def test_what_is_not_a_bag_is_refused(tmp_path, bag):
     path = {"missing": tmp_path / "drive", "folder": SLICE, "image": FRAMES[0].rgb}[bag]
     out = tmp_path / "rec.mcap"
-    _refused(_import(path, out), str(path), out)
+    refused(_import(path, out), str(path), out)
 
 
 def test_a_topic_not_in_the_bag_is_refused_with_the_topics_of_its_type(tmp_path):
     bag = write_bag(tmp_path / "drive", odometry=DRIVE)
     out = tmp_path / "rec.mcap"
     wrong = "/camera/depth/image_rect_raw"
-    _refused(_import(bag, out, depth=wrong), wrong, out)
-    stderr = topnav(*_import(bag, out, depth=wrong)).stderr
+    refused(_import(bag, out, depth=wrong), wrong, out)
+    stderr = run_topnav(*_import(bag, out, depth=wrong)).stderr
     assert f"topics of that type: {DEPTH}, {RGB}" in stderr  # both are Images
-    _refused(_import(bag, out, camera_info="/camera/depth/camera_info"), INFO, out)
-    _refused(_import(bag, out, depth=ODOM), "(it is nav_msgs/msg/Odometry)", out)
+    refused(_import(bag, out, camera_info="/camera/depth/camera_info"), INFO, out)
+    refused(_import(bag, out, depth=ODOM), "(it is nav_msgs/msg/Odometry)", out)
 
 
 @pytest.mark.parametrize(("colour", "depth", "topic"), [
@@ -283,21 +284,21 @@ def test_a_topic_not_in_the_bag_is_refused_with_the_topics_of_its_type(tmp_path)
 def test_an_encoding_not_supported_is_refused(tmp_path, colour, depth, topic):
     bag = write_bag(tmp_path / "drive", colour=colour, depth=depth)
     out = tmp_path / "rec.mcap"
-    _refused(_import(bag, out), topic, out)
+    refused(_import(bag, out), topic, out)
 
 
 def test_a_depth_image_of_another_size_is_refused(tmp_path):
     bag = write_bag(tmp_path / "drive", "sqlite3", small_depth_at=4)
     out = tmp_path / "rec.mcap"
-    _refused(_import(bag, out), DEPTH, out)
-    assert "320 x 240; expected 640 x 480" in topnav(*_import(bag, out)).stderr
+    refused(_import(bag, out), DEPTH, out)
+    assert "320 x 240; expected 640 x 480" in run_topnav(*_import(bag, out)).stderr
 
 
 def test_a_camera_info_without_a_focal_length_is_refused(tmp_path):
     bag = write_bag(tmp_path / "drive", K=np.zeros((3, 3)))
     out = tmp_path / "rec.mcap"
-    _refused(_import(bag, out), INFO, out)
-    assert "fx 0, fy 0" in topnav(*_import(bag, out)).stderr
+    refused(_import(bag, out), INFO, out)
+    assert "fx 0, fy 0" in run_topnav(*_import(bag, out)).stderr
 
 
 def _registered_depth_errors(tum_frames: list[dict], recording: Path) -> tuple[float, float]:

@@ -6,14 +6,12 @@ from __future__ import annotations
 
 import math
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
-from conftest import shared_data
+from conftest import refused, run_topnav, shared_data
 
 from topnav.datasets.tum import (
     CAMERAS,
@@ -32,16 +30,12 @@ from topnav.transport.recording import recorded_frames
 SLICE = shared_data("data/tum/rgbd_dataset_freiburg1_rpy")
 
 
-def topnav(*argv: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "topnav", *argv], capture_output=True,
-                          text=True, timeout=120)
-
 
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory) -> Path:
     """Four real frames (every third of the slice) imported by the command."""
     out = tmp_path_factory.mktemp("real") / "fr1_rpy.mcap"
-    done = topnav("import", "tum", str(SLICE), "--out", str(out), "--every", "3", "--quiet")
+    done = run_topnav("import", "tum", str(SLICE), "--out", str(out), "--every", "3", "--quiet")
     assert done.returncode == 0, done.stderr
     return out
 
@@ -85,11 +79,11 @@ def test_the_slice_pairs_every_frame_and_its_ground_truth_moves_the_camera():
 
 
 def test_memory_and_map_build_read_an_imported_recording(recording, tmp_path):
-    memory = topnav("memory", "build", str(recording), "--backends", "sift",
+    memory = run_topnav("memory", "build", str(recording), "--backends", "sift",
                     "--out", str(tmp_path / "mem"), "--quiet")
     assert memory.returncode == 0, memory.stderr
     assert '"frames": 4' in memory.stdout
-    built = topnav("map", "build", str(recording), "--backend", "sift",
+    built = run_topnav("map", "build", str(recording), "--backend", "sift",
                    "--out", str(tmp_path / "map"), "--json", "--quiet")
     assert built.returncode == 0, built.stderr
     assert (tmp_path / "map").is_dir()
@@ -97,10 +91,10 @@ def test_memory_and_map_build_read_an_imported_recording(recording, tmp_path):
 
 def test_export_and_video_draw_an_imported_recording(recording, tmp_path):
     fox = tmp_path / "fox.mcap"
-    exported = topnav("export", str(recording), "--foxglove", str(fox), "--json")
+    exported = run_topnav("export", str(recording), "--foxglove", str(fox), "--json")
     assert exported.returncode == 0, exported.stderr
     assert '"converted": 4' in exported.stdout
-    video = topnav("video", str(recording), "--out", str(tmp_path / "run.mp4"))
+    video = run_topnav("video", str(recording), "--out", str(tmp_path / "run.mp4"))
     assert video.returncode == 0, video.stderr
     capture = cv2.VideoCapture(str(tmp_path / "run.mp4"))
     assert int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) == 4
@@ -120,20 +114,12 @@ def _partial_copy(tmp_path: Path, frames: int = 2) -> Path:
     return folder
 
 
-def _refused(argv: list[str], named: str, out: Path) -> None:
-    done = topnav(*argv)
-    assert done.returncode == 2, done.stderr
-    lines = done.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
-    assert named in lines[0], lines[0]
-    assert not list(out.parent.glob(f"*{out.name}*"))  # not even a temporary file
-
 
 def test_a_folder_without_rgb_txt_is_refused(tmp_path):
     folder = _partial_copy(tmp_path)
     (folder / "rgb.txt").unlink()
     out = tmp_path / "rec.mcap"
-    _refused(["import", "tum", str(folder), "--out", str(out)], str(folder / "rgb.txt"), out)
+    refused(["import", "tum", str(folder), "--out", str(out)], str(folder / "rgb.txt"), out)
 
 
 def test_a_depth_image_of_another_size_is_refused(tmp_path):
@@ -142,14 +128,14 @@ def test_a_depth_image_of_another_size_is_refused(tmp_path):
     small = cv2.imread(str(depth), cv2.IMREAD_UNCHANGED)[::2, ::2].copy()
     cv2.imwrite(str(depth), small)
     out = tmp_path / "rec.mcap"
-    _refused(["import", "tum", str(folder), "--out", str(out)], str(depth), out)
-    assert "expected 640 x 480" in topnav("import", "tum", str(folder), "--out",
+    refused(["import", "tum", str(folder), "--out", str(out)], str(depth), out)
+    assert "expected 640 x 480" in run_topnav("import", "tum", str(folder), "--out",
                                           str(out)).stderr
 
 
 def test_bad_intrinsics_are_refused(tmp_path):
     out = tmp_path / "rec.mcap"
-    _refused(["import", "tum", str(SLICE), "--out", str(out), "--intrinsics", "517,0,318"],
+    refused(["import", "tum", str(SLICE), "--out", str(out), "--intrinsics", "517,0,318"],
              "--intrinsics", out)
 
 

@@ -5,14 +5,12 @@ to the colour camera; and bad folders and options refused in one line with no fi
 from __future__ import annotations
 
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
-from conftest import shared_data
+from conftest import refused, run_topnav, shared_data
 
 from topnav.datasets.frames import register_depth
 from topnav.datasets.sevenscenes import import_7scenes, parse_frames
@@ -22,10 +20,6 @@ from topnav.transport.recording import recorded_frames
 DATA = shared_data("data/7scenes-redkitchen")
 K_7SCENES = camera_matrix(585, 585, 320, 240)
 
-
-def topnav(*argv: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "topnav", *argv], capture_output=True,
-                          text=True, timeout=120)
 
 
 def number_of(frame: dict) -> int:
@@ -41,7 +35,7 @@ def raw_depth(number: int, folder: Path = DATA) -> np.ndarray:
 def recording(tmp_path_factory) -> Path:
     """Frames 150-160 (the copy keeps every 2nd: six frames) imported by the command."""
     out = tmp_path_factory.mktemp("7scenes") / "kitchen.mcap"
-    done = topnav("import", "7scenes", str(DATA), "--out", str(out), "--frames", "150-160",
+    done = run_topnav("import", "7scenes", str(DATA), "--out", str(out), "--frames", "150-160",
                   "--quiet")
     assert done.returncode == 0, done.stderr
     assert '"frames": 6' in done.stdout
@@ -71,7 +65,7 @@ def test_the_import_keeps_the_real_frames_with_their_camera_depth_and_pose(recor
 
 def test_frames_and_every_select_frame_numbers(tmp_path):
     out = tmp_path / "sel.mcap"
-    done = topnav("import", "7scenes", str(DATA), "--out", str(out), "--quiet",
+    done = run_topnav("import", "7scenes", str(DATA), "--out", str(out), "--quiet",
                   "--frames", "150-154,600-604", "--every", "2")
     assert done.returncode == 0, done.stderr
     # Selected: 150 152 154 600 602 604 (the copy keeps every 2nd); every 2nd of them.
@@ -82,7 +76,7 @@ def test_frames_and_every_select_frame_numbers(tmp_path):
 def test_depth_intrinsics_equal_to_the_colour_camera_register_depth_as_it_is(recording,
                                                                                tmp_path):
     out = tmp_path / "reg.mcap"
-    done = topnav("import", "7scenes", str(DATA), "--out", str(out), "--quiet",
+    done = run_topnav("import", "7scenes", str(DATA), "--out", str(out), "--quiet",
                   "--frames", "150-152", "--depth-intrinsics", "585,585,320,240")
     assert done.returncode == 0, done.stderr
     assert '"depth_registered": true' in done.stdout
@@ -135,21 +129,12 @@ def test_the_library_defaults_the_intrinsics_and_drops_65535(tmp_path):
     assert np.all(frames[1]["depth"][:10, :10] == 0)
 
 
-def _refused(argv: list[str], named: str, out: Path) -> str:
-    done = topnav(*argv)
-    assert done.returncode == 2, done.stderr
-    lines = done.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
-    assert named in lines[0], lines[0]
-    assert not list(out.parent.glob(f"*{out.name}*"))  # not even a temporary file
-    return lines[0]
-
 
 def test_a_frame_without_its_pose_file_is_refused(tmp_path):
     folder = _copy(tmp_path)
     (folder / "frame-000152.pose.txt").unlink()
     out = tmp_path / "rec.mcap"
-    _refused(["import", "7scenes", str(folder), "--out", str(out)],
+    refused(["import", "7scenes", str(folder), "--out", str(out)],
              str(folder / "frame-000152.pose.txt"), out)
 
 
@@ -164,7 +149,7 @@ def test_a_pose_that_is_not_finite_and_rigid_is_refused(tmp_path, spoil):
     if spoil == "empty":
         pose.write_text("")
     out = tmp_path / "rec.mcap"
-    _refused(["import", "7scenes", str(folder), "--out", str(out)], str(pose), out)
+    refused(["import", "7scenes", str(folder), "--out", str(out)], str(pose), out)
 
 
 def test_a_depth_image_of_another_size_is_refused(tmp_path):
@@ -172,20 +157,20 @@ def test_a_depth_image_of_another_size_is_refused(tmp_path):
     depth = folder / "frame-000152.depth.png"
     cv2.imwrite(str(depth), raw_depth(152, folder)[::2, ::2].copy())
     out = tmp_path / "rec.mcap"
-    line = _refused(["import", "7scenes", str(folder), "--out", str(out)], str(depth), out)
+    line = refused(["import", "7scenes", str(folder), "--out", str(out)], str(depth), out)
     assert "expected 640 x 480" in line
 
 
 @pytest.mark.parametrize("frames", ["150-", "160-150", "a-b"])
 def test_bad_frames_are_refused(tmp_path, frames):
     out = tmp_path / "rec.mcap"
-    _refused(["import", "7scenes", str(DATA), "--out", str(out), "--frames", frames],
+    refused(["import", "7scenes", str(DATA), "--out", str(out), "--frames", frames],
              "--frames", out)
 
 
 def test_frames_selecting_nothing_are_refused(tmp_path):
     out = tmp_path / "rec.mcap"
-    _refused(["import", "7scenes", str(DATA), "--out", str(out), "--frames", "2000-3000"],
+    refused(["import", "7scenes", str(DATA), "--out", str(out), "--frames", "2000-3000"],
              "--frames 2000-3000", out)
 
 
@@ -196,5 +181,5 @@ def test_frames_selecting_nothing_are_refused(tmp_path):
 ])
 def test_bad_intrinsics_are_refused(tmp_path, option, value):
     out = tmp_path / "rec.mcap"
-    _refused(["import", "7scenes", str(DATA), "--out", str(out), "--frames", "150-152",
+    refused(["import", "7scenes", str(DATA), "--out", str(out), "--frames", "150-152",
               option, value], option, out)
