@@ -196,6 +196,23 @@ def test_a_robot_past_a_keyframe_is_placed_there_and_drives_on_to_the_next(
         1, {1: BEHIND, 0: seen((1.5, 0.0, 0.0))}).events[0][1]["path"] == [2, 3]
 
 
+def test_a_passed_keyframe_does_not_lead_on_into_what_stopped_the_robot(
+        graph: nx.DiGraph) -> None:
+    drive = Drive(Mission(embeddings(), GOAL, graph=graph, top_k=0))
+    drive.localized({0: NEAR})
+    drive.step("update")  # reached 0, heading to 1
+    d = drive.step("forward", obstacle=True)  # 0 -> 1 blocked: no way on from 0
+    assert names(d)[-1] == "relocalize" and drive.mission.localizing
+    # Past 0 again, its path would go on to 1, the keyframe the obstacle kept it from.
+    d = drive.localized({0: BEHIND})
+    assert d.command == "left" and drive.mission.localizing
+    # Where the watchdog says the way ahead is blocked, a passed keyframe leads through it.
+    m = Mission(embeddings(), GOAL, graph=graph)
+    d = m.localized(1, {0: BEHIND}, blocked_at_m=0.4)
+    assert d.command == "left" and m.localizing
+    assert m.localized(2, {0: BEHIND}).events[0][0] == "localized"
+
+
 def test_a_goal_behind_the_robot_is_no_placement(graph: nx.DiGraph) -> None:
     m = Mission(embeddings(), GOAL, graph=graph, search_turns=2)
     d = m.localized(1, {GOAL: BEHIND})

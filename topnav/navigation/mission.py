@@ -194,8 +194,9 @@ class Mission:
         """
         ranked = placements(poses, self.max_lateral_ratio, self.accept_cost)
         if blocked_at_m is not None:
+            # With the way ahead blocked, a keyframe passed leads on through the obstacle.
             ranked = [p for p in ranked
-                      if p.passed or not behind_obstacle(poses[p.keyframe], blocked_at_m)]
+                      if not p.passed and not behind_obstacle(poses[p.keyframe], blocked_at_m)]
         # Forward driving cannot come back to a goal passed, nor go on from it.
         ranked = [p for p in ranked if p.keyframe != self.goal
                   or not (p.passed or passed_goal(poses[self.goal], self._finish_radius_m))]
@@ -258,14 +259,17 @@ class Mission:
 
     def _plan(self, node: int, passed: bool = False) -> list[int] | None:
         """The path from ``node`` to the goal; from a keyframe the robot has passed, the
-        rest of it after that keyframe (None when nothing is left)."""
+        rest of it after that keyframe (None when nothing is left, or when it goes on to a
+        keyframe that localization leaves out: the one failed on, one an obstacle kept the
+        robot from)."""
         if self.route is not None:
             path = self.route[self.route.index(node):]
         else:
             path = replan(self.graph, node, self.goal)
         if path is None or not passed:
             return path
-        return path[1:] or None
+        avoided = self._exclude | (self._blocked_from - {self.goal})
+        return path[1:] if len(path) > 1 and path[1] not in avoided else None
 
     def _start(self, node: int, path: list[int]) -> None:
         path = path or (self.route[self.route.index(node):] if self.route is not None else [node])
