@@ -204,7 +204,8 @@ def render_real(r: dict[str, Any]) -> list[str]:
 
 def render_relocalize(r: dict[str, Any]) -> list[str]:
     lines = [f"A memory (A2) of `{r['teach']}` ({r['memory']['keyframes']} keyframes), every frame "
-             f"of `{r['repeat']}` localized against it (A4); {r['revisiting']} of "
+             f"of `{r['repeat']}` placed against it as a navigation start is (A4, keyframes passed "
+             f"counting); {r['revisiting']} of "
              f"{r['repeat_frames']} revisit a taught place (within {number(r['revisit_m'])} m "
              f"and {number(r['revisit_deg'])} deg), correct: the chosen keyframe is that close. "
              "Errors: the registration to it, on the correct frames.", ""]

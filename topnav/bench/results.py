@@ -50,7 +50,9 @@ def code_version() -> dict[str, Any]:
         return done.stdout.strip() if done.returncode == 0 else None
 
     commit = git("rev-parse", "HEAD")
-    status = git("status", "--porcelain", "--untracked-files=no") if commit else None
+    # The kept results are the benches' own output, not the code they measured.
+    status = git("status", "--porcelain", "--untracked-files=no", "--", ".",
+                 f":!{RESULTS_DIR.as_posix()}") if commit else None
     return {"commit": commit, "dirty": bool(status) if status is not None else None}
 
 
