@@ -97,6 +97,45 @@ def _items(poses: Mapping[int, Any] | Sequence[Any]) -> list[tuple[int, Any]]:
     return list(enumerate(poses))
 
 
+def _cost(pose: Any, d_step_m: float, theta_step_deg: float) -> float:
+    """A4's cost of an ok registration: steps of translation plus steps of yaw."""
+    norm = float(np.linalg.norm(np.asarray(pose.t, dtype=np.float64)))
+    return norm / d_step_m + abs(math.degrees(pose.yaw)) / theta_step_deg
+
+
+def _on_keyframe(pose: Any, on_keyframe_m: float) -> bool:
+    return float(np.linalg.norm(np.asarray(pose.t, dtype=np.float64))) <= on_keyframe_m
+
+
+def _within_limit(pose: Any, ahead: float, max_lateral_ratio: float | None,
+                  d_step_m: float) -> bool:
+    """The unicycle limit with one step of slack, for a keyframe ``ahead`` m in front."""
+    return max_lateral_ratio is None or pose.lateral <= max_lateral_ratio * ahead + d_step_m
+
+
+def _frontal(pose: Any, d_step_m: float, min_ahead_m: float, on_keyframe_m: float,
+             max_lateral_ratio: float | None) -> bool:
+    """A4's test with the module text's additions: on the keyframe, or ahead of the robot
+    (within the unicycle limit when one is given)."""
+    return _on_keyframe(pose, on_keyframe_m) or (
+        pose.ahead > min_ahead_m and _within_limit(pose, pose.ahead, max_lateral_ratio, d_step_m))
+
+
+def _registered(poses: Mapping[int, Any] | Sequence[Any], d_step_m: float,
+                theta_step_deg: float) -> list[tuple[int, Any, float]]:
+    """(index, pose, cost) of every ok registration with a finite cost, in index order."""
+    if d_step_m <= 0 or theta_step_deg <= 0:
+        raise ValueError(f"d_step_m and theta_step_deg must be positive, got {d_step_m}, "
+                         f"{theta_step_deg}")
+    found = []
+    for index, pose in _items(poses):
+        if pose is not None and pose.ok:
+            cost = _cost(pose, d_step_m, theta_step_deg)
+            if math.isfinite(cost):
+                found.append((index, pose, cost))
+    return found
+
+
 def localization_costs(
     poses: Mapping[int, Any] | Sequence[Any],
     d_step_m: float = D_STEP_M,
@@ -104,32 +143,14 @@ def localization_costs(
     min_ahead_m: float = 0.0,
     on_keyframe_m: float = ON_KEYFRAME_M,
     max_lateral_ratio: float | None = None,
-    anywhere: bool = False,
 ) -> dict[int, float]:
-    """Cost C per frontal keyframe with an ok registration, keyed by keyframe index
-    (``anywhere``: every keyframe with an ok registration, wherever it lies).
+    """Cost C per frontal keyframe with an ok registration, keyed by keyframe index.
 
     ``poses`` maps keyframe index -> RelativePose (``ok``, ``t``, ``ahead``, ``yaw``), or is a
     sequence indexed by keyframe; ``None`` entries (not registered) are skipped.
     """
-    if d_step_m <= 0 or theta_step_deg <= 0:
-        raise ValueError(f"d_step_m and theta_step_deg must be positive, got {d_step_m}, "
-                         f"{theta_step_deg}")
-    costs: dict[int, float] = {}
-    for index, pose in _items(poses):
-        if pose is None or not pose.ok:
-            continue
-        norm = float(np.linalg.norm(np.asarray(pose.t, dtype=np.float64)))
-        if not anywhere and norm > on_keyframe_m and not (
-                pose.ahead > min_ahead_m
-                and (max_lateral_ratio is None
-                     or pose.lateral <= max_lateral_ratio * pose.ahead + d_step_m)):
-            continue
-        yaw_deg = abs(math.degrees(pose.yaw))
-        cost = norm / d_step_m + yaw_deg / theta_step_deg
-        if math.isfinite(cost):
-            costs[index] = cost
-    return costs
+    return {index: cost for index, pose, cost in _registered(poses, d_step_m, theta_step_deg)
+            if _frontal(pose, d_step_m, min_ahead_m, on_keyframe_m, max_lateral_ratio)}
 
 
 def localize(
@@ -141,12 +162,9 @@ def localize(
     max_lateral_ratio: float | None = None,
 ) -> int | None:
     """Index of the keyframe with minimal cost (ties: lowest index); None if none is frontal."""
-    costs = localization_costs(poses, d_step_m, theta_step_deg, min_ahead_m, on_keyframe_m,
-                               max_lateral_ratio)
-    if not costs:
-        return None
-    best = min(costs.values())
-    return min(k for k, c in costs.items() if c <= best + TIE)
+    ranked = by_cost(localization_costs(poses, d_step_m, theta_step_deg, min_ahead_m,
+                                        on_keyframe_m, max_lateral_ratio))
+    return ranked[0] if ranked else None
 
 
 def by_cost(costs: Mapping[int, float]) -> list[int]:
@@ -184,16 +202,15 @@ def placements(
     frontal ones as A4 has them, passed ones (see the module text) beside them; a keyframe
     beyond the unicycle limit (``max_lateral_ratio``, ahead or mirrored behind; None: no
     limit) costs ``beside_cost`` more."""
-    frontal = localization_costs(poses, d_step_m, theta_step_deg)
-    costs = localization_costs(poses, d_step_m, theta_step_deg, anywhere=True)
-    items = dict(_items(poses))
-    surcharged = {}
-    for k, c in costs.items():
-        pose = items[k]
-        drivable = (max_lateral_ratio is None or float(np.linalg.norm(pose.t)) <= ON_KEYFRAME_M
-                    or pose.lateral <= max_lateral_ratio * abs(pose.ahead) + d_step_m)
-        surcharged[k] = c if drivable else c + beside_cost
-    return [Placement(k, surcharged[k], k not in frontal) for k in by_cost(surcharged)]
+    costs, passed = {}, set()
+    for index, pose, cost in _registered(poses, d_step_m, theta_step_deg):
+        on_it = _on_keyframe(pose, ON_KEYFRAME_M)
+        if not (on_it or pose.ahead > 0.0):
+            passed.add(index)
+        # The unicycle limit holds mirrored for a keyframe behind: abs(ahead).
+        drivable = on_it or _within_limit(pose, abs(pose.ahead), max_lateral_ratio, d_step_m)
+        costs[index] = cost if drivable else cost + beside_cost
+    return [Placement(k, costs[k], k in passed) for k in by_cost(costs)]
 
 
 def place(poses: Mapping[int, Any] | Sequence[Any], **options: Any) -> Placement | None:

@@ -200,17 +200,14 @@ class Mission:
         # Forward driving cannot come back to a goal passed, nor go on from it.
         ranked = [p for p in ranked if p.keyframe != self.goal
                   or not (p.passed or passed_goal(poses[self.goal], self._finish_radius_m))]
-        costs = {p.keyframe: p.cost for p in ranked}
-        passed = {p.keyframe for p in ranked if p.passed}
-        choice = next(((p.keyframe, path) for p in ranked
+        choice = next(((p, path) for p in ranked
                        if (path := self._plan(p.keyframe, p.passed)) is not None), None)
-        ranked = [p.keyframe for p in ranked]
         if (choice is None and ranked and self.graph is not None and self.initial_node is None
-                and self._surely_unreachable(ranked[0], costs[ranked[0]])):
-            return self._unreachable(seq, ranked[0], costs[ranked[0]])
+                and self._surely_unreachable(ranked[0].keyframe, ranked[0].cost)):
+            return self._unreachable(seq, ranked[0].keyframe, ranked[0].cost)
         if choice is not None:
-            node, path = choice
-            cost = costs[node]
+            placed, path = choice
+            node, cost = placed.keyframe, placed.cost
             self._best_seen = min(self._best_seen, cost)
             looked = self._turns >= self.search_turns
             if (cost <= self.accept_cost or self._turns >= 2 * self.search_turns
@@ -219,7 +216,7 @@ class Mission:
                 self._turns = 0
                 self._best_seen = math.inf
                 events = [("localized", {"keyframe": node, "cost": round(cost, 3),
-                                         "passed": node in passed, "path": path,
+                                         "passed": placed.passed, "path": path,
                                          "attempt": self.relocalizations})]
                 self._start(node, path)
                 return Decision(seq, NO_MOTION, self.active_keyframe, False, "", events)
@@ -228,8 +225,9 @@ class Mission:
                    f"keyframe {node} at cost {cost:.1f}; turning back to the cheapest seen "
                    f"({self._best_seen:.1f})")
         else:
-            why = ("no keyframe registered" if not costs else
-                   f"no path to the goal {self.goal} from the keyframes {sorted(costs)}")
+            why = ("no keyframe registered" if not ranked else
+                   f"no path to the goal {self.goal} from the keyframes "
+                   f"{sorted(p.keyframe for p in ranked)}")
         self._turns += 1
         # Nothing seen in a full turn: give up; something seen: at most a second turn.
         limit = self.search_turns if math.isinf(self._best_seen) else 2 * self.search_turns
