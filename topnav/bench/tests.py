@@ -22,7 +22,8 @@ from pathlib import Path
 from typing import Any
 
 from topnav.bench import with_machine
-from topnav.cli.common import add_progress_args, progress_of
+from topnav.bench.results import code_version
+from topnav.cli.common import add_progress_args, fail, progress_of
 
 ROOT = Path(__file__).resolve().parents[2]
 SUMMARY = re.compile(r"^=*\s*(?P<counts>(\d+ \w+(, )?)+) in (?P<seconds>[\d.]+)s")
@@ -49,11 +50,9 @@ def main(argv: list[str]) -> int:
     add_progress_args(parser)
     args = parser.parse_args(argv)
     progress = progress_of(args)
-    if not (ROOT / ".git").exists():
-        print(f"topnav bench tests: {ROOT}: expected a git checkout of topnav", file=sys.stderr)
-        return 2
-    commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], text=True,
-                            capture_output=True, check=True).stdout.strip()
+    commit = code_version()["commit"]
+    if commit is None:
+        return fail("topnav bench tests", f"{ROOT}: expected a git checkout of topnav")
     with tempfile.TemporaryDirectory(prefix="topnav-bench-tests-") as tmp:
         clone = Path(tmp) / "topnav"
         subprocess.run(["git", "clone", "-q", "--no-hardlinks", str(ROOT), str(clone)],
