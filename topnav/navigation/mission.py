@@ -181,8 +181,12 @@ class Mission:
         if embedding is None and self.top_k > 0:
             raise ValueError("a map localization needs the frame's embedding")
         return candidate_keyframes(embedding, self.embeddings, self.top_k,
-                                   exclude=sorted(self._exclude
-                                                  | (self._blocked_from - {self.goal})))
+                                   exclude=sorted(self._left_out()))
+
+    def _left_out(self) -> set[int]:
+        """The keyframes localization does not place the robot at, nor drives it on to: the
+        ones it failed on and those an obstacle kept it from (never the goal)."""
+        return self._exclude | (self._blocked_from - {self.goal})
 
     def localized(self, seq: int, poses: Mapping[int, Any],
                   blocked_at_m: float | None = None) -> Decision:
@@ -266,8 +270,7 @@ class Mission:
             path = replan(self.graph, node, self.goal)
         if path is None or not passed:
             return path
-        avoided = self._exclude | (self._blocked_from - {self.goal})
-        return path[1:] if len(path) > 1 and path[1] not in avoided else None
+        return path[1:] if len(path) > 1 and path[1] not in self._left_out() else None
 
     def _start(self, node: int, path: list[int]) -> None:
         path = path or (self.route[self.route.index(node):] if self.route is not None else [node])
