@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from conftest import seen
 
+from topnav.mapping.joins import join_memories, neighbours_agree
 from topnav.mapping.memory import JSON_NAME, NPZ_NAME, VisualMemory
 from topnav.mapping.topomap import (
     GRAPH_FILE,
@@ -18,9 +19,7 @@ from topnav.mapping.topomap import (
     TopologicalMap,
     add_teach_edges,
     build_topological_map,
-    join_memories,
     merge_memories,
-    neighbours_agree,
     similarity_matrix,
 )
 from topnav.navigation.routing import (

@@ -77,5 +77,11 @@ EPS_VISUAL_MIN_PAIRS = 20  # judged pairs above a threshold before its precision
 # too, one of them the way a variants task needed; at 1 m (the bench's own measure of a
 # look-alike, bench.nav.LOOK_ALIKE_M), 1.
 JOIN_AGREEMENT = 2
+# topnav's: join_keyframes tries, for each keyframe another memory does not reach (or that
+# reaches no keyframe of it), its JOIN_SHORTLIST most alike keyframes of that memory by
+# embedding not registered before, with cosine above JOIN_FLOOR.
+JOIN_SHORTLIST = 3
+JOIN_MARGIN = 0.08
+JOIN_FLOOR = 0.70
 JOIN_AGREE_M = 1.0
 JOIN_AGREE_DEG = 15.0

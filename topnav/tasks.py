@@ -257,13 +257,13 @@ def build_map(sources: list[Path], out: Path, eps_select: float = EPS_SELECT,
     (:mod:`topnav.mapping.thresholds`; how, in the graph's ``eps_visual_choice``). Writes the
     self-contained map to ``out``; returns its summary.
     """
+    from topnav.mapping.joins import Registrations, join_keyframes, join_memories
     from topnav.mapping.memory import VisualMemory
     from topnav.mapping.thresholds import eps_visual_from_pairs
     from topnav.mapping.topomap import (
         TopologicalMap,
         add_teach_edges,
         build_topological_map,
-        join_memories,
         merge_memories,
         teach_pairs,
     )
@@ -293,13 +293,11 @@ def build_map(sources: list[Path], out: Path, eps_select: float = EPS_SELECT,
                 info["pose_gt"] = keyframes.poses_gt[node].round(4).tolist()
             nodes.append(info)
 
-    sampled: dict[tuple[int, int], Any] = {}  # registered while choosing eps_visual
-
-    def pose(i: int, j: int) -> Any:  # keyframe j seen from keyframe i (T_j_i)
-        if (i, j) in sampled:
-            return sampled.pop((i, j))
+    def register(i: int, j: int) -> Any:  # keyframe j seen from keyframe i (T_j_i)
         return registrar.register(feats[i], keyframes.depth[i], feats[j], keyframes.depth[j],
                                   keyframes.K_cam)
+
+    pose = Registrations(register, symmetric)  # each pair once, from the sample to the joins
 
     def follow(bar: Any) -> Callable[[int, int], None]:
         def registered(done: int, total: int) -> None:
@@ -313,10 +311,8 @@ def build_map(sources: list[Path], out: Path, eps_select: float = EPS_SELECT,
                  f"{len(keyframes)} keyframes with cosine similarity above "
                  f"{EPS_VISUAL_RANGE[0]}")
         with progress.bar("map: eps_visual sample", unit="pair") as bar:
-            choice, poses = eps_visual_from_pairs(keyframes.embeddings, pose,
-                                                  joined=teach_pairs(spans),
-                                                  progress=follow(bar))
-        sampled.update(poses)
+            choice, _ = eps_visual_from_pairs(keyframes.embeddings, pose,
+                                              joined=teach_pairs(spans), progress=follow(bar))
         eps_visual = choice.eps_visual
     progress(f"map: {len(keyframes)} keyframes from {len(sources)} memories; registering the "
              f"pairs with cosine similarity above {eps_visual}")
@@ -334,7 +330,12 @@ def build_map(sources: list[Path], out: Path, eps_select: float = EPS_SELECT,
             joining = join_memories(G, keyframes.embeddings, pose, EPS_VISUAL_RANGE[0],
                                     EPS_VISUAL_BIN, eps_z, eps_lateral, symmetric,
                                     progress=follow(bar))
-        G.graph["eps_visual_choice"] = {**choice.as_dict(), "between_memories": joining}
+        with progress.bar("map: joining keyframes", unit="memory pair") as bar:
+            keyframe_joins = join_keyframes(G, keyframes.embeddings, pose, eps_z=eps_z,
+                                            eps_lateral=eps_lateral, symmetric=symmetric,
+                                            progress=follow(bar))
+        G.graph["eps_visual_choice"] = {**choice.as_dict(), "between_memories": joining,
+                                        "keyframe_joins": keyframe_joins}
     topo = TopologicalMap(G, keyframes)
     topo.save(out)
     summary = topo.summary()

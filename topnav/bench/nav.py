@@ -239,10 +239,9 @@ def kidnapped_draw(graph: Any, poses_gt: np.ndarray, scene: str, seed: int,
 
 def memory_of_nodes(topo: Any) -> np.ndarray:
     """The memory (route) index of every node of ``topo``."""
-    memory = np.empty(len(topo), np.int64)
-    for m, span in enumerate(topo.memories):
-        memory[span["first_node"]:span["last_node"] + 1] = m
-    return memory
+    from topnav.mapping.joins import node_memories
+
+    return node_memories(topo.memories, len(topo))
 
 
 def ground_truth_joins(topo: Any, near_m: float = JOIN_NEAR_M,

@@ -72,6 +72,12 @@ def choice_lines(choice: dict[str, Any] | None) -> list[str]:
                      f"at eps_visual {between['eps_visual']:g} ({between['pairs_registered']} "
                      f"more pairs between memories registered, {between['edges_added']} "
                      f"edges added{rejected_text(between)})")
+    joins = choice.get("keyframe_joins")
+    if joins and joins["pairs_registered"]:
+        lines.append(f"keyframes   {joins['unreached_before']} keyframes reached from no other "
+                     f"memory, {joins['unreached_after']} after joining them "
+                     f"({joins['pairs_registered']} pairs registered, {joins['edges_added']} "
+                     f"edges added{rejected_text(joins)})")
     return lines
 
 

@@ -39,7 +39,6 @@ is an error on load. Every file is written atomically; nothing is pickled.
 
 from __future__ import annotations
 
-import functools
 import json
 import math
 from collections.abc import Callable, Collection, Mapping, Sequence
@@ -57,12 +56,8 @@ from topnav.params import (
     EPS_LATERAL,
     EPS_VISUAL,
     EPS_Z_M,
-    JOIN_AGREE_DEG,
-    JOIN_AGREE_M,
-    JOIN_AGREEMENT,
     NEAR_MIN_TURN_DEG,
 )
-from topnav.perception.geometry import homogeneous, rotation_angle_deg
 
 MAP_FORMAT = "topnav.topomap.v2"
 GRAPH_FILE = "graph.json"
@@ -149,7 +144,7 @@ def build_topological_map(
     wanted = passing.copy()
     for u, v in joined:
         wanted[u, v] = wanted[v, u] = False
-    pairs = _ordered_pairs(wanted, symmetric)
+    pairs = ordered_pairs(wanted, symmetric)
     registered_ok = register_pairs(G, pairs, sims, relative_pose_fn, eps_visual, eps_z,
                                    eps_lateral, symmetric, progress)
     G.graph["pairs_visual"] = int(passing.sum())
@@ -159,7 +154,7 @@ def build_topological_map(
     return G
 
 
-def _ordered_pairs(wanted: np.ndarray, symmetric: bool) -> list[tuple[int, int]]:
+def ordered_pairs(wanted: np.ndarray, symmetric: bool) -> list[tuple[int, int]]:
     """The pairs to register: every ordered one, or each unordered one once (``symmetric``:
     the cosine matrix is symmetric, and so is one registration with its inverse)."""
     mask = np.triu(wanted) if symmetric else wanted
@@ -177,10 +172,8 @@ def register_pairs(G: nx.DiGraph, pairs: Sequence[tuple[int, int]], sims: np.nda
 
     def consider(i: int, j: int, pose: Any) -> None:
         kind = edge_kind(pose, sims[i, j], eps_visual, eps_z, eps_lateral)
-        if kind is None:
-            return
-        G.add_edge(i, j, kind=kind, similarity=float(sims[i, j]), ahead=float(pose.ahead),
-                   lateral=float(pose.lateral), yaw=float(pose.yaw), rmse=float(pose.rmse))
+        if kind is not None:
+            add_registered_edge(G, i, j, kind, float(sims[i, j]), pose)
 
     for done, (i, j) in enumerate(pairs, start=1):
         pose = relative_pose_fn(i, j)
@@ -194,103 +187,11 @@ def register_pairs(G: nx.DiGraph, pairs: Sequence[tuple[int, int]], sims: np.nda
     return registered_ok
 
 
-def join_memories(G: nx.DiGraph, embeddings: np.ndarray,
-                  relative_pose_fn: Callable[[int, int], Any], floor: float,
-                  bin_width: float, eps_z: float = EPS_Z_M, eps_lateral: float = EPS_LATERAL,
-                  symmetric: bool = False,
-                  progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
-    """Beyond the paper: where the map's memories (``G.graph["memories"]``) are not all
-    joined (:func:`map_shape`), lower the visual criterion for the pairs *between* two
-    memories only, one ``bin_width`` below the map's ``eps_visual`` at a time down to
-    ``floor``, registering the pairs of each band and adding A3's edges, until every memory
-    reaches every other. Within a memory the map keeps its threshold: a route's own
-    look-alikes (a corridor's repeated views) are what a high threshold keeps out, while two
-    routes taught through one place join only at the views they share. Below the threshold
-    look-alikes between routes pass too, so an edge stays only where its neighbours agree
-    (:func:`neighbours_agree`). Returns what it did: the lowest threshold used
-    (``eps_visual``, the map's own where nothing was needed), ``joined``,
-    ``pairs_registered`` (the bands' pairs), ``edges_added``, ``edges_rejected`` (by the
-    neighbours) and ``checks_registered`` (the neighbours' registrations)."""
-    spans = G.graph.get("memories") or []
-    sims = similarity_matrix(embeddings)
-    memory = np.full(sims.shape[0], -1)
-    for m, span in enumerate(spans):
-        memory[int(span["first_node"]):int(span["last_node"]) + 1] = m
-    between = memory[:, None] != memory[None, :]
-    poses: dict[tuple[int, int], Any] = {}
-    calls = 0
-
-    def pose(i: int, j: int) -> Any:  # each registration once: the bands' and the checks'
-        nonlocal calls
-        if (i, j) not in poses:
-            back = poses.get((j, i)) if symmetric else None
-            if back is None:
-                poses[i, j] = relative_pose_fn(i, j)
-                calls += 1
-            else:
-                poses[i, j] = back.inverse() if back.ok else back
-        return poses[i, j]
-
-    threshold = float(G.graph["eps_visual"])
-    edges_before, registered, rejected = G.number_of_edges(), 0, 0
-    joined = map_shape(G, spans)["joined"]
-    while not joined and threshold - bin_width >= floor - 1e-9:
-        low = round(threshold - bin_width, 6)
-        band = between & (sims > low) & (sims <= threshold)
-        pairs = _ordered_pairs(band, symmetric)
-        before = set(G.edges)
-        register_pairs(G, pairs, sims, pose, low, eps_z, eps_lateral, symmetric,
-                       None if progress is None else functools.partial(_offset, progress,
-                                                                       registered))
-        for u, v in sorted(set(G.edges) - before):
-            if not neighbours_agree(u, v, pose, memory):
-                G.remove_edge(u, v)
-                rejected += 1
-        registered += len(pairs)
-        threshold = low
-        joined = map_shape(G, spans)["joined"]
-    return {"eps_visual": threshold, "joined": joined, "pairs_registered": registered,
-            "edges_added": G.number_of_edges() - edges_before, "edges_rejected": rejected,
-            "checks_registered": calls - registered}
-
-
-def neighbours_agree(u: int, v: int, relative_pose_fn: Callable[[int, int], Any],
-                     memory: np.ndarray, agreement: int = JOIN_AGREEMENT,
-                     tol_m: float = JOIN_AGREE_M,
-                     tol_deg: float = JOIN_AGREE_DEG) -> bool:
-    """Beyond the paper: whether edge ``u -> v`` between two memories agrees with its
-    neighbours. For ``u'`` the next or previous keyframe of u's memory and ``v'`` of v's
-    (``memory[n]``: node n's memory), the registration ``u' -> v'`` should match the one
-    composed through the edge, ``T_v'_v T_v_u T_u_u'``, within ``tol_m`` and ``tol_deg``; at
-    least ``agreement`` of the (up to four) pairs must. A look-alike (a hall's two ends)
-    registers ``u -> v`` with a pose that its neighbours' own registrations, made from views
-    that differ more, contradict by the metres between the two places."""
-    n = len(memory)
-    agreed = 0
-    candidates = [(u + a, v + b) for a, b in ((1, 1), (-1, -1), (1, -1), (-1, 1))
-                  if 0 <= u + a < n and 0 <= v + b < n
-                  and memory[u + a] == memory[u] and memory[v + b] == memory[v]]
-    for tried, (u2, v2) in enumerate(candidates):
-        if agreed + len(candidates) - tried < agreement:
-            break  # the pairs left cannot make up the agreement
-        chain = [relative_pose_fn(u2, u), relative_pose_fn(u, v), relative_pose_fn(v, v2)]
-        if not all(p is not None and p.ok for p in chain):
-            continue
-        measured = relative_pose_fn(u2, v2)
-        if measured is None or not measured.ok:
-            continue
-        T = np.eye(4)
-        for p in chain:  # T_v'_u' = T_v'_v T_v_u T_u_u'
-            T = homogeneous(p.R, p.t) @ T
-        turn = rotation_angle_deg(measured.R.T @ T[:3, :3])
-        agreed += bool(np.linalg.norm(measured.t - T[:3, 3]) <= tol_m and turn <= tol_deg)
-        if agreed >= agreement:
-            return True
-    return False
-
-
-def _offset(progress: Callable[[int, int], None], before: int, done: int, total: int) -> None:
-    progress(before + done, before + total)  # one count over join_memories' bands
+def add_registered_edge(G: nx.DiGraph, i: int, j: int, kind: str, similarity: float,
+                        pose: Any) -> None:
+    """The edge ``i -> j`` of ``kind`` with its registration's attributes (EDGE_KEYS)."""
+    G.add_edge(i, j, kind=kind, similarity=similarity, ahead=float(pose.ahead),
+               lateral=float(pose.lateral), yaw=float(pose.yaw), rmse=float(pose.rmse))
 
 
 def teach_pairs(spans: Sequence[Mapping[str, int]]) -> list[tuple[int, int]]:
