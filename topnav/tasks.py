@@ -333,6 +333,7 @@ def build_map(sources: list[Path], out: Path, eps_select: float = EPS_SELECT,
         with progress.bar("map: joining keyframes", unit="memory pair") as bar:
             keyframe_joins = join_keyframes(G, keyframes.embeddings, pose, eps_z=eps_z,
                                             eps_lateral=eps_lateral, symmetric=symmetric,
+                                            judged_above=joining["eps_visual"],
                                             progress=follow(bar))
         G.graph["eps_visual_choice"] = {**choice.as_dict(), "between_memories": joining,
                                         "keyframe_joins": keyframe_joins}

@@ -16,7 +16,8 @@ memories only (within a memory the map keeps its threshold):
   :func:`~topnav.mapping.topomap.unicycle_move` allows (driving on, or turning in place).
 
 Below the map's threshold look-alikes pass too, so every such edge must agree with its
-neighbours (:func:`neighbours_agree`). :class:`Registrations` registers each pair once for
+neighbours (:func:`neighbours_agree`). Their edges carry ``join``: ``"memories"`` or
+``"keyframes"``, the step that added them. :class:`Registrations` registers each pair once for
 the whole build: the map's own pairs, the bands', the shortlists' and the checks'.
 """
 
@@ -123,7 +124,9 @@ def join_memories(G: nx.DiGraph, embeddings: np.ndarray,
                        None if progress is None else functools.partial(_offset, progress,
                                                                        registered))
         for u, v in sorted(set(G.edges) - before):
-            if not neighbours_agree(u, v, pose, memory):
+            if neighbours_agree(u, v, pose, memory):
+                G.edges[u, v]["join"] = "memories"
+            else:
                 G.remove_edge(u, v)
                 rejected += 1
         registered += len(pairs)
@@ -143,13 +146,17 @@ def join_keyframes(G: nx.DiGraph, embeddings: np.ndarray,
                    shortlist: int = JOIN_SHORTLIST, margin: float = JOIN_MARGIN,
                    eps_z: float = EPS_Z_M,
                    eps_lateral: float = EPS_LATERAL, symmetric: bool = False,
+                   judged_above: float | None = None,
                    progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """For each ordered pair of memories (a, b) (module text): b's keyframes that no path
     from a reaches, from b's first on, and those from which no path reaches a, from b's last
     back, until one of them joins; each is tried against its ``shortlist`` keyframes of a
-    by cosine (above ``floor``) not registered before. A registered pair gives an edge in
-    each direction that the unicycle can drive and whose neighbours agree.
-    ``progress(done, total)`` counts the pairs of memories. Returns ``pairs_registered``,
+    by cosine, between ``floor`` and ``judged_above`` (the lowest threshold the map's pairs
+    were judged at; None: its ``eps_visual``), whose edge has not been judged. A pair gives
+    an edge (in each direction, with ``symmetric``) that the unicycle can drive and whose
+    neighbours agree. Registrations made before (the threshold's sample) are reused.
+    ``progress(done, total)`` counts the pairs of memories. Returns ``pairs_registered`` (the
+    registrations made for the shortlists),
     ``edges_added``, ``edges_rejected`` (by the neighbours), ``checks_registered`` and the
     keyframes no other memory reaches before and after (``unreached_before``,
     ``unreached_after``)."""
@@ -161,8 +168,13 @@ def join_keyframes(G: nx.DiGraph, embeddings: np.ndarray,
     edges_before, registered, rejected = G.number_of_edges(), 0, 0
     unreached_before = _unreached_count(G, spans)
 
+    # A3 (and join_memories) judged every pair above judged_above; these, the ones below.
+    judged: set[tuple[int, int]] = set()
+    if judged_above is None:
+        judged_above = float(G.graph["eps_visual"])
+
     def edge(i: int, j: int) -> bool:
-        """Add ``i -> j`` if its registration (made) allows it and its neighbours agree."""
+        """Add ``i -> j`` if its registration allows it and its neighbours agree."""
         nonlocal rejected
         p = pose(i, j)
         if G.has_edge(i, j) or p is None or not p.ok:
@@ -175,21 +187,23 @@ def join_keyframes(G: nx.DiGraph, embeddings: np.ndarray,
             rejected += 1
             return False
         add_registered_edge(G, i, j, kind, float(sims[i, j]), p)
+        G.edges[i, j]["join"] = "keyframes"
         return True
 
     def join(v: int, others: np.ndarray, into: bool) -> bool:
         """Try ``v``'s shortlist in ``others``: edges into v (``into``) or out of it."""
         nonlocal registered
-        fresh = [int(u) for u in others[np.argsort(-sims[v, others], kind="stable")]
-                 if sims[v, u] > floor and not pose.registered(u, v)
-                 and not pose.registered(v, u)][:shortlist]
+        ends = [((u, v), (v, u)) if into else ((v, u), (u, v))
+                for u in others[np.argsort(-sims[v, others], kind="stable")].tolist()
+                if floor < sims[v, u] <= judged_above]
         found = False
-        for u in fresh:
-            wanted, other = ((u, v), (v, u)) if into else ((v, u), (u, v))
-            registered += 1
+        for wanted, other in [e for e in ends if e[0] not in judged][:shortlist]:
+            registered += not pose.registered(*wanted)
             found |= edge(*wanted)
+            judged.add(wanted)
             if symmetric:  # the other direction is free
                 edge(*other)
+                judged.add(other)
         return found
 
     def alike(v: int, others: np.ndarray) -> bool:
