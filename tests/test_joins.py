@@ -229,31 +229,13 @@ def test_registrations_register_each_pair_once() -> None:
     assert math.isclose(similarity_matrix(np.eye(2))[0, 1], 0.0)
 
 
-def memory_links(G: nx.DiGraph, memory: np.ndarray, a: int, b: int) -> tuple[set, set]:
-    """Memory b's keyframes that a path from memory a reaches, and those that reach a."""
-    nodes_a = np.flatnonzero(memory == a).tolist()
-    reached = set().union(*(nx.descendants(G, n) for n in nodes_a))
-    reaching = set().union(*(nx.ancestors(G, n) for n in nodes_a))
-    return ({n for n in reached if memory[n] == b}, {n for n in reaching if memory[n] == b})
-
-
-def missing_links(G: nx.DiGraph, truth: nx.DiGraph, memory: np.ndarray) -> int:
-    """How many (memory, keyframe) links the ground truth has and ``G`` lacks."""
-    count = 0
-    for a in range(memory.max() + 1):
-        for b in range(memory.max() + 1):
-            if a != b:
-                mine, true = memory_links(G, memory, a, b), memory_links(truth, memory, a, b)
-                count += len(true[0] - mine[0]) + len(true[1] - mine[1])
-    return count
-
-
 def test_three_real_routes_through_a_room_are_joined_where_the_ground_truth_says(
         tmp_path) -> None:
     # The room's seed-1 variant, three routes that cross near the bed, real renders and
     # registrations, map build's defaults.
     from conftest import free_endpoint, project_flow
 
+    from topnav.bench.maps import missing_links
     from topnav.bench.nav import ground_truth_joins, look_alike_edges, memory_of_nodes
     from topnav.mapping.topomap import TopologicalMap
     from topnav.scenarios import SceneMap, teach_scene

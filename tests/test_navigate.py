@@ -264,6 +264,13 @@ def test_map_build_without_eps_visual_chooses_it_from_the_memories(demo, tmp_pat
     if between["pairs_registered"]:
         assert f"{between['edges_rejected']} removed that their neighbours'" in info
     assert "precision   0.80 " in info
+    # Then keyframe by keyframe, where another memory does not reach them.
+    joins = choice["keyframe_joins"]
+    unreached = sum(m["count"] for m in built["shape"]["unreached_keyframes"])
+    assert joins["unreached_after"] == unreached <= joins["unreached_before"]
+    if joins["pairs_registered"]:
+        assert (f"keyframes   {joins['unreached_before']} keyframes reached from no other "
+                f"memory, {joins['unreached_after']} after joining them") in info
 
 
 def test_a_planner_serving_goals_rejects_a_node_the_map_has_not_then_reaches_one(

@@ -30,7 +30,6 @@ from typing import Any
 from topnav.params import (
     EPS_LATERAL,
     EPS_SELECT,
-    EPS_VISUAL_RANGE,
     EPS_Z_M,
     MAX_KEYFRAME_GAP,
     NEAR_MIN_TURN_DEG,
@@ -155,15 +154,11 @@ def teach_scene(flow: Dataflow, spec: SceneMap, out: Path, seed: int = 0,
         summary["map"] = str(map_dir)
         wanted = {"eps_visual": spec.eps_visual, "eps_z": spec.eps_z,
                   "eps_lateral": spec.eps_lateral}
-        # A map whose eps_visual was chosen from its memories (and then joined them, where
-        # it had to, below it, checking each new edge against its neighbours:
-        # topomap.join_memories) is what a spec without one asks; one built before those
-        # rules is the same where the join had nothing to do.
+        # A map whose eps_visual was chosen from its memories, and then joined below it
+        # (topnav.mapping.joins), is what a spec without one asks; one built before the
+        # keyframe joins is built again.
         choice = summary["eps_visual_choice"]
-        joining = (choice or {}).get("between_memories") or {}
-        as_joined = choice and ("edges_rejected" in joining or (
-            not joining.get("pairs_registered")
-            and (summary["shape"]["joined"] or choice["eps_visual"] <= EPS_VISUAL_RANGE[0])))
+        as_joined = bool(choice) and "keyframe_joins" in choice
         built = {**summary["thresholds"], **({"eps_visual": None} if as_joined else {})}
         if (built != wanted or len(summary["memories"]) != len(spec.routes)
                 or topo.graph.graph.get("feature_backend") != backend

@@ -246,7 +246,8 @@ def build_map(sources: list[Path], out: Path, eps_select: float = EPS_SELECT,
               eps_visual: float | None = EPS_VISUAL, eps_z: float = EPS_Z_M,
               eps_lateral: float = EPS_LATERAL, backend: str = DEFAULT_BACKEND,
               mode: str = "robust", symmetric: bool = True,
-              progress: Progress = QUIET, max_gap: int = MAX_KEYFRAME_GAP) -> dict[str, Any]:
+              progress: Progress = QUIET, max_gap: int = MAX_KEYFRAME_GAP,
+              keyframe_joins: bool = True) -> dict[str, Any]:
     """Topological map (Algorithm A3) of teach recordings and/or visual memories.
 
     Every source becomes a visual memory (a recording through A2 with ``eps_select`` and
@@ -254,8 +255,10 @@ def build_map(sources: list[Path], out: Path, eps_select: float = EPS_SELECT,
     memory folder as it is); all keyframes become nodes, memory by memory; edges join the
     pairs that pass the cosine prefilter and then A3's geometric criteria on a registration
     from cached features. ``eps_visual`` None: chosen from the memories
-    (:mod:`topnav.mapping.thresholds`; how, in the graph's ``eps_visual_choice``). Writes the
-    self-contained map to ``out``; returns its summary.
+    (:mod:`topnav.mapping.thresholds`; how, in the graph's ``eps_visual_choice``), and then
+    the memories joined below it (:mod:`topnav.mapping.joins`; keyframe by keyframe unless
+    ``keyframe_joins`` is False). Writes the self-contained map to ``out``; returns its
+    summary.
     """
     from topnav.mapping.joins import Registrations, join_keyframes, join_memories
     from topnav.mapping.memory import VisualMemory
@@ -330,13 +333,13 @@ def build_map(sources: list[Path], out: Path, eps_select: float = EPS_SELECT,
             joining = join_memories(G, keyframes.embeddings, pose, EPS_VISUAL_RANGE[0],
                                     EPS_VISUAL_BIN, eps_z, eps_lateral, symmetric,
                                     progress=follow(bar))
-        with progress.bar("map: joining keyframes", unit="memory pair") as bar:
-            keyframe_joins = join_keyframes(G, keyframes.embeddings, pose, eps_z=eps_z,
-                                            eps_lateral=eps_lateral, symmetric=symmetric,
-                                            judged_above=joining["eps_visual"],
-                                            progress=follow(bar))
-        G.graph["eps_visual_choice"] = {**choice.as_dict(), "between_memories": joining,
-                                        "keyframe_joins": keyframe_joins}
+        G.graph["eps_visual_choice"] = {**choice.as_dict(), "between_memories": joining}
+        if keyframe_joins:
+            with progress.bar("map: joining keyframes", unit="memory pair") as bar:
+                G.graph["eps_visual_choice"]["keyframe_joins"] = join_keyframes(
+                    G, keyframes.embeddings, pose, eps_z=eps_z, eps_lateral=eps_lateral,
+                    symmetric=symmetric, judged_above=joining["eps_visual"],
+                    progress=follow(bar))
     topo = TopologicalMap(G, keyframes)
     topo.save(out)
     summary = topo.summary()
