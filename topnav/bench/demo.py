@@ -19,7 +19,13 @@ from typing import Any
 import numpy as np
 
 from topnav.bench import with_machine
-from topnav.cli.common import add_dataflow_args, add_progress_args, load_flow, progress_of
+from topnav.cli.common import (
+    OneLineArgumentParser,
+    add_dataflow_args,
+    add_progress_args,
+    load_flow,
+    progress_of,
+)
 
 
 def run_demo(flow: Any, out: Path, seed: int, progress: Any) -> dict[str, Any]:
@@ -38,7 +44,7 @@ def run_demo(flow: Any, out: Path, seed: int, progress: Any) -> dict[str, Any]:
 
 
 def main(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="topnav bench demo", description=__doc__,
+    parser = OneLineArgumentParser(prog="topnav bench demo", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", type=int, default=1, help="how many times (default 1)")
     parser.add_argument("--seed", type=int, default=0, help="scene variant seed (default 0)")

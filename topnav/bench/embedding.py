@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from topnav.bench import with_machine
+from topnav.cli.common import OneLineArgumentParser
 from topnav.params import D_STEP_M, THETA_STEP_RAD
 from topnav.progress import Progress
 
@@ -143,7 +144,7 @@ def main(argv: list[str]) -> int:
     from topnav.perception.embedding import EMBEDDERS, PRECISION, RUNTIME
     from topnav.perception.inference import PRECISIONS, RUNTIMES
 
-    parser = argparse.ArgumentParser(prog="topnav bench embedding", description=__doc__,
+    parser = OneLineArgumentParser(prog="topnav bench embedding", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--json", action="store_true", help="print one JSON object to stdout")
     parser.add_argument("--seed", type=int, default=0)

@@ -36,7 +36,13 @@ from pathlib import Path
 from typing import Any
 
 from topnav.bench import with_machine
-from topnav.cli.common import add_dataflow_args, add_progress_args, load_flow, progress_of
+from topnav.cli.common import (
+    OneLineArgumentParser,
+    add_dataflow_args,
+    add_progress_args,
+    load_flow,
+    progress_of,
+)
 from topnav.progress import Progress
 
 FAULTS = ("none", "kill camera", "kill embedding", "kill registration", "kill policy",
@@ -178,7 +184,7 @@ def recorded_counts(path: Path) -> dict[str, int]:
 
 
 def main(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="topnav bench faults", description=__doc__,
+    parser = OneLineArgumentParser(prog="topnav bench faults", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--faults", default=",".join(FAULTS),
                         help=f"comma-separated, of: {', '.join(FAULTS)}")

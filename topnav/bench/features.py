@@ -64,6 +64,7 @@ from typing import Any
 import numpy as np
 
 from topnav.bench import with_machine
+from topnav.cli.common import OneLineArgumentParser
 from topnav.perception.infotheory import success_probability, table1_scores
 from topnav.progress import Progress
 from topnav.viewers.plots import save_figure
@@ -349,7 +350,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The command's arguments; ``--algorithms`` defaults to every backend there is."""
     from topnav.perception.backends import BACKENDS
 
-    parser = argparse.ArgumentParser(prog="topnav bench features", description=__doc__,
+    parser = OneLineArgumentParser(prog="topnav bench features", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--json", action="store_true", help="print one JSON object to stdout")
     parser.add_argument("--viewpoints", type=int, default=30,

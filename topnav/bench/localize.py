@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from topnav.bench import with_machine
-from topnav.cli.common import add_progress_args, progress_of
+from topnav.cli.common import OneLineArgumentParser, add_progress_args, progress_of
 from topnav.navigation.localize import LOCALIZE_TOP_K
 from topnav.perception.backends import DEFAULT_BACKEND
 from topnav.progress import QUIET, Progress, advance
@@ -245,7 +245,7 @@ def main(argv: list[str]) -> int:
     from topnav.perception.backends import AUTO, BACKENDS, resolve_backend
     from topnav.sim import SCENES
 
-    parser = argparse.ArgumentParser(prog="topnav bench localize", description=__doc__,
+    parser = OneLineArgumentParser(prog="topnav bench localize", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--json", action="store_true", help="print one JSON object to stdout")
     parser.add_argument("--keyframes", type=int, default=1000, help="keyframes in the map")

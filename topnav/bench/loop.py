@@ -39,6 +39,7 @@ import numpy as np
 from topnav.bench import with_machine
 from topnav.bench.configs import Config, add_config_args, configs_from_args
 from topnav.cli.common import (
+    OneLineArgumentParser,
     add_dataflow_args,
     add_progress_args,
     add_scene_args,
@@ -166,7 +167,7 @@ def table(rows: list[dict[str, Any]]) -> str:
 
 
 def main(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="topnav bench loop", description=__doc__,
+    parser = OneLineArgumentParser(prog="topnav bench loop", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_scene_args(parser)
     parser.set_defaults(env="room")

@@ -24,7 +24,13 @@ import numpy as np
 
 from topnav.bench import with_machine
 from topnav.bench.nav import parse_scenes
-from topnav.cli.common import add_dataflow_args, add_progress_args, load_flow, progress_of
+from topnav.cli.common import (
+    OneLineArgumentParser,
+    add_dataflow_args,
+    add_progress_args,
+    load_flow,
+    progress_of,
+)
 
 
 def missing_links(G: nx.DiGraph, truth: nx.DiGraph, memory: np.ndarray) -> int:
@@ -70,7 +76,7 @@ def build(recordings: list[Path], out: Path, joins: bool, progress: Any) -> dict
 def main(argv: list[str]) -> int:
     from topnav.scenarios import CHOSEN, SCENE_MAPS, scene_folder, teach_scene, with_thresholds
 
-    parser = argparse.ArgumentParser(prog="topnav bench maps", description=__doc__,
+    parser = OneLineArgumentParser(prog="topnav bench maps", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenes", type=parse_scenes, default=tuple(SCENE_MAPS),
                         help=f"comma-separated scenes (default {','.join(SCENE_MAPS)})")

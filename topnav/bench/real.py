@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from topnav.bench import with_machine
-from topnav.cli.common import add_progress_args, progress_of
+from topnav.cli.common import OneLineArgumentParser, add_progress_args, progress_of
 from topnav.datasets.tum import (
     CAMERAS,
     DEPTH_FACTOR,
@@ -220,7 +220,7 @@ def main(argv: list[str]) -> int:
     from topnav.datasets.tum import parse_intrinsics
     from topnav.perception.backends import BACKENDS as KNOWN
 
-    parser = argparse.ArgumentParser(prog="topnav bench real", description=__doc__,
+    parser = OneLineArgumentParser(prog="topnav bench real", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("folder", type=Path, help="a TUM RGB-D folder with groundtruth.txt")
     parser.add_argument("--json", action="store_true", help="print one JSON object to stdout")

@@ -32,7 +32,13 @@ from typing import Any
 import numpy as np
 
 from topnav.bench import with_machine
-from topnav.cli.common import add_dataflow_args, add_progress_args, load_flow, progress_of
+from topnav.cli.common import (
+    OneLineArgumentParser,
+    add_dataflow_args,
+    add_progress_args,
+    load_flow,
+    progress_of,
+)
 from topnav.transport.dataflow import with_params
 
 
@@ -73,7 +79,7 @@ def held(path: Path) -> dict[str, set[int]]:
 
 
 def main(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="topnav bench recorder", description=__doc__,
+    parser = OneLineArgumentParser(prog="topnav bench recorder", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rate", type=float, default=30.0, help="frames per second (30)")
     parser.add_argument("--minutes", type=float, default=10.0, help="how long (10)")

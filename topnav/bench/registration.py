@@ -30,6 +30,7 @@ import numpy as np
 
 from topnav.bench import with_machine
 from topnav.bench.configs import Config, add_config_args, configs_from_args
+from topnav.cli.common import OneLineArgumentParser
 from topnav.progress import Progress
 
 MAX_DIST_M = 1.0
@@ -225,7 +226,7 @@ def main(argv: list[str]) -> int:
     from topnav.perception.backends import BACKENDS
     from topnav.sim import SCENES
 
-    parser = argparse.ArgumentParser(prog="topnav bench registration", description=__doc__,
+    parser = OneLineArgumentParser(prog="topnav bench registration", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--json", action="store_true", help="print one JSON object to stdout")
     parser.add_argument("--pairs", type=int, default=200, help="observation/keyframe pairs")

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from topnav.bench import with_machine
 from topnav.cli.common import (
+    OneLineArgumentParser,
     add_dataflow_args,
     add_progress_args,
     add_video_args,
@@ -55,7 +56,7 @@ def parse_routes(text: str) -> list[tuple[str, str]]:
 
 
 def main(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="topnav bench repeat", description=__doc__,
+    parser = OneLineArgumentParser(prog="topnav bench repeat", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--routes", type=parse_routes, default=",".join(ROUTES),
                         help="comma-separated SCENE/ROUTE (default: the README's table)")

@@ -21,6 +21,7 @@ from typing import Any
 from topnav.bench.nav import PAPER_TABLE
 from topnav.bench.real import CORRECT_DEG, CORRECT_M
 from topnav.bench.results import RESULTS_DIR, ResultError, load_results, measured_args
+from topnav.cli.common import OneLineArgumentParser
 
 OUT = Path("docs/benchmarks.md")
 # The paper's Table 1 (H_conf, I(S;Z) in bits, IG/t in bits/s), on the Multi-Illumination
@@ -33,11 +34,12 @@ PAPER_TABLE1 = {
 PAPER_OF_BACKEND = {"orb": "ORB", "sift": "SIFT", "akaze": "AKAZE", "brisk": "BRISK",
                     "disk+lightglue": "LightGlue"}
 # Sections in the order a reader meets the system: what it achieves, then why it is fast.
-ORDER = ("demo", "tests", "nav", "repeat", "localize", "real", "relocalize", "registration",
+ORDER = ("demo", "tests", "nav", "maps", "repeat", "localize", "real", "relocalize", "registration",
          "features", "embedding", "loop", "faults", "recorder", "transport", "sim")
 TITLES = {
     "demo": "The demo", "tests": "The test suite",
-    "nav": "Topological navigation", "repeat": "Teach and repeat",
+    "nav": "Topological navigation", "maps": "Map building and its joins",
+    "repeat": "Teach and repeat",
     "localize": "Localization against a large map", "real": "Real RGB-D data",
     "relocalize": "Relocalization on a second pass",
     "registration": "Relative pose (A1) per feature backend",
@@ -372,6 +374,26 @@ def render_sim(r: dict[str, Any]) -> list[str]:
                           "frames with depth holes"], rows)
 
 
+def render_maps(r: dict[str, Any]) -> list[str]:
+    lines = [f"`map build` of each scene's routes (seed {r['seed']}) with its defaults, without "
+             "and with the keyframe joins, in one run: "
+             f"{number(r['wall_s']['without'])} s and {number(r['wall_s']['with'])} s in all "
+             f"(**{number(r['time_ratio'])}x**). Links missing: (memory, keyframe) pairs the "
+             "ground truth's joins link and the map does not; look-alikes: edges that put a "
+             "keyframe over a metre from where it is.", ""]
+    rows = []
+    for x in r["scenes"]:
+        a, b = x["without"], x["with"]
+        rows.append([x["scene"], a["memories"], a["nodes"], a["wall_s"], b["wall_s"],
+                     x["time_ratio"], a["unreached_keyframes"], b["unreached_keyframes"],
+                     a["missing_links"], b["missing_links"], a["look_alikes"],
+                     b["look_alikes"]])
+    return lines + table(["scene", "memories", "keyframes", "build without (s)",
+                          "build with (s)", "ratio", "unreached without", "unreached with",
+                          "links missing without", "links missing with",
+                          "look-alikes without", "look-alikes with"], rows)
+
+
 def render_faults(r: dict[str, Any]) -> list[str]:
     lines = ["One navigation task per fault, injected mid-task; stale after: from the fault to "
              "the first stale event; recovered after: from the fault to the first command of a "
@@ -413,7 +435,7 @@ RENDERERS: dict[str, Callable[[dict[str, Any]], list[str]]] = {
     "registration": render_registration, "real": render_real, "features": render_features,
     "loop": render_loop, "relocalize": render_relocalize, "embedding": render_embedding,
     "sim": render_sim, "faults": render_faults, "recorder": render_recorder,
-    "transport": render_transport,
+    "transport": render_transport, "maps": render_maps,
 }
 
 
@@ -453,7 +475,7 @@ def anchor(bench: str) -> str:
 
 
 def main(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="topnav bench report", description=__doc__,
+    parser = OneLineArgumentParser(prog="topnav bench report", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--results", type=Path, default=RESULTS_DIR,
                         help=f"folder of result files (default {RESULTS_DIR})")

@@ -12,13 +12,13 @@ the wall clock gives on an idle one (rendering is single-threaded).
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 
 import numpy as np
 
 from topnav.bench import with_machine
+from topnav.cli.common import OneLineArgumentParser
 from topnav.progress import QUIET, Progress
 
 NEAR_WALL_M = 0.4  # a frame whose centre sees a surface this close shows little texture
@@ -81,7 +81,7 @@ def bench_scene(name: str, seed: int, renderer: str = "tiny",
 def main(argv: list[str]) -> int:
     from topnav.sim import SCENES
 
-    parser = argparse.ArgumentParser(prog="topnav bench sim", description=__doc__.splitlines()[0])
+    parser = OneLineArgumentParser(prog="topnav bench sim", description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object to stdout")
     parser.add_argument("--env", choices=SCENES, help="only this scene (default: all)")
     parser.add_argument("--seed", type=int, default=0, help="scene seed (default 0)")

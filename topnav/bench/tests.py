@@ -23,7 +23,7 @@ from typing import Any
 
 from topnav.bench import with_machine
 from topnav.bench.results import code_version
-from topnav.cli.common import add_progress_args, fail, progress_of
+from topnav.cli.common import OneLineArgumentParser, add_progress_args, fail, progress_of
 
 ROOT = Path(__file__).resolve().parents[2]
 SUMMARY = re.compile(r"^=*\s*(?P<counts>(\d+ \w+(, )?)+) in (?P<seconds>[\d.]+)s")
@@ -43,7 +43,7 @@ def suite_summaries(output: str) -> list[dict[str, Any]]:
 
 
 def main(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="topnav bench tests", description=__doc__,
+    parser = OneLineArgumentParser(prog="topnav bench tests", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--json", action="store_true", help="print one JSON object to stdout")
     parser.add_argument("--timeout", type=float, default=3600, help="seconds (default 3600)")

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from topnav.bench import with_machine
-from topnav.cli.common import add_progress_args, progress_of
+from topnav.cli.common import OneLineArgumentParser, add_progress_args, progress_of
 
 SETTINGS: dict[str, dict[str, str]] = {
     "raw": {},
@@ -118,7 +118,7 @@ def measure(endpoint: str, far: list[str], frame: dict[str, Any],
 
 
 def main(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="topnav bench transport", description=__doc__,
+    parser = OneLineArgumentParser(prog="topnav bench transport", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--mbit", default="100,20", help="shaped veth rates, comma-separated "
                         "(default 100,20; '' for none)")
