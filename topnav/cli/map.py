@@ -69,16 +69,20 @@ def choice_lines(choice: dict[str, Any] | None) -> list[str]:
     between = choice.get("between_memories")
     if between and between["pairs_registered"]:
         lines.append(f"between     memories {'joined' if between['joined'] else 'not joined'} "
-                     f"at eps_visual {between['eps_visual']:g} ({between['pairs_registered']} "
-                     f"more pairs between memories registered, {between['edges_added']} "
-                     f"edges added{rejected_text(between)})")
+                     f"at eps_visual {between['eps_visual']:g} "
+                     f"{join_counts(between, 'more pairs between memories')}")
     joins = choice.get("keyframe_joins")
     if joins and joins["pairs_registered"]:
         lines.append(f"keyframes   {joins['unreached_before']} keyframes reached from no other "
                      f"memory, {joins['unreached_after']} after joining them "
-                     f"({joins['pairs_registered']} pairs registered, {joins['edges_added']} "
-                     f"edges added{rejected_text(joins)})")
+                     f"{join_counts(joins, 'pairs')}")
     return lines
+
+
+def join_counts(step: dict[str, Any], pairs: str) -> str:
+    """What one join step registered and added, in parentheses."""
+    return (f"({step['pairs_registered']} {pairs} registered, {step['edges_added']} edges "
+            f"added{rejected_text(step)})")
 
 
 def rejected_text(between: dict[str, Any]) -> str:
