@@ -317,6 +317,23 @@ def test_a_placed_start_without_a_path_stops_before_moving(graph: nx.DiGraph) ->
     assert m.initial_node is None and m.steps == 0
 
 
+def test_a_placed_start_on_a_memory_cut_off_from_a_reachable_goal_looks_around_first(
+        graph: nx.DiGraph) -> None:
+    """Placed on memory 1 (6-7), which no path joins to the goal's memory 0; memory 2 (8)
+    reaches memory 0, so another heading may show the way: a full turn before giving up."""
+    graph.graph["memories"] = [{"first_node": 0, "last_node": 5},
+                               {"first_node": 6, "last_node": 7}, {"first_node": 8,
+                                                                    "last_node": 8}]
+    graph.add_edge(6, 7)
+    graph.add_edge(8, 1)
+    m = Mission(np.vstack([embeddings(), embeddings()[:1]]), GOAL, graph=graph,
+                search_turns=2)
+    d = m.localized(1, {6: NEAR, 7: AHEAD})
+    assert d.command == "left" and not d.done and names(d) == ["relocalizing"]
+    d = m.localized(2, {8: NEAR})  # the other memory's keyframe, from which a path leads
+    assert names(d) == ["localized"] and m.path[0] == 8 and m.path[-1] == GOAL
+
+
 def test_a_placed_start_without_a_path_in_a_joined_map_looks_around_first(
         graph: nx.DiGraph) -> None:
     """Placed on a look-alike node from which the goal is out of reach, though its memory is

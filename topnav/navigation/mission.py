@@ -40,8 +40,9 @@ up. When no placement of the first localization has a path to the goal, the miss
 stops with an ``unreachable`` event whose ``reason`` says why
 (:func:`topnav.navigation.routing.unreachable_reason`): before moving at all when the robot
 is placed (a keyframe within ``accept_cost``) on a memory that no path joins to the
-goal's, else once a full turn of looking around has shown no keyframe with a path (a
-kidnapped robot's first view may look like another route's); a relocalization in that case
+goal's, and no other memory reaches the goal's either, else once a full turn of looking
+around has shown no keyframe with a path (a kidnapped robot's first view may look like
+another route's, one that the goal cannot be reached from); a relocalization in that case
 turns on instead, as the edges it removed may be what cut the goal off. A goal the robot
 has passed (:func:`topnav.navigation.navigator.passed_goal`), or stands behind, is not a
 localization. The robot never moves forward without a registration to follow, except in a
@@ -73,7 +74,12 @@ from topnav.navigation.navigator import (
     Suspended,
     passed_goal,
 )
-from topnav.navigation.routing import memories_joined, replan, unreachable_reason
+from topnav.navigation.routing import (
+    memories_joined,
+    reached_from_other_memories,
+    replan,
+    unreachable_reason,
+)
 from topnav.params import EPS_LATERAL, EPS_NAV
 from topnav.perception import geometry
 
@@ -244,12 +250,14 @@ class Mission:
     def _surely_unreachable(self, node: int, cost: float) -> bool:
         """Whether a start localized on ``node`` at ``cost``, with no keyframe leading
         to the goal, is to be told the goal is unreachable: at once when it is placed on a
-        memory that no path joins to the goal's (no other heading can help), else only after
+        memory that no path joins to the goal's and no other memory reaches the goal's
+        either (no other heading can help, but one on the goal's own route), else only after
         a full turn of looking around: a kidnapped robot's first view may look like another
         part of the map, from which the goal is out of reach."""
         placed = cost <= self.accept_cost
         return (self._turns >= self.search_turns
-                or (placed and memories_joined(self.graph, node, self.goal) is False))
+                or (placed and memories_joined(self.graph, node, self.goal) is False
+                    and reached_from_other_memories(self.graph, self.goal) is False))
 
     def _unreachable(self, seq: int, node: int, cost: float) -> Decision:
         """The start is localized on ``node`` and no keyframe leads to the goal: stop

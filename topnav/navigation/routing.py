@@ -115,6 +115,17 @@ def memories_joined(G: nx.DiGraph, start: Hashable, goal: Hashable) -> bool | No
     return here == there or _memory_reaches(G, spans, here, there)
 
 
+def reached_from_other_memories(G: nx.DiGraph, node: Hashable) -> bool | None:
+    """Whether some node of another memory than ``node``'s has a path into ``node``'s
+    memory; None where the graph has no ``memories`` or the node lies in none."""
+    spans = G.graph.get("memories") or []
+    there = _memory_of(spans, node)
+    if there is None:
+        return None
+    return any(_memory_reaches(G, spans, here, there) for here in range(len(spans))
+               if here != there)
+
+
 def unreachable_reason(G: nx.DiGraph, start: Hashable, goal: Hashable) -> str:
     """Why no path leads from ``start`` to ``goal``, in one line naming where each lies.
 
