@@ -81,6 +81,10 @@ JOIN_AGREEMENT = 2
 # reaches no keyframe of it), its JOIN_SHORTLIST most alike keyframes of that memory by
 # embedding not registered before, with cosine above JOIN_FLOOR.
 JOIN_SHORTLIST = 3
+# A keyframe join comes from a pair ranked by embedding alone, below any threshold, so its
+# neighbours must agree more closely: on the castle's paper map, at 1 m one join that put a
+# keyframe 3.3 m off passed; at 0.5 m none did, and the joins left no ground-truth link out.
+JOIN_KEYFRAME_AGREE_M = 0.5
 JOIN_MARGIN = 0.08
 JOIN_FLOOR = 0.70
 JOIN_AGREE_M = 1.0

@@ -45,6 +45,7 @@ from topnav.params import (
     JOIN_AGREE_M,
     JOIN_AGREEMENT,
     JOIN_FLOOR,
+    JOIN_KEYFRAME_AGREE_M,
     JOIN_MARGIN,
     JOIN_SHORTLIST,
 )
@@ -183,7 +184,7 @@ def join_keyframes(G: nx.DiGraph, embeddings: np.ndarray,
                              eps_lateral)
         if kind is None:
             return False
-        if not neighbours_agree(i, j, pose, memory):
+        if not neighbours_agree(i, j, pose, memory, tol_m=JOIN_KEYFRAME_AGREE_M):
             rejected += 1
             return False
         add_registered_edge(G, i, j, kind, float(sims[i, j]), p)
