@@ -92,11 +92,13 @@ def result_name(bench: str, argv: list[str], machine: dict[str, Any]) -> str:
 
 
 def make_result(bench: str, argv: list[str], report: dict[str, Any], started: str,
-                finished: str) -> dict[str, Any]:
-    """A result record of a bench's report (which carries ``machine``)."""
+                finished: str, version: dict[str, Any] | None = None) -> dict[str, Any]:
+    """A result record of a bench's report (which carries ``machine``); ``version``: the
+    code's :func:`code_version` when the run started (None: now)."""
     result = {k: v for k, v in report.items() if k != "machine"}
     return {"schema": SCHEMA, "bench": bench,
-            "command": " ".join(["topnav", "bench", bench, *argv]), **code_version(),
+            "command": " ".join(["topnav", "bench", bench, *argv]),
+            **(version or code_version()),
             "started": started, "finished": finished, "date": finished[:10],
             "machine": report.get("machine") or {}, "source": "run", "result": result}
 
@@ -143,7 +145,9 @@ def run_and_save(bench: str, argv: list[str], folder: Path = RESULTS_DIR) -> int
     JSON report)."""
     if "--json" not in argv:
         argv = [*argv, "--json"]
-    started, out = utc_now(), io.StringIO()
+    # The code that runs is the one at the start: a checkout during a long run changes
+    # the tree, not the modules already loaded.
+    started, version, out = utc_now(), code_version(), io.StringIO()
     with contextlib.redirect_stdout(out):
         code = int(importlib.import_module(f"topnav.bench.{bench}").main(argv) or 0)
     text = out.getvalue()
@@ -160,6 +164,7 @@ def run_and_save(bench: str, argv: list[str], folder: Path = RESULTS_DIR) -> int
     if not isinstance(report, dict):
         print(f"topnav bench {bench}: printed no JSON report; no result saved", file=sys.stderr)
         return 1
-    path = save_result(make_result(bench, argv, report, started, utc_now()), argv, folder)
+    path = save_result(make_result(bench, argv, report, started, utc_now(), version), argv,
+                       folder)
     print(f"topnav bench {bench}: result saved to {path}", file=sys.stderr)
     return 0
