@@ -31,6 +31,7 @@ from topnav.cli.common import (
     load_flow,
     progress_of,
 )
+from topnav.mapping.joins import linked_nodes
 
 
 def missing_links(G: nx.DiGraph, truth: nx.DiGraph, memory: np.ndarray) -> int:
@@ -39,11 +40,9 @@ def missing_links(G: nx.DiGraph, truth: nx.DiGraph, memory: np.ndarray) -> int:
     reaches a (``memory[n]``: node n's memory)."""
 
     def links(graph: nx.DiGraph, a: int) -> tuple[set[int], set[int]]:
-        nodes = np.flatnonzero(memory == a).tolist()
-        return ({n for n in set().union(*(nx.descendants(graph, m) for m in nodes))
-                 if memory[n] != a},
-                {n for n in set().union(*(nx.ancestors(graph, m) for m in nodes))
-                 if memory[n] != a})
+        nodes = np.flatnonzero(memory == a)
+        reached, reaching = (linked_nodes(graph, nodes, descendants=way) for way in (True, False))
+        return ({n for n in reached if memory[n] != a}, {n for n in reaching if memory[n] != a})
 
     missing = 0
     for a in range(int(memory.max()) + 1):

@@ -219,9 +219,11 @@ def join_keyframes(G: nx.DiGraph, embeddings: np.ndarray,
         nodes_a = np.flatnonzero(memory == a)
         nodes_b = np.flatnonzero(memory == b)
         for into in (True, False):
+            # Once per span: an edge a failed try adds (the free direction) leaves from or
+            # leads into a keyframe outside it, so it links nothing more, and a join ends it.
+            linked = linked_nodes(G, nodes_a, descendants=into)
             for v in (nodes_b if into else nodes_b[::-1]).tolist():
-                if (v not in _linked(G, nodes_a, descendants=into) and alike(v, nodes_a)
-                        and join(v, nodes_a, into)):
+                if v not in linked and alike(v, nodes_a) and join(v, nodes_a, into):
                     break
         if progress is not None:
             progress(done, len(pairs))
@@ -232,7 +234,8 @@ def join_keyframes(G: nx.DiGraph, embeddings: np.ndarray,
             "unreached_after": _unreached_count(G, spans)}
 
 
-def _linked(G: nx.DiGraph, nodes: np.ndarray, descendants: bool) -> set[int]:
+def linked_nodes(G: nx.DiGraph, nodes: Sequence[int] | np.ndarray,
+                 descendants: bool) -> set[int]:
     """The nodes that a path from ``nodes`` reaches (``descendants``), or that reach them."""
     step = nx.descendants if descendants else nx.ancestors
     linked: set[int] = set()
