@@ -26,7 +26,8 @@ from topnav.sim.expert import (
     plan_route,
     retrace_action,
 )
-from topnav.sim.scenes import SCENES, Part, Route, SceneSpec, build_scene
+from topnav.sim.scan import ScanError, load_scan
+from topnav.sim.scenes import SCENES, Part, Route, SceneSpec, build_scene, scene_name
 from topnav.sim.world import (
     AGENT_RADIUS_M,
     CAMERA_HEIGHT_M,
@@ -59,6 +60,7 @@ __all__ = [
     "Observation",
     "Part",
     "Route",
+    "ScanError",
     "SceneSpec",
     "Step",
     "apply_scene_edits",
@@ -69,9 +71,11 @@ __all__ = [
     "expert_action",
     "intrinsics",
     "keyframe_reached",
+    "load_scan",
     "make_env",
     "move",
     "plan_route",
     "retrace_action",
+    "scene_name",
     "wrap_angle",
 ]

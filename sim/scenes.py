@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
+from topnav.sim.scan import Occupancy, is_scan_folder, load_scan
 from topnav.sim.textures import rng_for
 
 WALL_THICKNESS_M = 0.12
@@ -67,7 +69,10 @@ class Route:
 
 @dataclass(frozen=True)
 class SceneSpec:
-    """Everything that makes a scene; ``bounds`` = (xmin, ymin, xmax, ymax) of the floor plan."""
+    """Everything that makes a scene; ``bounds`` = (xmin, ymin, xmax, ymax) of the floor plan.
+
+    A scanned room (topnav.sim.scan) has no parts: ``mesh`` is its aligned, textured OBJ and
+    ``occupancy`` its floor plan grid, the collision world."""
 
     name: str
     seed: int
@@ -75,6 +80,8 @@ class SceneSpec:
     routes: dict[str, Route] = field(default_factory=dict)
     wall_height: float = 2.6
     bounds: tuple[float, float, float, float] = (0.0, 0.0, 1.0, 1.0)
+    mesh: Path | None = None
+    occupancy: Occupancy | None = None
 
 
 def make_route(name: str, points: list[tuple[float, float]], yaw: float | None = None) -> Route:
@@ -359,9 +366,22 @@ SCENES: tuple[str, ...] = ("apartment", "room", "castle", "house")
 
 
 def build_scene(name: str, seed: int = 0) -> SceneSpec:
-    """The scene ``name`` for ``seed``; unknown names raise ValueError listing SCENES."""
-    if name not in BUILDERS:
-        raise ValueError(f"unknown scene {name!r}: expected one of {', '.join(SCENES)}")
+    """The scene ``name`` for ``seed``: one of SCENES, or the folder of a scanned room (see
+    topnav.sim.scan; every seed gives the same room). Unknown names raise ValueError listing
+    SCENES; a folder that is not a scan raises topnav.sim.scan.ScanError (a ValueError)."""
     if not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"scene seed {seed!r}: expected a non-negative integer")
-    return BUILDERS[name](int(seed))
+    if name in BUILDERS:
+        return BUILDERS[name](int(seed))
+    if is_scan_folder(name):
+        scan = load_scan(name)
+        routes = [make_route(r, list(points)) for r, points in scan.routes.items()]
+        return SceneSpec(scan.name, int(seed), (), {r.name: r for r in routes}, scan.height_m,
+                         scan.bounds, scan.mesh, scan.occupancy)
+    raise ValueError(f"unknown scene {name!r}: expected one of {', '.join(SCENES)}, or a "
+                     "scanned room's folder")
+
+
+def scene_name(ref: str) -> str:
+    """The name of the scene ``ref`` names: a built-in scene's own, a scan's folder's."""
+    return ref if ref in BUILDERS else Path(ref).name

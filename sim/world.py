@@ -21,7 +21,8 @@ import numpy as np
 
 from topnav.files import atomic_write_bytes
 from topnav.params import ALL_ACTIONS, D_STEP_M, HFOV_DEG, IMAGE_SIZE, THETA_STEP_RAD
-from topnav.sim.scenes import SCENES, Part, Route, SceneSpec, build_scene
+from topnav.sim.scan import NEUTRAL_RGB
+from topnav.sim.scenes import Part, Route, SceneSpec, build_scene
 from topnav.sim.textures import cache_dir, texture_file
 
 
@@ -346,9 +347,15 @@ class Env:
         # Bodies are drawn in creation order and TinyRenderer shades every fragment that
         # passes the depth test: occluders first (walls, then furniture) lets most hidden
         # floor and ceiling fragments fail the test before shading (house: -20 % time).
+        if spec.mesh is not None:
+            # A scan's textured OBJ: its material file and images are beside it.
+            shape = p.createVisualShape(p.GEOM_MESH, fileName=str(spec.mesh),
+                                        physicsClientId=self._client)
+            p.createMultiBody(0, -1, shape, physicsClientId=self._client)
         for part in sorted(spec.parts, key=lambda q: _DRAW_RANK[q.role]):
             self._add_body(part)
         self._static = _footprint_array([q for q in spec.parts if q.solid])
+        self._occupancy = spec.occupancy
         # Obstacles and changes share one id space (remove_obstacle takes either); changes
         # are also numbered among themselves, which names (and seeds) their textures.
         self._obstacles: dict[int, tuple[Part, list[int]]] = {}
@@ -405,13 +412,21 @@ class Env:
         """Ground-truth (x, y, yaw), yaw wrapped to (-pi, pi]; for scoring and plots only."""
         return self._pose.copy()
 
+    def _clearance(self, x: float | np.ndarray, y: float | np.ndarray) -> np.ndarray:
+        """Distance from each point to the nearest footprint, or a scan's surface."""
+        clear = disc_clearance(x, y, self._footprints)
+        if self._occupancy is not None:
+            clear = np.minimum(clear, self._occupancy.clearance(x, y))
+        return clear
+
     def collides(self, x: float, y: float) -> bool:
         """Would the agent disc centred at (x, y) touch a wall, furniture or an obstacle?"""
-        return bool(disc_clearance(x, y, self._footprints)[0] < AGENT_RADIUS_M)
+        return bool(self._clearance(x, y)[0] < AGENT_RADIUS_M)
 
     def clearance(self, x: float, y: float) -> float:
-        """Distance from (x, y) to the nearest solid footprint (metres, 0 inside one)."""
-        return float(disc_clearance(x, y, self._footprints)[0])
+        """Distance from (x, y) to the nearest solid footprint, or the nearest place a scan's
+        floor plan does not hold free (metres, 0 inside one)."""
+        return float(self._clearance(x, y)[0])
 
     def reset(self, pose: tuple[float, float, float] | np.ndarray | None = None) -> Observation:
         """Place the agent at ``pose`` (default: the first route's start) and observe."""
@@ -429,7 +444,7 @@ class Env:
         its way?"""
         x, y, yaw = (float(v) for v in np.asarray(self._pose if pose is None else pose, float))
         d = np.linspace(distance_m / SWEEP_POINTS, distance_m, SWEEP_POINTS)
-        clear = disc_clearance(x + math.cos(yaw) * d, y + math.sin(yaw) * d, self._footprints)
+        clear = self._clearance(x + math.cos(yaw) * d, y + math.sin(yaw) * d)
         return bool(np.any(clear < AGENT_RADIUS_M))
 
     def step(self, action: str, distance_m: float | None = None) -> Observation:
@@ -478,7 +493,10 @@ class Env:
         rgb = np.asarray(rgba, np.uint8).reshape(IMAGE_SIZE, IMAGE_SIZE, 4)[..., :3].copy()
         buf = np.asarray(buf, np.float32).reshape(IMAGE_SIZE, IMAGE_SIZE)
         depth = (FAR_M * near / (FAR_M - (FAR_M - near) * buf.astype(np.float64)))
-        depth[buf >= 1.0 - 1e-6] = 0.0  # no surface hit
+        missed = buf >= 1.0 - 1e-6
+        depth[missed] = 0.0  # no surface hit
+        if self.spec.mesh is not None:
+            rgb[missed] = NEUTRAL_RGB  # what the scan never saw
         return Observation(rgb, depth.astype(np.float32), self.pose, False)
 
     def _move_world(self, position: np.ndarray) -> None:
@@ -598,10 +616,11 @@ class Env:
 
 
 def change_yaw(spec: SceneSpec, x: float, y: float) -> float:
-    """The yaw apply_scene_edits gives a change at (x, y): that of the nearest wall."""
+    """The yaw apply_scene_edits gives a change at (x, y): that of the nearest wall (in a
+    scan, along the nearest edge of its free space)."""
     walls = [q for q in spec.parts if q.role == "wall"]
     if not walls:
-        return 0.0
+        return spec.occupancy.wall_yaw(x, y) if spec.occupancy is not None else 0.0
     dist = [disc_clearance(x, y, _footprint_array([q]))[0] for q in walls]
     return walls[int(np.argmin(dist))].yaw
 
@@ -643,8 +662,6 @@ def apply_scene_edits(env: Env, obstacles: Sequence[Sequence[float]],
 
 def make_env(name: str, seed: int = 0, renderer: str = "tiny",
              hfov_deg: float = HFOV_DEG) -> Env:
-    """The scene ``name`` (one of SCENES) built from ``seed``, seen by a camera of
-    ``hfov_deg`` horizontal field of view; unknown name -> ValueError."""
-    if name not in SCENES:
-        raise ValueError(f"unknown scene {name!r}: expected one of {', '.join(SCENES)}")
+    """The scene ``name`` (one of SCENES, or a scanned room's folder) built from ``seed``,
+    seen by a camera of ``hfov_deg`` horizontal field of view; unknown name -> ValueError."""
     return Env(build_scene(name, seed), renderer, hfov_deg)

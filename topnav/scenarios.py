@@ -105,6 +105,14 @@ DEMO_TASK = Task(0, "room", "across both routes, an obstacle on the first one",
                  expect="obstacle")
 
 
+def scan_map(scan: str) -> SceneMap:
+    """The map of a scanned room (a folder, topnav.sim.scan): every route it draws, in its
+    order, mapped with `map build`'s defaults (a scan has no tuned thresholds)."""
+    from topnav.sim import build_scene
+
+    return SceneMap(scan, tuple(build_scene(scan).routes), EPS_SELECT, None)
+
+
 def with_thresholds(spec: SceneMap, thresholds: str) -> SceneMap:
     """``spec`` as tuned (unchanged), or with `map build`'s defaults (``CHOSEN``)."""
     if thresholds not in THRESHOLD_KINDS:
@@ -130,14 +138,16 @@ def teach_scene(flow: Dataflow, spec: SceneMap, out: Path, seed: int = 0,
     what a previous call left there); returns the map's summary plus teach frames.
     ``robot``: what the scripted expert drives (:data:`topnav.tasks.ROBOTS`)."""
     from topnav.mapping.topomap import MapFileError, TopologicalMap
+    from topnav.sim import scene_name
     from topnav.tasks import build_map, registration_backend, teach
 
     out.mkdir(parents=True, exist_ok=True)
     recordings, frames = [], 0
+    name = scene_name(spec.scene)
     for route in spec.routes:
-        rec = out / f"teach-{spec.scene}-{route}.mcap"
+        rec = out / f"teach-{name}-{route}.mcap"
         if not rec.exists():
-            progress(f"teach {spec.scene}/{route}: the scripted expert drives, the recorder "
+            progress(f"teach {name}/{route}: the scripted expert drives, the recorder "
                      "records")
             frames += teach(flow, spec.scene, route, rec, seed=seed, progress=progress,
                             robot=robot)["frames"]
@@ -146,7 +156,7 @@ def teach_scene(flow: Dataflow, spec: SceneMap, out: Path, seed: int = 0,
 
             frames += sum(1 for _ in recorded_frames(rec))
         recordings.append(rec)
-    map_dir = out / f"map-{spec.scene}{'' if spec.eps_visual is not None else '-chosen'}"
+    map_dir = out / f"map-{name}{'' if spec.eps_visual is not None else '-chosen'}"
     backend = registration_backend(flow)
     try:
         topo = TopologicalMap.load(map_dir)
@@ -219,28 +229,30 @@ def run_task(flow: Dataflow, task: Task, out: Path, seed: int = 0,
     in ``SCENE-ros2``).
     """
     from topnav.mapping.topomap import TopologicalMap
+    from topnav.sim import scene_name
     from topnav.tasks import navigate, repeat
     from topnav.viewers.plots import plot_navigation, plot_run
 
     if spec is None:
         spec = DEMO_MAP if task == DEMO_TASK else SCENE_MAPS[task.scene]
     taught = "" if teach_robot == "sim" else "-ros2"
+    name = scene_name(task.scene)
     if task.repeat:
         spec = replace(spec, routes=(str(task.start[0]),))
-        scene_dir = scene_folder(out, f"{task.scene}-{task.start[0]}{taught}", seed)
+        scene_dir = scene_folder(out, f"{name}-{task.start[0]}{taught}", seed)
     else:
-        scene_dir = scene_folder(out, f"{task.scene}{taught}", seed)
+        scene_dir = scene_folder(out, f"{name}{taught}", seed)
     summary = teach_scene(flow, spec, scene_dir, seed=seed, progress=progress,
                           robot=teach_robot)
     topo = TopologicalMap.load(summary["map"])
     goal = node_of(topo, spec.routes, task.goal)
     start = start_pose(topo, spec.routes, task, seed)
-    stem = stem or f"task{task.number}-{task.scene}"
+    stem = stem or f"task{task.number}-{name}"
     recording, png = out / f"{stem}.mcap", out / f"{stem}.png"
     edits = {"obstacles": [list(o) for o in task.obstacles],
              "changes": [list(c) for c in task.changes]}
     x, y, yaw = start
-    progress(f"task {task.number} ({task.scene}, {task.what}): from x {x:.2f} m, y {y:.2f} m, "
+    progress(f"task {task.number} ({name}, {task.what}): from x {x:.2f} m, y {y:.2f} m, "
              f"heading {math.degrees(yaw):.0f} deg to node {goal}")
     if task.repeat:
         result = repeat(flow, task.scene, Path(summary["map"]), seed=seed, start=start,
@@ -253,7 +265,7 @@ def run_task(flow: Dataflow, task: Task, out: Path, seed: int = 0,
                           recording=recording, progress=progress, edits=edits, robot=robot)
         plot_navigation(task.scene, seed, topo.graph, result, png,
                         obstacles=edits["obstacles"], changes=edits["changes"],
-                        title=f"task {task.number}: {task.scene}, {task.what}")
+                        title=f"task {task.number}: {name}, {task.what}")
         result.pop("trajectory")
         causes = [r["cause"] for r in result["recoveries"]]
         recovery = next((c for c in ("obstacle", "low_similarity") if c in causes),
@@ -261,7 +273,7 @@ def run_task(flow: Dataflow, task: Task, out: Path, seed: int = 0,
         recoveries, reason = len(causes), result["reason"]
     success = bool(result["finished"] and result["goal_distance_m"] is not None
                    and result["goal_distance_m"] <= SUCCESS_M)
-    return {"task": task.number, "env": task.scene, "what": task.what, "seed": seed,
+    return {"task": task.number, "env": name, "what": task.what, "seed": seed,
             "thresholds": thresholds_of(spec), "eps_select": spec.eps_select,
             "eps_visual": None if task.repeat else summary["thresholds"]["eps_visual"],
             "eps_nav": result["eps_nav"], "manual_steps": summary["teach_frames"],

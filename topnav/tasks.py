@@ -143,6 +143,8 @@ def teach(flow: Dataflow, scene: str, route: str, out: Path, seed: int = 0,
     ROS 2 robot is taught with ``ros2-sim``). ``twist``: a person drives a ROS 2 base with a
     Twist teleop of their own, the bridge takes a frame at each step of odometry, and the
     teach ends after ``timeout_s`` or on Ctrl-C."""
+    from topnav.sim import scene_name
+
     if twist and robot == "sim":
         raise TaskError("a Twist teleop drives a ROS 2 robot: expected --robot ros2 or ros2-sim")
     driver = "teleop" if teleop else "expert"
@@ -157,7 +159,8 @@ def teach(flow: Dataflow, scene: str, route: str, out: Path, seed: int = 0,
             **({} if teleop or twist else {"expert": {"scene": scene, "seed": seed,
                                                       "route": route}}),
         )
-        what = f"teach {scene}/{route}" if not twist else f"teach {out.name} by Twist teleop"
+        what = (f"teach {scene_name(scene)}/{route}" if not twist
+                else f"teach {out.name} by Twist teleop")
         with running(flow, ["recorder", *drivers, source], log_dir) as (sup, session):
             traj = Trajectory(session, flow)
             ready = observer_ready(session, flow)
@@ -548,6 +551,8 @@ def retrace(flow: Dataflow, scene: str, memory: Path, out: Path, seed: int = 0,
     ``explore`` (expert only) and ``jitter`` are seeded by ``explore_seed`` (``seed`` is the
     scene's).
     """
+    from topnav.sim import scene_name
+
     if teleop and explore:
         raise ValueError("explore is the expert's; a human retracing explores by hand")
     from topnav.mapping.memory import VisualMemory
@@ -563,7 +568,7 @@ def retrace(flow: Dataflow, scene: str, memory: Path, out: Path, seed: int = 0,
         out.parent / "logs", timeout_s, progress, memory,
         {"driver": labeller, "dataset": str(out), "localize": False, "explore": explore,
          "seed": explore_seed},
-        f"retrace {scene}", route=True, goal_xy=mem.poses_gt[-1],
+        f"retrace {scene_name(scene)}", route=True, goal_xy=mem.poses_gt[-1],
         expert=None if teleop else {"scene": scene, "seed": seed, "route": "",
                                     "memory": str(memory)})
     end = events[-1] if events else {"event": "none", "detail": {}}
@@ -579,6 +584,7 @@ def repeat(flow: Dataflow, scene: str, memory: Path, seed: int = 0,
            edits: dict[str, list[list[float]]] | None = None) -> dict[str, Any]:
     """Follow a visual memory autonomously (paper tasks 1 and 2) and score it."""
     from topnav.mapping.memory import VisualMemory
+    from topnav.sim import scene_name
 
     mem = VisualMemory.load(memory)
     start = tuple(mem.poses_gt[0]) if start is None else start
@@ -591,7 +597,8 @@ def repeat(flow: Dataflow, scene: str, memory: Path, seed: int = 0,
     log_dir = (recording.parent if recording is not None else Path(memory)) / "logs"
     events, traj = _run_planner(flow, NAVIGATION_OPERATORS, scene, seed, start, recording,
                                 log_dir, timeout_s, progress, memory, planner,
-                                f"repeat {scene}", edits, route=True, goal_xy=mem.poses_gt[-1])
+                                f"repeat {scene_name(scene)}", edits, route=True,
+                                goal_xy=mem.poses_gt[-1])
     end = events[-1] if events else {"event": "none", "detail": {}}
     poses = traj.ordered()
     goal = mem.poses_gt[-1]
@@ -619,6 +626,7 @@ def navigate(flow: Dataflow, scene: str, map_dir: Path, goal: int,
     against the goal keyframe's ground-truth pose (``during``, ``robot``: see
     :func:`_run_planner`; a ROS 2 robot without ground truth is not scored)."""
     from topnav.mapping.topomap import TopologicalMap
+    from topnav.sim import scene_name
 
     topo = TopologicalMap.load(map_dir)
     if not 0 <= goal < len(topo):
@@ -630,7 +638,7 @@ def navigate(flow: Dataflow, scene: str, map_dir: Path, goal: int,
     log_dir = (recording.parent if recording is not None else Path(map_dir)) / "logs"
     events, traj = _run_planner(flow, NAVIGATION_OPERATORS, scene, seed, start, recording,
                                 log_dir, timeout_s, progress, map_dir, planner,
-                                f"navigate {scene}", edits, during=during,
+                                f"navigate {scene_name(scene)}", edits, during=during,
                                 goal_xy=None if poses_gt is None else poses_gt[goal],
                                 robot=robot)
     end = events[-1] if events else {"event": "none", "detail": {}}

@@ -24,6 +24,9 @@ geometric criteria or by turning in place, as a map's edges: the robot drives fo
 not on the map's edges, so that the tasks do not depend on the map under test. Prints the
 success rate per scene and overall and the thresholds each map chose.
 
+``--suite scan --scan DIR``: the variants suite's tasks in a scanned room (topnav.sim.scan):
+its routes, drawn through its free space, taught and mapped with `map build`'s defaults.
+
 Success: finished within 0.25 m of the goal keyframe's position. Every suite writes a PNG,
 a recording and a JSON row per task into ``--out``, and ``--resume`` keeps the rows of the
 same tasks already there. Teach recordings are kept per scene variant and maps per kind of
@@ -74,10 +77,10 @@ CROSS_ROUTE, KIDNAPPED = "cross-route", "kidnapped"
 
 # Options that only some suites take: dest -> those suites.
 SUITE_OPTIONS = {
-    "only": ("paper", "random", "variants"), "seed": ("paper", "random"),
-    "thresholds": ("paper", "random"),
-    "tasks": ("random", "variants"), "task_seed": ("random",), "max_path": ("random", "variants"),
-    "seeds": ("variants",), "scenes": ("variants",),
+    "only": ("paper", "random", "variants", "scan"), "seed": ("paper", "random"),
+    "thresholds": ("paper", "random"), "tasks": ("random", "variants", "scan"),
+    "task_seed": ("random",), "max_path": ("random", "variants", "scan"),
+    "seeds": ("variants",), "scenes": ("variants",), "scan": ("scan",),
 }
 
 
@@ -386,68 +389,87 @@ def variants_suite(flow: Any, out: Path, seeds: tuple[int, ...], scenes: tuple[s
                    count: int, max_path: int, progress: Progress, resume: bool = False,
                    video: bool = False, only: list[int] | None = None) -> dict[str, Any]:
     """``count`` tasks per seed and scene (with ``only``, those task numbers of each)."""
+    from topnav.scenarios import CHOSEN, SCENE_MAPS, with_thresholds
+
+    maps = [(seed, with_thresholds(SCENE_MAPS[scene], CHOSEN)) for seed in seeds
+            for scene in scenes]
+    report = drawn_tasks(flow, out, "variants", maps, count, max_path, progress, resume,
+                         video, only)
+    return {"suite": "variants", "seeds": list(seeds), "scenes": list(scenes), **report}
+
+
+def scan_suite(flow: Any, out: Path, scan: str, count: int, max_path: int,
+               progress: Progress, resume: bool = False, video: bool = False,
+               only: list[int] | None = None) -> dict[str, Any]:
+    """``count`` tasks in the scanned room ``scan`` (a folder), drawn as the variants
+    suite's on the routes the scan draws (:func:`topnav.scenarios.scan_map`)."""
+    from topnav.scenarios import scan_map
+
+    report = drawn_tasks(flow, out, "scan", [(0, scan_map(scan))], count, max_path, progress,
+                         resume, video, only)
+    return {"suite": "scan", "scan": scan, **report}
+
+
+def drawn_tasks(flow: Any, out: Path, suite: str, maps: list[tuple[int, Any]], count: int,
+                max_path: int, progress: Progress, resume: bool = False, video: bool = False,
+                only: list[int] | None = None) -> dict[str, Any]:
+    """``count`` tasks on each (seed, SceneMap) of ``maps``, taught and mapped with `map
+    build`'s defaults, drawn on the ground truth's joins (the module text); files
+    ``SUITE-K-SCENE-...`` in ``out``."""
     from topnav.mapping.topomap import TopologicalMap
-    from topnav.scenarios import (
-        CHOSEN,
-        SCENE_MAPS,
-        Task,
-        keyframe_of,
-        scene_folder,
-        teach_scene,
-        with_thresholds,
-    )
+    from topnav.scenarios import CHOSEN, Task, keyframe_of, scene_folder, teach_scene
+    from topnav.sim import scene_name
     from topnav.sim.textures import rng_for
 
     numbers = [k for k in range(count) if not only or k in only]
-    total = len(seeds) * len(scenes) * len(numbers)
-    maps, rows = [], []
-    bar = progress.bar("bench nav variants", total=total, unit="task", leave=True)
-    for seed in seeds:
+    total = len(maps) * len(numbers)
+    summaries, rows = [], []
+    bar = progress.bar(f"bench nav {suite}", total=total, unit="task", leave=True)
+    for seed, spec in maps:
         tag = variant_tag(seed, CHOSEN)
-        for scene in scenes:
-            spec = with_thresholds(SCENE_MAPS[scene], CHOSEN)
-            progress(f"bench nav variants: seed {seed}, {scene}: teach {len(spec.routes)} "
-                     "routes, map them with map build's defaults")
-            summary = teach_scene(flow, spec, scene_folder(out, scene, seed), seed=seed,
-                                  progress=progress)
-            maps.append({"seed": seed, "env": scene, "map": summary["map"],
-                         "nodes": summary["nodes"], "edges": summary["edges"],
-                         "eps_select": spec.eps_select,
-                         "eps_visual": summary["thresholds"]["eps_visual"],
-                         "eps_visual_choice": summary["eps_visual_choice"],
-                         "joined": summary["shape"]["joined"],
-                         "keyframes_reached": summary["shape"]["keyframes_reached"]})
-            topo = TopologicalMap.load(summary["map"])
-            maps[-1]["edges_between_memories"] = look_alike_edges(topo)
-            joins = ground_truth_joins(topo)
-            for k in numbers:
-                rng = rng_for(seed, scene, "bench nav variants", k)
-                kind = CROSS_ROUTE if k % 2 == 0 else KIDNAPPED
-                if kind == CROSS_ROUTE:
-                    start, drawn = cross_route_draw(topo, spec.routes, joins, rng)
-                    what = (f"cross-route: from keyframe {drawn['start_keyframe']} of "
-                            f"{drawn['start_route']} to keyframe {drawn['goal_keyframe']} of "
-                            f"{drawn['goal_route']}")
-                else:
-                    start, drawn = kidnapped_draw(joins, topo.keyframes.poses_gt, scene, seed,
-                                                  rng, max_path)
-                    what = (f"kidnapped: within {KIDNAP_RADIUS_M} m of node "
-                            f"{drawn['near_node']}, goal node {drawn['goal']} "
-                            f"({drawn['planned_edges']} edges away)")
-                progress(f"bench nav variants [{len(rows) + 1}/{total}] seed {seed}, {scene}, "
-                         f"task {k}, {what}")
-                task = Task(k, scene, what, start, keyframe_of(topo, spec.routes, drawn["goal"]))
-                identity = {"task": k, "env": scene, "seed": seed, "thresholds": CHOSEN,
-                            "kind": kind, **drawn}
-                rows.append(run_suite_task(flow, task, spec, seed, out,
-                                           f"variants-{k}-{scene}{tag}",
-                                           out / f"variants-{k}-{scene}{tag}.json", identity,
-                                           progress, resume, video))
-                bar.update()
+        scene = scene_name(spec.scene)
+        progress(f"bench nav {suite}: seed {seed}, {scene}: teach {len(spec.routes)} routes, "
+                 "map them with map build's defaults")
+        summary = teach_scene(flow, spec, scene_folder(out, scene, seed), seed=seed,
+                              progress=progress)
+        summaries.append({"seed": seed, "env": scene, "map": summary["map"],
+                          "nodes": summary["nodes"], "edges": summary["edges"],
+                          "eps_select": spec.eps_select,
+                          "eps_visual": summary["thresholds"]["eps_visual"],
+                          "eps_visual_choice": summary["eps_visual_choice"],
+                          "joined": summary["shape"]["joined"],
+                          "keyframes_reached": summary["shape"]["keyframes_reached"]})
+        topo = TopologicalMap.load(summary["map"])
+        summaries[-1]["edges_between_memories"] = look_alike_edges(topo)
+        joins = ground_truth_joins(topo)
+        for k in numbers:
+            rng = rng_for(seed, scene, "bench nav variants", k)
+            kind = CROSS_ROUTE if k % 2 == 0 else KIDNAPPED
+            if kind == CROSS_ROUTE:
+                start, drawn = cross_route_draw(topo, spec.routes, joins, rng)
+                what = (f"cross-route: from keyframe {drawn['start_keyframe']} of "
+                        f"{drawn['start_route']} to keyframe {drawn['goal_keyframe']} of "
+                        f"{drawn['goal_route']}")
+            else:
+                start, drawn = kidnapped_draw(joins, topo.keyframes.poses_gt, spec.scene,
+                                              seed, rng, max_path)
+                what = (f"kidnapped: within {KIDNAP_RADIUS_M} m of node "
+                        f"{drawn['near_node']}, goal node {drawn['goal']} "
+                        f"({drawn['planned_edges']} edges away)")
+            progress(f"bench nav {suite} [{len(rows) + 1}/{total}] seed {seed}, {scene}, "
+                     f"task {k}, {what}")
+            task = Task(k, spec.scene, what, start,
+                        keyframe_of(topo, spec.routes, drawn["goal"]))
+            identity = {"task": k, "env": scene, "seed": seed, "thresholds": CHOSEN,
+                        "kind": kind, **drawn}
+            stem = f"{suite}-{k}-{scene}{tag}"
+            rows.append(run_suite_task(flow, task, spec, seed, out, stem,
+                                       out / f"{stem}.json", identity, progress, resume,
+                                       video))
+            bar.update()
     bar.close()
-    return {"suite": "variants", "seeds": list(seeds), "scenes": list(scenes),
-            "success_rate": success_rate(rows), "per_scene": success_by(rows, "env"),
-            "per_kind": success_by(rows, "kind"), "maps": maps, "tasks": rows,
+    return {"success_rate": success_rate(rows), "per_scene": success_by(rows, "env"),
+            "per_kind": success_by(rows, "kind"), "maps": summaries, "tasks": rows,
             "summary": summary_of(rows)}
 
 
@@ -525,18 +547,23 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
 
     parser = OneLineArgumentParser(prog="topnav bench nav", description=__doc__,
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--suite", choices=("paper", "random", "variants"), default="paper")
+    parser.add_argument("--suite", choices=("paper", "random", "variants", "scan"),
+                        default="paper")
+    parser.add_argument("--scan", metavar="DIR", default=None,
+                        help="scan suite: the scanned room's folder (a textured OBJ and the "
+                             "scanning camera's poses)")
     parser.add_argument("--only", type=parse_task_numbers, default=None,
                         help="paper suite: comma-separated task numbers (1-8); random suite: "
                              "those of its tasks (0 to --tasks - 1), each drawn as in a full "
                              "run; variants suite: those of each seed and scene")
     parser.add_argument("--tasks", type=int, default=None,
                         help="random suite: how many tasks (default 40); variants suite: how "
-                             f"many per seed and scene (default {TASKS_PER_VARIANT})")
+                             f"many per seed and scene (default {TASKS_PER_VARIANT}); scan "
+                             f"suite: how many (default {TASKS_PER_VARIANT})")
     parser.add_argument("--task-seed", type=int, default=None,
                         help="random suite: task seed (default 0)")
     parser.add_argument("--max-path", type=int, default=None,
-                        help="random and variants suites: most edges between a kidnapped "
+                        help="random, variants and scan suites: most edges between a kidnapped "
                              "start's node and its goal (default 30)")
     parser.add_argument("--resume", action="store_true",
                         help="keep the rows of tasks already run into --out (the same task: "
@@ -576,6 +603,15 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
             parser.error(f"--{dest.replace('_', '-')} {value}: expected at least {least}")
     if args.seed is not None and args.seed < 0:
         parser.error(f"--seed {args.seed}: expected a scene variant seed >= 0")
+    if args.suite == "scan":
+        from topnav.sim import ScanError, load_scan
+
+        if args.scan is None:
+            parser.error("--suite scan: expected --scan DIR, the scanned room's folder")
+        try:
+            args.scan = str(load_scan(args.scan).source)
+        except ScanError as exc:
+            parser.error(str(exc))
     for flag in ("ros2", "teach_ros2"):
         if getattr(args, flag) and args.suite != "paper":
             parser.error(f"--{flag.replace('_', '-')}: an option of --suite paper only, not "
@@ -607,6 +643,9 @@ def main(argv: list[str]) -> int:
         report = random_suite(flow, args.out, args.seed, args.tasks, args.task_seed,
                               args.max_path, args.thresholds, progress, args.resume,
                               args.video, args.only)
+    elif args.suite == "scan":
+        report = scan_suite(flow, args.out, args.scan, args.tasks, args.max_path, progress,
+                            args.resume, args.video, args.only)
     else:
         report = variants_suite(flow, args.out, args.seeds, args.scenes, args.tasks,
                                 args.max_path, progress, args.resume, args.video, args.only)
@@ -614,7 +653,7 @@ def main(argv: list[str]) -> int:
     if args.json:
         print(json.dumps(report))
     else:
-        print(format_variants(report) if args.suite == "variants"
+        print(format_variants(report) if args.suite in ("variants", "scan")
               else json.dumps(report, indent=2))
     return 0
 

@@ -7,7 +7,7 @@ is timed twice: wall clock (``render_ms_*``) and the CPU time of this thread
 (``render_cpu_ms_*``), which on a machine busy with other work stays close to what
 the wall clock gives on an idle one (rendering is single-threaded).
 
-    topnav bench sim --json [--env NAME] [--seed S] [--renderer tiny|egl]
+    topnav bench sim --json [--env NAME | --scan DIR] [--seed S] [--renderer tiny|egl]
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from topnav.bench import with_machine
-from topnav.cli.common import OneLineArgumentParser
+from topnav.cli.common import OneLineArgumentParser, add_scene_args, scene_of
 from topnav.progress import QUIET, Progress
 
 NEAR_WALL_M = 0.4  # a frame whose centre sees a surface this close shows little texture
@@ -36,7 +36,7 @@ def bench_scene(name: str, seed: int, renderer: str = "tiny",
     times, cpu, counts, routes, holes, near = [], [], [], {}, 0, 0
     with make_env(name, seed, renderer) as env:
         for route in env.routes.values():
-            progress(f"bench sim: {name}/{route.name}")
+            progress(f"bench sim: {env.name}/{route.name}")
             t0, c0 = time.perf_counter(), time.thread_time()
             obs = env.reset(route.start)
             times.append(time.perf_counter() - t0)
@@ -50,7 +50,7 @@ def bench_scene(name: str, seed: int, renderer: str = "tiny",
                 cpu.append(time.thread_time() - c0)
                 frames.append(obs)
                 if obs.blocked:
-                    raise RuntimeError(f"{name}/{route.name}: expert blocked at {obs.pose}")
+                    raise RuntimeError(f"{env.name}/{route.name}: expert blocked at {obs.pose}")
                 if action == "finish" or len(frames) > 5000:
                     break
             for f in frames:
@@ -79,19 +79,22 @@ def bench_scene(name: str, seed: int, renderer: str = "tiny",
 
 
 def main(argv: list[str]) -> int:
-    from topnav.sim import SCENES
+    from topnav.sim import SCENES, scene_name
 
     parser = OneLineArgumentParser(prog="topnav bench sim", description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object to stdout")
-    parser.add_argument("--env", choices=SCENES, help="only this scene (default: all)")
-    parser.add_argument("--seed", type=int, default=0, help="scene seed (default 0)")
+    add_scene_args(parser, default=None)
     parser.add_argument("--renderer", choices=("tiny", "egl"), default="tiny")
     args = parser.parse_args(argv)
+    try:
+        scene = scene_of(args)
+    except ValueError as exc:
+        parser.error(str(exc))
     scenes, all_counts = {}, []
-    for name in [args.env] if args.env else SCENES:
-        result = bench_scene(name, args.seed, args.renderer, Progress())
+    for ref in [scene] if scene else SCENES:
+        result = bench_scene(ref, args.seed, args.renderer, Progress())
         all_counts.append(result.pop("_counts"))
-        scenes[name] = result
+        scenes[scene_name(ref)] = result
     c = np.concatenate(all_counts)
     out = {"seed": args.seed, "renderer": args.renderer, "scenes": scenes,
            "all": {"frames": int(len(c)), "sift_median": float(np.median(c)),

@@ -31,9 +31,35 @@ def progress_of(args: argparse.Namespace) -> Progress:
     return Progress(quiet=args.quiet)
 
 
-def add_scene_args(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--env", default="apartment", help="scene name (default apartment)")
+def add_scene_args(parser: argparse.ArgumentParser, default: str | None = "apartment",
+                   required: bool = False) -> None:
+    """``--env NAME`` or ``--scan DIR``, and ``--seed``; read them with :func:`scene_of`."""
+    where = parser.add_mutually_exclusive_group(required=required)
+    where.add_argument("--env", default=default, help="scene name" + (
+        f" (default {default})" if default else ""))
+    where.add_argument("--scan", metavar="DIR", default=None,
+                       help="a scanned room as the scene: a folder with a textured OBJ and the "
+                            "scanning camera's poses (docs/real-data.md); named after the folder")
     parser.add_argument("--seed", type=int, default=0, help="scene variant seed (default 0)")
+
+
+def scene_of(args: argparse.Namespace) -> str | None:
+    """The scene ``--env`` or ``--scan`` names: a built-in scene's name or a scan folder's
+    absolute path (None where neither is given and there is no default). A bad one raises
+    ValueError naming the argument and what was expected."""
+    from topnav.sim import SCENES, ScanError, load_scan
+
+    if getattr(args, "scan", None):
+        try:
+            return str(load_scan(args.scan).source)
+        except ScanError as exc:
+            raise ValueError(str(exc)) from None
+    if args.env is not None and args.env not in SCENES:
+        raise ValueError(f"--env {args.env!r}: expected one of {', '.join(SCENES)} (or --scan "
+                         "DIR for a scanned room)")
+    if getattr(args, "seed", 0) is not None and args.seed < 0:
+        raise ValueError(f"--seed {args.seed}: expected a scene variant seed >= 0")
+    return args.env
 
 
 def add_dataflow_args(parser: argparse.ArgumentParser, private: bool = False) -> None:

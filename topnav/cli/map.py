@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from topnav.cli.common import add_progress_args, fail, progress_of
+from topnav.cli.common import add_progress_args, add_scene_args, fail, progress_of, scene_of
 from topnav.params import (
     EPS_LATERAL,
     EPS_SELECT,
@@ -129,8 +129,7 @@ def main(argv: list[str]) -> int:
     info.add_argument("--json", action="store_true")
     show = sub.add_parser("show", help="draw a map over its scene's floor plan (PNG)")
     show.add_argument("map", type=Path)
-    show.add_argument("--env", required=True, help="the scene the map was taught in")
-    show.add_argument("--seed", type=int, default=0)
+    add_scene_args(show, default=None, required=True)
     show.add_argument("--out", type=Path, required=True, help="PNG file to write")
     args = parser.parse_args(argv)
     from topnav.mapping.memory import MemoryFileError
@@ -164,12 +163,13 @@ def main(argv: list[str]) -> int:
             elif not args.json:
                 print("joined      yes: every memory reaches every other")
             return 0
-        from topnav.sim import SCENES
         from topnav.viewers.plots import plot_topological_map
 
-        if args.env not in SCENES:
-            return fail(command, f"--env {args.env!r}: expected one of {', '.join(SCENES)}")
-        plot_topological_map(args.env, args.seed, topo.graph, args.out)
+        try:
+            scene = scene_of(args)
+        except ValueError as exc:
+            return fail(command, str(exc))
+        plot_topological_map(scene, args.seed, topo.graph, args.out)
         print(f"wrote {args.out}", file=sys.stderr)
         return 0
     except (MapFileError, MemoryFileError, RecordingError, TaskError) as exc:

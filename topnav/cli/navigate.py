@@ -20,6 +20,7 @@ from topnav.cli.common import (
     load_flow,
     parse_pose,
     progress_of,
+    scene_of,
     with_camera_change,
     write_run_video,
 )
@@ -68,14 +69,16 @@ def main(argv: list[str]) -> int:
     add_progress_args(parser)
     args = parser.parse_args(argv)
     from topnav.mapping.topomap import MapFileError, TopologicalMap
-    from topnav.sim import SCENES
+    from topnav.sim import scene_name
     from topnav.tasks import TaskError, navigate
     from topnav.viewers.plots import plot_navigation
 
     command = "topnav navigate"
     progress = progress_of(args)
-    if args.env not in SCENES:
-        return fail(command, f"--env {args.env!r}: expected one of {', '.join(SCENES)}")
+    try:
+        scene = scene_of(args)
+    except ValueError as exc:
+        return fail(command, str(exc))
     if args.start is None and args.robot != "ros2":
         return fail(command, f"--start: required with --robot {args.robot}")
     if args.robot == "ros2" and (args.obstacle or args.change):
@@ -84,9 +87,9 @@ def main(argv: list[str]) -> int:
     try:
         topo = TopologicalMap.load(args.map)
         recording = args.recording or Path(
-            f"recordings/navigate-{args.env}-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
+            f"recordings/navigate-{scene_name(scene)}-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
         flow = with_camera_change(load_flow(args), args)
-        result = navigate(flow, args.env, args.map, args.goal, args.start, seed=args.seed,
+        result = navigate(flow, scene, args.map, args.goal, args.start, seed=args.seed,
                           recording=recording, model=args.model, max_steps=args.max_steps,
                           progress=progress,
                           edits={"obstacles": args.obstacle, "changes": args.change},
@@ -100,7 +103,7 @@ def main(argv: list[str]) -> int:
             print(json.dumps(result))
         return fail(command, result["reason"])
     png = args.png or recording.with_suffix(".png")
-    plot_navigation(args.env, args.seed, topo.graph, result, png, obstacles=args.obstacle,
+    plot_navigation(scene, args.seed, topo.graph, result, png, obstacles=args.obstacle,
                     changes=args.change)
     result["png"] = str(png)
     if args.video:

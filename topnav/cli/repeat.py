@@ -13,9 +13,11 @@ from topnav.cli.common import (
     add_progress_args,
     add_scene_args,
     add_video_args,
+    fail,
     load_flow,
     parse_pose,
     progress_of,
+    scene_of,
     write_run_video,
 )
 
@@ -49,16 +51,21 @@ def main(argv: list[str]) -> int:
     add_dataflow_args(parser)
     add_progress_args(parser)
     args = parser.parse_args(argv)
+    from topnav.sim import scene_name
     from topnav.tasks import repeat
     from topnav.viewers.plots import plot_run
 
+    try:
+        scene = scene_of(args)
+    except ValueError as exc:
+        return fail("topnav repeat", str(exc))
     recording = args.recording or Path(
-        f"recordings/repeat-{args.env}-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
+        f"recordings/repeat-{scene_name(scene)}-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
     progress = progress_of(args)
-    result = repeat(load_flow(args), args.env, args.memory, seed=args.seed, start=args.start,
+    result = repeat(load_flow(args), scene, args.memory, seed=args.seed, start=args.start,
                     recording=recording, model=args.model, progress=progress)
     png = args.png or recording.with_suffix(".png")
-    plot_run(args.env, args.seed, args.memory, result["trajectory"], png)
+    plot_run(scene, args.seed, args.memory, result["trajectory"], png)
     result["png"] = str(png)
     if args.video:
         result["video"] = write_run_video(recording, progress)

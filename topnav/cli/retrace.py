@@ -18,9 +18,11 @@ from topnav.cli.common import (
     add_dataflow_args,
     add_progress_args,
     add_scene_args,
+    fail,
     load_flow,
     parse_pose,
     progress_of,
+    scene_of,
 )
 
 
@@ -48,7 +50,11 @@ def main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     from topnav.tasks import retrace
 
-    result = retrace(load_flow(args), args.env, args.memory, args.out, seed=args.seed,
+    try:
+        scene = scene_of(args)
+    except ValueError as exc:
+        return fail("topnav retrace", str(exc))
+    result = retrace(load_flow(args), scene, args.memory, args.out, seed=args.seed,
                      start=args.start, explore=args.explore, explore_seed=args.explore_seed,
                      jitter=args.jitter, teleop=args.teleop,
                      progress=progress_of(args))

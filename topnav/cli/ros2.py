@@ -22,11 +22,13 @@ from pathlib import Path
 from topnav.cli.common import (
     add_dataflow_args,
     add_progress_args,
+    add_scene_args,
     add_scene_edit_args,
     fail,
     load_flow,
     parse_pose,
     progress_of,
+    scene_of,
 )
 
 USAGE = "usage: topnav ros2 {sim,navigate,bridge} [options]  (topnav ros2 sim --help)"
@@ -36,8 +38,7 @@ def _sim(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="topnav ros2 sim", description=(
         "The pybullet world as a ROS 2 robot: publishes the camera topics, CameraInfo and "
         "odometry (with noise), takes Twist on cmd_vel; ground truth on its own topic."))
-    parser.add_argument("--env", default="room", help="scene name (default room)")
-    parser.add_argument("--seed", type=int, default=0, help="scene variant seed (default 0)")
+    add_scene_args(parser, default="room")
     parser.add_argument("--start", type=parse_pose, default=None,
                         help="x,y,yaw (m, rad; default the first route's start)")
     parser.add_argument("--odom-noise", type=float, default=0.01, metavar="F",
@@ -49,11 +50,11 @@ def _sim(argv: list[str]) -> int:
     parser.add_argument("--camera-hz", type=float, default=10.0)
     add_scene_edit_args(parser)
     args = parser.parse_args(argv)
-    from topnav.sim import SCENES
-
     command = "topnav ros2 sim"
-    if args.env not in SCENES:
-        return fail(command, f"--env {args.env!r}: expected one of {', '.join(SCENES)}")
+    try:
+        scene = scene_of(args)
+    except ValueError as exc:
+        return fail(command, str(exc))
     from topnav.ros2.environment import RosUnavailable, run_under_ros
 
     try:
@@ -63,7 +64,7 @@ def _sim(argv: list[str]) -> int:
     from topnav.ros2.sim_robot import SimRobotConfig, run
 
     try:
-        cfg = SimRobotConfig(env=args.env, seed=args.seed, start=args.start,
+        cfg = SimRobotConfig(env=scene, seed=args.seed, start=args.start,
                              obstacles=[list(b) for b in args.obstacle],
                              changes=[list(b) for b in args.change],
                              odom_noise=args.odom_noise,

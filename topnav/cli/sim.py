@@ -1,7 +1,7 @@
 """`topnav sim`: list the scenes and their routes, draw a scene.
 
-    topnav sim list [--json] [--env NAME] [--seed S]
-    topnav sim show --env NAME [--seed S] --out DIR [--per-route N]
+    topnav sim list [--json] [--env NAME | --scan DIR] [--seed S]
+    topnav sim show (--env NAME | --scan DIR) [--seed S] --out DIR [--per-route N]
 """
 
 from __future__ import annotations
@@ -13,17 +13,18 @@ from pathlib import Path
 
 import numpy as np
 
+from topnav.cli.common import OneLineArgumentParser, add_scene_args, fail, scene_of
 from topnav.progress import QUIET, Progress
 from topnav.viewers.plots import plot_floor_plan, save_figure
 
 
-def _list(args: argparse.Namespace) -> int:
+def _list(args: argparse.Namespace, scene: str | None) -> int:
     from topnav.sim import SCENES, build_scene
 
     scenes = {}
-    for name in [args.env] if args.env else SCENES:
-        spec = build_scene(name, args.seed)
-        scenes[name] = {"routes": {r.name: r.to_json() for r in spec.routes.values()}}
+    for ref in [scene] if scene else SCENES:
+        spec = build_scene(ref, args.seed)
+        scenes[spec.name] = {"routes": {r.name: r.to_json() for r in spec.routes.values()}}
     if args.json:
         print(json.dumps({"scenes": scenes}))
         return 0
@@ -66,7 +67,7 @@ def draw_views(env, path: Path, per_route: int, progress: Progress = QUIET) -> N
     plt.close(fig)
 
 
-def _show(args: argparse.Namespace) -> int:
+def _show(args: argparse.Namespace, scene: str) -> int:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -74,7 +75,7 @@ def _show(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    with make_env(args.env, args.seed) as env:
+    with make_env(scene, args.seed) as env:
         plot_floor_plan(env.spec, out / "topdown.png")
         draw_views(env, out / "views.png", args.per_route, Progress())
     print(json.dumps({"topdown": str(out / "topdown.png"), "views": str(out / "views.png")}))
@@ -82,22 +83,23 @@ def _show(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str]) -> int:
-    from topnav.sim import SCENES
-
-    parser = argparse.ArgumentParser(prog="topnav sim", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="cmd", required=True)
-    ls = sub.add_parser("list", help="the scenes with their routes")
+    parser = OneLineArgumentParser(prog="topnav sim", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="cmd", required=True, parser_class=OneLineArgumentParser)
+    ls = sub.add_parser("list", help="the scenes with their routes (default: the built-in "
+                        "ones)")
     ls.add_argument("--json", action="store_true", help="print one JSON object")
-    ls.add_argument("--env", choices=SCENES, help="only this scene (default: all)")
-    ls.add_argument("--seed", type=int, default=0, help="scene seed (routes do not depend on it)")
+    add_scene_args(ls, default=None)
     show = sub.add_parser("show", help="draw a scene: DIR/topdown.png and DIR/views.png")
-    show.add_argument("--env", required=True, choices=SCENES, help="scene name")
-    show.add_argument("--seed", type=int, default=0, help="scene seed (default 0)")
+    add_scene_args(show, default=None, required=True)
     show.add_argument("--out", required=True, help="output folder")
     show.add_argument("--per-route", type=int, default=6, help="views per route (default 6)")
     args = parser.parse_args(argv)
+    try:
+        scene = scene_of(args)
+    except ValueError as exc:
+        return fail(f"topnav sim {args.cmd}", str(exc))
     if args.cmd == "list":
-        return _list(args)
+        return _list(args, scene)
     if args.per_route < 1:
         parser.error("--per-route must be >= 1")
-    return _show(args)
+    return _show(args, scene)

@@ -15,6 +15,7 @@ from topnav.cli.common import (
     fail,
     load_flow,
     progress_of,
+    scene_of,
 )
 
 
@@ -49,9 +50,19 @@ def main(argv: list[str]) -> int:
         return fail("topnav teach", "--route: expected a route name (see `topnav sim list`)")
     if not args.for_s > 0:
         return fail("topnav teach", f"--for {args.for_s:g}: expected seconds > 0")
+    from topnav.sim import build_scene
     from topnav.tasks import teach
 
-    result = teach(load_flow(args), args.env, args.route or "", args.out, seed=args.seed,
+    try:
+        scene = scene_of(args)
+    except ValueError as exc:
+        return fail("topnav teach", str(exc))
+    if args.route and args.robot != "ros2":
+        routes = build_scene(scene, args.seed).routes
+        if args.route not in routes:
+            return fail("topnav teach", f"--route {args.route!r}: expected one of "
+                        f"{', '.join(routes)}")
+    result = teach(load_flow(args), scene, args.route or "", args.out, seed=args.seed,
                    teleop=args.teleop, progress=progress_of(args), robot=args.robot,
                    twist=args.twist, **({"timeout_s": args.for_s} if args.twist else {}))
     print(json.dumps(result))

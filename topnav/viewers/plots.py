@@ -48,8 +48,21 @@ def _figure(spec: Any) -> tuple[Any, Any]:
     return plt.subplots(figsize=(width, max(3.0, width * (y1 - y0) / (x1 - x0))))
 
 
+def _draw_occupancy(ax: Any, occ: Any) -> None:
+    """A scan's floor plan grid: free space light, the rest (surfaces at the robot's height,
+    floor the scan never saw) dark."""
+    rows, cols = occ.free.shape
+    x0, y0 = occ.origin[0] - occ.cell_m / 2, occ.origin[1] - occ.cell_m / 2
+    ax.imshow(np.where(occ.free, 0.96, 0.3), cmap="gray", vmin=0, vmax=1, origin="lower",
+              extent=(x0, x0 + cols * occ.cell_m, y0, y0 + rows * occ.cell_m),
+              interpolation="nearest", zorder=0)
+
+
 def draw_floor_plan(ax: Any, spec: Any) -> None:
-    """Walls, furniture and floors of a scene (topnav.sim SceneSpec) on ``ax``."""
+    """Walls, furniture and floors of a scene (topnav.sim SceneSpec) on ``ax``; a scan's free
+    space grid."""
+    if spec.occupancy is not None:
+        _draw_occupancy(ax, spec.occupancy)
     for part in spec.parts:
         if part.role == "floor":
             _rect(ax, part, facecolor="0.96", edgecolor="0.85", lw=0.5)
