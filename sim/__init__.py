@@ -6,7 +6,9 @@
 
 Scenes (scenes.py) are plain data built from a seed: seed 0 is canonical, other seeds
 move furniture by a few centimetres and draw other textures; floor plans and routes
-never change. Motion is kinematic and exact; collisions are 2D (agent disc against
+never change. A scanned room (scan.py) is a scene too, named by its folder: a textured
+mesh, gravity-aligned, its free space as the collision world (catalog.py: every scene by
+its reference). Motion is kinematic and exact; collisions are 2D (agent disc against
 footprints). Rendering (world.py) is pybullet DIRECT with TinyRenderer; EGL only with
 ``renderer="egl"`` (meshes then go through OBJ files; its textures are filtered and its
 lighting differs, so EGL images are not byte-identical to TinyRenderer's).
@@ -18,6 +20,7 @@ change the view). Rendered vertices sit 0.1 mm off their nominal place (see
 world._RENDER_SHIFT): far below a pixel, it keeps TinyRenderer from dropping triangles.
 """
 
+from topnav.sim.catalog import build_scene, make_env, scene_name
 from topnav.sim.expert import (
     Step,
     drive_route,
@@ -27,7 +30,7 @@ from topnav.sim.expert import (
     retrace_action,
 )
 from topnav.sim.scan import ScanError, load_scan
-from topnav.sim.scenes import SCENES, Part, Route, SceneSpec, build_scene, scene_name
+from topnav.sim.scenes import SCENES, Part, Route, SceneSpec
 from topnav.sim.world import (
     AGENT_RADIUS_M,
     CAMERA_HEIGHT_M,
@@ -42,7 +45,6 @@ from topnav.sim.world import (
     camera_pose_world,
     change_yaw,
     intrinsics,
-    make_env,
     move,
     wrap_angle,
 )

@@ -48,7 +48,11 @@ from pathlib import Path
 import numpy as np
 
 from topnav.files import atomic_write_bytes, atomic_write_files
-from topnav.params import D_STEP_M
+from topnav.params import D_STEP_M, HFOV_DEG
+from topnav.sim.expert import expert_action
+from topnav.sim.scenes import Occupancy
+from topnav.sim.textures import cache_dir
+from topnav.sim.world import AGENT_RADIUS_M, SWEEP_POINTS, camera_pose_world, move, p
 
 SCAN_VERSION = 1
 CELL_M = 0.05
@@ -69,8 +73,6 @@ SAME_ROUTE_M = 0.5  # routes starting and ending this close are one
 MIN_VIEW_COVERAGE = 0.7
 COVERAGE_PX = 64
 SAMPLE_M = 0.015  # spacing of the points sampled on faces
-# What the scan lacks (holes, the ceiling it never saw) renders in this colour.
-NEUTRAL_RGB = (150, 150, 150)
 
 Coverage = Callable[[np.ndarray], float]
 _POSE_NAME = re.compile(r"pose\.txt$")
@@ -78,44 +80,6 @@ _POSE_NAME = re.compile(r"pose\.txt$")
 
 class ScanError(ValueError):
     """A scan folder that cannot be loaded; the message names the folder and the fault."""
-
-
-@dataclass(frozen=True)
-class Occupancy:
-    """A floor plan grid: ``free`` cells (rows along y, columns along x) of ``cell_m`` with
-    cell (0, 0) centred at ``origin``; ``clearance_m``: each cell's distance to the nearest
-    cell that is not free (0 in those)."""
-
-    origin: tuple[float, float]
-    cell_m: float
-    free: np.ndarray
-    clearance_m: np.ndarray
-
-    def _cells(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        col = np.rint((x - self.origin[0]) / self.cell_m).astype(int)
-        row = np.rint((y - self.origin[1]) / self.cell_m).astype(int)
-        rows, cols = self.free.shape
-        inside = (row >= 0) & (row < rows) & (col >= 0) & (col < cols)
-        return np.clip(row, 0, rows - 1), np.clip(col, 0, cols - 1), inside
-
-    def clearance(self, x: float | np.ndarray, y: float | np.ndarray) -> np.ndarray:
-        """Clearance at each point (metres; 0 outside the grid); shape of ``x``, 1-D."""
-        px = np.atleast_1d(np.asarray(x, float))
-        py = np.atleast_1d(np.asarray(y, float))
-        row, col, inside = self._cells(px, py)
-        return np.where(inside, self.clearance_m[row, col], 0.0)
-
-    def wall_yaw(self, x: float, y: float) -> float:
-        """The direction along the nearest boundary of the free space at (x, y): across the
-        clearance's gradient (0 where the clearance is flat)."""
-        row, col, _ = self._cells(np.array([x]), np.array([y]))
-        r, c = int(row[0]), int(col[0])
-        cl = self.clearance_m
-        gy = float(cl[min(r + 1, cl.shape[0] - 1), c] - cl[max(r - 1, 0), c])
-        gx = float(cl[r, min(c + 1, cl.shape[1] - 1)] - cl[r, max(c - 1, 0)])
-        if gx == 0.0 and gy == 0.0:
-            return 0.0
-        return math.atan2(gy, gx) + math.pi / 2
 
 
 @dataclass(frozen=True)
@@ -361,9 +325,6 @@ def _expert_poses(occ: Occupancy, start: tuple[float, float, float],
                   ) -> list[np.ndarray] | None:
     """The scripted expert's poses along the route (topnav.sim.expert), or None where a
     forward step's sweep comes nearer than ``radius_m`` to anything."""
-    from topnav.sim.expert import expert_action
-    from topnav.sim.world import SWEEP_POINTS, move
-
     pose, index, poses = np.array(start, float), 0, [np.array(start, float)]
     for _ in range(5000):
         action, index = expert_action(pose, waypoints, index)
@@ -389,8 +350,6 @@ def _route(occ: Occupancy, xy: np.ndarray, coverage: Coverage | None
     """Waypoints along the grid path ``xy`` that the expert drives without a collision,
     seeing the scan in every view; where the views ahead run into what the scan never saw,
     the route turns back there (out and back)."""
-    from topnav.sim.world import AGENT_RADIUS_M
-
     for margin in (AGENT_RADIUS_M + 0.05, ROUTE_CLEARANCE_M):
         points = [(float(x), float(y)) for x, y in _waypoints(occ, xy, margin)]
         yaw = math.atan2(points[1][1] - points[0][1], points[1][0] - points[0][0])
@@ -490,9 +449,6 @@ def _same_route(a: list[tuple[float, float]], b: list[tuple[float, float]]) -> b
 def view_coverage(mesh: Path) -> Coverage:
     """``coverage(pose)``: the share of a small render from the robot's camera at (x, y,
     yaw) that hits the mesh in ``mesh`` (what is not hit, the scan never saw)."""
-    from topnav.params import HFOV_DEG
-    from topnav.sim.world import camera_pose_world, p
-
     client = p.connect(p.DIRECT)
     shape = p.createVisualShape(p.GEOM_MESH, fileName=str(mesh), physicsClientId=client)
     p.createMultiBody(0, -1, shape, physicsClientId=client)
@@ -546,8 +502,6 @@ def _cache_key(files: list[Path]) -> str:
 
 
 def _scans_dir() -> Path:
-    from topnav.sim.textures import cache_dir
-
     return cache_dir().parent / "scans"
 
 

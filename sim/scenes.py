@@ -15,7 +15,6 @@ from pathlib import Path
 
 import numpy as np
 
-from topnav.sim.scan import Occupancy, is_scan_folder, load_scan
 from topnav.sim.textures import rng_for
 
 WALL_THICKNESS_M = 0.12
@@ -51,6 +50,44 @@ class Part:
     def footprint(self) -> tuple[float, float, float, float, float]:
         """(cx, cy, half_x, half_y, yaw) of the oriented rectangle the part covers."""
         return (self.center[0], self.center[1], self.size[0] / 2, self.size[1] / 2, self.yaw)
+
+
+@dataclass(frozen=True)
+class Occupancy:
+    """A floor plan grid: ``free`` cells (rows along y, columns along x) of ``cell_m`` with
+    cell (0, 0) centred at ``origin``; ``clearance_m``: each cell's distance to the nearest
+    cell that is not free (0 in those)."""
+
+    origin: tuple[float, float]
+    cell_m: float
+    free: np.ndarray
+    clearance_m: np.ndarray
+
+    def _cells(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        col = np.rint((x - self.origin[0]) / self.cell_m).astype(int)
+        row = np.rint((y - self.origin[1]) / self.cell_m).astype(int)
+        rows, cols = self.free.shape
+        inside = (row >= 0) & (row < rows) & (col >= 0) & (col < cols)
+        return np.clip(row, 0, rows - 1), np.clip(col, 0, cols - 1), inside
+
+    def clearance(self, x: float | np.ndarray, y: float | np.ndarray) -> np.ndarray:
+        """Clearance at each point (metres; 0 outside the grid); shape of ``x``, 1-D."""
+        px = np.atleast_1d(np.asarray(x, float))
+        py = np.atleast_1d(np.asarray(y, float))
+        row, col, inside = self._cells(px, py)
+        return np.where(inside, self.clearance_m[row, col], 0.0)
+
+    def wall_yaw(self, x: float, y: float) -> float:
+        """The direction along the nearest boundary of the free space at (x, y): across the
+        clearance's gradient (0 where the clearance is flat)."""
+        row, col, _ = self._cells(np.array([x]), np.array([y]))
+        r, c = int(row[0]), int(col[0])
+        cl = self.clearance_m
+        gy = float(cl[min(r + 1, cl.shape[0] - 1), c] - cl[max(r - 1, 0), c])
+        gx = float(cl[r, min(c + 1, cl.shape[1] - 1)] - cl[r, max(c - 1, 0)])
+        if gx == 0.0 and gy == 0.0:
+            return 0.0
+        return math.atan2(gy, gx) + math.pi / 2
 
 
 @dataclass(frozen=True)
@@ -363,25 +400,3 @@ def house(seed: int) -> SceneSpec:
 
 BUILDERS = {"apartment": apartment, "room": room, "castle": castle, "house": house}
 SCENES: tuple[str, ...] = ("apartment", "room", "castle", "house")
-
-
-def build_scene(name: str, seed: int = 0) -> SceneSpec:
-    """The scene ``name`` for ``seed``: one of SCENES, or the folder of a scanned room (see
-    topnav.sim.scan; every seed gives the same room). Unknown names raise ValueError listing
-    SCENES; a folder that is not a scan raises topnav.sim.scan.ScanError (a ValueError)."""
-    if not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"scene seed {seed!r}: expected a non-negative integer")
-    if name in BUILDERS:
-        return BUILDERS[name](int(seed))
-    if is_scan_folder(name):
-        scan = load_scan(name)
-        routes = [make_route(r, list(points)) for r, points in scan.routes.items()]
-        return SceneSpec(scan.name, int(seed), (), {r.name: r for r in routes}, scan.height_m,
-                         scan.bounds, scan.mesh, scan.occupancy)
-    raise ValueError(f"unknown scene {name!r}: expected one of {', '.join(SCENES)}, or a "
-                     "scanned room's folder")
-
-
-def scene_name(ref: str) -> str:
-    """The name of the scene ``ref`` names: a built-in scene's own, a scan's folder's."""
-    return ref if ref in BUILDERS else Path(ref).name

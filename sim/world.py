@@ -21,8 +21,7 @@ import numpy as np
 
 from topnav.files import atomic_write_bytes
 from topnav.params import ALL_ACTIONS, D_STEP_M, HFOV_DEG, IMAGE_SIZE, THETA_STEP_RAD
-from topnav.sim.scan import NEUTRAL_RGB
-from topnav.sim.scenes import Part, Route, SceneSpec, build_scene
+from topnav.sim.scenes import Part, Route, SceneSpec
 from topnav.sim.textures import cache_dir, texture_file
 
 
@@ -81,6 +80,8 @@ DEFAULT_LIGHT = {"direction": (0.4, -0.3, 1.0), "ambient": 0.6, "diffuse": 0.35,
 # (a 4 cm margin; nothing is drawn nearer than the agent's radius anyway), and the world is
 # moved so that the shadow target sits at the origin.
 SHADOW_NEAR_M = 0.01
+# What a scanned room's scan lacks (holes, the ceiling it never saw) renders in this colour.
+NEUTRAL_RGB = (150, 150, 150)
 
 
 def wrap_angle(a: float) -> float:
@@ -327,7 +328,7 @@ def disc_clearance(x: float | np.ndarray, y: float | np.ndarray,
 
 
 class Env:
-    """One scene in its own pybullet client. Use :func:`make_env`."""
+    """One scene in its own pybullet client. Use :func:`topnav.sim.make_env`."""
 
     def __init__(self, spec: SceneSpec, renderer: str = "tiny",
                  hfov_deg: float = HFOV_DEG) -> None:
@@ -658,10 +659,3 @@ def apply_scene_edits(env: Env, obstacles: Sequence[Sequence[float]],
         env.add_obstacle(size=(size, size, OBSTACLE_HEIGHT_M), pose=(x, y, 0.0))
     for x, y, size in panels:
         env.add_change(size=size, pose=(x, y, change_yaw(env.spec, x, y)))
-
-
-def make_env(name: str, seed: int = 0, renderer: str = "tiny",
-             hfov_deg: float = HFOV_DEG) -> Env:
-    """The scene ``name`` (one of SCENES, or a scanned room's folder) built from ``seed``,
-    seen by a camera of ``hfov_deg`` horizontal field of view; unknown name -> ValueError."""
-    return Env(build_scene(name, seed), renderer, hfov_deg)

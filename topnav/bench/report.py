@@ -133,11 +133,14 @@ def render_nav(r: dict[str, Any]) -> list[str]:
     papers = [PAPER_TABLE[t["task"]][0] for t in tasks if t["task"] in PAPER_TABLE]
     paper_mean = number(round(sum(papers) / len(papers), 3)) if papers else "-"
     paper_max = number(max(papers)) if papers else "-"
-    if r.get("suite") == "variants":
-        lines = [f"Unseen scene variants (seeds {', '.join(map(str, r['seeds']))}), maps built "
-                 f"with `map build`'s defaults: **success {number(r['success_rate'])}** "
-                 f"({sum(t['success'] for t in tasks)} of {len(tasks)}). "
-                 + summary_line(r["summary"]), ""]
+    if r.get("suite") in ("variants", "scan"):
+        where = (f"Unseen scene variants (seeds {', '.join(map(str, r['seeds']))})"
+                 if r["suite"] == "variants" else
+                 f"The scanned room {Path(r['scan']).name} (a real scan, its routes drawn "
+                 "through its free space)")
+        lines = [f"{where}, maps built with `map build`'s defaults: **success "
+                 f"{number(r['success_rate'])}** ({sum(t['success'] for t in tasks)} of "
+                 f"{len(tasks)}). " + summary_line(r["summary"]), ""]
         lines += success_table(r["per_scene"], "scene") + [""]
         lines += success_table(r["per_kind"], "task kind") + [""]
         lines += table(["seed", "scene", "nodes", "edges", "eps_visual", "routes joined",

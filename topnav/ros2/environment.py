@@ -107,10 +107,13 @@ def sim_robot(scene: str, seed: int, start: tuple[float, float, float],
               log_path: Path, extra: Sequence[str] = ()) -> Iterator[subprocess.Popen]:
     """``topnav ros2 sim`` as a child process on ROS_DOMAIN_ID ``domain_id``, its output in
     ``log_path``; stopped (SIGTERM, then SIGKILL) on leaving."""
+    from topnav.sim.scan import is_scan_folder
+
     python = ros_python()
     if not os.access(python, os.X_OK):
         raise RosUnavailable(f"ROS 2 is not installed: {python} not found; run {SETUP}")
-    cmd = [str(python), "-m", "topnav", "ros2", "sim", "--env", scene, "--seed", str(seed),
+    where = "--scan" if is_scan_folder(scene) else "--env"
+    cmd = [str(python), "-m", "topnav", "ros2", "sim", where, scene, "--seed", str(seed),
            "--start", ",".join(f"{float(v):.6f}" for v in start), *extra]
     for kind in ("obstacles", "changes"):
         for item in (edits or {}).get(kind, []):
