@@ -12,9 +12,17 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from conftest import refused
+from conftest import refused, run_topnav
 
-from topnav.sim import ScanError, build_scene, drive_route, load_scan, make_env, plan_route
+from topnav.sim import (
+    ScanError,
+    apply_scene_edits,
+    build_scene,
+    drive_route,
+    load_scan,
+    make_env,
+    plan_route,
+)
 from topnav.sim.scan import MIN_ROUTE_M, MIN_VIEW_COVERAGE, ROUTE_CLEARANCE_M
 
 ROOM = (6.0, 3.5, 2.6)  # x, y, height (m)
@@ -149,6 +157,26 @@ def test_the_scan_is_the_collision_world_and_obstacles_stand_in_it(scan: Path) -
         assert env.collides(*env.spec.bounds[:2])  # in the room's corner, against two walls
         env.add_obstacle(pose=(x, y, 0.0))
         assert env.collides(x, y)
+
+
+def test_a_change_stands_along_the_nearest_edge_of_the_free_space(scan: Path) -> None:
+    with make_env(str(scan)) as env:
+        loaded = load_scan(scan)
+        corner = loaded.alignment @ _tilt() @ np.array([1.0, 0.45, 0.0, 1.0])  # by a wall
+        along = (loaded.alignment @ _tilt())[:3, 0]  # the room's x axis, in the scene
+        apply_scene_edits(env, [], [[corner[0], corner[1]]])
+        yaw = env.obstacle_footprints()[0].yaw
+        wall = math.atan2(along[1], along[0])
+        assert abs(math.remainder(yaw - wall, math.pi)) < math.radians(10)
+
+
+def test_sim_show_draws_the_scan_plan_and_views(scan: Path, tmp_path: Path) -> None:
+    done = run_topnav("sim", "show", "--scan", str(scan), "--out", str(tmp_path),
+                      "--per-route", "2")
+    assert done.returncode == 0, done.stderr
+    for name in ("topdown.png", "views.png"):
+        image = cv2.imread(str(tmp_path / name))
+        assert image is not None and image.std() > 10
 
 
 def test_a_scan_is_cached_and_loaded_again_the_same(scan: Path) -> None:
