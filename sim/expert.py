@@ -7,7 +7,7 @@ step of the heading, then drive forward.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -110,23 +110,31 @@ def drive_route(env: Env, route: Route, max_steps: int = 5000) -> list[Step]:
                        f"{max_steps} steps")
 
 
+def expert_drive(start: Sequence[float], waypoints: Sequence[Sequence[float]],
+                 blocked: Callable[[np.ndarray], bool], what: str, max_steps: int = 5000
+                 ) -> list[tuple[str, np.ndarray]]:
+    """The expert's (action, pose after it) from ``start`` through ``waypoints`` without
+    rendering, the first ("reset", start); raises RuntimeError naming ``what`` where
+    ``blocked(pose)`` says a forward from that pose would collide, or after ``max_steps``."""
+    pose = np.array(start, float)
+    out: list[tuple[str, np.ndarray]] = [("reset", pose.copy())]
+    index = 0
+    for _ in range(max_steps):
+        action, index = expert_action(pose, waypoints, index)
+        if action == "forward" and blocked(pose):
+            raise RuntimeError(f"{what}: forward blocked at pose {np.round(pose, 3).tolist()}")
+        pose = move(pose, action)
+        out.append((action, pose.copy()))
+        if action == "finish":
+            return out
+    raise RuntimeError(f"{what}: not finished after {max_steps} steps")
+
+
 def plan_route(env: Env, route: Route, max_steps: int = 5000) -> list[tuple[str, np.ndarray]]:
     """The expert's (action, pose after it) along ``route`` without rendering (2D only).
 
     Same decisions as :func:`drive_route`; raises RuntimeError where a forward step would
     collide.
     """
-    pose = np.array(route.start, float)
-    out: list[tuple[str, np.ndarray]] = [("reset", pose.copy())]
-    index = 0
-    for _ in range(max_steps):
-        action, index = expert_action(pose, route.waypoints, index)
-        if action == "forward" and env.forward_blocked(pose):
-            raise RuntimeError(f"route {route.name!r} of {env.name!r}: forward blocked at "
-                               f"pose {np.round(pose, 3).tolist()}")
-        pose = move(pose, action)
-        out.append((action, pose.copy()))
-        if action == "finish":
-            return out
-    raise RuntimeError(f"route {route.name!r} of {env.name!r}: not finished after "
-                       f"{max_steps} steps")
+    return expert_drive(route.start, route.waypoints, env.forward_blocked,
+                        f"route {route.name!r} of {env.name!r}", max_steps)

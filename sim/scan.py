@@ -41,18 +41,19 @@ import re
 import shutil
 import tempfile
 import zipfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from topnav.files import atomic_write_bytes, atomic_write_files
-from topnav.params import D_STEP_M, HFOV_DEG
-from topnav.sim.expert import expert_action
+from topnav.params import HFOV_DEG
+from topnav.sim.expert import expert_drive
 from topnav.sim.scenes import Occupancy
 from topnav.sim.textures import cache_dir
-from topnav.sim.world import AGENT_RADIUS_M, SWEEP_POINTS, camera_pose_world, move, p
+from topnav.sim.world import AGENT_RADIUS_M, camera_pose_world, p, sweep
 
 SCAN_VERSION = 1
 CELL_M = 0.05
@@ -321,24 +322,17 @@ def _waypoints(occ: Occupancy, xy: np.ndarray, margin_m: float) -> list[np.ndarr
 
 
 def _expert_poses(occ: Occupancy, start: tuple[float, float, float],
-                  waypoints: list[tuple[float, float]], radius_m: float
-                  ) -> list[np.ndarray] | None:
+                  waypoints: list[tuple[float, float]]) -> list[np.ndarray] | None:
     """The scripted expert's poses along the route (topnav.sim.expert), or None where a
-    forward step's sweep comes nearer than ``radius_m`` to anything."""
-    pose, index, poses = np.array(start, float), 0, [np.array(start, float)]
-    for _ in range(5000):
-        action, index = expert_action(pose, waypoints, index)
-        if action == "finish":
-            return poses
-        if action == "forward":
-            d = np.linspace(D_STEP_M / SWEEP_POINTS, D_STEP_M, SWEEP_POINTS)
-            x = pose[0] + math.cos(pose[2]) * d
-            y = pose[1] + math.sin(pose[2]) * d
-            if np.any(occ.clearance(x, y) < radius_m):
-                return None
-        pose = move(pose, action)
-        poses.append(pose)
-    return None
+    forward step's sweep comes nearer than the agent's radius to anything."""
+
+    def blocked(pose: np.ndarray) -> bool:
+        return bool(np.any(occ.clearance(*sweep(pose)) < AGENT_RADIUS_M))
+
+    try:
+        return [pose for _, pose in expert_drive(start, waypoints, blocked, "a scan route")]
+    except RuntimeError:
+        return None
 
 
 def _length(points: list[tuple[float, float]]) -> float:
@@ -353,7 +347,7 @@ def _route(occ: Occupancy, xy: np.ndarray, coverage: Coverage | None
     for margin in (AGENT_RADIUS_M + 0.05, ROUTE_CLEARANCE_M):
         points = [(float(x), float(y)) for x, y in _waypoints(occ, xy, margin)]
         yaw = math.atan2(points[1][1] - points[0][1], points[1][0] - points[0][0])
-        poses = _expert_poses(occ, (*points[0], yaw), points[1:], AGENT_RADIUS_M)
+        poses = _expert_poses(occ, (*points[0], yaw), points[1:])
         if poses is None:
             continue
         if coverage is None:
@@ -367,7 +361,7 @@ def _route(occ: Occupancy, xy: np.ndarray, coverage: Coverage | None
         route = [points[0], *out, turn, *out[::-1], points[0]]
         if _length([points[0], *out, turn]) < MIN_ROUTE_M / 2:
             return None
-        poses = _expert_poses(occ, (*route[0], yaw), route[1:], AGENT_RADIUS_M)
+        poses = _expert_poses(occ, (*route[0], yaw), route[1:])
         if poses is not None and all(coverage(q) >= MIN_VIEW_COVERAGE for q in poses):
             return route
     return None
@@ -446,9 +440,11 @@ def _same_route(a: list[tuple[float, float]], b: list[tuple[float, float]]) -> b
     return math.dist(a[0], b[0]) < SAME_ROUTE_M and math.dist(far_a, far_b) < SAME_ROUTE_M
 
 
-def view_coverage(mesh: Path) -> Coverage:
+@contextmanager
+def view_coverage(mesh: Path) -> Iterator[Coverage]:
     """``coverage(pose)``: the share of a small render from the robot's camera at (x, y,
-    yaw) that hits the mesh in ``mesh`` (what is not hit, the scan never saw)."""
+    yaw) that hits the mesh in ``mesh`` (what is not hit, the scan never saw); its pybullet
+    client is closed when the block ends."""
     client = p.connect(p.DIRECT)
     shape = p.createVisualShape(p.GEOM_MESH, fileName=str(mesh), physicsClientId=client)
     p.createMultiBody(0, -1, shape, physicsClientId=client)
@@ -465,8 +461,10 @@ def view_coverage(mesh: Path) -> Coverage:
                                              physicsClientId=client)
         return float(np.mean(np.asarray(depth) < 1.0 - 1e-6))
 
-    coverage.close = lambda: p.disconnect(physicsClientId=client)  # type: ignore[attr-defined]
-    return coverage
+    try:
+        yield coverage
+    finally:
+        p.disconnect(physicsClientId=client)
 
 
 # ---------------------------------------------------------------- loading and the cache
@@ -534,11 +532,8 @@ def _build(folder: Path, target: Path) -> None:
             copy.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(path, copy)
         atomic_write_bytes(tmp / "scene.obj", ("\n".join(text) + "\n").encode())
-        coverage = view_coverage(tmp / "scene.obj")
-        try:
+        with view_coverage(tmp / "scene.obj") as coverage:
             routes = draw_routes(occ, str(folder), coverage)
-        finally:
-            coverage.close()  # type: ignore[attr-defined]
         floor = np.argwhere(occ.free)
         lo = np.array(occ.origin) + floor.min(axis=0)[::-1] * CELL_M
         hi = np.array(occ.origin) + floor.max(axis=0)[::-1] * CELL_M

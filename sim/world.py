@@ -126,6 +126,15 @@ def move(pose: tuple[float, float, float] | np.ndarray, action: str,
     return np.array([x, y, yaw])
 
 
+def sweep(pose: tuple[float, float, float] | np.ndarray,
+          distance_m: float = D_STEP_M) -> tuple[np.ndarray, np.ndarray]:
+    """The SWEEP_POINTS places (x, y) a forward of ``distance_m`` from ``pose`` is checked
+    at for collisions."""
+    x, y, yaw = (float(v) for v in np.asarray(pose, float).reshape(3))
+    d = np.linspace(distance_m / SWEEP_POINTS, distance_m, SWEEP_POINTS)
+    return x + math.cos(yaw) * d, y + math.sin(yaw) * d
+
+
 @dataclass
 class Observation:
     """One RGB-D frame with the ground-truth pose it was taken at."""
@@ -443,10 +452,8 @@ class Env:
                         distance_m: float = D_STEP_M) -> bool:
         """Would a forward of ``distance_m`` from ``pose`` (default: the current one) collide on
         its way?"""
-        x, y, yaw = (float(v) for v in np.asarray(self._pose if pose is None else pose, float))
-        d = np.linspace(distance_m / SWEEP_POINTS, distance_m, SWEEP_POINTS)
-        clear = self._clearance(x + math.cos(yaw) * d, y + math.sin(yaw) * d)
-        return bool(np.any(clear < AGENT_RADIUS_M))
+        xs, ys = sweep(self._pose if pose is None else pose, distance_m)
+        return bool(np.any(self._clearance(xs, ys) < AGENT_RADIUS_M))
 
     def step(self, action: str, distance_m: float | None = None) -> Observation:
         """Execute one action and observe; a colliding ``forward`` leaves the pose unchanged.

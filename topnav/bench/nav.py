@@ -54,6 +54,7 @@ from topnav.cli.common import (
     add_video_args,
     load_flow,
     progress_of,
+    scene_of,
     write_run_video,
 )
 from topnav.progress import Progress
@@ -604,13 +605,11 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     if args.seed is not None and args.seed < 0:
         parser.error(f"--seed {args.seed}: expected a scene variant seed >= 0")
     if args.suite == "scan":
-        from topnav.sim import ScanError, load_scan
-
         if args.scan is None:
             parser.error("--suite scan: expected --scan DIR, the scanned room's folder")
         try:
-            args.scan = str(load_scan(args.scan).source)
-        except ScanError as exc:
+            args.scan = scene_of(argparse.Namespace(scan=args.scan))
+        except ValueError as exc:
             parser.error(str(exc))
     for flag in ("ros2", "teach_ros2"):
         if getattr(args, flag) and args.suite != "paper":

@@ -54,12 +54,13 @@ def scene_of(args: argparse.Namespace) -> str | None:
             return str(load_scan(args.scan).source)
         except ScanError as exc:
             raise ValueError(str(exc)) from None
-    if args.env is not None and args.env not in SCENES:
-        raise ValueError(f"--env {args.env!r}: expected one of {', '.join(SCENES)} (or --scan "
+    env = getattr(args, "env", None)
+    if env is not None and env not in SCENES:
+        raise ValueError(f"--env {env!r}: expected one of {', '.join(SCENES)} (or --scan "
                          "DIR for a scanned room)")
-    if getattr(args, "seed", 0) is not None and args.seed < 0:
+    if getattr(args, "seed", None) is not None and args.seed < 0:
         raise ValueError(f"--seed {args.seed}: expected a scene variant seed >= 0")
-    return args.env
+    return env
 
 
 def add_dataflow_args(parser: argparse.ArgumentParser, private: bool = False) -> None:
