@@ -135,7 +135,8 @@ def scene_folder(out: Path, name: str, seed: int = 0) -> Path:
 def teach_scene(flow: Dataflow, spec: SceneMap, out: Path, seed: int = 0,
                 progress: Progress = QUIET, robot: str = "sim") -> dict[str, Any]:
     """Teach every route of ``spec`` and build its memories and map under ``out`` (reusing
-    what a previous call left there); returns the map's summary plus teach frames.
+    what a previous call left there); returns the map's summary plus teach frames and the
+    teach recordings, in ``spec``'s route order.
     ``robot``: what the scripted expert drives (:data:`topnav.tasks.ROBOTS`)."""
     from topnav.mapping.topomap import MapFileError, TopologicalMap
     from topnav.sim import scene_name
@@ -182,6 +183,7 @@ def teach_scene(flow: Dataflow, spec: SceneMap, out: Path, seed: int = 0,
                             eps_visual=spec.eps_visual, eps_z=spec.eps_z,
                             eps_lateral=spec.eps_lateral, backend=backend, progress=progress)
     summary["teach_frames"] = frames
+    summary["recordings"] = [str(rec) for rec in recordings]
     return summary
 
 

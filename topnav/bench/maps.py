@@ -92,8 +92,8 @@ def main(argv: list[str]) -> int:
     for scene in args.scenes:
         spec = with_thresholds(SCENE_MAPS[scene], CHOSEN)
         folder = scene_folder(Path(args.out), scene, args.seed)
-        teach_scene(flow, spec, folder, seed=args.seed, progress=progress)
-        recordings = [folder / f"teach-{scene}-{route}.mcap" for route in spec.routes]
+        taught = teach_scene(flow, spec, folder, seed=args.seed, progress=progress)
+        recordings = [Path(rec) for rec in taught["recordings"]]
         row: dict[str, Any] = {"scene": scene}
         for joins in (False, True):
             progress(f"bench maps: {scene}, map build {'with' if joins else 'without'} the "
