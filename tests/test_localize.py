@@ -50,6 +50,21 @@ def test_rotation_counts() -> None:
     assert localize(poses) == 1
 
 
+def test_pitch_and_roll_count_as_yaw_does() -> None:
+    # A hand-held camera: keyframe 0 is as near as keyframe 1 and no turn away in yaw, but
+    # pitched 15 deg; keyframe 1 is turned 10 deg in yaw only. The rotation's angle decides.
+    tilted = seen((0.3, 0.0, 0.0))
+    c, s = math.cos(math.radians(15.0)), math.sin(math.radians(15.0))
+    pitch = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])  # about the camera's x
+    tilted = RelativePose(pitch @ tilted.R, tilted.t, geometry.quat_from_matrix(pitch @ tilted.R),
+                          0.01, 100, 80, True, "")
+    turned = seen((0.3, 0.0, math.radians(10.0)))
+    assert abs(tilted.yaw) < math.radians(1.0)
+    costs = localization_costs([tilted, turned])
+    assert costs[0] == pytest.approx(0.3 / D_STEP_M + 15.0 / THETA_STEP_DEG, rel=1e-3)
+    assert localize([tilted, turned]) == 1
+
+
 def test_failed_registrations_do_not_count() -> None:
     poses = {4: seen((0.3, 0.0, 0.0), ok=False), 7: seen((1.5, 0.0, 0.0)), 9: None}
     assert localize(poses) == 7
