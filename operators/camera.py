@@ -29,6 +29,7 @@ log = logging.getLogger("topnav.camera")
 PARAMS = {
     "scene": "apartment",
     "seed": 0,
+    "day": 0,  # the world's day (topnav.sim.days): its light, camera and furniture; 0: teach day
     "renderer": "tiny",
     "hfov_deg": HFOV_DEG,  # the camera's horizontal field of view (another camera than a map's)
     "start": [],  # [x, y, yaw]; empty: the first route's start
@@ -75,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
             raise SetupError(f"camera: wire: {exc}") from None
         try:
             env = make_env(p["scene"], seed=p["seed"], renderer=p["renderer"],
-                           hfov_deg=p["hfov_deg"])
+                           hfov_deg=p["hfov_deg"], day=p["day"])
         except ValueError as exc:
             raise SetupError(f"camera: {exc}") from None
         apply_scene_edits(env, p["obstacles"], p["changes"])
@@ -110,7 +111,8 @@ def main(argv: list[str] | None = None) -> int:
         obs = env.reset(pose)
         render_s = time.perf_counter() - started  # the sim's step and render of this frame
         publish(seq, obs, last, render_s)
-        log.info("scene %s seed %d, start %s", p["scene"], p["seed"], start)
+        log.info("scene %s seed %d, %s, start %s", p["scene"], p["seed"], env.day.describe(),
+                 start)
         try:
             for cmd in lockstep.commands(p["heartbeat_s"], p["resend_for_s"]):
                 started = time.perf_counter()

@@ -444,6 +444,11 @@ def change(rng: np.random.Generator, h: int, w: int, d: float) -> Image:
     return img
 
 
+def poster(rng: np.random.Generator, h: int, w: int, d: float) -> Image:
+    """A poster put up on a day (topnav.sim.days): one painting over the whole texture."""
+    return _painting(rng, h, w)
+
+
 GENERATORS: dict[str, Callable[..., Image]] = {
     "wallpaper": wallpaper,
     "wood": wood,
@@ -457,6 +462,7 @@ GENERATORS: dict[str, Callable[..., Image]] = {
     "castle_floor": castle_floor,
     "obstacle": obstacle,
     "change": change,
+    "poster": poster,
 }
 THEMED = ("wallpaper", "stone")
 

@@ -21,8 +21,9 @@ import numpy as np
 
 from topnav.files import atomic_write_bytes
 from topnav.params import ALL_ACTIONS, D_STEP_M, HFOV_DEG, IMAGE_SIZE, THETA_STEP_RAD
+from topnav.sim.days import Day, respond
 from topnav.sim.scenes import Part, Route, SceneSpec
-from topnav.sim.textures import cache_dir, texture_file
+from topnav.sim.textures import cache_dir, rng_for, texture_file
 
 
 def _import_pybullet() -> ModuleType:
@@ -71,7 +72,11 @@ CHANGE_SIZE_M = 1.0
 CHANGE_DEPTH_M = 0.3
 CHANGE_HEIGHT_M = 2.0
 DEFAULT_LIGHT = {"direction": (0.4, -0.3, 1.0), "ambient": 0.6, "diffuse": 0.35,
-                 "specular": 0.05}
+                 "specular": 0.05, "colour": (1.0, 1.0, 1.0)}
+# A day's sun (topnav.sim.days) shadows the ground this far ahead of the camera, seen from a
+# light this far from it: far enough for the shadow map to cover most of the view.
+DAY_SHADOW_AHEAD_M = 2.0
+DAY_SHADOW_DISTANCE_M = 6.0
 # Shadowed renders (Env.set_light with a shadow target). TinyRenderer draws its shadow map
 # from lightDirection * lightDistance towards the world origin, through the camera's own
 # projection, and calls a fragment lit when its depth is within 0.05 - NEAR of the map's
@@ -340,13 +345,14 @@ class Env:
     """One scene in its own pybullet client. Use :func:`topnav.sim.make_env`."""
 
     def __init__(self, spec: SceneSpec, renderer: str = "tiny",
-                 hfov_deg: float = HFOV_DEG) -> None:
+                 hfov_deg: float = HFOV_DEG, day: Day | None = None) -> None:
         if renderer not in ("tiny", "egl"):
             raise ValueError(f"renderer {renderer!r}: expected 'tiny' or 'egl'")
         if not 0.0 < hfov_deg < 180.0:
             raise ValueError(f"hfov_deg {hfov_deg!r}: expected an angle in (0, 180) degrees")
         self.spec = spec
         self.name, self.seed = spec.name, spec.seed
+        self.day = day if day is not None else Day(0, 12.0, None, None)
         self.routes: dict[str, Route] = dict(spec.routes)
         self.intrinsics = intrinsics(hfov_deg=hfov_deg)
         self._client = p.connect(p.DIRECT)
@@ -373,6 +379,15 @@ class Env:
         self._change_count = 0
         self._footprints = self._static
         self._light = {**DEFAULT_LIGHT, "shadow_target": None, "shadow_distance": 2.5}
+        self._shadow_ahead = False
+        if self.day.light is not None:
+            light = self.day.light
+            self._light.update(direction=light.direction, ambient=light.ambient,
+                               diffuse=light.diffuse, specular=light.specular,
+                               colour=light.colour, shadow_distance=DAY_SHADOW_DISTANCE_M)
+            self._shadow_ahead = light.shadows
+        # The day's sensor noise, drawn afresh for every render (reproducible per run).
+        self._noise = rng_for(spec.seed, spec.name, "day-noise", self.day.number)
         # A square image: pybullet's (vertical) fov is the horizontal one.
         self._proj = p.computeProjectionMatrixFOV(hfov_deg, 1.0, NEAR_M, FAR_M,
                                                   physicsClientId=self._client)
@@ -474,6 +489,8 @@ class Env:
         T = camera_pose_world(self._pose)
         light = self._light
         target = light["shadow_target"]
+        if self._shadow_ahead:  # a day's sun: shadows over what the camera looks at
+            target = T[:3, 3] + T[:3, 2] * DAY_SHADOW_AHEAD_M
         if target is None:
             return self._render(T[:3, 3], T[:3, 2], self._proj, NEAR_M)
         # The shadow map looks at the world origin: move the world so the target is there.
@@ -494,7 +511,7 @@ class Env:
         light = self._light
         _, _, rgba, buf, _ = p.getCameraImage(
             IMAGE_SIZE, IMAGE_SIZE, view, proj, lightDirection=list(light["direction"]),
-            lightColor=[1, 1, 1], lightAmbientCoeff=light["ambient"],
+            lightColor=list(light["colour"]), lightAmbientCoeff=light["ambient"],
             lightDiffuseCoeff=light["diffuse"], lightSpecularCoeff=light["specular"],
             renderer=self._renderer, flags=p.ER_NO_SEGMENTATION_MASK,
             shadow=int(light_distance is not None), physicsClientId=self._client, **shadow)
@@ -505,6 +522,8 @@ class Env:
         depth[missed] = 0.0  # no surface hit
         if self.spec.mesh is not None:
             rgb[missed] = NEUTRAL_RGB  # what the scan never saw
+        if self.day.camera is not None:
+            rgb = respond(rgb, self.day.camera, self._noise)
         return Observation(rgb, depth.astype(np.float32), self.pose, False)
 
     def _move_world(self, position: np.ndarray) -> None:
@@ -598,6 +617,7 @@ class Env:
             target = tuple(t.tolist())
         self._light = {"direction": tuple(d.tolist()), "ambient": float(ambient),
                        "diffuse": float(diffuse), "specular": float(specular),
+                       "colour": self._light["colour"],
                        "shadow_target": target, "shadow_distance": float(shadow_distance)}
 
     def obstacle_footprints(self) -> list[Part]:

@@ -194,6 +194,24 @@ def test_repeat_reaches_the_goal_with_the_shipped_navigator(repeated):
     assert inner <= stages["registration"]["median_ms"] * 1.5
 
 
+def test_a_repeat_on_a_later_day_sees_that_days_world(flow, taught):
+    from topnav.sim import make_env
+    from topnav.transport.recording import recorded_frames
+
+    memory = Path(taught["memory"]["memory"])
+    recording = taught["dir"] / "repeat-day3.mcap"
+    result = repeat(flow, "room", memory, day=3, recording=recording)
+    assert result["steps"] > 0
+    first = next(iter(recorded_frames(recording)))
+    start = VisualMemory.load(memory).poses_gt[0]
+    with make_env("room", 0, day=3) as day3, make_env("room", 0) as day0:
+        # The camera's first render of day 3: its light, camera response and first noise.
+        assert np.array_equal(first["rgb"], day3.reset(start).rgb)
+        assert not np.array_equal(first["rgb"], day0.reset(start).rgb)
+    # The day's world reaches the goal too (the room on day 3: light, a chair moved).
+    assert result["finished"] and result["goal_distance_m"] <= 0.25, result.get("detail")
+
+
 def test_the_recording_keeps_the_run_it_was_made_by(repeated):
     described = recorded_dataflow(repeated["recording"])
     ops = described["operators"]

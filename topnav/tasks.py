@@ -136,8 +136,8 @@ def driven_for(sup: Any, poll: Callable[[], bool], seconds: float, what: str) ->
 
 def teach(flow: Dataflow, scene: str, route: str, out: Path, seed: int = 0,
           teleop: bool = False, timeout_s: float = 1800.0,
-          progress: Progress = QUIET, robot: str = "sim", twist: bool = False
-          ) -> dict[str, Any]:
+          progress: Progress = QUIET, robot: str = "sim", twist: bool = False,
+          day: int = 0) -> dict[str, Any]:
     """Drive ``route`` (scripted expert, or a human with ``teleop``) and record it to ``out``;
     ``robot``: what is driven (:func:`robot_source`; the expert steers by ground truth, so a
     ROS 2 robot is taught with ``ros2-sim``). ``twist``: a person drives a ROS 2 base with a
@@ -151,7 +151,8 @@ def teach(flow: Dataflow, scene: str, route: str, out: Path, seed: int = 0,
     drivers = [] if twist else [driver]
     out.parent.mkdir(parents=True, exist_ok=True)
     log_dir = out.parent / "logs"
-    with robot_source(flow, robot, scene, seed, None, None, log_dir, route) as (source, camera):
+    with robot_source(flow, robot, scene, seed, None, None, log_dir, route,
+                      day) as (source, camera):
         flow = with_params(flow,
             **{source: {**camera, "wait_for": ["recorder", *drivers, OBSERVER],
                         **({"capture": "odometry"} if twist else {})}},
@@ -381,18 +382,23 @@ ROBOTS = ("sim", "ros2", "ros2-sim")
 def robot_source(flow: Dataflow, robot: str, scene: str, seed: int,
                  start: tuple[float, float, float] | None,
                  edits: dict[str, list[list[float]]] | None, log_dir: Path,
-                 route: str | None = None) -> Iterator[tuple[str, dict[str, Any]]]:
+                 route: str | None = None, day: int = 0
+                 ) -> Iterator[tuple[str, dict[str, Any]]]:
     """The operator that gives a run its frames and executes its commands, and its
     parameters, for ``robot`` (:data:`ROBOTS`): ``sim``, the camera operator's pybullet
     world at ``start`` (or ``route``'s start); ``ros2``, a ROS 2 robot already running,
     through the ``ros2_bridge`` operator; ``ros2-sim``, the ROS 2 sim robot (``topnav ros2
     sim``) started here for the run at that pose, on a ROS_DOMAIN_ID of its own (which the
-    run's operators inherit), its ground truth scoring the run."""
+    run's operators inherit), its ground truth scoring the run. ``day``: the sim world's
+    day (topnav.sim.days), for the camera operator's world only."""
     if robot not in ROBOTS:
         raise TaskError(f"robot {robot!r}: expected one of {', '.join(ROBOTS)}")
+    if day and robot != "sim":
+        raise TaskError(f"day {day}: days are the sim robot's world; expected day 0 with "
+                        f"robot {robot!r}")
     if robot == "sim":
         where = {"route": route} if start is None else {"start": list(start)}
-        yield "camera", {"scene": scene, "seed": seed, **where, **(edits or {})}
+        yield "camera", {"scene": scene, "seed": seed, "day": day, **where, **(edits or {})}
         return
     if robot == "ros2":
         yield "ros2_bridge", {}  # the dataflow's ground_truth_topic: none by default
@@ -430,7 +436,7 @@ def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
                  edits: dict[str, list[list[float]]] | None = None,
                  expert: dict[str, Any] | None = None, route: bool = False,
                  during: Callable[[Any, Any, list[dict[str, Any]]], None] | None = None,
-                 goal_xy: Any = None, robot: str = "sim"
+                 goal_xy: Any = None, robot: str = "sim", day: int = 0
                  ) -> tuple[list[dict[str, Any]], Trajectory]:
     """Run ``operators`` (the map operator serving ``map_path`` besides, as one route with
     ``route``) until the planner finishes or stops; the planner's events of this run and the
@@ -439,8 +445,9 @@ def _run_planner(flow: Dataflow, operators: list[str], scene: str, seed: int,
     node, the distance to ``goal_xy`` (ground truth, where the sim gives it) and the
     recoveries so far.
 
-    ``robot``: what drives (:func:`robot_source`)."""
-    with robot_source(flow, robot, scene, seed, start, edits, log_dir) as (source, camera):
+    ``robot``, ``day``: what drives, in which day's world (:func:`robot_source`)."""
+    with robot_source(flow, robot, scene, seed, start, edits, log_dir,
+                      day=day) as (source, camera):
         return _run_source(flow, operators, source, camera, recording, log_dir, timeout_s,
                            progress, map_path, planner, what, expert, route, during, goal_xy)
 
@@ -581,8 +588,9 @@ def repeat(flow: Dataflow, scene: str, memory: Path, seed: int = 0,
            start: tuple[float, float, float] | None = None, recording: Path | None = None,
            model: str | None = None, timeout_s: float = 3600.0,
            progress: Progress = QUIET,
-           edits: dict[str, list[list[float]]] | None = None) -> dict[str, Any]:
-    """Follow a visual memory autonomously (paper tasks 1 and 2) and score it."""
+           edits: dict[str, list[list[float]]] | None = None, day: int = 0) -> dict[str, Any]:
+    """Follow a visual memory autonomously (paper tasks 1 and 2) and score it, in ``day``'s
+    world (topnav.sim.days)."""
     from topnav.mapping.memory import VisualMemory
     from topnav.sim import scene_name
 
@@ -597,7 +605,7 @@ def repeat(flow: Dataflow, scene: str, memory: Path, seed: int = 0,
     log_dir = (recording.parent if recording is not None else Path(memory)) / "logs"
     events, traj = _run_planner(flow, NAVIGATION_OPERATORS, scene, seed, start, recording,
                                 log_dir, timeout_s, progress, memory, planner,
-                                f"repeat {scene_name(scene)}", edits, route=True,
+                                f"repeat {scene_name(scene)}", edits, route=True, day=day,
                                 goal_xy=mem.poses_gt[-1])
     end = events[-1] if events else {"event": "none", "detail": {}}
     poses = traj.ordered()
@@ -621,9 +629,9 @@ def navigate(flow: Dataflow, scene: str, map_dir: Path, goal: int,
              progress: Progress = QUIET,
              edits: dict[str, list[list[float]]] | None = None,
              during: Callable[[Any, Any, list[dict[str, Any]]], None] | None = None,
-             robot: str = "sim") -> dict[str, Any]:
+             robot: str = "sim", day: int = 0) -> dict[str, Any]:
     """Navigate the topological map to node ``goal`` from ``start`` (A4 + A5) and score it
-    against the goal keyframe's ground-truth pose (``during``, ``robot``: see
+    against the goal keyframe's ground-truth pose (``during``, ``robot``, ``day``: see
     :func:`_run_planner`; a ROS 2 robot without ground truth is not scored)."""
     from topnav.mapping.topomap import TopologicalMap
     from topnav.sim import scene_name
@@ -640,7 +648,7 @@ def navigate(flow: Dataflow, scene: str, map_dir: Path, goal: int,
                                 log_dir, timeout_s, progress, map_dir, planner,
                                 f"navigate {scene_name(scene)}", edits, during=during,
                                 goal_xy=None if poses_gt is None else poses_gt[goal],
-                                robot=robot)
+                                robot=robot, day=day)
     end = events[-1] if events else {"event": "none", "detail": {}}
     poses = traj.ordered()
     result: dict[str, Any] = {

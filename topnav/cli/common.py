@@ -32,8 +32,9 @@ def progress_of(args: argparse.Namespace) -> Progress:
 
 
 def add_scene_args(parser: argparse.ArgumentParser, default: str | None = "apartment",
-                   required: bool = False) -> None:
-    """``--env NAME`` or ``--scan DIR``, and ``--seed``; read them with :func:`scene_of`."""
+                   required: bool = False, day: bool = False) -> None:
+    """``--env NAME`` or ``--scan DIR``, ``--seed``, and with ``day`` ``--day``; read them
+    with :func:`scene_of`."""
     where = parser.add_mutually_exclusive_group(required=required)
     where.add_argument("--env", default=default, help="scene name" + (
         f" (default {default})" if default else ""))
@@ -41,6 +42,10 @@ def add_scene_args(parser: argparse.ArgumentParser, default: str | None = "apart
                        help="a scanned room as the scene: a folder with a textured OBJ and the "
                             "scanning camera's poses (docs/real-data.md); named after the folder")
     parser.add_argument("--seed", type=int, default=0, help="scene variant seed (default 0)")
+    if day:
+        parser.add_argument("--day", type=int, default=0, metavar="N", help=(
+            "the world on day N: its light, camera, furniture and posters as they changed "
+            "since the teach day, day 0 (default; docs/days.md)"))
 
 
 def scene_of(args: argparse.Namespace) -> str | None:
@@ -60,6 +65,8 @@ def scene_of(args: argparse.Namespace) -> str | None:
                          "DIR for a scanned room)")
     if getattr(args, "seed", None) is not None and args.seed < 0:
         raise ValueError(f"--seed {args.seed}: expected a scene variant seed >= 0")
+    if getattr(args, "day", 0) < 0:
+        raise ValueError(f"--day {args.day}: expected a day >= 0 (0: the teach day)")
     return env
 
 

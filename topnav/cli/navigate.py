@@ -48,7 +48,7 @@ def format_result(result: dict) -> str:
 
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="topnav navigate", description=__doc__)
-    add_scene_args(parser)
+    add_scene_args(parser, day=True)
     parser.add_argument("--map", type=Path, required=True, help="topological map folder")
     parser.add_argument("--start", type=parse_pose, default=None,
                         help="x,y,yaw (m, rad) of a simulated robot (required but with "
@@ -93,7 +93,7 @@ def main(argv: list[str]) -> int:
                           recording=recording, model=args.model, max_steps=args.max_steps,
                           progress=progress,
                           edits={"obstacles": args.obstacle, "changes": args.change},
-                          robot=args.robot)
+                          robot=args.robot, day=args.day)
     except (MapFileError, TaskError) as exc:
         return fail(command, str(exc))
     # The goal or the camera, not the run, is wrong (stopped before moving): nothing to plot.
@@ -104,7 +104,7 @@ def main(argv: list[str]) -> int:
         return fail(command, result["reason"])
     png = args.png or recording.with_suffix(".png")
     plot_navigation(scene, args.seed, topo.graph, result, png, obstacles=args.obstacle,
-                    changes=args.change)
+                    changes=args.change, day=args.day)
     result["png"] = str(png)
     if args.video:
         result["video"] = write_run_video(recording, progress)

@@ -37,7 +37,7 @@ def format_result(result: dict) -> str:
 
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="topnav repeat", description=__doc__)
-    add_scene_args(parser)
+    add_scene_args(parser, day=True)
     parser.add_argument("--memory", type=Path, required=True)
     parser.add_argument("--start", type=parse_pose, default=None,
                         help="x,y,yaw (default: the first keyframe's pose)")
@@ -62,10 +62,11 @@ def main(argv: list[str]) -> int:
     recording = args.recording or Path(
         f"recordings/repeat-{scene_name(scene)}-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
     progress = progress_of(args)
-    result = repeat(load_flow(args), scene, args.memory, seed=args.seed, start=args.start,
+    result = repeat(load_flow(args), scene, args.memory, seed=args.seed, day=args.day,
+                    start=args.start,
                     recording=recording, model=args.model, progress=progress)
     png = args.png or recording.with_suffix(".png")
-    plot_run(scene, args.seed, args.memory, result["trajectory"], png)
+    plot_run(scene, args.seed, args.memory, result["trajectory"], png, day=args.day)
     result["png"] = str(png)
     if args.video:
         result["video"] = write_run_video(recording, progress)

@@ -1,7 +1,7 @@
 """`topnav sim`: list the scenes and their routes, draw a scene.
 
     topnav sim list [--json] [--env NAME | --scan DIR] [--seed S]
-    topnav sim show (--env NAME | --scan DIR) [--seed S] --out DIR [--per-route N]
+    topnav sim show (--env NAME | --scan DIR) [--seed S] [--day N] --out DIR [--per-route N]
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import numpy as np
 
 from topnav.cli.common import OneLineArgumentParser, add_scene_args, fail, scene_of
 from topnav.progress import QUIET, Progress
-from topnav.viewers.plots import plot_floor_plan, save_figure
+from topnav.viewers.plots import plot_day, plot_floor_plan, save_figure
 
 
 def _list(args: argparse.Namespace, scene: str | None) -> int:
@@ -37,31 +37,40 @@ def _list(args: argparse.Namespace, scene: str | None) -> int:
     return 0
 
 
-def draw_views(env, path: Path, per_route: int, progress: Progress = QUIET) -> None:
-    """Mosaic: one row per route, ``per_route`` colour views each followed by its depth."""
+def draw_views(envs: list, path: Path, per_route: int, progress: Progress = QUIET) -> None:
+    """Mosaic: per route, one row per env (a scene on its days), ``per_route`` colour views
+    each followed by its depth."""
     import matplotlib.pyplot as plt
 
     from topnav.sim import drive_route
 
-    routes = list(env.routes.values())
-    fig, axes = plt.subplots(len(routes), 2 * per_route,
-                             figsize=(2 * per_route * 1.3, len(routes) * 1.45), squeeze=False)
-    far = max(env.spec.bounds[2] - env.spec.bounds[0], env.spec.bounds[3] - env.spec.bounds[1])
-    for row, route in zip(axes, routes, strict=True):
-        progress(f"driving {env.name}/{route.name}")
-        steps = drive_route(env, route)
+    first = envs[0]
+    routes = list(first.routes)
+    rows = [(route, env) for route in routes for env in envs]
+    fig, axes = plt.subplots(len(rows), 2 * per_route,
+                             figsize=(2 * per_route * 1.3, len(rows) * 1.45), squeeze=False)
+    x0, y0, x1, y1 = first.spec.bounds
+    far = max(x1 - x0, y1 - y0)
+    for row, (name, env) in zip(axes, rows, strict=True):
+        progress(f"driving {env.name}/{name}" + (f" on day {env.day.number}"
+                                                  if len(envs) > 1 else ""))
+        steps = drive_route(env, env.routes[name])
         picks = np.linspace(0, len(steps) - 1, per_route).round().astype(int)
         for k, i in enumerate(picks):
             obs = steps[i].obs
             row[2 * k].imshow(obs.rgb)
             row[2 * k + 1].imshow(np.where(obs.depth > 0, obs.depth, np.nan), cmap="turbo",
                                   vmin=0, vmax=min(far, 12.0))
-            row[2 * k].set_title(f"{route.name} #{i}" if k == 0 else f"#{i}", fontsize=6)
+            label = f"{name} #{i}" if k == 0 else f"#{i}"
+            if k == 0 and len(envs) > 1:
+                label += f", day {env.day.number}"
+            row[2 * k].set_title(label, fontsize=6)
         for ax in row:
             ax.set_xticks([])
             ax.set_yticks([])
-    fig.suptitle(f"{env.name} (seed {env.seed}): colour and depth (0-12 m) along each route",
-                 fontsize=8)
+    days = " and ".join(f"day {env.day.number}" for env in envs) if len(envs) > 1 else ""
+    fig.suptitle(f"{first.name} (seed {first.seed}{', ' + days if days else ''}): colour and "
+                 "depth (0-12 m) along each route", fontsize=8)
     fig.tight_layout()
     save_figure(fig, path)
     plt.close(fig)
@@ -75,10 +84,19 @@ def _show(args: argparse.Namespace, scene: str) -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    with make_env(scene, args.seed) as env:
-        plot_floor_plan(env.spec, out / "topdown.png")
-        draw_views(env, out / "views.png", args.per_route, Progress())
-    print(json.dumps({"topdown": str(out / "topdown.png"), "views": str(out / "views.png")}))
+    days = [0] if args.day == 0 else [0, args.day]
+    envs = [make_env(scene, args.seed, day=d) for d in days]
+    try:
+        if args.day:
+            plot_day(envs[0].spec, envs[1].spec, envs[1].day, out / "topdown.png")
+        else:
+            plot_floor_plan(envs[0].spec, out / "topdown.png")
+        draw_views(envs, out / "views.png", args.per_route, Progress())
+    finally:
+        for env in envs:
+            env.close()
+    print(json.dumps({"topdown": str(out / "topdown.png"), "views": str(out / "views.png"),
+                      "day": envs[-1].day.describe()}))
     return 0
 
 
@@ -89,8 +107,9 @@ def main(argv: list[str]) -> int:
                         "ones)")
     ls.add_argument("--json", action="store_true", help="print one JSON object")
     add_scene_args(ls, default=None)
-    show = sub.add_parser("show", help="draw a scene: DIR/topdown.png and DIR/views.png")
-    add_scene_args(show, default=None, required=True)
+    show = sub.add_parser("show", help="draw a scene: DIR/topdown.png and DIR/views.png "
+                          "(with --day N: that day's beside day 0's)")
+    add_scene_args(show, default=None, required=True, day=True)
     show.add_argument("--out", required=True, help="output folder")
     show.add_argument("--per-route", type=int, default=6, help="views per route (default 6)")
     args = parser.parse_args(argv)

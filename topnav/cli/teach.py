@@ -21,7 +21,7 @@ from topnav.cli.common import (
 
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="topnav teach", description=__doc__)
-    add_scene_args(parser)
+    add_scene_args(parser, day=True)
     parser.add_argument("--route", help="route name (see `topnav sim list`); with --twist: "
                         "where the ros2-sim robot starts; a real robot (--robot ros2) needs "
                         "none")
@@ -64,7 +64,8 @@ def main(argv: list[str]) -> int:
                         f"{', '.join(routes)}")
     result = teach(load_flow(args), scene, args.route or "", args.out, seed=args.seed,
                    teleop=args.teleop, progress=progress_of(args), robot=args.robot,
-                   twist=args.twist, **({"timeout_s": args.for_s} if args.twist else {}))
+                   twist=args.twist, day=args.day,
+                   **({"timeout_s": args.for_s} if args.twist else {}))
     print(json.dumps(result))
     return 0 if result["blocked"] == 0 else 1
 

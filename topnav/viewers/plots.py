@@ -128,6 +128,38 @@ def plot_floor_plan(spec: Any, path: str | Path) -> None:
     plt.close(fig)
 
 
+def plot_day(teach: Any, today: Any, day: Any, path: str | Path) -> None:
+    """A scene on a day (topnav.sim.days) over its teach day: pieces moved (the teach day's
+    place dotted), objects added, pieces taken away, posters put up; the routes."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = _figure(today)
+    draw_floor_plan(ax, today)
+    home = {q.name: q for q in teach.parts}
+    now = {q.name: q for q in today.parts}
+    styles = (
+        ("moved: the teach day's place", day.moved, home, {"facecolor": "none",
+                                                           "edgecolor": "tab:orange",
+                                                           "ls": ":", "lw": 1.2}),
+        ("moved", day.moved, now, {"facecolor": "tab:orange", "edgecolor": "darkorange"}),
+        ("added", day.added, now, {"facecolor": "tab:blue", "edgecolor": "navy"}),
+        ("taken away", day.removed, home, {"facecolor": "none", "edgecolor": "tab:red",
+                                           "ls": "--", "lw": 1.2}),
+        ("poster", day.posters, now, {"facecolor": "magenta", "edgecolor": "purple",
+                                      "lw": 2.0}),
+    )
+    for label, names, parts, style in styles:
+        for k, name in enumerate(sorted(names)):
+            _rect(ax, parts[name], label=label if k == 0 else None, zorder=3, **style)
+    for route in today.routes.values():
+        pts = np.array([route.start[:2], *route.waypoints])
+        ax.plot(pts[:, 0], pts[:, 1], "-", color="0.4", lw=1.0, zorder=2)
+    ax.set_title(day.describe(), fontsize=8)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    save_figure(fig, path)
+    plt.close(fig)
+
+
 def draw_keyframes(ax: Any, poses: Any, ms: float = 4.0) -> None:
     """A visual memory's keyframes (ground-truth poses, x y yaw per row) as dots."""
     ax.plot(poses[:, 0], poses[:, 1], "o", color="tab:orange", ms=ms,
@@ -135,14 +167,15 @@ def draw_keyframes(ax: Any, poses: Any, ms: float = 4.0) -> None:
 
 
 def plot_run(scene: str, seed: int, memory: str | Path, trajectory: Any, path: str | Path,
-             title: str = "") -> None:
-    """A repeat run on the floor plan: the taught keyframes, the driven trajectory, the goal."""
+             title: str = "", day: int = 0) -> None:
+    """A repeat run on the floor plan of ``day``: the taught keyframes, the driven trajectory,
+    the goal."""
     import matplotlib.pyplot as plt
 
     from topnav.mapping.memory import VisualMemory
     from topnav.sim import build_scene
 
-    spec = build_scene(scene, seed)
+    spec = build_scene(scene, seed, day)
     mem = VisualMemory.load(memory)
     fig, ax = _figure(spec)
     draw_floor_plan(ax, spec)
@@ -291,8 +324,9 @@ def plot_topological_map(scene: str, seed: int, G: Any, path: str | Path,
 
 def plot_navigation(scene: str, seed: int, G: Any, result: dict[str, Any], path: str | Path,
                     obstacles: Sequence[Sequence[float]] = (),
-                    changes: Sequence[Sequence[float]] = (), title: str = "") -> None:
-    """One navigation run on the floor plan over the faint map ``G``, saved as PNG.
+                    changes: Sequence[Sequence[float]] = (), title: str = "",
+                    day: int = 0) -> None:
+    """One navigation run on the floor plan of ``day`` over the faint map ``G``, saved as PNG.
 
     ``result`` may hold trajectory ([x, y, yaw] per step), path_initial and path_final (node
     ids), removed_edges ([u, v]), recoveries (dicts with step, cause, edge, or just a count),
@@ -304,7 +338,7 @@ def plot_navigation(scene: str, seed: int, G: Any, result: dict[str, Any], path:
 
     from topnav.sim import build_scene
 
-    spec = build_scene(scene, seed)
+    spec = build_scene(scene, seed, day)
     fig, ax = _figure(spec)
     draw_floor_plan(ax, spec)
     draw_topological_map(ax, G, node_size=8.0, alpha=0.3)
