@@ -50,6 +50,9 @@ import time
 from collections import defaultdict
 from typing import Any
 
+import numpy as np
+
+from topnav.mapping.views import Views, worth_a_view
 from topnav.navigation.deadline import LatencyDeadline
 from topnav.navigation.events import describe_event
 from topnav.navigation.localize import LOCALIZE_ACCEPT_COST, LOCALIZE_TOP_K
@@ -221,6 +224,11 @@ def main(argv: list[str] | None = None) -> int:
                              "(0: the embedder's)")
         served = fetch_map(ctx, p["map"], p["startup_timeout_s"])
         name, embeddings = served["name"], served["embeddings"]
+        try:
+            views = Views.of_map(embeddings, served.get("view_places"),
+                                 served.get("view_embeddings"))
+        except ValueError as exc:
+            raise SetupError(f"planner: map {name!r}: {exc}") from None
         graph = None
         if served["layout"] == "graph":
             try:
@@ -239,7 +247,7 @@ def main(argv: list[str] | None = None) -> int:
         elif p["goals"]:
             raise SetupError(f"planner: goals are a map's nodes, and {name!r} is a memory")
         waits = deadlines(p)
-        checks = map_checks(len(embeddings), embeddings.shape[1])
+        checks = map_checks(len(views), embeddings.shape[1])
         box = {k: ctx.inbox(key, kind, check=checks.get(k)) for k, key, kind in (
             ("frame", FRAME_KEY, "topnav.RGBD"),
             ("embedding", EMBEDDING_KEY, "topnav.Embedding"),
@@ -283,7 +291,7 @@ def main(argv: list[str] | None = None) -> int:
         if changed is not None:
             log.warning("%s; allow_camera_change: going on", changed)
         if p["goals"]:
-            serve_goals(ctx, box, waits, name, embeddings, graph, event, ask)
+            serve_goals(ctx, box, waits, name, views, graph, event, ask)
             return 0
         if seq > 0 and p["driver"] != "teleop":
             # A run already going (this planner was restarted): the operators answered this
@@ -302,7 +310,7 @@ def main(argv: list[str] | None = None) -> int:
               **({"goal": p["goal"]} if graph is not None else {}),
               **({"camera_change": changed} if changed is not None else {}))
         if p["driver"] == "navigator":
-            navigate(ctx, box, waits, embeddings, graph, seq, event, ask,
+            navigate(ctx, box, waits, views, graph, seq, event, ask,
                      p["goal"] if graph is not None else len(embeddings) - 1, eps_nav)
         else:
             retrace(ctx, box, waits, len(embeddings), seq, event, ask)
@@ -310,9 +318,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def serve_goals(ctx: OperatorContext, box: dict[str, Any], waits: Waits, name: str,
-                embeddings: Any, graph: Any, event: Any, ask: Any) -> None:
+                views: Views, graph: Any, event: Any, ask: Any) -> None:
     """Goals from ``planner/goal``, one navigation each, until shut down (``goals``)."""
-    nodes = len(embeddings)
+    nodes = views.places
     taken = None  # the seq of the last goal message acted on
     event(box["frame"].latest["seq"], "waiting", reason=f"map {name} of {nodes} nodes")
     while not ctx.stop.is_set():
@@ -344,7 +352,7 @@ def serve_goals(ctx: OperatorContext, box: dict[str, Any], waits: Waits, name: s
                 return None
             return "cancelled" if latest["goal"] == -1 else f"a new goal, {latest['goal']}"
 
-        navigate(ctx, box, waits, embeddings, graph, seq, event, ask, goal, eps_nav, interrupted)
+        navigate(ctx, box, waits, views, graph, seq, event, ask, goal, eps_nav, interrupted)
         event(box["frame"].latest["seq"], "waiting", reason="the last goal ended")
 
 
@@ -463,24 +471,31 @@ def run_eps_nav(ctx: OperatorContext, box: dict[str, Any], seq: int,
         return None
 
 
-def navigate(ctx: OperatorContext, box: dict[str, Any], waits: Waits, embeddings: Any,
+def navigate(ctx: OperatorContext, box: dict[str, Any], waits: Waits, views: Views,
              graph: Any, seq: int, event: Any, ask: Any, goal: int, eps_nav: float,
              interrupted: Any = None) -> None:
     """The autonomous loop (A4 + A5) to ``goal`` until the mission finishes or stops, or
-    ``interrupted()`` gives a reason to stop (a goal served: cancelled, or a newer one)."""
+    ``interrupted()`` gives a reason to stop (a goal served: cancelled, or a newer one).
+
+    Each place is registered against its view most like the last frame (its teach keyframe
+    where the map learned none), and its similarity is that of its view most like this
+    frame; a frame worth a view of the place (topnav.mapping.views.worth_a_view) is told
+    in a ``view_candidate`` event, and each keyframe reached names the view it was reached
+    by, its similarity and its registration's inliers."""
     from topnav.navigation.mission import Mission
     from topnav.navigation.navigator import FrameInputs
-    from topnav.perception.embedding import cosine_similarity
     from topnav.perception.sensors import SensorWatch
 
     p = ctx.params
-    mission = Mission(embeddings, goal, graph=graph,
-                      route=None if graph is not None else range(len(embeddings)),
+    places = views.places
+    mission = Mission(views.embeddings[:places], goal, graph=graph,
+                      route=None if graph is not None else range(places),
                       eps_nav=eps_nav, top_k=p["top_k"],
                       max_relocalizations=p["max_relocalizations"],
                       accept_cost=p["accept_cost"], localize=p["localize"],
                       navigator_options={"low_similarity_frames": p["low_similarity_frames"]})
     watch = SensorWatch(p["max_fault_frames"])
+    last_embedding = None
     for _ in range(p["max_steps"]):
         why = interrupted() if interrupted is not None else None
         if why:
@@ -488,12 +503,15 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], waits: Waits, embeddings
             return
         localizing = mission.localizing
         active = mission.active_keyframe
+        # The view to register against, chosen by the last frame: this one's embedding
+        # comes with its registration, not before.
+        view = views.best_view(active, last_embedding)
         if not localizing:
-            ask(seq, active)
+            ask(seq, view)
         got = frame_inputs(ctx, box, waits,
                            LOCALIZING_INPUTS if localizing else NAVIGATION_INPUTS,
                            seq, event, (lambda: None) if localizing else
-                           functools.partial(ask, seq, active))
+                           functools.partial(ask, seq, view))
         if got is None:
             return
         state = held_for_fault(ctx, box, waits, watch, got["frame"], seq, event)
@@ -502,28 +520,45 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], waits: Waits, embeddings
         if state == "held":
             seq += 1
             continue
+        embedding = got["embedding"]["vector"]
+        last_embedding = embedding
+        best_views, similarities = views.best(embedding)
         if localizing:
-            candidates = mission.candidates(got["embedding"]["vector"])
+            candidates = mission.candidates(embedding, views.place_embeddings(embedding))
             if not candidates:
                 event(seq, "stopped", reason="no keyframe left to localize against")
                 return
-            ask(seq, candidates[0], candidates=candidates)
+            asked = [int(best_views[c]) for c in candidates]
+            ask(seq, asked[0], candidates=asked)
             loc = box["localization"].wait_for(seq, p["localize_timeout_s"], ctx.stop)
             if loc is None:
                 event(seq, "stopped", reason=f"no localization of frame {seq} within "
                                              f"localize_timeout_s ({p['localize_timeout_s']:g} s)")
                 return
             blocked = got["obstacle"]["nearest_m"] if got["obstacle"]["blocked"] else None
-            decision = mission.localized(seq, poses_from(loc), blocked_at_m=blocked)
+            poses = {int(views.place_of[v]): pose for v, pose in poses_from(loc).items()}
+            decision = mission.localized(seq, poses, blocked_at_m=blocked)
         else:
+            registration = relative_pose_from(got["registration"])
             decision = mission.step(FrameInputs(
-                seq=seq, registration=relative_pose_from(got["registration"]),
+                seq=seq, registration=registration,
                 action=got["policy"]["action"], probs=got["policy"]["probs"],
-                similarity=float(cosine_similarity(got["embedding"]["vector"],
-                                                   embeddings[active])),
+                similarity=float(similarities[active]),
                 obstacle=got["obstacle"]["blocked"], bumped=got["frame"]["blocked"],
                 turn_away=got["obstacle"].get("turn_away")))
+            distance = float(np.linalg.norm(registration.t))
+            if not decision.events and worth_a_view(registration.ok, registration.inliers,
+                                                    float(similarities[active]), distance):
+                event(seq, "view_candidate", place=active, view=view,
+                      similarity=round(float(similarities[active]), 4),
+                      inliers=registration.inliers, distance_m=round(distance, 3))
         for what, detail in decision.events:
+            if what == "keyframe" and not localizing:
+                # How the place looked when reached: by which view, how alike, how many
+                # inliers (topnav.tasks reads them into a run's result).
+                detail = {**detail, "reached": active, "view": view,
+                          "similarity": round(float(similarities[active]), 4),
+                          "inliers": registration.inliers}
             event(seq, what, **detail)
         if decision.command is None:
             event(seq, "stopped", reason=decision.reason)

@@ -58,6 +58,9 @@ EXAMPLES = {
                 ["waiting for a goal (map map-room of 35 nodes)"]),
     "goal_rejected": ({"goal": 99, "reason": "not a node of map 'map-room' (0..34)"},
                       ["goal 99 rejected: not a node of map 'map-room' (0..34)"]),
+    "view_candidate": ({"place": 12, "view": 40, "similarity": 0.8712, "inliers": 96,
+                        "distance_m": 0.114},
+                       ["node 12 looks changed (similarity 0.87, 96 inliers, 0.11 m away)"]),
 }
 REPR = re.compile(r"\{'|\[np\.|np\.|array\(|\bdict\(")
 

@@ -629,10 +629,13 @@ def navigate(flow: Dataflow, scene: str, map_dir: Path, goal: int,
              progress: Progress = QUIET,
              edits: dict[str, list[list[float]]] | None = None,
              during: Callable[[Any, Any, list[dict[str, Any]]], None] | None = None,
-             robot: str = "sim", day: int = 0) -> dict[str, Any]:
+             robot: str = "sim", day: int = 0, learn: bool = False) -> dict[str, Any]:
     """Navigate the topological map to node ``goal`` from ``start`` (A4 + A5) and score it
     against the goal keyframe's ground-truth pose (``during``, ``robot``, ``day``: see
-    :func:`_run_planner`; a ROS 2 robot without ground truth is not scored)."""
+    :func:`_run_planner`; a ROS 2 robot without ground truth is not scored). With ``learn``
+    the map learns the run's views (:func:`learn_from_run`; it needs ``recording``)."""
+    if learn and recording is None:
+        raise TaskError("learning from a run needs its recording (its frames become views)")
     from topnav.mapping.topomap import TopologicalMap
     from topnav.sim import scene_name
 
@@ -679,7 +682,63 @@ def navigate(flow: Dataflow, scene: str, map_dir: Path, goal: int,
         (list(e["detail"]["path"]) for e in reversed(events)
          if e["event"] in ("replanned", "localized")), result["path_initial"])
     result["removed_edges"] = removed_edges(events)
+    result.update(reached_views(events, len(topo)))
+    if learn:
+        # A run that did not finish teaches nothing: where it went wrong, its poses may
+        # have been confirmed against the wrong place.
+        result["learned"] = (learn_from_run(map_dir, recording, events) if result["finished"]
+                             else {"run": None, "reason": "the run did not finish"})
     return result
+
+
+def reached_views(events: list[dict[str, Any]], places: int) -> dict[str, Any]:
+    """How a run's places looked when reached (the planner's ``keyframe`` events): the median
+    similarity and inliers, and how many were reached by a view the map learned."""
+    reached = [e["detail"] for e in events if e["event"] == "keyframe" and "view" in e["detail"]]
+
+    def median(key: str) -> float | None:
+        values = [d[key] for d in reached if d.get(key) is not None]
+        return round(float(np.median(values)), 4) if values else None
+
+    return {"similarity_median": median("similarity"), "inliers_median": median("inliers"),
+            "learned_views_used": sum(int(d["view"]) >= places for d in reached)}
+
+
+def learn_from_run(map_dir: Path, recording: Path, events: list[dict[str, Any]]
+                   ) -> dict[str, Any]:
+    """Keep what a navigation run saw as new views of the map's places (topnav.mapping.views):
+    its ``view_candidate`` events (one frame per place, the nearest, from ``recording``) and
+    the views its keyframes were reached by; the map at ``map_dir`` is rewritten in place,
+    its keyframes untouched (graph.json last: a crash leaves the map as it was)."""
+    from topnav.mapping.topomap import TopologicalMap
+    from topnav.mapping.views import Candidate, chosen, learn
+    from topnav.perception.embedding import make_embedder
+    from topnav.transport.recording import recorded_frames
+
+    topo = TopologicalMap.load(map_dir)
+    picks = chosen(Candidate(int(e["detail"]["place"]), int(e["seq"]),
+                             float(e["detail"]["similarity"]), int(e["detail"]["inliers"]),
+                             float(e["detail"]["distance_m"]))
+                   for e in events if e["event"] == "view_candidate")
+    matched = [int(e["detail"]["view"]) for e in events
+               if e["event"] == "keyframe" and "view" in e["detail"]]
+    wanted = {c.seq: c.place for c in picks.values()}
+    new: dict[int, dict[str, Any]] = {}
+    if wanted:
+        embedder = make_embedder(topo.keyframes.meta.get("embedder") or "efficientnet-lite0")
+        for frame in recorded_frames(recording):
+            place = wanted.get(int(frame["seq"]))
+            if place is not None:
+                new[place] = {"rgb": frame["rgb"], "depth": frame["depth"],
+                              "embedding": embedder.embed(frame["rgb"])[0],
+                              "pose_gt": frame.get("pose_gt")}
+    learning = dict(topo.graph.graph.get("learning", {}))
+    run = int(learning.get("runs", 0)) + 1
+    topo.learned, report = learn(topo.keyframes, topo.learned, new, matched, run)
+    topo.graph.graph["learning"] = {**learning, "runs": run}
+    topo.save(map_dir, keyframes=False)
+    return {"run": run, "candidates": sum(e["event"] == "view_candidate" for e in events),
+            **report}
 
 
 def serve_goals(flow: Dataflow, map_dir: Path, robot: str = "ros2", scene: str = "room",

@@ -34,6 +34,12 @@ def format_info(info: dict[str, Any]) -> str:
                  f"node{'' if largest == 1 else 's'}); {pieces} piece"
                  f"{'' if pieces == 1 else 's'} in all")
     lines += memory_link_lines(shape)
+    views = info.get("views")
+    if views is not None:
+        per_place = ", ".join(f"{n} with {k}" for k, n in views["views_per_place"].items())
+        lines.append(f"views       {views['views']} ({views['learned']} learned, from "
+                     f"{views['runs_learned_from']} runs); places: {per_place}; "
+                     f"{views['bytes'] / 2**20:.1f} MiB of images")
     return "\n".join(lines)
 
 

@@ -40,6 +40,13 @@ def format_result(result: dict) -> str:
     lines += [f"  step {r['step']:>4}  {r['cause'].replace('_', ' ')}"
               + (f", edge {r['edge'][0]} -> {r['edge'][1]} removed" if r["edge"] else "")
               for r in result["recoveries"]]
+    learned = result.get("learned")
+    if learned is not None:
+        lines.append("learned        " + (
+            f"nothing: {learned['reason']}" if learned["run"] is None else
+            f"run {learned['run']}: {learned['added']} views added, {learned['dropped']} "
+            f"dropped, {learned['learned_views']} learned in all "
+            f"({learned['candidates']} candidate frames)"))
     lines += [f"recording      {result['recording']}", f"plot           {result['png']}"]
     if "video" in result:
         lines.append(f"video          {result['video']}")
@@ -56,6 +63,9 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--goal", type=int, required=True, help="goal node id")
     parser.add_argument("--model", default=None, help="navigator model (default: dataflow's)")
     parser.add_argument("--max-steps", type=int, default=3000)
+    parser.add_argument("--learn", action="store_true", help=(
+        "after a run that finishes, keep the frames where a place was recognised only "
+        "weakly as new views of it, and write the map (its graph.json last)"))
     parser.add_argument("--recording", type=Path, default=None,
                         help="MCAP file (default recordings/navigate-ENV-TIME.mcap)")
     parser.add_argument("--png", type=Path, default=None,
@@ -93,7 +103,7 @@ def main(argv: list[str]) -> int:
                           recording=recording, model=args.model, max_steps=args.max_steps,
                           progress=progress,
                           edits={"obstacles": args.obstacle, "changes": args.change},
-                          robot=args.robot, day=args.day)
+                          robot=args.robot, day=args.day, learn=args.learn)
     except (MapFileError, TaskError) as exc:
         return fail(command, str(exc))
     # The goal or the camera, not the run, is wrong (stopped before moving): nothing to plot.

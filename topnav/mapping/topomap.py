@@ -41,6 +41,8 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
+import uuid
 from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -51,6 +53,7 @@ import numpy as np
 
 from topnav.files import PathLike, atomic_write_bytes
 from topnav.mapping.memory import MemoryFileError, VisualMemory
+from topnav.mapping.views import Views
 from topnav.params import (
     D_STEP_M,
     EPS_LATERAL,
@@ -61,6 +64,7 @@ from topnav.params import (
 
 MAP_FORMAT = "topnav.topomap.v2"
 GRAPH_FILE = "graph.json"
+VIEWS_PREFIX = "views-"  # the learned views' folder: views-<id>, named by graph.json
 THRESHOLDS = ("eps_visual", "eps_z", "eps_lateral")
 EDGE_KEYS: tuple[str, ...] = ("similarity", "ahead", "lateral", "yaw", "rmse")
 EDGE_KINDS = ("visual", "near", "teach")
@@ -286,16 +290,36 @@ def _jsonable(value: Any) -> Any:
 
 @dataclass
 class TopologicalMap:
-    """A4/A5's map: the graph and its keyframes (``keyframes`` keyframe i is node i)."""
+    """A4/A5's map: the graph and its keyframes (``keyframes`` keyframe i is node i), and the
+    views its runs learned of its places (topnav.mapping.views; None: none yet)."""
 
     graph: nx.DiGraph
     keyframes: VisualMemory
+    learned: VisualMemory | None = None
 
     def __post_init__(self) -> None:
         ids = list(self.graph.nodes)
         if ids != list(range(len(self.keyframes))):
             raise ValueError(f"map nodes must be 0..{len(self.keyframes) - 1} in order, one per "
                              f"keyframe; got {len(ids)} nodes")
+        if self.learned is not None:
+            places = self.learned.meta.get("places")
+            for key in ("places", "added", "last_matched"):
+                value = self.learned.meta.get(key)
+                if not isinstance(value, list) or len(value) != len(self.learned):
+                    raise ValueError(f"learned views: meta {key!r} must list one entry per "
+                                     f"view ({len(self.learned)})")
+            if not all(type(q) is int and 0 <= q < len(self.keyframes) for q in places):
+                raise ValueError("learned views: places must be nodes "
+                                 f"0..{len(self.keyframes) - 1}")
+
+    @property
+    def views(self) -> Views:
+        """Every view of the places: the teach keyframes, then the learned views."""
+        if self.learned is None:
+            return Views.of_map(self.keyframes.embeddings)
+        return Views.of_map(self.keyframes.embeddings, self.learned.meta["places"],
+                            self.learned.embeddings)
 
     def __len__(self) -> int:
         return len(self.keyframes)
@@ -316,12 +340,33 @@ class TopologicalMap:
                 "eps_visual_choice": self.graph.graph.get("eps_visual_choice"),
                 "backend": self.graph.graph.get("feature_backend"),
                 "embedder": self.keyframes.meta.get("embedder"),
-                "shape": map_shape(self.graph, self.memories)}
+                "shape": map_shape(self.graph, self.memories),
+                "views": self.views_summary()}
 
-    def save(self, directory: PathLike) -> Path:
-        """Write the keyframes, then ``graph.json`` naming their save; returns the directory."""
+    def views_summary(self) -> dict[str, Any]:
+        """The views of the places: how many in all and learned, per place (histogram of
+        views per place), the runs learned from, the map's size on disk."""
+        views = self.views
+        per_place = np.bincount(views.place_of, minlength=len(self.keyframes))
+        learned = 0 if self.learned is None else len(self.learned)
+        return {"views": len(views), "learned": learned,
+                "places_with_learned": int(np.sum(per_place > 1)),
+                "views_per_place": {str(k): int(np.sum(per_place == k))
+                                    for k in range(1, int(per_place.max()) + 1)},
+                "runs_learned_from": int(self.graph.graph.get("learning", {}).get("runs", 0)),
+                "bytes": int(sum(m.rgb.nbytes + m.depth.nbytes for m in
+                                 (self.keyframes, self.learned) if m is not None))}
+
+    def save(self, directory: PathLike, keyframes: bool = True) -> Path:
+        """Write the keyframes (``keyframes=False``: keep those on disk, which must be this
+        map's), the learned views into a folder of their own, then ``graph.json`` naming
+        both saves; returns the directory. Until ``graph.json`` is replaced, the files it
+        names stay as they were: a crash leaves the last saved map loadable."""
         directory = Path(directory)
-        save_id = self.keyframes.save(directory)
+        save_id = self.keyframes.save(directory) if keyframes else self.keyframes.save_id
+        if save_id is None:
+            raise ValueError("TopologicalMap.save(keyframes=False): the keyframes were never "
+                             "saved")
         doc = {
             "format": MAP_FORMAT,
             "graph": dict(self.graph.graph),
@@ -329,8 +374,16 @@ class TopologicalMap:
             "nodes": [{"id": i, **self.graph.nodes[i]} for i in self.graph.nodes],
             "edges": [{"from": u, "to": v, **d} for u, v, d in self.graph.edges(data=True)],
         }
+        if self.learned is not None:
+            folder = f"{VIEWS_PREFIX}{uuid.uuid4().hex[:12]}"
+            views_id = self.learned.save(directory / folder)
+            doc["views"] = {"folder": folder, "save_id": views_id, "count": len(self.learned)}
         text = json.dumps(doc, indent=1, default=_jsonable) + "\n"
         atomic_write_bytes(directory / GRAPH_FILE, text.encode("utf-8"))
+        keep = doc.get("views", {}).get("folder")
+        for old in directory.glob(f"{VIEWS_PREFIX}*"):
+            if old.is_dir() and old.name != keep:
+                shutil.rmtree(old, ignore_errors=True)
         return directory
 
     @classmethod
@@ -389,7 +442,22 @@ class TopologicalMap:
                     raise MapFileError(f"{gpath}: edge {u} -> {v} attribute {key!r} is "
                                        f"{val!r}, expected a finite number")
             G.add_edge(u, v, **attrs)
-        return cls(G, keyframes)
+        learned = None
+        views = doc.get("views")
+        if views is not None:
+            if not isinstance(views, dict) or not str(views.get("folder", "")).startswith(
+                    VIEWS_PREFIX):
+                raise MapFileError(f"{gpath}: 'views' must name a {VIEWS_PREFIX}* folder")
+            try:
+                learned = VisualMemory.load(directory / views["folder"])
+            except MemoryFileError as exc:
+                raise MapFileError(f"{directory}: learned views: {exc}") from None
+            if learned.save_id != views.get("save_id"):
+                raise MapFileError(f"{gpath}: its learned views come from another save")
+        try:
+            return cls(G, keyframes, learned)
+        except ValueError as exc:
+            raise MapFileError(f"{gpath}: {exc}") from None
 
 
 def merge_memories(memories: Sequence[VisualMemory], sources: Sequence[str],
@@ -433,7 +501,14 @@ def merge_memories(memories: Sequence[VisualMemory], sources: Sequence[str],
 def load_keyframes(path: PathLike, route: bool = False) -> tuple[VisualMemory, nx.DiGraph | None]:
     """(keyframes, graph) of a map folder, or (memory, None) of a memory folder (or of a map
     folder served as a route: its keyframes files are a memory's)."""
+    keyframes, graph, _ = load_served(path, route)
+    return keyframes, graph
+
+
+def load_served(path: PathLike, route: bool = False
+                ) -> tuple[VisualMemory, nx.DiGraph | None, VisualMemory | None]:
+    """:func:`load_keyframes` and the map's learned views (None: none, or not a map)."""
     if not route and (Path(path) / GRAPH_FILE).is_file():
         topo = TopologicalMap.load(path)
-        return topo.keyframes, topo.graph
-    return VisualMemory.load(path), None
+        return topo.keyframes, topo.graph, topo.learned
+    return VisualMemory.load(path), None, None

@@ -90,6 +90,9 @@ def _text(what: str, d: dict[str, Any]) -> str:
         return f"holding still: {d['fault']} ({d['frames']} frames)"
     if what == "waiting":
         return f"waiting for a goal ({d['reason']})" if "reason" in d else "waiting for a goal"
+    if what == "view_candidate":
+        return (f"node {d['place']} looks changed (similarity {d['similarity']:.2f}, "
+                f"{d['inliers']} inliers, {d['distance_m']:.2f} m away): a view to learn")
     if what == "goal_rejected":
         return f"goal {d['goal']} rejected: {d['reason']}"
     if what == "guide":

@@ -180,13 +180,17 @@ class Mission:
 
     # ------------------------------------------------------------------ localization
 
-    def candidates(self, embedding: np.ndarray | None) -> list[int]:
-        """Keyframes to register the current frame against while localizing."""
+    def candidates(self, embedding: np.ndarray | None,
+                   place_embeddings: np.ndarray | None = None) -> list[int]:
+        """Keyframes to register the current frame against while localizing, ranked by
+        ``place_embeddings`` (each place's view most like the frame, topnav.mapping.views;
+        default: the keyframes' own embeddings)."""
         if self.route is not None:
             return list(self.route)
         if embedding is None and self.top_k > 0:
             raise ValueError("a map localization needs the frame's embedding")
-        return candidate_keyframes(embedding, self.embeddings, self.top_k,
+        ranked = self.embeddings if place_embeddings is None else place_embeddings
+        return candidate_keyframes(embedding, ranked, self.top_k,
                                    exclude=sorted(self._left_out()))
 
     def _left_out(self) -> set[int]:

@@ -364,7 +364,7 @@ SCHEMAS: dict[str, Schema] = {
                 "started", "localized", "keyframe", "replanned", "edge_removed",
                 "recovery", "guide", "stopped", "finished", "relocalizing", "relocalize",
                 "stale", "resumed", "sensor_fault", "unreachable", "edge_restored",
-                "waiting", "goal_rejected", "manoeuvre",
+                "waiting", "goal_rejected", "manoeuvre", "view_candidate",
             )),  # guide: where the active keyframe is, for a human labelling a retrace;
             # relocalizing: a search turn while no keyframe is frontal; relocalize: A4 again
             # after the navigator gave up on the map; stale: an input missed its deadline
@@ -396,6 +396,10 @@ SCHEMAS: dict[str, Schema] = {
             # A map's traversals: each one's first and last node (what a stop names when
             # the goal cannot be reached)
             "memories": Field(Array("int64", (None, 2)), optional=True),
+            # The views a map learned of its places (topnav.mapping.views): view N + i
+            # (N nodes) is a view of node view_places[i], with embedding row i
+            "view_places": Field(Array("int64", (None,)), optional=True),
+            "view_embeddings": Field(Array("float32", (None, None), finite=True), optional=True),
             # The camera of its keyframes: K and (width, height); a run's camera is checked
             # against it at start (topnav.perception.sensors.camera_change)
             "K": Field(Array("float64", (3, 3), finite=True)),
