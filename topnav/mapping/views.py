@@ -58,9 +58,8 @@ class Views:
             raise ValueError("views: the first views must be the places' teach keyframes")
         if len(place_of) and (place_of.min() < 0 or place_of.max() >= self.places):
             raise ValueError(f"views: a view's place outside 0..{self.places - 1}")
-        norms = np.linalg.norm(emb, axis=1, keepdims=True)
         object.__setattr__(self, "place_of", place_of)
-        object.__setattr__(self, "embeddings", emb / np.maximum(norms, 1e-12))
+        object.__setattr__(self, "embeddings", emb)
 
     @classmethod
     def of_map(cls, embeddings: np.ndarray, learned_places: Sequence[int] | None = None,
@@ -85,8 +84,9 @@ class Views:
     def best(self, embedding: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per place, the view most like ``embedding`` (cosine; ties to the lowest id) and
         that cosine: two arrays of ``places`` entries."""
-        e = np.asarray(embedding, np.float32).reshape(-1)
-        sims = self.embeddings @ (e / max(float(np.linalg.norm(e)), 1e-12))
+        from topnav.perception.embedding import cosine_similarity
+
+        sims = np.atleast_1d(cosine_similarity(self.embeddings, np.asarray(embedding).reshape(-1)))
         best = np.full(self.places, -np.inf)
         view = np.arange(self.places)
         for v in range(len(sims)):
