@@ -219,7 +219,8 @@ def start_pose(topo: Any, routes: tuple[str, ...], task: Task, seed: int
 
 def run_task(flow: Dataflow, task: Task, out: Path, seed: int = 0,
              progress: Progress = QUIET, spec: SceneMap | None = None,
-             stem: str | None = None, robot: str = "sim", teach_robot: str = "sim"
+             stem: str | None = None, robot: str = "sim", teach_robot: str = "sim",
+             day: int = 0, map_dir: Path | None = None, learn: bool = False
              ) -> dict[str, Any]:
     """Teach the map (once) on scene variant ``seed``, then run ``task`` through the
     operator graph; returns the row of the paper's Table 2, the success and the navigation's
@@ -228,7 +229,9 @@ def run_task(flow: Dataflow, task: Task, out: Path, seed: int = 0,
     ``spec``: the map (default: the demo's for the demo task, else the scene's SCENE_MAPS
     entry); ``stem`` default ``taskN-SCENE``; ``robot``, ``teach_robot``: what navigates and
     what is taught (:data:`topnav.tasks.ROBOTS`; a scene taught through ROS 2 is kept apart,
-    in ``SCENE-ros2``).
+    in ``SCENE-ros2``). ``day``: the world's day (topnav.sim.days; the teaching is always
+    day 0's); ``map_dir``: navigate this copy of the taught map (default: the taught map);
+    ``learn``: the map learns from the run (topnav.tasks.learn_from_run).
     """
     from topnav.mapping.topomap import TopologicalMap
     from topnav.sim import scene_name
@@ -246,7 +249,8 @@ def run_task(flow: Dataflow, task: Task, out: Path, seed: int = 0,
         scene_dir = scene_folder(out, f"{name}{taught}", seed)
     summary = teach_scene(flow, spec, scene_dir, seed=seed, progress=progress,
                           robot=teach_robot)
-    topo = TopologicalMap.load(summary["map"])
+    map_path = Path(summary["map"]) if map_dir is None else Path(map_dir)
+    topo = TopologicalMap.load(map_path)
     goal = node_of(topo, spec.routes, task.goal)
     start = start_pose(topo, spec.routes, task, seed)
     stem = stem or f"task{task.number}-{name}"
@@ -257,22 +261,24 @@ def run_task(flow: Dataflow, task: Task, out: Path, seed: int = 0,
     progress(f"task {task.number} ({name}, {task.what}): from x {x:.2f} m, y {y:.2f} m, "
              f"heading {math.degrees(yaw):.0f} deg to node {goal}")
     if task.repeat:
-        result = repeat(flow, task.scene, Path(summary["map"]), seed=seed, start=start,
-                        recording=recording, progress=progress, edits=edits)
-        plot_run(task.scene, seed, summary["map"], result.pop("trajectory"), png)
+        result = repeat(flow, task.scene, map_path, seed=seed, start=start,
+                        recording=recording, progress=progress, edits=edits, day=day)
+        plot_run(task.scene, seed, map_path, result.pop("trajectory"), png, day=day)
         recovery, recoveries = "none", result["recoveries"]
         reason = result["detail"].get("reason", "")
     else:
-        result = navigate(flow, task.scene, Path(summary["map"]), goal, start, seed=seed,
-                          recording=recording, progress=progress, edits=edits, robot=robot)
+        result = navigate(flow, task.scene, map_path, goal, start, seed=seed,
+                          recording=recording, progress=progress, edits=edits, robot=robot,
+                          day=day, learn=learn)
         plot_navigation(task.scene, seed, topo.graph, result, png,
                         obstacles=edits["obstacles"], changes=edits["changes"],
-                        title=f"task {task.number}: {name}, {task.what}")
+                        title=f"task {task.number}: {name}, {task.what}", day=day)
         result.pop("trajectory")
         causes = [r["cause"] for r in result["recoveries"]]
         recovery = next((c for c in ("obstacle", "low_similarity") if c in causes),
                         causes[0] if causes else "none")
         recoveries, reason = len(causes), result["reason"]
+        result["low_similarity_recoveries"] = causes.count("low_similarity")
     success = bool(result["finished"] and result["goal_distance_m"] is not None
                    and result["goal_distance_m"] <= SUCCESS_M)
     return {"task": task.number, "env": name, "what": task.what, "seed": seed,
@@ -284,4 +290,9 @@ def run_task(flow: Dataflow, task: Task, out: Path, seed: int = 0,
             "recoveries": recoveries, "expected_recovery": task.expect,
             "goal_distance_m": result["goal_distance_m"], "trajectory_m": result["trajectory_m"],
             "finished": result["finished"], "success": success, "reason": reason,
-            "png": str(png), "recording": str(recording), "detail": result}
+            "png": str(png), "recording": str(recording),
+            # How the places looked when reached, and what the map learned (navigation)
+            **{k: result[k] for k in ("similarity_median", "inliers_median",
+                                      "learned_views_used", "learned",
+                                      "low_similarity_recoveries") if k in result},
+            "detail": result}

@@ -139,11 +139,11 @@ def outcome(row: dict[str, Any]) -> str:
 def run_suite_task(flow: Any, task: Any, spec: Any, seed: int, out: Path, stem: str,
                    row_file: Path, identity: dict[str, Any], progress: Progress,
                    resume: bool = False, video: bool = False, robot: str = "sim",
-                   teach_robot: str = "sim") -> dict[str, Any]:
+                   teach_robot: str = "sim", **options: Any) -> dict[str, Any]:
     """One task of a suite (:func:`topnav.scenarios.run_task` on ``spec``, files
-    ``out/STEM.*``), its row written to ``row_file``. With ``resume``, the row already there
-    when it is of the same task (every item of ``identity`` equal, and the flow's feature
-    backend; the row holds them)."""
+    ``out/STEM.*``, ``options`` passed on), its row written to ``row_file``. With ``resume``,
+    the row already there when it is of the same task (every item of ``identity`` equal, and
+    the flow's feature backend; the row holds them)."""
     from topnav.files import atomic_write_bytes
     from topnav.scenarios import run_task
     from topnav.tasks import registration_backend
@@ -159,7 +159,7 @@ def run_suite_task(flow: Any, task: Any, spec: Any, seed: int, out: Path, stem: 
             return kept
     t0 = time.monotonic()
     row = run_task(flow, task, out, seed=seed, progress=progress, spec=spec, stem=stem,
-                   robot=robot, teach_robot=teach_robot)
+                   robot=robot, teach_robot=teach_robot, **options)
     row.pop("detail")
     row.update(identity)
     if video:
@@ -418,9 +418,8 @@ def drawn_tasks(flow: Any, out: Path, suite: str, maps: list[tuple[int, Any]], c
     build`'s defaults, drawn on the ground truth's joins (the module text); files
     ``SUITE-K-SCENE-...`` in ``out``."""
     from topnav.mapping.topomap import TopologicalMap
-    from topnav.scenarios import CHOSEN, Task, keyframe_of, scene_folder, teach_scene
+    from topnav.scenarios import CHOSEN, scene_folder, teach_scene
     from topnav.sim import scene_name
-    from topnav.sim.textures import rng_for
 
     numbers = [k for k in range(count) if not only or k in only]
     total = len(maps) * len(numbers)
@@ -444,25 +443,10 @@ def drawn_tasks(flow: Any, out: Path, suite: str, maps: list[tuple[int, Any]], c
         summaries[-1]["edges_between_memories"] = look_alike_edges(topo)
         joins = ground_truth_joins(topo)
         for k in numbers:
-            rng = rng_for(seed, scene, "bench nav variants", k)
-            kind = CROSS_ROUTE if k % 2 == 0 else KIDNAPPED
-            if kind == CROSS_ROUTE:
-                start, drawn = cross_route_draw(topo, spec.routes, joins, rng)
-                what = (f"cross-route: from keyframe {drawn['start_keyframe']} of "
-                        f"{drawn['start_route']} to keyframe {drawn['goal_keyframe']} of "
-                        f"{drawn['goal_route']}")
-            else:
-                start, drawn = kidnapped_draw(joins, topo.keyframes.poses_gt, spec.scene,
-                                              seed, rng, max_path)
-                what = (f"kidnapped: within {KIDNAP_RADIUS_M} m of node "
-                        f"{drawn['near_node']}, goal node {drawn['goal']} "
-                        f"({drawn['planned_edges']} edges away)")
+            task, drawn = draw_task(topo, spec, joins, seed, k, max_path)
             progress(f"bench nav {suite} [{len(rows) + 1}/{total}] seed {seed}, {scene}, "
-                     f"task {k}, {what}")
-            task = Task(k, spec.scene, what, start,
-                        keyframe_of(topo, spec.routes, drawn["goal"]))
-            identity = {"task": k, "env": scene, "seed": seed, "thresholds": CHOSEN,
-                        "kind": kind, **drawn}
+                     f"task {k}, {task.what}")
+            identity = {"task": k, "env": scene, "seed": seed, "thresholds": CHOSEN, **drawn}
             stem = f"{suite}-{k}-{scene}{tag}"
             rows.append(run_suite_task(flow, task, spec, seed, out, stem,
                                        out / f"{stem}.json", identity, progress, resume,
@@ -472,6 +456,30 @@ def drawn_tasks(flow: Any, out: Path, suite: str, maps: list[tuple[int, Any]], c
     return {"success_rate": success_rate(rows), "per_scene": success_by(rows, "env"),
             "per_kind": success_by(rows, "kind"), "maps": summaries, "tasks": rows,
             "summary": summary_of(rows)}
+
+
+def draw_task(topo: Any, spec: Any, joins: Any, seed: int, k: int, max_path: int
+              ) -> tuple[Any, dict[str, Any]]:
+    """Task ``k`` of a drawn suite on the map ``topo`` of ``spec`` (scene variant ``seed``):
+    even ones cross-route, odd ones kidnapped, drawn on the ground truth's ``joins`` (the
+    module text); the task and what was drawn (its ``kind`` among them)."""
+    from topnav.scenarios import Task, keyframe_of
+    from topnav.sim import scene_name
+    from topnav.sim.textures import rng_for
+
+    rng = rng_for(seed, scene_name(spec.scene), "bench nav variants", k)
+    if k % 2 == 0:
+        start, drawn = cross_route_draw(topo, spec.routes, joins, rng)
+        what = (f"cross-route: from keyframe {drawn['start_keyframe']} of "
+                f"{drawn['start_route']} to keyframe {drawn['goal_keyframe']} of "
+                f"{drawn['goal_route']}")
+    else:
+        start, drawn = kidnapped_draw(joins, topo.keyframes.poses_gt, spec.scene, seed, rng,
+                                      max_path)
+        what = (f"kidnapped: within {KIDNAP_RADIUS_M} m of node {drawn['near_node']}, goal "
+                f"node {drawn['goal']} ({drawn['planned_edges']} edges away)")
+    task = Task(k, spec.scene, what, start, keyframe_of(topo, spec.routes, drawn["goal"]))
+    return task, {"kind": CROSS_ROUTE if k % 2 == 0 else KIDNAPPED, **drawn}
 
 
 def format_variants(report: dict[str, Any]) -> str:

@@ -34,12 +34,13 @@ PAPER_TABLE1 = {
 PAPER_OF_BACKEND = {"orb": "ORB", "sift": "SIFT", "akaze": "AKAZE", "brisk": "BRISK",
                     "disk+lightglue": "LightGlue"}
 # Sections in the order a reader meets the system: what it achieves, then why it is fast.
-ORDER = ("demo", "tests", "nav", "maps", "repeat", "localize", "real", "relocalize", "registration",
-         "features", "embedding", "loop", "faults", "recorder", "transport", "sim")
+ORDER = ("demo", "tests", "nav", "maps", "lifelong", "repeat", "localize", "real", "relocalize",
+         "registration", "features", "embedding", "loop", "faults", "recorder", "transport",
+         "sim")
 TITLES = {
     "demo": "The demo", "tests": "The test suite",
     "nav": "Topological navigation", "maps": "Map building and its joins",
-    "repeat": "Teach and repeat",
+    "repeat": "Teach and repeat", "lifelong": "A map over days of a changing place",
     "localize": "Localization against a large map", "real": "Real RGB-D data",
     "relocalize": "Relocalization on a second pass",
     "registration": "Relative pose (A1) per feature backend",
@@ -226,6 +227,26 @@ def render_relocalize(r: dict[str, Any]) -> list[str]:
                            s.get("failures"),
                            s.get("ms_per_frame_median", s.get("ms_per_pair_median"))]
                           for name, s in methods.items()])
+
+
+def render_lifelong(r: dict[str, Any]) -> list[str]:
+    lines = [f"`{r['scene']}` (seed {r['seed']}), taught on day 0 and mapped with `map build`'s "
+             f"defaults ({r['map']['nodes']} nodes); {r['tasks_per_day']} tasks a day, the "
+             "same every day, on the day-0 map (static) and on one that learns from its "
+             "finished runs (lifelong). Similarity and inliers: at the places reached, the "
+             f"median of the tasks' medians. After the last day the lifelong map holds "
+             f"{number(r['lifelong_views_ratio'])}x the teach map's views.", ""]
+    rows = [[d["day"], f"{d['static']['success']}/{d['static']['tasks']}",
+             f"{d['lifelong']['success']}/{d['lifelong']['tasks']}",
+             d["static"]["low_similarity_recoveries"], d["lifelong"]["low_similarity_recoveries"],
+             d["static"]["similarity_median"], d["lifelong"]["similarity_median"],
+             d["static"]["inliers_median"], d["lifelong"]["inliers_median"],
+             d["lifelong"]["views_added"], d["lifelong"]["learned_views"]]
+            for d in r["per_day"]]
+    return lines + table(["day", "static: success", "lifelong: success",
+                          "static: low-similarity recoveries", "lifelong: recoveries",
+                          "static: similarity", "lifelong: similarity", "static: inliers",
+                          "lifelong: inliers", "views added", "learned views"], rows)
 
 
 def render_features(r: dict[str, Any]) -> list[str]:
@@ -438,7 +459,7 @@ RENDERERS: dict[str, Callable[[dict[str, Any]], list[str]]] = {
     "registration": render_registration, "real": render_real, "features": render_features,
     "loop": render_loop, "relocalize": render_relocalize, "embedding": render_embedding,
     "sim": render_sim, "faults": render_faults, "recorder": render_recorder,
-    "transport": render_transport, "maps": render_maps,
+    "transport": render_transport, "maps": render_maps, "lifelong": render_lifelong,
 }
 
 

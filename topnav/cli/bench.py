@@ -21,6 +21,7 @@ BENCHES: dict[str, str] = {
     "loop": "per-stage latency of the operator graph during a repeat task",
     "repeat": "teach-and-repeat goal distance over routes of every scene",
     "nav": "topological navigation: the paper's Table 2, kidnapped starts, unseen variants",
+    "lifelong": "a map taught once over days of a changing place: static and learning maps",
     "maps": "map build per scene, with and without the keyframe joins: time, joins, look-alikes",
     "localize": "localization (A4) time and agreement, top-k candidates vs every keyframe",
     "faults": "a navigation task per fault (an operator killed, perception paused) mid-task",

@@ -11,11 +11,9 @@ import json
 import math
 from pathlib import Path
 
-import numpy as np
-
 from topnav.cli.common import OneLineArgumentParser, add_scene_args, fail, scene_of
-from topnav.progress import QUIET, Progress
-from topnav.viewers.plots import plot_day, plot_floor_plan, save_figure
+from topnav.progress import Progress
+from topnav.viewers.plots import plot_day, plot_floor_plan, plot_route_views
 
 
 def _list(args: argparse.Namespace, scene: str | None) -> int:
@@ -37,45 +35,6 @@ def _list(args: argparse.Namespace, scene: str | None) -> int:
     return 0
 
 
-def draw_views(envs: list, path: Path, per_route: int, progress: Progress = QUIET) -> None:
-    """Mosaic: per route, one row per env (a scene on its days), ``per_route`` colour views
-    each followed by its depth."""
-    import matplotlib.pyplot as plt
-
-    from topnav.sim import drive_route
-
-    first = envs[0]
-    routes = list(first.routes)
-    rows = [(route, env) for route in routes for env in envs]
-    fig, axes = plt.subplots(len(rows), 2 * per_route,
-                             figsize=(2 * per_route * 1.3, len(rows) * 1.45), squeeze=False)
-    x0, y0, x1, y1 = first.spec.bounds
-    far = max(x1 - x0, y1 - y0)
-    for row, (name, env) in zip(axes, rows, strict=True):
-        progress(f"driving {env.name}/{name}" + (f" on day {env.day.number}"
-                                                  if len(envs) > 1 else ""))
-        steps = drive_route(env, env.routes[name])
-        picks = np.linspace(0, len(steps) - 1, per_route).round().astype(int)
-        for k, i in enumerate(picks):
-            obs = steps[i].obs
-            row[2 * k].imshow(obs.rgb)
-            row[2 * k + 1].imshow(np.where(obs.depth > 0, obs.depth, np.nan), cmap="turbo",
-                                  vmin=0, vmax=min(far, 12.0))
-            label = f"{name} #{i}" if k == 0 else f"#{i}"
-            if k == 0 and len(envs) > 1:
-                label += f", day {env.day.number}"
-            row[2 * k].set_title(label, fontsize=6)
-        for ax in row:
-            ax.set_xticks([])
-            ax.set_yticks([])
-    days = " and ".join(f"day {env.day.number}" for env in envs) if len(envs) > 1 else ""
-    fig.suptitle(f"{first.name} (seed {first.seed}{', ' + days if days else ''}): colour and "
-                 "depth (0-12 m) along each route", fontsize=8)
-    fig.tight_layout()
-    save_figure(fig, path)
-    plt.close(fig)
-
-
 def _show(args: argparse.Namespace, scene: str) -> int:
     import matplotlib
 
@@ -91,7 +50,7 @@ def _show(args: argparse.Namespace, scene: str) -> int:
             plot_day(envs[0].spec, envs[1].spec, envs[1].day, out / "topdown.png")
         else:
             plot_floor_plan(envs[0].spec, out / "topdown.png")
-        draw_views(envs, out / "views.png", args.per_route, Progress())
+        plot_route_views(envs, out / "views.png", args.per_route, Progress())
     finally:
         for env in envs:
             env.close()

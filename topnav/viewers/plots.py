@@ -15,6 +15,7 @@ matplotlib.use("Agg")
 import numpy as np  # noqa: E402
 
 from topnav.files import atomic_write_bytes  # noqa: E402
+from topnav.progress import QUIET, Progress  # noqa: E402
 
 
 def save_figure(fig: Any, path: str | Path, dpi: int = 110) -> None:
@@ -124,6 +125,46 @@ def plot_floor_plan(spec: Any, path: str | Path) -> None:
         ax.plot(*pts[-1], "x", color=col, ms=9, mew=2)
     ax.set_title(f"{spec.name} (seed {spec.seed}): arrows = start poses, x = goals")
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    save_figure(fig, path)
+    plt.close(fig)
+
+
+def plot_route_views(envs: list, path: str | Path, per_route: int,
+                     progress: Progress = QUIET) -> None:
+    """Mosaic: per route, one row per env (a scene on its days), ``per_route`` colour views
+    each followed by its depth."""
+    import matplotlib.pyplot as plt
+
+    from topnav.sim import drive_route
+
+    first = envs[0]
+    routes = list(first.routes)
+    rows = [(route, env) for route in routes for env in envs]
+    fig, axes = plt.subplots(len(rows), 2 * per_route,
+                             figsize=(2 * per_route * 1.3, len(rows) * 1.45), squeeze=False)
+    x0, y0, x1, y1 = first.spec.bounds
+    far = max(x1 - x0, y1 - y0)
+    for row, (name, env) in zip(axes, rows, strict=True):
+        progress(f"driving {env.name}/{name}" + (f" on day {env.day.number}"
+                                                  if len(envs) > 1 else ""))
+        steps = drive_route(env, env.routes[name])
+        picks = np.linspace(0, len(steps) - 1, per_route).round().astype(int)
+        for k, i in enumerate(picks):
+            obs = steps[i].obs
+            row[2 * k].imshow(obs.rgb)
+            row[2 * k + 1].imshow(np.where(obs.depth > 0, obs.depth, np.nan), cmap="turbo",
+                                  vmin=0, vmax=min(far, 12.0))
+            label = f"{name} #{i}" if k == 0 else f"#{i}"
+            if k == 0 and len(envs) > 1:
+                label += f", day {env.day.number}"
+            row[2 * k].set_title(label, fontsize=6)
+        for ax in row:
+            ax.set_xticks([])
+            ax.set_yticks([])
+    days = " and ".join(f"day {env.day.number}" for env in envs) if len(envs) > 1 else ""
+    fig.suptitle(f"{first.name} (seed {first.seed}{', ' + days if days else ''}): colour and "
+                 "depth (0-12 m) along each route", fontsize=8)
+    fig.tight_layout()
     save_figure(fig, path)
     plt.close(fig)
 
