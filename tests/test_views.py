@@ -188,3 +188,60 @@ def test_a_map_learns_views_on_a_later_day_and_uses_them(demo, tmp_path: Path) -
     assert again["finished"], again["reason"]
     assert again["learned_views_used"] >= 1
     assert again["similarity_median"] > learned["similarity_median"]
+
+
+def test_a_learning_run_killed_mid_way_leaves_the_map_as_it_was(demo, tmp_path: Path) -> None:
+    import hashlib
+    import os
+    import signal
+    import time
+
+    from topnav.scenarios import DEMO_MAP
+
+    demo_copy(demo, tmp_path)
+    map_dir = tmp_path / DEMO_MAP.scene / f"map-{DEMO_MAP.scene}"
+
+    def files() -> dict[str, str]:
+        return {str(p.relative_to(map_dir)): hashlib.sha1(p.read_bytes()).hexdigest()
+                for p in sorted(map_dir.rglob("*")) if p.is_file()}
+
+    before = files()
+    topo = TopologicalMap.load(map_dir)
+    first = topo.memories[0]
+    x, y, yaw = topo.keyframes.poses_gt[first["first_node"]]
+    endpoint = free_endpoint()
+
+    def operators(*names: str) -> list[int]:
+        """This run's operator processes of ``names`` (their command lines name its hub)."""
+        found = []
+        for proc in Path("/proc").iterdir():
+            try:
+                cmd = (proc / "cmdline").read_bytes().decode(errors="replace").split("\0")
+            except OSError:
+                continue
+            if endpoint in cmd and any(f"topnav.operators.{n}" in cmd for n in names):
+                found.append(int(proc.name))
+        return found
+
+    run = subprocess.Popen(
+        [sys.executable, "-m", "topnav", "navigate", "--env", "room", "--day", "6",
+         "--map", str(map_dir), "--goal", str(first["last_node"]), "--start",
+         f"{x},{y},{yaw}", "--learn", "--recording", str(tmp_path / "killed.mcap"),
+         "--endpoint", endpoint, "--set",
+         f"policy.model={ROOT / 'models' / 'navigator.npz'}"],
+        stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 300
+        for line in run.stderr:  # bounded: the run's own progress lines, or the deadline
+            if " is next " in line or time.monotonic() > deadline:
+                break
+        assert run.poll() is None, "the run ended before it drove"
+        killed = operators("planner", "map")
+        assert len(killed) == 2, killed
+        for pid in killed:
+            os.kill(pid, signal.SIGKILL)
+    finally:
+        os.killpg(run.pid, signal.SIGKILL)  # and the command that would learn after the run
+        run.wait(timeout=60)
+    assert files() == before
+    assert TopologicalMap.load(map_dir).learned is None

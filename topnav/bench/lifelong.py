@@ -138,6 +138,7 @@ def lifelong(flow: Any, out: Path, scene: str, seed: int, days: int, extend_to: 
 def plot(report: dict[str, Any], path: Path) -> None:
     """Success and median similarity per day for both maps, and the lifelong map's views."""
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     from topnav.viewers.plots import save_figure
 
@@ -156,6 +157,7 @@ def plot(report: dict[str, Any], path: Path) -> None:
     axes[2].set_title("the lifelong map's learned views")
     for ax in axes:
         ax.set_xlabel("day")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(alpha=0.3)
     axes[0].legend()
     fig.suptitle(f"{report['scene']} (seed {report['seed']}): {report['tasks_per_day']} tasks "
