@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from topnav.mapping.closures import edge_costs
 from topnav.mapping.topomap import load_served
 from topnav.transport.bus import encode, map_graph_key, map_keyframe_key, map_name
 from topnav.transport.runtime import SetupError, operator_context
@@ -45,6 +46,9 @@ def main(argv: list[str] | None = None) -> int:
         served_views = len(keyframes) + (0 if learned is None else len(learned))
         name = p["name"] or map_name(p["path"])
         edges = np.array(list(graph.edges) if graph is not None else [], np.int64).reshape(-1, 2)
+        costs = edge_costs(graph) if graph is not None else []
+        if any(c != 1.0 for c in costs):
+            extra["edge_costs"] = np.array(costs, np.float64)
         spans = graph.graph.get("memories") if graph is not None else None
         memories = None if not spans else np.array(
             [[m["first_node"], m["last_node"]] for m in spans], np.int64)

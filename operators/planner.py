@@ -232,7 +232,8 @@ def main(argv: list[str] | None = None) -> int:
         graph = None
         if served["layout"] == "graph":
             try:
-                graph = graph_from_edges(len(embeddings), served["edges"], served["memories"])
+                graph = graph_from_edges(len(embeddings), served["edges"], served["memories"],
+                                         served.get("edge_costs"))
             except ValueError as exc:
                 raise SetupError(f"planner: map {name!r}: {exc}") from None
             if p["driver"] != "navigator":

@@ -245,3 +245,68 @@ def test_a_learning_run_killed_mid_way_leaves_the_map_as_it_was(demo, tmp_path: 
         run.wait(timeout=60)
     assert files() == before
     assert TopologicalMap.load(map_dir).learned is None
+
+
+def test_a_blocked_edge_is_closed_dearer_and_reopened_when_driven() -> None:
+    import networkx as nx
+
+    from topnav.mapping.closures import (
+        CLOSED_COST_PER_RUN,
+        CLOSURE_EXPIRY_RUNS,
+        closed_edges,
+        edge_costs,
+        update_closures,
+    )
+    from topnav.navigation.routing import graph_from_edges, replan
+
+    G = nx.DiGraph([(0, 1), (1, 3), (0, 2), (2, 4), (4, 3)])
+    changed = update_closures(G, [(1, 3), (7, 8)], [(0, 1)], run=1)
+    assert changed == {"closed": [[1, 3]], "reopened": [], "expired": []}  # (7, 8): no edge
+    update_closures(G, [(1, 3)], [], run=2)
+    assert closed_edges(G) == [[1, 3, 2]]
+    costs = edge_costs(G)
+    assert costs[list(G.edges).index((1, 3))] == 1 + 2 * CLOSED_COST_PER_RUN
+    # Planning on the served graph goes round a closed edge, and takes it if it must.
+    served = graph_from_edges(5, np.array(list(G.edges)), costs=np.array(costs))
+    assert replan(served, 0, 3) == [0, 2, 4, 3]
+    served.remove_edge(4, 3)
+    assert replan(served, 0, 3) == [0, 1, 3]
+    # A run that drives along it reopens it; one not confirmed for long expires.
+    assert update_closures(G, [], [(1, 3)], run=3)["reopened"] == [[1, 3]]
+    update_closures(G, [(2, 4)], [], run=4)
+    assert update_closures(G, [], [], run=4 + CLOSURE_EXPIRY_RUNS)["expired"] == [[2, 4]]
+    assert closed_edges(G) == []
+    with pytest.raises(ValueError, match="edge costs"):
+        graph_from_edges(2, np.array([[0, 1]]), costs=np.array([0.5]))
+
+
+def test_a_run_blocked_by_an_obstacle_leaves_the_edge_closed_for_the_next(
+        demo, tmp_path: Path) -> None:
+    from topnav.scenarios import DEMO_MAP, DEMO_TASK
+    from topnav.tasks import navigate
+
+    demo_copy(demo, tmp_path)
+    map_dir = tmp_path / DEMO_MAP.scene / f"map-{DEMO_MAP.scene}"
+    topo = TopologicalMap.load(map_dir)
+    first = topo.memories[0]
+    start = tuple(topo.keyframes.poses_gt[first["first_node"]])
+    flow = project_flow({"zenoh.endpoint": free_endpoint(),
+                         "policy.model": str(ROOT / "models" / "navigator.npz")})
+    edits = {"obstacles": [list(o) for o in DEMO_TASK.obstacles], "changes": []}
+    blocked = navigate(flow, "room", map_dir, first["last_node"], start, edits=edits,
+                       recording=tmp_path / "blocked.mcap", learn=True)
+    assert blocked["finished"], blocked["reason"]
+    closed = blocked["learned"]["closed"]
+    assert closed and all(e in blocked["removed_edges"] for e in closed)
+    assert TopologicalMap.load(map_dir).summary()["views"]["closed_edges"]
+    # The next run plans round the closed edges from the start. (Here the obstacle stands
+    # before the start's every way out, so it meets it again on the open ones, and the
+    # closures only grow: each blocked edge confirmed by a second run.)
+    again = navigate(flow, "room", map_dir, first["last_node"], start, edits=edits,
+                     recording=tmp_path / "again.mcap", learn=True)
+    assert again["finished"], again["reason"]
+    path = again["path_initial"]
+    assert not any([u, v] in closed for u, v in zip(path[:-1], path[1:], strict=True))
+    runs = {(u, v): n for u, v, n in TopologicalMap.load(map_dir).summary()["views"][
+        "closed_edges"]}
+    assert all(runs[(u, v)] == 2 for u, v in again["learned"]["closed"])

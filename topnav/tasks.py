@@ -708,10 +708,14 @@ def learn_from_run(map_dir: Path, recording: Path, events: list[dict[str, Any]]
                    ) -> dict[str, Any]:
     """Keep what a navigation run saw as new views of the map's places (topnav.mapping.views):
     its ``view_candidate`` events (one frame per place, the nearest, from ``recording``) and
-    the views its keyframes were reached by; the map at ``map_dir`` is rewritten in place,
-    its keyframes untouched (graph.json last: a crash leaves the map as it was)."""
+    the views its keyframes were reached by; and the edges an obstacle or a bump blocked, or
+    that it drove along, as closures (topnav.mapping.closures). The map at ``map_dir`` is
+    rewritten in place, its keyframes untouched (graph.json last: a crash leaves the map as
+    it was)."""
+    from topnav.mapping.closures import update_closures
     from topnav.mapping.topomap import TopologicalMap
     from topnav.mapping.views import Candidate, chosen, learn
+    from topnav.navigation.mission import BLOCKED_CAUSES
     from topnav.perception.embedding import make_embedder
     from topnav.transport.recording import recorded_frames
 
@@ -735,6 +739,13 @@ def learn_from_run(map_dir: Path, recording: Path, events: list[dict[str, Any]]
     learning = dict(topo.graph.graph.get("learning", {}))
     run = int(learning.get("runs", 0)) + 1
     topo.learned, report = learn(topo.keyframes, topo.learned, new, matched, run)
+    blocked = [(e["detail"]["from"], e["detail"]["to"]) for e in events
+               if e["event"] == "edge_removed" and e["detail"].get("existed")
+               and e["detail"]["cause"] in BLOCKED_CAUSES]
+    reached = [int(e["detail"]["reached"]) for e in events
+               if e["event"] == "keyframe" and "reached" in e["detail"]]
+    driven = list(zip(reached[:-1], reached[1:], strict=True))
+    report.update(update_closures(topo.graph, blocked, driven, run))
     topo.graph.graph["learning"] = {**learning, "runs": run}
     topo.save(map_dir, keyframes=False)
     return {"run": run, "candidates": sum(e["event"] == "view_candidate" for e in events),

@@ -36,10 +36,15 @@ def format_info(info: dict[str, Any]) -> str:
     lines += memory_link_lines(shape)
     views = info.get("views")
     if views is not None:
-        per_place = ", ".join(f"{n} with {k}" for k, n in views["views_per_place"].items())
+        per_place = ", ".join(f"{n} with {k}" for k, n in views["views_per_place"].items() if n)
         lines.append(f"views       {views['views']} ({views['learned']} learned, from "
                      f"{views['runs_learned_from']} runs); places: {per_place}; "
                      f"{views['bytes'] / 2**20:.1f} MiB of images")
+        closed = views.get("closed_edges") or []
+        if closed:
+            lines.append("closed      " + ", ".join(f"{u} -> {v} ({runs} run"
+                                                  f"{'' if runs == 1 else 's'})"
+                                                  for u, v, runs in closed))
     return "\n".join(lines)
 
 

@@ -46,7 +46,9 @@ def format_result(result: dict) -> str:
             f"nothing: {learned['reason']}" if learned["run"] is None else
             f"run {learned['run']}: {learned['added']} views added, {learned['dropped']} "
             f"dropped, {learned['learned_views']} learned in all "
-            f"({learned['candidates']} candidate frames)"))
+            f"({learned['candidates']} candidate frames); edges closed "
+            f"{len(learned['closed'])}, reopened {len(learned['reopened'])}, expired "
+            f"{len(learned['expired'])}"))
     lines += [f"recording      {result['recording']}", f"plot           {result['png']}"]
     if "video" in result:
         lines.append(f"video          {result['video']}")

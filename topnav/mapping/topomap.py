@@ -52,6 +52,7 @@ import networkx as nx
 import numpy as np
 
 from topnav.files import PathLike, atomic_write_bytes
+from topnav.mapping.closures import closed_edges
 from topnav.mapping.memory import MemoryFileError, VisualMemory
 from topnav.mapping.views import Views
 from topnav.params import (
@@ -354,6 +355,7 @@ class TopologicalMap:
                 "views_per_place": {str(k): int(np.sum(per_place == k))
                                     for k in range(1, int(per_place.max()) + 1)},
                 "runs_learned_from": int(self.graph.graph.get("learning", {}).get("runs", 0)),
+                "closed_edges": closed_edges(self.graph),
                 "bytes": int(sum(m.rgb.nbytes + m.depth.nbytes for m in
                                  (self.keyframes, self.learned) if m is not None))}
 
@@ -431,6 +433,12 @@ class TopologicalMap:
                 raise MapFileError(f"{gpath}: edge {number} joins {u!r} -> {v!r}, expected two "
                                    f"different node ids in 0..{n - 1}")
             attrs = {k: val for k, val in edge.items() if k not in ("from", "to")}
+            closure = attrs.get("closed")
+            if closure is not None and not (
+                    isinstance(closure, dict) and type(closure.get("runs")) is int
+                    and closure["runs"] >= 1 and type(closure.get("last_run")) is int):
+                raise MapFileError(f"{gpath}: edge {u} -> {v} closure {closure!r}, expected "
+                                   "{runs: int >= 1, last_run: int}")
             if attrs.get("kind") not in EDGE_KINDS:
                 raise MapFileError(f"{gpath}: edge {u} -> {v} kind {attrs.get('kind')!r}, "
                                    f"expected one of {EDGE_KINDS}")

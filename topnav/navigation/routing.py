@@ -23,11 +23,13 @@ class NoPathError(ValueError):
 
 
 def graph_from_edges(nodes: int, edges: np.ndarray,
-                     memories: np.ndarray | None = None) -> nx.DiGraph:
+                     memories: np.ndarray | None = None,
+                     costs: np.ndarray | None = None) -> nx.DiGraph:
     """The directed graph on nodes ``0..nodes-1`` with ``edges`` (an (E, 2) array of node
     ids, in the map's order: Dijkstra breaks ties by it); ValueError names a bad edge.
     ``memories`` (optional, an (M, 2) array of each traversal's first and last node) become
-    the graph's ``memories``, as a map's graph holds them."""
+    the graph's ``memories``, as a map's graph holds them; ``costs`` (optional, one per edge)
+    Dijkstra's weights where they are not 1 (a closed edge: topnav.mapping.closures)."""
     edges = np.asarray(edges).reshape(-1, 2)
     bad = [(int(u), int(v)) for u, v in edges if not (0 <= u < nodes and 0 <= v < nodes
                                                       and u != v)]
@@ -37,6 +39,14 @@ def graph_from_edges(nodes: int, edges: np.ndarray,
     G = nx.DiGraph()
     G.add_nodes_from(range(nodes))
     G.add_edges_from((int(u), int(v)) for u, v in edges)
+    if costs is not None:
+        costs = np.asarray(costs, float).reshape(-1)
+        if len(costs) != len(edges) or not np.all(np.isfinite(costs)) or np.any(costs < 1):
+            raise ValueError(f"edge costs: expected {len(edges)} finite costs >= 1, got "
+                             f"{len(costs)}")
+        for (u, v), cost in zip(edges, costs, strict=True):
+            if cost != 1.0:
+                G.edges[int(u), int(v)]["cost"] = float(cost)
     if memories is not None:
         spans = np.asarray(memories).reshape(-1, 2)
         if any(not 0 <= a <= b < nodes for a, b in spans):

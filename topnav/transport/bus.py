@@ -393,6 +393,8 @@ SCHEMAS: dict[str, Schema] = {
             "layout": Field(str, choices=("graph", "route")),
             "embeddings": Field(Array("float32", (None, None), finite=True)),
             "edges": Field(Array("int64", (None, 2))),
+            # Dijkstra's cost per edge where a map keeps closures (topnav.mapping.closures)
+            "edge_costs": Field(Array("float64", (None,), finite=True), optional=True),
             # A map's traversals: each one's first and last node (what a stop names when
             # the goal cannot be reached)
             "memories": Field(Array("int64", (None, 2)), optional=True),
