@@ -487,6 +487,34 @@ def test_edges_suspended_before_a_relocalization_come_back_on_the_new_path(
     assert m.navigator.graph.edges[1, 2]["cost"] == m.navigator.graph.edges[1, 4]["cost"] > 1
 
 
+def test_the_only_way_suspended_on_its_view_comes_back_before_giving_up() -> None:
+    # 0 -> 1 -> 2 -> 3 (the goal) and 4 -> 1: 1 -> 2 is the only way into the goal's part.
+    G = nx.DiGraph()
+    G.add_nodes_from(range(N))
+    G.add_edges_from([(0, 1), (1, 2), (2, 3), (4, 1)])
+    m = Mission(embeddings(), GOAL, graph=G, top_k=0, search_turns=2)
+    drive = Drive(m)
+    drive.localized({1: NEAR})
+    drive.step("update")  # reached 1, heading to 2
+    d = drive.step("forward", similarity=0.5)  # 1 -> 2 suspended: no path left from 1
+    assert names(d) == ["recovery", "edge_removed", "relocalize"]
+    # Every heading of a turn shows keyframes, none with a path while 1 -> 2 is suspended.
+    for _ in range(2):
+        d = drive.localized({4: NEAR})
+        assert d.command == "left"
+    d = drive.localized({4: NEAR})  # instead of giving up: the edge comes back, dearer
+    assert names(d) == ["edge_restored"] and d.command == NO_MOTION and not d.done
+    assert m.removed_edges == [] and m.graph.edges[1, 2]["cost"] > 1
+    d = drive.localized({4: NEAR})
+    assert names(d) == ["localized"] and m.path == [4, 1, 2, 3]
+    # Once only: with nothing suspended, the same dead end stops.
+    m2 = Mission(embeddings(), GOAL, graph=G, top_k=0, search_turns=2)
+    drive2 = Drive(m2)
+    for _ in range(2):
+        drive2.localized({6: NEAR})
+    assert drive2.localized({6: NEAR}).done
+
+
 # --------------------------------------------------------------------------- (e) memory mode
 
 

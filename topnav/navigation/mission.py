@@ -68,6 +68,7 @@ from topnav.navigation.navigator import (
     FINISH_RADIUS_M,
     FULL_TURN,
     NO_MOTION,
+    RESTORED_EDGE_COST,
     Decision,
     FrameInputs,
     Navigator,
@@ -78,6 +79,7 @@ from topnav.navigation.routing import (
     memories_joined,
     reached_from_other_memories,
     replan,
+    restore_edge,
     unreachable_reason,
 )
 from topnav.params import EPS_LATERAL, EPS_NAV
@@ -245,11 +247,30 @@ class Mission:
         self._turns += 1
         # Nothing seen in a full turn: give up; something seen: at most a second turn.
         limit = self.search_turns if math.isinf(self._best_seen) else 2 * self.search_turns
+        if self._turns > limit and ranked and self._suspended:
+            return self._restore_suspended(seq)
         if self._turns > limit:
             return self._stop(seq, f"cannot localize: {why} after turning {limit} steps in "
                                    "place")
         event = ("relocalizing", {"reason": why, "turn": self._turns, "action": SEARCH_TURN})
         return Decision(seq, SEARCH_TURN, self.active_keyframe, False, "", [event])
+
+    def _restore_suspended(self, seq: int) -> Decision:
+        """Keyframes registered, none with a path, and edges suspended on their views (the
+        navigator's, weaker evidence than an obstacle): rather than stop, put them back, at
+        the navigator's restored cost, and look around once more. The only way into a part
+        of the map may be an edge a low similarity suspended."""
+        events = []
+        for (u, v), (attrs, cause) in sorted(self._suspended.items()):
+            restore_edge(self.graph, u, v, attrs, RESTORED_EDGE_COST)
+            if (u, v) in self.removed_edges:
+                self.removed_edges.remove((u, v))
+            events.append(("edge_restored", {"from": u, "to": v, "cause": cause,
+                                             "cost": RESTORED_EDGE_COST, "keyframe": None}))
+        self._suspended = {}
+        self._turns = 0
+        self._best_seen = math.inf
+        return Decision(seq, NO_MOTION, self.active_keyframe, False, "", events)
 
     def _surely_unreachable(self, node: int, cost: float) -> bool:
         """Whether a start localized on ``node`` at ``cost``, with no keyframe leading
