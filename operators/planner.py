@@ -57,6 +57,7 @@ from topnav.navigation.deadline import LatencyDeadline
 from topnav.navigation.events import describe_event
 from topnav.navigation.localize import LOCALIZE_ACCEPT_COST, LOCALIZE_TOP_K
 from topnav.navigation.navigator import NO_MOTION, eps_nav_for
+from topnav.perception.geometry import rotation_angle_deg
 from topnav.perception.sensors import camera_change
 from topnav.transport.bus import (
     COMMAND_KEY,
@@ -548,8 +549,10 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], waits: Waits, views: Vie
                 obstacle=got["obstacle"]["blocked"], bumped=got["frame"]["blocked"],
                 turn_away=got["obstacle"].get("turn_away")))
             distance = float(np.linalg.norm(registration.t))
+            turn = rotation_angle_deg(registration.R)
             if not decision.events and worth_a_view(registration.ok, registration.inliers,
-                                                    float(similarities[active]), distance):
+                                                    float(similarities[active]), distance,
+                                                    turn):
                 event(seq, "view_candidate", place=active, view=view,
                       similarity=round(float(similarities[active]), 4),
                       inliers=registration.inliers, distance_m=round(distance, 3))

@@ -19,6 +19,7 @@ from topnav.mapping.views import (
     CONFIRM_INLIERS,
     LEARN_SIMILARITY,
     MAX_VIEWS_PER_PLACE,
+    NEAR_PLACE_DEG,
     NEAR_PLACE_M,
     Candidate,
     Views,
@@ -63,6 +64,7 @@ def test_a_view_is_worth_keeping_when_the_pose_holds_and_the_place_looks_changed
     assert not worth_a_view(True, CONFIRM_INLIERS - 1, 0.5, near)  # pose not confirmed
     assert not worth_a_view(True, ok_inliers, 0.5, NEAR_PLACE_M + 0.1)  # not at the place
     assert worth_a_view(True, CONFIRM_INLIERS + 1, LEARN_SIMILARITY + 0.05, near)  # few inliers
+    assert not worth_a_view(True, ok_inliers, 0.5, near, NEAR_PLACE_DEG + 5)  # another heading
 
 
 def test_of_a_runs_candidates_the_nearest_to_each_place_wins() -> None:

@@ -13,7 +13,9 @@ map without learned views has one view per place and behaves as before.
 - **What is worth a view** (:func:`worth_a_view`): on the way, the registration to the
   place's view is ok with at least ``CONFIRM_INLIERS`` inliers (the pose is confirmed) and
   the robot stands within ``NEAR_PLACE_M`` of it, yet the similarity is below
-  ``LEARN_SIMILARITY`` or the inliers below ``LEARN_INLIERS``: recognised weakly. Of a run's
+  ``LEARN_SIMILARITY`` or the inliers below ``LEARN_INLIERS``: recognised weakly. The robot
+  must also look the way the view does, within ``NEAR_PLACE_DEG`` (one turn step): a view
+  of another heading is another viewpoint, not the place changed. Of a run's
   candidates for one place, the one nearest the place becomes the view (:func:`learn`).
 - **Bounds**: at most ``MAX_VIEWS_PER_PLACE`` views per place (the teach keyframe and three
   learned), and learned views in all at most ``MAX_LEARNED_PER_TEACH`` times the teach
@@ -37,6 +39,7 @@ LEARN_SIMILARITY = 0.9
 LEARN_INLIERS = 120
 CONFIRM_INLIERS = 40
 NEAR_PLACE_M = 0.3
+NEAR_PLACE_DEG = 10.0
 
 
 @dataclass(frozen=True)
@@ -108,10 +111,13 @@ class Views:
         return self.embeddings[self.best(embedding)[0]]
 
 
-def worth_a_view(ok: bool, inliers: int, similarity: float, distance_m: float) -> bool:
+def worth_a_view(ok: bool, inliers: int, similarity: float, distance_m: float,
+                 turn_deg: float = 0.0) -> bool:
     """Whether a frame on the way to a place is kept as a candidate view of it (module
-    text): the pose confirmed near the place, the place recognised only weakly."""
+    text): the pose confirmed near the place and its heading, the place recognised only
+    weakly."""
     return (bool(ok) and inliers >= CONFIRM_INLIERS and distance_m <= NEAR_PLACE_M
+            and abs(turn_deg) <= NEAR_PLACE_DEG
             and (similarity < LEARN_SIMILARITY or inliers < LEARN_INLIERS))
 
 
