@@ -71,9 +71,11 @@ def main(argv: list[str] | None = None) -> int:
             kid = int(kid_text)
             store, k = ((keyframes, kid) if kid < len(keyframes)
                         else (learned, kid - len(keyframes)))
+            extra_pose = {} if store is keyframes else {
+                "T_place": np.asarray(learned.meta["T_place"][k], np.float64).reshape(4, 4)}
             query.reply(query.key_expr, encode(
                 "topnav.KeyframeData", seq=kid, keyframe=kid, rgb=store.rgb[k],
-                depth=store.depth[k], K=keyframes.K_cam))
+                depth=store.depth[k], K=keyframes.K_cam, **extra_pose))
 
         served = [ctx.session.declare_queryable(ctx.key(map_graph_key(name)), on_graph),
                   ctx.session.declare_queryable(ctx.key(map_keyframe_key(name, "*")), on_keyframe)]

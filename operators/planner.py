@@ -480,10 +480,11 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], waits: Waits, views: Vie
     ``interrupted()`` gives a reason to stop (a goal served: cancelled, or a newer one).
 
     Each place is registered against its view most like the last frame (its teach keyframe
-    where the map learned none), and its similarity is that of its view most like this
-    frame; a frame worth a view of the place (topnav.mapping.views.worth_a_view) is told
-    in a ``view_candidate`` event, and each keyframe reached names the view it was reached
-    by, its similarity and its registration's inliers."""
+    where the map learned none; the registration operator gives the pose in the place's
+    frame), and its similarity is that of its view most like this frame. A frame worth a
+    view of the place (topnav.mapping.views.worth_a_view) is told in a ``view_candidate``
+    event with its pose in the place's frame, and each keyframe reached names the view it
+    was reached by, its similarity and its registration's inliers."""
     from topnav.navigation.mission import Mission
     from topnav.navigation.navigator import FrameInputs
     from topnav.perception.sensors import SensorWatch
@@ -555,7 +556,9 @@ def navigate(ctx: OperatorContext, box: dict[str, Any], waits: Waits, views: Vie
                                                     turn):
                 event(seq, "view_candidate", place=active, view=view,
                       similarity=round(float(similarities[active]), 4),
-                      inliers=registration.inliers, distance_m=round(distance, 3))
+                      inliers=registration.inliers, distance_m=round(distance, 3),
+                      t=[round(float(v), 5) for v in registration.t],
+                      q=[round(float(v), 6) for v in registration.q])
         for what, detail in decision.events:
             if what == "keyframe" and not localizing:
                 # How the place looked when reached: by which view, how alike, how many

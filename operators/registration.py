@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
                 data = fetch(ctx.session, ctx.key(map_keyframe_key(memory, kid)),
                              "topnav.KeyframeData")
                 keyframes[memory, kid] = (registrar.features(data["rgb"]), data["depth"],
-                                          data["K"])
+                                          data["K"], data.get("T_place"))
             return keyframes[memory, kid]
 
         # Served in arrival order, each once (a localization and the first registration both
@@ -129,9 +129,12 @@ def main(argv: list[str] | None = None) -> int:
             started = time.perf_counter()
             feats = registrar.features(frame["rgb"])
             timings = {"extraction": time.perf_counter() - started}
-            fits = [registrar.register_with_inliers(feats, frame["depth"], key_feats, key_depth,
-                                                    frame["K"], key_K, timings)
-                    for key_feats, key_depth, key_K in keys]
+            # A learned view's registration, in its place's frame (topnav.mapping.views).
+            fits = [(pose.seen_from(T_place), uv_obs, uv_key)
+                    for (pose, uv_obs, uv_key), (*_, T_place) in zip(
+                        (registrar.register_with_inliers(feats, frame["depth"], key_feats,
+                                                         key_depth, frame["K"], key_K, timings)
+                         for key_feats, key_depth, key_K, _ in keys), keys, strict=True)]
             poses = [pose for pose, _, _ in fits]
             if req["candidates"]:
                 payload = ctx.publish(

@@ -85,7 +85,7 @@ def memory(n: int, seed: int = 0) -> VisualMemory:
 def frame(seed: int) -> dict:
     rng = np.random.default_rng(100 + seed)
     return {"rgb": rng.integers(0, 255, (8, 8, 3), np.uint8), "depth": np.ones((8, 8)),
-            "embedding": rng.normal(size=4), "pose_gt": np.zeros(3)}
+            "embedding": rng.normal(size=4), "T_place": np.eye(4), "pose_gt": np.zeros(3)}
 
 
 def test_learning_bounds_views_per_place_and_drops_the_least_recently_matched() -> None:
@@ -312,3 +312,24 @@ def test_a_run_blocked_by_an_obstacle_leaves_the_edge_closed_for_the_next(
     runs = {(u, v): n for u, v, n in TopologicalMap.load(map_dir).summary()["views"][
         "closed_edges"]}
     assert all(runs[(u, v)] == 2 for u, v in again["learned"]["closed"])
+
+
+def test_a_registration_against_a_view_is_given_in_its_places_frame() -> None:
+    from conftest import cam_world
+
+    from topnav.perception import geometry
+    from topnav.perception.registration import RelativePose
+
+    key, view, obs = cam_world(1.0, 2.0, 0.3), cam_world(1.2, 2.1, 0.45), cam_world(1.5, 2.0, 0.1)
+
+    def rel(a: np.ndarray, b: np.ndarray) -> RelativePose:  # T_a_b
+        T = np.linalg.inv(a) @ b
+        return RelativePose(T[:3, :3], T[:3, 3], geometry.quat_from_matrix(T[:3, :3]), 0.01,
+                            100, 80, True, "")
+
+    composed = rel(view, obs).seen_from(np.linalg.inv(key) @ view)
+    direct = rel(key, obs)
+    assert np.allclose(composed.R, direct.R) and np.allclose(composed.t, direct.t)
+    assert composed.inliers == 80 and rel(view, obs).seen_from(None).t is not None
+    failed = RelativePose.failed(3, 0, "too few matches")
+    assert failed.seen_from(np.eye(4)) is failed

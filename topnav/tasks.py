@@ -717,25 +717,27 @@ def learn_from_run(map_dir: Path, recording: Path, events: list[dict[str, Any]]
     from topnav.mapping.views import Candidate, chosen, learn
     from topnav.navigation.mission import BLOCKED_CAUSES
     from topnav.perception.embedding import make_embedder
+    from topnav.perception.geometry import homogeneous, matrix_from_quat
     from topnav.transport.recording import recorded_frames
 
     topo = TopologicalMap.load(map_dir)
     picks = chosen(Candidate(int(e["detail"]["place"]), int(e["seq"]),
                              float(e["detail"]["similarity"]), int(e["detail"]["inliers"]),
-                             float(e["detail"]["distance_m"]))
+                             float(e["detail"]["distance_m"]),
+                             homogeneous(matrix_from_quat(e["detail"]["q"]), e["detail"]["t"]))
                    for e in events if e["event"] == "view_candidate")
     matched = [int(e["detail"]["view"]) for e in events
                if e["event"] == "keyframe" and "view" in e["detail"]]
-    wanted = {c.seq: c.place for c in picks.values()}
+    wanted = {c.seq: c for c in picks.values()}
     new: dict[int, dict[str, Any]] = {}
     if wanted:
         embedder = make_embedder(topo.keyframes.meta.get("embedder") or "efficientnet-lite0")
         for frame in recorded_frames(recording):
-            place = wanted.get(int(frame["seq"]))
-            if place is not None:
-                new[place] = {"rgb": frame["rgb"], "depth": frame["depth"],
-                              "embedding": embedder.embed(frame["rgb"])[0],
-                              "pose_gt": frame.get("pose_gt")}
+            pick = wanted.get(int(frame["seq"]))
+            if pick is not None:
+                new[pick.place] = {"rgb": frame["rgb"], "depth": frame["depth"],
+                                   "embedding": embedder.embed(frame["rgb"])[0],
+                                   "T_place": pick.T_place, "pose_gt": frame.get("pose_gt")}
     learning = dict(topo.graph.graph.get("learning", {}))
     run = int(learning.get("runs", 0)) + 1
     topo.learned, report = learn(topo.keyframes, topo.learned, new, matched, run)

@@ -305,7 +305,7 @@ class TopologicalMap:
                              f"keyframe; got {len(ids)} nodes")
         if self.learned is not None:
             places = self.learned.meta.get("places")
-            for key in ("places", "added", "last_matched"):
+            for key in ("places", "added", "last_matched", "T_place"):
                 value = self.learned.meta.get(key)
                 if not isinstance(value, list) or len(value) != len(self.learned):
                     raise ValueError(f"learned views: meta {key!r} must list one entry per "

@@ -123,14 +123,16 @@ def worth_a_view(ok: bool, inliers: int, similarity: float, distance_m: float,
 
 @dataclass(frozen=True)
 class Candidate:
-    """A frame of a run worth a view of ``place``: its ``seq``, similarity, inliers and
-    distance to the place's view it registered to."""
+    """A frame of a run worth a view of ``place``: its ``seq``, similarity, inliers,
+    distance to the place, and its pose in the place's teach keyframe frame (``T_place``,
+    4 x 4: T_key_obs, the registration the planner followed)."""
 
     place: int
     seq: int
     similarity: float
     inliers: int
     distance_m: float
+    T_place: np.ndarray | None = None
 
 
 def chosen(candidates: Iterable[Candidate]) -> dict[int, Candidate]:
@@ -147,10 +149,12 @@ def learn(teach: VisualMemory, learned: VisualMemory | None,
           new: Mapping[int, dict[str, Any]], matched: Iterable[int], run: int
           ) -> tuple[VisualMemory | None, dict[str, Any]]:
     """The learned views after ``run``: ``learned`` (a memory whose ``meta`` holds each view's
-    ``places``, ``added`` and ``last_matched`` run; None: none yet) with the views ``matched``
-    in this run (view ids, teach keyframes first) marked, and ``new`` added: place -> a
-    frame's ``rgb``, ``depth``, ``embedding`` (and ``pose_gt`` where known). Bounded as the
-    module text says. Returns the new memory (None: no learned view) and what changed."""
+    ``places``, ``added`` and ``last_matched`` run and ``T_place``, its pose in its place's
+    teach keyframe frame as 16 numbers; None: none yet) with the views ``matched`` in this
+    run (view ids, teach keyframes first) marked, and ``new`` added: place -> a frame's
+    ``rgb``, ``depth``, ``embedding``, ``T_place`` (4 x 4) and ``pose_gt`` (None where not
+    known). Bounded as the module text says. Returns the new memory (None: no learned view)
+    and what changed."""
     places = len(teach)
     views: list[dict[str, Any]] = []
     if learned is not None:
@@ -158,6 +162,7 @@ def learn(teach: VisualMemory, learned: VisualMemory | None,
             views.append({"place": int(learned.meta["places"][k]),
                           "added": int(learned.meta["added"][k]),
                           "last_matched": int(learned.meta["last_matched"][k]),
+                          "T_place": list(learned.meta["T_place"][k]),
                           "rgb": learned.rgb[k], "depth": learned.depth[k],
                           "embedding": learned.embeddings[k],
                           "pose_gt": None if learned.poses_gt is None else learned.poses_gt[k]})
@@ -171,6 +176,8 @@ def learn(teach: VisualMemory, learned: VisualMemory | None,
                       "rgb": np.asarray(frame["rgb"], np.uint8),
                       "depth": np.asarray(frame["depth"], np.float32),
                       "embedding": np.asarray(frame["embedding"], np.float32),
+                      "T_place": [float(v) for v in
+                                  np.asarray(frame["T_place"], np.float64).reshape(16)],
                       "pose_gt": frame.get("pose_gt")})
     dropped = 0
 
@@ -196,5 +203,6 @@ def learn(teach: VisualMemory, learned: VisualMemory | None,
         poses_gt=np.stack([np.asarray(w["pose_gt"], float) for w in views]) if gt else None,
         meta={"embedder": teach.meta.get("embedder"),
               "places": [w["place"] for w in views], "added": [w["added"] for w in views],
-              "last_matched": [w["last_matched"] for w in views]})
+              "last_matched": [w["last_matched"] for w in views],
+              "T_place": [w["T_place"] for w in views]})
     return memory, report

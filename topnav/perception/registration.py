@@ -77,6 +77,17 @@ class RelativePose:
         R = self.R.T
         return RelativePose.from_fit(R, -R @ self.t, self.rmse, self.matches, self.inliers)
 
+    def seen_from(self, T_key_view: np.ndarray | None) -> RelativePose:
+        """This pose (T_view_obs, registered against a view) in the frame the view was
+        taken from (``T_key_view``, 4 x 4: T_key_obs = T_key_view T_view_obs; None: the view
+        is the keyframe itself). A failed fit stays failed."""
+        if T_key_view is None or not self.ok:
+            return self
+        T = np.asarray(T_key_view, np.float64)
+        R = T[:3, :3] @ self.R
+        return RelativePose(R, T[:3, :3] @ self.t + T[:3, 3], geometry.quat_from_matrix(R),
+                            self.rmse, self.matches, self.inliers, self.ok, self.reason)
+
     @classmethod
     def failed(cls, matches: int, inliers: int, reason: str) -> RelativePose:
         return cls(np.eye(3), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), math.inf,

@@ -417,6 +417,9 @@ SCHEMAS: dict[str, Schema] = {
             "rgb": Field(Array("uint8", (None, None, 3))),
             "depth": Field(Array("float32", (None, None))),
             "K": Field(Array("float64", (3, 3), finite=True)),
+            # A learned view's pose in its place's teach keyframe frame (T_key_view): the
+            # registration against it is published in the place's frame
+            "T_place": Field(Array("float64", (4, 4), finite=True), optional=True),
         }),
     )
 }
