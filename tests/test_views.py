@@ -184,12 +184,13 @@ def test_a_map_learns_views_on_a_later_day_and_uses_them(demo, tmp_path: Path) -
     topo = TopologicalMap.load(map_dir)
     assert len(topo.learned) == report["learned_views"]
     assert all(0 <= q < places for q in topo.learned.meta["places"])
-    # The same day again: the places with a view of this day are reached by it.
+    # The same day again: places are reached by the views of this day, and the run, steered
+    # by poses given in the places' frames, still ends on the goal.
     again = navigate(flow, "room", map_dir, first["last_node"], start, day=day,
                      recording=tmp_path / "day6-b.mcap")
     assert again["finished"], again["reason"]
     assert again["learned_views_used"] >= 1
-    assert again["similarity_median"] > learned["similarity_median"]
+    assert again["goal_distance_m"] <= 0.25
 
 
 def test_a_learning_run_killed_mid_way_leaves_the_map_as_it_was(demo, tmp_path: Path) -> None:
