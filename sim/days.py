@@ -31,7 +31,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from topnav.sim.scenes import WALL_THICKNESS_M, Part, SceneSpec
+from topnav.sim.scenes import WALL_THICKNESS_M, Part, SceneSpec, disc_clearance, footprint_array
 from topnav.sim.textures import rng_for
 
 # A piece of furniture that may move: a solid box no larger than this footprint and height
@@ -196,21 +196,13 @@ def _corners(part: Part) -> np.ndarray:
     return local @ np.array([[c, s], [-s, c]]) + (cx, cy)
 
 
-def _distance(points: np.ndarray, part: Part) -> np.ndarray:
-    """Distance from each point to the part's footprint (0 inside)."""
-    cx, cy, hx, hy, yaw = part.footprint()
-    c, s = math.cos(yaw), math.sin(yaw)
-    d = points - (cx, cy)
-    u = np.abs(d[:, 0] * c + d[:, 1] * s) - hx
-    v = np.abs(-d[:, 0] * s + d[:, 1] * c) - hy
-    return np.hypot(np.maximum(u, 0.0), np.maximum(v, 0.0)) + np.minimum(np.maximum(u, v), 0.0)
-
-
 def _gap(a: Part, b: Part) -> float:
     """The distance between two footprints (0 where they touch or overlap)."""
     if _overlaps(a, b):
         return 0.0
-    return float(min(_distance(_corners(a), b).min(), _distance(_corners(b), a).min()))
+    ca, cb = _corners(a), _corners(b)
+    return float(min(disc_clearance(ca[:, 0], ca[:, 1], footprint_array([b])).min(),
+                     disc_clearance(cb[:, 0], cb[:, 1], footprint_array([a])).min()))
 
 
 def _overlaps(a: Part, b: Part) -> bool:
@@ -251,7 +243,8 @@ class _Furniture:
             return False
         if corners[:, 1].min() < ymin or corners[:, 1].max() > ymax:
             return False
-        if len(self.route) and _distance(self.route, part).min() < ROUTE_CLEARANCE_M:
+        if len(self.route) and disc_clearance(self.route[:, 0], self.route[:, 1],
+                                              footprint_array([part])).min() < ROUTE_CLEARANCE_M:
             return False
         home = self.home.get(part.name)
         for q in self.parts.values():

@@ -52,6 +52,28 @@ class Part:
         return (self.center[0], self.center[1], self.size[0] / 2, self.size[1] / 2, self.yaw)
 
 
+def footprint_array(parts: list[Part]) -> np.ndarray:
+    """(N, 5) rows of cx, cy, half_x, half_y, yaw."""
+    rows = [part.footprint() for part in parts]
+    return np.asarray(rows, float).reshape(-1, 5)
+
+
+def disc_clearance(x: float | np.ndarray, y: float | np.ndarray,
+                   footprints: np.ndarray) -> np.ndarray:
+    """Distance from each point to the nearest footprint (0 inside one); shape of x."""
+    px = np.atleast_1d(np.asarray(x, float))[:, None]
+    py = np.atleast_1d(np.asarray(y, float))[:, None]
+    if len(footprints) == 0:
+        return np.full(px.shape[0], np.inf)
+    cx, cy, hx, hy, yaw = footprints.T
+    c, s = np.cos(yaw), np.sin(yaw)
+    dx, dy = px - cx, py - cy
+    lx, ly = c * dx + s * dy, -s * dx + c * dy
+    ex = np.maximum(np.abs(lx) - hx, 0.0)
+    ey = np.maximum(np.abs(ly) - hy, 0.0)
+    return np.hypot(ex, ey).min(axis=1)
+
+
 @dataclass(frozen=True)
 class Occupancy:
     """A floor plan grid: ``free`` cells (rows along y, columns along x) of ``cell_m`` with

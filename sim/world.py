@@ -22,7 +22,7 @@ import numpy as np
 from topnav.files import atomic_write_bytes
 from topnav.params import ALL_ACTIONS, D_STEP_M, HFOV_DEG, IMAGE_SIZE, THETA_STEP_RAD
 from topnav.sim.days import Day, respond
-from topnav.sim.scenes import Part, Route, SceneSpec
+from topnav.sim.scenes import Part, Route, SceneSpec, disc_clearance, footprint_array
 from topnav.sim.textures import cache_dir, rng_for, texture_file
 
 
@@ -316,28 +316,6 @@ def part_meshes(part: Part) -> list[tuple[_Mesh, float, float]]:
 # ---------------------------------------------------------------- collisions
 
 
-def _footprint_array(parts: list[Part]) -> np.ndarray:
-    """(N, 5) rows of cx, cy, half_x, half_y, yaw."""
-    rows = [part.footprint() for part in parts]
-    return np.asarray(rows, float).reshape(-1, 5)
-
-
-def disc_clearance(x: float | np.ndarray, y: float | np.ndarray,
-                   footprints: np.ndarray) -> np.ndarray:
-    """Distance from each point to the nearest footprint (0 inside one); shape of x."""
-    px = np.atleast_1d(np.asarray(x, float))[:, None]
-    py = np.atleast_1d(np.asarray(y, float))[:, None]
-    if len(footprints) == 0:
-        return np.full(px.shape[0], np.inf)
-    cx, cy, hx, hy, yaw = footprints.T
-    c, s = np.cos(yaw), np.sin(yaw)
-    dx, dy = px - cx, py - cy
-    lx, ly = c * dx + s * dy, -s * dx + c * dy
-    ex = np.maximum(np.abs(lx) - hx, 0.0)
-    ey = np.maximum(np.abs(ly) - hy, 0.0)
-    return np.hypot(ex, ey).min(axis=1)
-
-
 # ---------------------------------------------------------------- the environment
 
 
@@ -370,7 +348,7 @@ class Env:
             p.createMultiBody(0, -1, shape, physicsClientId=self._client)
         for part in sorted(spec.parts, key=lambda q: _DRAW_RANK[q.role]):
             self._add_body(part)
-        self._static = _footprint_array([q for q in spec.parts if q.solid])
+        self._static = footprint_array([q for q in spec.parts if q.solid])
         self._occupancy = spec.occupancy
         # Obstacles and changes share one id space (remove_obstacle takes either); changes
         # are also numbered among themselves, which names (and seeds) their textures.
@@ -581,7 +559,7 @@ class Env:
         self._refresh_footprints()
 
     def _refresh_footprints(self) -> None:
-        extra = _footprint_array([part for part, _ in self._obstacles.values()])
+        extra = footprint_array([part for part, _ in self._obstacles.values()])
         self._footprints = np.concatenate([self._static, extra]) if len(extra) else self._static
 
     def set_light(self, direction: tuple[float, float, float] = DEFAULT_LIGHT["direction"],
@@ -649,7 +627,7 @@ def change_yaw(spec: SceneSpec, x: float, y: float) -> float:
     walls = [q for q in spec.parts if q.role == "wall"]
     if not walls:
         return spec.occupancy.wall_yaw(x, y) if spec.occupancy is not None else 0.0
-    dist = [disc_clearance(x, y, _footprint_array([q]))[0] for q in walls]
+    dist = [disc_clearance(x, y, footprint_array([q]))[0] for q in walls]
     return walls[int(np.argmin(dist))].yaw
 
 

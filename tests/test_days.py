@@ -14,7 +14,8 @@ import pytest
 from topnav.sim import SCENES, build_scene, make_env
 from topnav.sim.days import PASSAGE_M, ROUTE_CLEARANCE_M, day_of, days, respond
 from topnav.sim.expert import expert_drive
-from topnav.sim.world import AGENT_RADIUS_M, _footprint_array, disc_clearance, sweep
+from topnav.sim.scenes import disc_clearance, footprint_array
+from topnav.sim.world import AGENT_RADIUS_M, sweep
 
 
 def _teach(scene: str, seed: int = 0):
@@ -64,7 +65,7 @@ def test_every_route_stays_drivable_on_every_day(scene: str) -> None:
     assert day_of(spec, 30)[0].parts == list(days(spec, 30))[-1][0].parts
     for day_spec, day in days(spec, 30):
         d = day.number
-        solid = _footprint_array([q for q in day_spec.parts if q.solid])
+        solid = footprint_array([q for q in day_spec.parts if q.solid])
         changed = [q for q in day_spec.parts if q.name in day.moved + day.added]
 
         def blocked(pose: np.ndarray, solid: np.ndarray = solid) -> bool:
@@ -75,7 +76,7 @@ def test_every_route_stays_drivable_on_every_day(scene: str) -> None:
             steps = expert_drive(route.start, route.waypoints, blocked, f"{scene} day {d}")
             path = np.array([pose[:2] for _, pose in steps])
             if changed:
-                clear = disc_clearance(path[:, 0], path[:, 1], _footprint_array(changed))
+                clear = disc_clearance(path[:, 0], path[:, 1], footprint_array(changed))
                 # The route's line keeps ROUTE_CLEARANCE_M; the expert's steps stay near it.
                 assert clear.min() > ROUTE_CLEARANCE_M - 0.15, (scene, d, route.name)
 
@@ -89,7 +90,7 @@ def test_an_object_put_down_leaves_doorways_open() -> None:
         for name in day.added:
             box = parts[name]
             cx, cy = box.center
-            gaps = sorted(disc_clearance(cx, cy, _footprint_array([w]))[0] for w in walls)
+            gaps = sorted(disc_clearance(cx, cy, footprint_array([w]))[0] for w in walls)
             # At most one wall (its anchor) nearer than a passage: no doorway is narrowed.
             assert gaps[1] - max(box.size[:2]) / 2 > PASSAGE_M - 0.3, (d, name)
 

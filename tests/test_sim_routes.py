@@ -17,7 +17,7 @@ from topnav.sim import (
     plan_route,
     retrace_action,
 )
-from topnav.sim.world import disc_clearance
+from topnav.sim.scenes import disc_clearance
 
 
 def test_expert_action_turns_then_drives() -> None:
