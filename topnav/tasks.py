@@ -716,9 +716,8 @@ def learn_from_run(map_dir: Path, recording: Path, events: list[dict[str, Any]]
     from topnav.mapping.topomap import TopologicalMap
     from topnav.mapping.views import Candidate, chosen, learn
     from topnav.navigation.mission import BLOCKED_CAUSES
-    from topnav.perception.embedding import make_embedder
     from topnav.perception.geometry import homogeneous, matrix_from_quat
-    from topnav.transport.recording import recorded_frames
+    from topnav.transport.recording import recorded_embeddings, recorded_frames
 
     topo = TopologicalMap.load(map_dir)
     picks = chosen(Candidate(int(e["detail"]["place"]), int(e["seq"]),
@@ -731,12 +730,13 @@ def learn_from_run(map_dir: Path, recording: Path, events: list[dict[str, Any]]
     wanted = {c.seq: c for c in picks.values()}
     new: dict[int, dict[str, Any]] = {}
     if wanted:
-        embedder = make_embedder(topo.keyframes.meta.get("embedder") or "efficientnet-lite0")
+        # The run's own embeddings of those frames: no second forward pass.
+        embeddings = recorded_embeddings(recording)
         for frame in recorded_frames(recording):
             pick = wanted.get(int(frame["seq"]))
-            if pick is not None:
+            if pick is not None and int(frame["seq"]) in embeddings:
                 new[pick.place] = {"rgb": frame["rgb"], "depth": frame["depth"],
-                                   "embedding": embedder.embed(frame["rgb"])[0],
+                                   "embedding": embeddings[int(frame["seq"])],
                                    "T_place": pick.T_place, "pose_gt": frame.get("pose_gt")}
     learning = dict(topo.graph.graph.get("learning", {}))
     run = int(learning.get("runs", 0)) + 1

@@ -679,6 +679,16 @@ def recorded_frames(path: str | os.PathLike[str]) -> Iterator[dict[str, Any]]:
             yield msg
 
 
+def recorded_embeddings(path: str | os.PathLike[str]) -> dict[int, Any]:
+    """The ``perception/embedding`` vectors of a recording by frame ``seq`` (the first of
+    each): what the run's planner compared its places with."""
+    out: dict[int, Any] = {}
+    for _topic, payload, _t in iter_messages(path, topics=f"*/{bus.EMBEDDING_KEY}"):
+        msg = bus.decode(payload, "topnav.Embedding")
+        out.setdefault(int(msg["seq"]), msg["vector"])
+    return out
+
+
 def recorded_dataflow(path: str | os.PathLike[str]) -> dict[str, Any] | None:
     """The run a recording was made by (robot, operators with their modules and parameters),
     as its recorder kept it; None for a recording without it (made by hand, or older)."""
