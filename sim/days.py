@@ -123,6 +123,9 @@ class Day:
                 f"{len(self.posters)} posters")
 
 
+TEACH_DAY = Day(0, 12.0, None, None)  # today's world: the renderer's light, the image as rendered
+
+
 def check_day(day: object) -> int:
     """``day`` as an int >= 0, else ValueError naming it."""
     if isinstance(day, bool) or not isinstance(day, (int, np.integer)) or day < 0:
@@ -393,5 +396,5 @@ def day_of(spec: SceneSpec, day: int) -> tuple[SceneSpec, Day]:
     """The scene as it is on ``day`` and what that day is; day 0 returns ``spec`` itself."""
     day = check_day(day)
     if day == 0:
-        return spec, Day(0, 12.0, None, None)
+        return spec, TEACH_DAY
     return next(itertools.islice(days(spec, day), day - 1, None))

@@ -21,7 +21,7 @@ import numpy as np
 
 from topnav.files import atomic_write_bytes
 from topnav.params import ALL_ACTIONS, D_STEP_M, HFOV_DEG, IMAGE_SIZE, THETA_STEP_RAD
-from topnav.sim.days import Day, respond
+from topnav.sim.days import TEACH_DAY, Day, respond
 from topnav.sim.scenes import Part, Route, SceneSpec, disc_clearance, footprint_array
 from topnav.sim.textures import cache_dir, rng_for, texture_file
 
@@ -330,7 +330,7 @@ class Env:
             raise ValueError(f"hfov_deg {hfov_deg!r}: expected an angle in (0, 180) degrees")
         self.spec = spec
         self.name, self.seed = spec.name, spec.seed
-        self.day = day if day is not None else Day(0, 12.0, None, None)
+        self.day = day if day is not None else TEACH_DAY
         self.routes: dict[str, Route] = dict(spec.routes)
         self.intrinsics = intrinsics(hfov_deg=hfov_deg)
         self._client = p.connect(p.DIRECT)
